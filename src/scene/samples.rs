@@ -1,0 +1,1 @@
+//! Deterministic procedural sample scenes (written to `scenes/`).
