@@ -1,1 +1,287 @@
-//! direction
+//! The direction set: K line directions covering the sphere of lines.
+//!
+//! A segment and its reverse have the same answer, so a direction and its
+//! opposite are one *line direction*. Every line meets exactly one of the
+//! three positive faces of the cube [-1, 1]³ (the face of its dominant axis,
+//! after flipping the sign so that component is positive); each face is cut
+//! into r × r cells, K = 3r². A cell's *centre* is a set member.
+//!
+//! Cube faces have no pole singularity. Uniform cells in the face coordinate
+//! `a = y/x` would make corner cells five times smaller in solid angle than
+//! central ones, so the face coordinate is warped by the quadratic transform
+//! of Google's S2 geometry library, `α = sign(a)(√(1+3|a|) − 1)`, which is
+//! cheap (one square root) and keeps cell areas within a factor of about two.
+//!
+//! * Ties are deterministic: the dominant axis is the first of the largest
+//!   absolute components, and a coordinate exactly on a cell boundary belongs
+//!   to the upper cell (the last cell keeps the face's edge).
+//! * [`DirectionSet::nearest`] is O(1): the cell containing the direction is
+//!   the answer when the direction lies within half the smallest spacing of
+//!   its centre (then no other centre can be nearer); otherwise the 3 × 3
+//!   neighbourhood of that cell, across face edges where needed, is searched.
+//! * [`DirectionSet::interpolate`] returns four directions with bilinear
+//!   weights over the warped face grid (the cube-map analogue of the paper's
+//!   "3 closest directions, weighted").
+
+use glam::DVec3;
+
+/// Unit line direction with the sign convention of the direction set.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct FacePoint {
+    /// Dominant axis, 0 = x, 1 = y, 2 = z.
+    face: usize,
+    /// Warped face coordinates in [-1, 1] (beyond for virtual points).
+    alpha: [f64; 2],
+}
+
+/// A set of K = 3r² line directions.
+#[derive(Clone, Debug)]
+pub struct DirectionSet {
+    resolution: u32,
+    centres: Vec<DVec3>,
+    /// For each member: the members of its 3 × 3 cell neighbourhood (itself included).
+    neighbours: Vec<[u32; 9]>,
+    /// A direction whose |cos| to its cell's centre exceeds this is nearest to that centre.
+    safe_cos: f64,
+    worst_angle: f64,
+}
+
+/// Errors of direction-set construction.
+#[derive(Debug, thiserror::Error)]
+pub enum DirectionError {
+    #[error("direction-set resolution must be between 1 and {max}, got {got}")]
+    Resolution { got: u32, max: u32 },
+}
+
+/// The largest face resolution: K = 3 · 1024² directions.
+pub const MAX_RESOLUTION: u32 = 1024;
+
+impl DirectionSet {
+    /// Build the set with `resolution` × `resolution` cells per cube face.
+    pub fn new(resolution: u32) -> Result<Self, DirectionError> {
+        if resolution == 0 || resolution > MAX_RESOLUTION {
+            return Err(DirectionError::Resolution {
+                got: resolution,
+                max: MAX_RESOLUTION,
+            });
+        }
+        let r = resolution as usize;
+        let centres: Vec<DVec3> = (0..3 * r * r)
+            .map(|k| cell_centre(resolution, k))
+            .collect();
+        let mut set = Self {
+            resolution,
+            centres,
+            neighbours: Vec::new(),
+            safe_cos: 2.0,
+            worst_angle: 0.0,
+        };
+        set.neighbours = (0..set.len()).map(|k| set.neighbourhood(k)).collect();
+        set.safe_cos = (set.min_spacing() * 0.5).cos();
+        set.worst_angle = set.measure_worst_angle();
+        Ok(set)
+    }
+
+    /// Cells per face edge.
+    pub fn resolution(&self) -> u32 {
+        self.resolution
+    }
+
+    /// Number of directions K.
+    pub fn len(&self) -> usize {
+        self.centres.len()
+    }
+
+    /// Always false: a set has at least three directions.
+    pub fn is_empty(&self) -> bool {
+        self.centres.is_empty()
+    }
+
+    /// The unit direction of member `k` (its dominant component positive).
+    pub fn direction(&self, k: usize) -> DVec3 {
+        self.centres[k]
+    }
+
+    /// Largest angle (radians) from any line direction to its nearest member.
+    pub fn worst_angle(&self) -> f64 {
+        self.worst_angle
+    }
+
+    /// Index of the member nearest to the line of `d` (any non-zero, finite vector).
+    pub fn nearest(&self, d: DVec3) -> usize {
+        let d = d.normalize();
+        let cell = self.containing_cell(d);
+        if d.dot(self.centres[cell]).abs() > self.safe_cos {
+            return cell;
+        }
+        self.best_of(d, &self.neighbours[cell])
+    }
+
+    /// Four members with bilinear weights (≥ 0, summing to 1) for the line of `d`.
+    /// Members may repeat near cube corners, where neighbouring cells coincide.
+    pub fn interpolate(&self, d: DVec3) -> [(usize, f64); 4] {
+        let p = face_point(d);
+        let r = f64::from(self.resolution);
+        let grid = p.alpha.map(|a| (a + 1.0) * 0.5 * r - 0.5);
+        let base = grid.map(f64::floor);
+        let frac = [grid[0] - base[0], grid[1] - base[1]];
+        let corner = |di: f64, dj: f64| {
+            let alpha = [
+                (base[0] + di + 0.5) / r * 2.0 - 1.0,
+                (base[1] + dj + 0.5) / r * 2.0 - 1.0,
+            ];
+            self.containing_cell(unwarp(FacePoint { face: p.face, alpha }))
+        };
+        [
+            (corner(0.0, 0.0), (1.0 - frac[0]) * (1.0 - frac[1])),
+            (corner(1.0, 0.0), frac[0] * (1.0 - frac[1])),
+            (corner(0.0, 1.0), (1.0 - frac[0]) * frac[1]),
+            (corner(1.0, 1.0), frac[0] * frac[1]),
+        ]
+    }
+
+    /// The cell of the cube map that the line of `d` falls in.
+    fn containing_cell(&self, d: DVec3) -> usize {
+        let p = face_point(d);
+        let r = self.resolution as usize;
+        let [i, j] = p.alpha.map(|a| {
+            let x = ((a + 1.0) * 0.5 * r as f64).floor();
+            (x.max(0.0) as usize).min(r - 1)
+        });
+        (p.face * r + j) * r + i
+    }
+
+    /// The member of `candidates` nearest to unit `d`; ties go to the lowest index.
+    fn best_of(&self, d: DVec3, candidates: &[u32]) -> usize {
+        let mut best = (f64::NEG_INFINITY, usize::MAX);
+        for &k in candidates {
+            let k = k as usize;
+            let cos = d.dot(self.centres[k]).abs();
+            if cos > best.0 || (cos == best.0 && k < best.1) {
+                best = (cos, k);
+            }
+        }
+        best.1
+    }
+
+    /// Members of the 3 × 3 neighbourhood of cell `k`, found by stepping the
+    /// cell's warped coordinates one cell each way and looking up the cell of
+    /// that virtual point (which lands on the adjacent face past an edge).
+    fn neighbourhood(&self, k: usize) -> [u32; 9] {
+        let (face, i, j) = self.cell_coords(k);
+        let r = f64::from(self.resolution);
+        let mut out = [0u32; 9];
+        for (n, slot) in out.iter_mut().enumerate() {
+            let di = (n % 3) as f64 - 1.0;
+            let dj = (n / 3) as f64 - 1.0;
+            let alpha = [
+                (i as f64 + di + 0.5) / r * 2.0 - 1.0,
+                (j as f64 + dj + 0.5) / r * 2.0 - 1.0,
+            ];
+            *slot = self.containing_cell(unwarp(FacePoint { face, alpha })) as u32;
+        }
+        out
+    }
+
+    fn cell_coords(&self, k: usize) -> (usize, usize, usize) {
+        let r = self.resolution as usize;
+        (k / (r * r), k % r, (k / r) % r)
+    }
+
+    /// Smallest angle between a member and any of its neighbours.
+    fn min_spacing(&self) -> f64 {
+        let mut min = std::f64::consts::FRAC_PI_2;
+        for (k, hood) in self.neighbours.iter().enumerate() {
+            for &n in hood.iter().filter(|&&n| n as usize != k) {
+                min = min.min(line_angle(self.centres[k], self.centres[n as usize]));
+            }
+        }
+        min
+    }
+
+    /// The worst angle, taken over every cell's corners and edge midpoints
+    /// (where, on a near-square grid, the Voronoi vertices of the centres lie).
+    fn measure_worst_angle(&self) -> f64 {
+        let r = self.resolution as usize;
+        let steps = 2 * r;
+        let mut worst: f64 = 0.0;
+        for face in 0..3 {
+            for j in 0..=steps {
+                for i in 0..=steps {
+                    let alpha = [i, j].map(|x| x as f64 / steps as f64 * 2.0 - 1.0);
+                    let d = unwarp(FacePoint { face, alpha });
+                    let k = self.nearest(d);
+                    worst = worst.max(line_angle(d, self.centres[k]));
+                }
+            }
+        }
+        worst
+    }
+}
+
+/// Angle between the lines of unit vectors `a` and `b`, in [0, π/2].
+pub fn line_angle(a: DVec3, b: DVec3) -> f64 {
+    // atan2 of |cross| and |dot| stays accurate for tiny angles, unlike acos.
+    a.cross(b).length().atan2(a.dot(b).abs())
+}
+
+fn cell_centre(resolution: u32, k: usize) -> DVec3 {
+    let r = resolution as usize;
+    let (face, i, j) = (k / (r * r), k % r, (k / r) % r);
+    let alpha = [i, j].map(|x| (x as f64 + 0.5) / r as f64 * 2.0 - 1.0);
+    unwarp(FacePoint { face, alpha })
+}
+
+/// The face and warped coordinates of the line of `d`.
+fn face_point(d: DVec3) -> FacePoint {
+    let a = d.abs();
+    let face = if a.x >= a.y && a.x >= a.z {
+        0
+    } else if a.y >= a.z {
+        1
+    } else {
+        2
+    };
+    let main = d[face];
+    let alpha = [d[(face + 1) % 3] / main, d[(face + 2) % 3] / main].map(warp);
+    FacePoint { face, alpha }
+}
+
+/// S2's quadratic transform from the face coordinate to the warped one.
+fn warp(a: f64) -> f64 {
+    ((1.0 + 3.0 * a.abs()).sqrt() - 1.0).copysign(a)
+}
+
+/// Inverse of [`warp`].
+fn unwarp_coord(alpha: f64) -> f64 {
+    let s = alpha.abs() + 1.0;
+    ((s * s - 1.0) / 3.0).copysign(alpha)
+}
+
+/// The unit direction of a (possibly virtual, off-face) face point.
+fn unwarp(p: FacePoint) -> DVec3 {
+    let mut d = DVec3::ZERO;
+    d[p.face] = 1.0;
+    d[(p.face + 1) % 3] = unwarp_coord(p.alpha[0]);
+    d[(p.face + 2) % 3] = unwarp_coord(p.alpha[1]);
+    d.normalize()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn warp_round_trips() {
+        for x in [-1.3, -1.0, -0.5, 0.0, 0.25, 1.0, 1.4] {
+            assert!((unwarp_coord(warp(x)) - x).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn sizes_and_bad_resolution() {
+        assert_eq!(DirectionSet::new(4).unwrap().len(), 48);
+        assert!(DirectionSet::new(0).is_err());
+        assert!(DirectionSet::new(MAX_RESOLUTION + 1).is_err());
+    }
+}

@@ -1,1 +1,180 @@
-//! frame
+//! Frames: the voxel grid of one set direction.
+//!
+//! For a direction w the frame holds an orthonormal basis (u, v, w), an image
+//! rectangle in (u, v) that tightly covers the scene's projection, cut into
+//! n_u × n_v square pixels, and d slices along w covering the scene's extent.
+//! Points map to *voxel coordinates* (x, y, z): voxel (i, j, s) is the closed
+//! box [i, i+1] × [j, j+1] × [s, s+1].
+//!
+//! Everything is computed in f64 from the scene's local (centred) f32
+//! coordinates, so a scene translated far from the origin gets the same
+//! frames, and one scaled by a power of two gets frames scaled exactly: no
+//! absolute epsilon appears anywhere.
+
+use glam::DVec3;
+
+use crate::scene::Scene;
+
+/// How finely a frame samples the scene.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameParams {
+    /// Pixels along the longer side of the image rectangle.
+    pub resolution: u32,
+    /// Slices along the direction; 2^m − 1 so the depth tree is perfectly balanced.
+    pub slices: u32,
+}
+
+impl Default for FrameParams {
+    fn default() -> Self {
+        Self {
+            resolution: 128,
+            slices: 127,
+        }
+    }
+}
+
+/// Errors of frame construction.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    #[error("slice count must be 2^m − 1 between 1 and {MAX_SLICES}, got {0}")]
+    Slices(u32),
+    #[error("image resolution must be between 1 and {MAX_RESOLUTION}, got {0}")]
+    Resolution(u32),
+}
+
+/// Largest slice count (2^16 − 1).
+pub const MAX_SLICES: u32 = 65_535;
+/// Largest image resolution.
+pub const MAX_RESOLUTION: u32 = 8_192;
+
+impl FrameParams {
+    /// Check the parameters' ranges.
+    pub fn validate(&self) -> Result<(), FrameError> {
+        if self.slices == 0 || self.slices > MAX_SLICES || !(self.slices + 1).is_power_of_two() {
+            return Err(FrameError::Slices(self.slices));
+        }
+        if self.resolution == 0 || self.resolution > MAX_RESOLUTION {
+            return Err(FrameError::Resolution(self.resolution));
+        }
+        Ok(())
+    }
+}
+
+/// The voxel grid of one direction.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    /// Unit direction w (the slicing axis).
+    pub w: DVec3,
+    pub u: DVec3,
+    pub v: DVec3,
+    /// Lowest (u, v, w) projection of the grid, in local scene coordinates.
+    pub min: DVec3,
+    /// Pixel edge length and slice thickness: the voxel's size along u, v, w.
+    pub voxel: DVec3,
+    pub nu: u32,
+    pub nv: u32,
+    pub slices: u32,
+}
+
+impl Frame {
+    /// The frame of unit direction `w` over the scene's triangles.
+    pub fn new(scene: &Scene, w: DVec3, params: FrameParams) -> Self {
+        let (u, v) = orthonormal_basis(w);
+        let mut lo = DVec3::splat(f64::INFINITY);
+        let mut hi = DVec3::splat(f64::NEG_INFINITY);
+        for p in scene.triangles.iter().flatten() {
+            let p = p.as_dvec3();
+            let q = DVec3::new(p.dot(u), p.dot(v), p.dot(w));
+            lo = lo.min(q);
+            hi = hi.max(q);
+        }
+        // A flat scene seen edge-on has a zero extent; give every axis a floor
+        // relative to the scene's size (a power of two, so scaling stays exact).
+        let floor = scene.local_bounds.diagonal().max(f64::MIN_POSITIVE) * (-20f64).exp2();
+        let extent = (hi - lo).max(DVec3::splat(floor));
+        let centre = (hi + lo) * 0.5;
+        let pixel = extent.x.max(extent.y) / f64::from(params.resolution);
+        let nu = pixels_for(extent.x, pixel, params.resolution);
+        let nv = pixels_for(extent.y, pixel, params.resolution);
+        let thickness = extent.z / f64::from(params.slices);
+        let size = DVec3::new(f64::from(nu) * pixel, f64::from(nv) * pixel, extent.z);
+        Self {
+            w,
+            u,
+            v,
+            min: centre - size * 0.5,
+            voxel: DVec3::new(pixel, pixel, thickness),
+            nu,
+            nv,
+            slices: params.slices,
+        }
+    }
+
+    /// Voxel coordinates of a local scene point.
+    #[inline]
+    pub fn to_voxel(&self, p: DVec3) -> DVec3 {
+        (DVec3::new(p.dot(self.u), p.dot(self.v), p.dot(self.w)) - self.min) / self.voxel
+    }
+
+    /// Number of pixels (columns).
+    pub fn columns(&self) -> usize {
+        self.nu as usize * self.nv as usize
+    }
+}
+
+/// Pixels needed to cover `extent` with pixels of size `pixel`, at least one.
+fn pixels_for(extent: f64, pixel: f64, resolution: u32) -> u32 {
+    ((extent / pixel).ceil() as u32).clamp(1, resolution)
+}
+
+/// A right-handed orthonormal basis (u, v) completing unit `w`.
+///
+/// Duff et al., "Building an Orthonormal Basis, Revisited" (JCGT 2017): one
+/// `copysign` instead of a branch on the largest axis, accurate for every `w`
+/// including those at or near ±z, where Frisvad's original lost precision.
+pub fn orthonormal_basis(w: DVec3) -> (DVec3, DVec3) {
+    let sign = 1f64.copysign(w.z);
+    let a = -1.0 / (sign + w.z);
+    let b = w.x * w.y * a;
+    let u = DVec3::new(1.0 + sign * w.x * w.x * a, sign * b, -sign * w.x);
+    let v = DVec3::new(b, sign + w.y * w.y * a, -w.y);
+    (u, v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn basis_is_orthonormal_near_every_axis() {
+        let ws = [
+            DVec3::X,
+            DVec3::Y,
+            DVec3::Z,
+            -DVec3::Z,
+            DVec3::new(1e-12, -1e-12, -1.0).normalize(),
+            DVec3::new(1.0, 1.0, 1.0).normalize(),
+            DVec3::new(-0.3, 0.9, -1e-9).normalize(),
+        ];
+        for w in ws {
+            let (u, v) = orthonormal_basis(w);
+            for (a, b) in [(u, v), (u, w), (v, w)] {
+                assert!(a.dot(b).abs() < 1e-14, "{w}: {a} · {b}");
+            }
+            for x in [u, v] {
+                assert!((x.length() - 1.0).abs() < 1e-14);
+            }
+            assert!((u.cross(v) - w).length() < 1e-14, "right-handed at {w}");
+        }
+    }
+
+    #[test]
+    fn slice_counts_must_be_balanced() {
+        let ok = FrameParams { resolution: 64, slices: 127 };
+        assert!(ok.validate().is_ok());
+        for slices in [0, 2, 128, 65_536] {
+            assert!(FrameParams { slices, ..ok }.validate().is_err());
+        }
+        assert!(FrameParams { resolution: 0, ..ok }.validate().is_err());
+    }
+}

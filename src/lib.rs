@@ -9,9 +9,11 @@
 //! figure is measured against. See `ARCHITECTURE.md` for the walk-through.
 
 pub mod direction;
+pub mod encoding;
 pub mod frame;
 pub mod query;
 pub mod reference;
 pub mod scene;
 pub mod slice;
 pub mod stats;
+pub mod workload;

@@ -4,6 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use qvis::frame::FrameParams;
+use qvis::scene::Scene;
+use qvis::stats::StatsConfig;
 
 #[derive(Parser)]
 #[command(name = "qvis", version, about = "Fast approximate quantitative visibility queries")]
@@ -14,12 +17,38 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Load a scene, slice it, and measure both segment queries against the exact reference.
+    Stats(StatsArgs),
     /// Write the procedural sample scenes (pinetree, 5trees, simple scenes) as .glb files.
     Samples {
         /// Folder to write into.
         #[arg(long, default_value = "scenes")]
         out: PathBuf,
     },
+}
+
+#[derive(clap::Args)]
+struct StatsArgs {
+    /// Scene file (.gltf, .glb or .obj).
+    scene: PathBuf,
+    /// Cells per cube face of the direction set (K = 3r² directions).
+    #[arg(long, default_value_t = 8)]
+    directions: u32,
+    /// Pixels along the longer side of each frame's image.
+    #[arg(long, default_value_t = 128)]
+    resolution: u32,
+    /// Slices per frame (2^m − 1).
+    #[arg(long, default_value_t = 127)]
+    slices: u32,
+    /// Random segments to classify.
+    #[arg(long, default_value_t = 100_000)]
+    segments: usize,
+    /// Seed of the random segments.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Slices trimmed off each end of a segment.
+    #[arg(long, default_value_t = qvis::query::DEFAULT_ENDPOINT_TOLERANCE)]
+    tolerance: f64,
 }
 
 fn main() -> Result<()> {
@@ -31,6 +60,7 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
+        Command::Stats(args) => stats(&args)?,
         Command::Samples { out } => {
             for path in qvis::scene::samples::write_all(&out)? {
                 println!("wrote {}", path.display());
@@ -38,4 +68,41 @@ fn main() -> Result<()> {
         }
     }
     Ok(())
+}
+
+fn stats(args: &StatsArgs) -> Result<()> {
+    let scene = Scene::load(&args.scene)?;
+    print_scene(&scene);
+    let config = StatsConfig {
+        direction_resolution: args.directions,
+        frame: FrameParams {
+            resolution: args.resolution,
+            slices: args.slices,
+        },
+        segments: args.segments,
+        seed: args.seed,
+        endpoint_tolerance: args.tolerance,
+    };
+    let (report, _) = qvis::stats::measure(&scene, &config)?;
+    print!("{report}");
+    Ok(())
+}
+
+fn print_scene(scene: &Scene) {
+    let s = &scene.stats;
+    println!("scene           {} (content hash {})", scene.name, &scene.content_hash[..16]);
+    println!(
+        "triangles       {} read: {} kept, {} degenerate and {} non-finite dropped; {} point/line primitives skipped; {} mesh instances",
+        s.triangles_read,
+        s.kept(),
+        s.dropped_degenerate,
+        s.dropped_non_finite,
+        s.skipped_point_line_primitives,
+        s.mesh_instances
+    );
+    let b = scene.world_bounds();
+    println!("bounds          {:.4} .. {:.4} (size {:.4})", b.min, b.max, b.size());
+    for w in &s.warnings {
+        println!("warning         {w}");
+    }
 }

@@ -1,1 +1,324 @@
-//! query
+//! Approximate segment queries against the discretization.
+//!
+//! A segment maps to (direction, pixel, s1, s2): the member of the direction
+//! set nearest to its line, the frame of that member, and the voxel
+//! coordinates of its ends in that frame. Two variants answer from there:
+//!
+//! * [`Variant::Midpoint`] — the paper's: the one column under the segment's
+//!   midpoint, slices between its two ends. One lookup; its error grows with
+//!   the angle between the segment and the set direction.
+//! * [`Variant::Traced`] — follows the segment's projection on the image plane
+//!   across every pixel it crosses, each pixel with the slices the segment
+//!   spans inside it, so it tests exactly the voxels the segment passes
+//!   through. The direction approximation then costs nothing in accuracy; it
+//!   costs a few more lookups (L · sin δ / pixel, few when the set is fine).
+//!
+//! **Endpoint tolerance.** Both variants trim `tolerance` slices (voxel
+//! depths) off each end of the segment before testing. A shadow ray starts on
+//! a surface, whose own voxels would otherwise block it. The default,
+//! [`DEFAULT_ENDPOINT_TOLERANCE`], was chosen by measurement on rays leaving a
+//! ground plane (see `tests/segments.rs`); segments shorter than twice the
+//! tolerance are free.
+//!
+//! Zero-length segments and segments that miss the frame are free; non-finite
+//! input is rejected by [`Segment::to_local`] before any of this runs.
+
+use glam::{DVec3, Vec3};
+use rayon::prelude::*;
+
+use crate::direction::DirectionSet;
+use crate::encoding::Columns;
+use crate::frame::{Frame, FrameParams};
+use crate::scene::{Bounds, Scene};
+use crate::slice::{Occupancy, cpu};
+
+/// Default endpoint tolerance, in slices.
+pub const DEFAULT_ENDPOINT_TOLERANCE: f64 = 1.5;
+
+/// Largest absolute coordinate a query accepts (keeps every product finite in f64 and f32).
+pub const MAX_COORDINATE: f32 = 1e18;
+
+/// A segment in world space, as clients send it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Segment {
+    pub p0: Vec3,
+    pub p1: Vec3,
+}
+
+/// A validated segment in the scene's local coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LocalSegment {
+    pub p0: DVec3,
+    pub p1: DVec3,
+}
+
+/// Errors of query input.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum QueryError {
+    #[error("segment end point {0} is not finite")]
+    NonFinite(Vec3),
+    #[error("segment end point {0} lies beyond ±{MAX_COORDINATE:e}")]
+    OutOfRange(Vec3),
+}
+
+impl Segment {
+    pub fn new(p0: Vec3, p1: Vec3) -> Self {
+        Self { p0, p1 }
+    }
+
+    /// Validate and move into local coordinates (world − `origin`, in f64).
+    pub fn to_local(&self, origin: DVec3) -> Result<LocalSegment, QueryError> {
+        for p in [self.p0, self.p1] {
+            if !p.is_finite() {
+                return Err(QueryError::NonFinite(p));
+            }
+            if p.abs().max_element() > MAX_COORDINATE {
+                return Err(QueryError::OutOfRange(p));
+            }
+        }
+        Ok(LocalSegment {
+            p0: self.p0.as_dvec3() - origin,
+            p1: self.p1.as_dvec3() - origin,
+        })
+    }
+}
+
+/// Which segment query to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Variant {
+    /// The paper's: the column under the segment's midpoint.
+    Midpoint,
+    /// Every column the segment's projection crosses.
+    Traced,
+}
+
+/// How to answer segment queries.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct QueryOptions {
+    pub variant: Variant,
+    /// Slices trimmed off each end of a segment.
+    pub endpoint_tolerance: f64,
+}
+
+impl Default for QueryOptions {
+    fn default() -> Self {
+        Self {
+            variant: Variant::Traced,
+            endpoint_tolerance: DEFAULT_ENDPOINT_TOLERANCE,
+        }
+    }
+}
+
+/// The discretization of a scene: a direction set and, per member, a frame
+/// and the encoded columns of that frame.
+pub struct Index<C> {
+    pub origin: DVec3,
+    pub local_bounds: Bounds,
+    pub directions: DirectionSet,
+    pub frames: Vec<Frame>,
+    pub columns: Vec<C>,
+}
+
+impl Index<Occupancy> {
+    /// Slice every frame of the scene on the CPU into dense occupancy grids.
+    pub fn build(scene: &Scene, directions: DirectionSet, params: FrameParams) -> Self {
+        let frames: Vec<Frame> = (0..directions.len())
+            .map(|k| Frame::new(scene, directions.direction(k), params))
+            .collect();
+        let columns = frames.iter().map(|f| cpu::slice(scene, f)).collect();
+        Self {
+            origin: scene.origin,
+            local_bounds: scene.local_bounds,
+            directions,
+            frames,
+            columns,
+        }
+    }
+}
+
+impl<C: Columns> Index<C> {
+    /// Is the segment occluded, answered in the frame of its nearest direction?
+    pub fn occluded(&self, seg: &LocalSegment, options: &QueryOptions) -> bool {
+        let delta = seg.p1 - seg.p0;
+        if delta == DVec3::ZERO || !self.touches_bounds(seg) {
+            return false;
+        }
+        self.occluded_in(self.directions.nearest(delta), seg, options)
+    }
+
+    /// Fraction of the segment's visibility over the interpolated directions:
+    /// 1 when every weighted direction sees it free, 0 when every one blocks it.
+    pub fn visibility(&self, seg: &LocalSegment, options: &QueryOptions) -> f64 {
+        let delta = seg.p1 - seg.p0;
+        if delta == DVec3::ZERO || !self.touches_bounds(seg) {
+            return 1.0;
+        }
+        self.directions
+            .interpolate(delta)
+            .iter()
+            .filter(|&&(k, _)| !self.occluded_in(k, seg, options))
+            .map(|&(_, weight)| weight)
+            .sum()
+    }
+
+    /// Answer many segments in parallel; `out[i]` is segment i's answer.
+    pub fn occluded_batch(&self, segments: &[LocalSegment], options: &QueryOptions) -> Vec<bool> {
+        segments
+            .par_iter()
+            .with_min_len(4096)
+            .map(|s| self.occluded(s, options))
+            .collect()
+    }
+
+    /// Is the segment occluded in the frame of member `k`?
+    pub fn occluded_in(&self, k: usize, seg: &LocalSegment, options: &QueryOptions) -> bool {
+        let frame = &self.frames[k];
+        let q0 = frame.to_voxel(seg.p0);
+        let q1 = frame.to_voxel(seg.p1);
+        let columns = &self.columns[k];
+        match options.variant {
+            Variant::Midpoint => midpoint(frame, columns, q0, q1, options.endpoint_tolerance),
+            Variant::Traced => traced(frame, columns, q0, q1, options.endpoint_tolerance),
+        }
+    }
+
+    fn touches_bounds(&self, seg: &LocalSegment) -> bool {
+        let lo = seg.p0.min(seg.p1);
+        let hi = seg.p0.max(seg.p1);
+        lo.cmple(self.local_bounds.max).all() && hi.cmpge(self.local_bounds.min).all()
+    }
+}
+
+/// The paper's query: the column under the midpoint, between the trimmed ends.
+fn midpoint<C: Columns>(frame: &Frame, columns: &C, q0: DVec3, q1: DVec3, tolerance: f64) -> bool {
+    let (za, zb) = (q0.z.min(q1.z) + tolerance, q0.z.max(q1.z) - tolerance);
+    let mid = (q0 + q1) * 0.5;
+    let Some((i, j)) = pixel(frame, mid.x, mid.y) else {
+        return false;
+    };
+    slice_range(za, zb, frame.slices).is_some_and(|(s1, s2)| columns.occluded(i, j, s1, s2))
+}
+
+/// Every column the segment crosses, each over the slices it spans there.
+fn traced<C: Columns>(frame: &Frame, columns: &C, q0: DVec3, q1: DVec3, tolerance: f64) -> bool {
+    let delta = q1 - q0;
+    let trim = if tolerance > 0.0 {
+        tolerance / delta.z.abs()
+    } else {
+        0.0
+    };
+    let Some((start, end)) = clip_to_image(frame, q0, delta, trim, 1.0 - trim) else {
+        return false;
+    };
+    let at = |t: f64| q0 + delta * t;
+    let mut cells = PixelWalk::new(at(start), delta, start, end);
+    while let Some((i, j, t0, t1)) = cells.next(frame) {
+        let (z0, z1) = (at(t0).z, at(t1).z);
+        if slice_range(z0.min(z1), z0.max(z1), frame.slices)
+            .is_some_and(|(s1, s2)| columns.occluded(i, j, s1, s2))
+        {
+            return true;
+        }
+    }
+    false
+}
+
+/// The pixel containing image point (x, y), if it is inside the frame.
+#[inline]
+fn pixel(frame: &Frame, x: f64, y: f64) -> Option<(u32, u32)> {
+    let inside = x >= 0.0 && y >= 0.0 && x < f64::from(frame.nu) && y < f64::from(frame.nv);
+    inside.then(|| (x as u32, y as u32))
+}
+
+/// Slices `s1..=s2` covering depths [za, zb], clipped to the frame; `None` if empty.
+#[inline]
+fn slice_range(za: f64, zb: f64, slices: u32) -> Option<(u32, u32)> {
+    let top = f64::from(slices);
+    if !(za <= zb) || zb < 0.0 || za >= top {
+        return None;
+    }
+    let s1 = za.max(0.0) as u32;
+    let s2 = (zb.min(top - 0.5) as u32).min(slices - 1);
+    Some((s1, s2))
+}
+
+/// Clip the parameter range [t0, t1] of `q0 + delta·t` to the frame's box
+/// (Liang–Barsky); `None` when nothing is left.
+fn clip_to_image(frame: &Frame, q0: DVec3, delta: DVec3, t0: f64, t1: f64) -> Option<(f64, f64)> {
+    let size = DVec3::new(f64::from(frame.nu), f64::from(frame.nv), f64::from(frame.slices));
+    let (mut lo, mut hi) = (t0, t1);
+    for axis in 0..3 {
+        let (p, d, n) = (q0[axis], delta[axis], size[axis]);
+        if d == 0.0 {
+            if p < 0.0 || p > n {
+                return None;
+            }
+            continue;
+        }
+        let (a, b) = ((0.0 - p) / d, (n - p) / d);
+        lo = lo.max(a.min(b));
+        hi = hi.min(a.max(b));
+    }
+    (lo <= hi).then_some((lo, hi))
+}
+
+/// A 2D grid walk (Amanatides–Woo) over the pixels a parameter range crosses.
+struct PixelWalk {
+    cell: [i64; 2],
+    step: [i64; 2],
+    /// Parameter at which the walk crosses the next boundary on each axis.
+    next: [f64; 2],
+    /// Parameter per pixel on each axis.
+    delta: [f64; 2],
+    t: f64,
+    end: f64,
+}
+
+impl PixelWalk {
+    fn new(start: DVec3, dir: DVec3, t: f64, end: f64) -> Self {
+        let mut walk = Self {
+            cell: [0; 2],
+            step: [0; 2],
+            next: [f64::INFINITY; 2],
+            delta: [f64::INFINITY; 2],
+            t,
+            end,
+        };
+        for axis in 0..2 {
+            let (p, d) = (start[axis], dir[axis]);
+            walk.cell[axis] = p.floor() as i64;
+            if d > 0.0 {
+                walk.step[axis] = 1;
+                walk.delta[axis] = 1.0 / d;
+                walk.next[axis] = t + ((p.floor() + 1.0) - p) / d;
+            } else if d < 0.0 {
+                walk.step[axis] = -1;
+                walk.delta[axis] = -1.0 / d;
+                walk.next[axis] = t + (p.floor() - p) / d;
+            }
+        }
+        walk
+    }
+
+    /// The next pixel inside the frame and the parameter range spent in it.
+    fn next(&mut self, frame: &Frame) -> Option<(u32, u32, f64, f64)> {
+        loop {
+            if self.t > self.end {
+                return None;
+            }
+            let axis = usize::from(self.next[1] < self.next[0]);
+            let exit = self.next[axis].min(self.end);
+            let (enter, cell) = (self.t, self.cell);
+            self.t = if exit >= self.end { f64::INFINITY } else { exit };
+            self.cell[axis] += self.step[axis];
+            self.next[axis] += self.delta[axis];
+            let inside = cell[0] >= 0
+                && cell[1] >= 0
+                && cell[0] < i64::from(frame.nu)
+                && cell[1] < i64::from(frame.nv);
+            if inside {
+                return Some((cell[0] as u32, cell[1] as u32, enter, exit));
+            }
+        }
+    }
+}

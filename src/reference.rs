@@ -1,1 +1,70 @@
-//! reference
+//! The exact reference: an obvhs compressed wide BVH over the scene's triangles.
+//!
+//! A segment p0 → p1 is occluded when a triangle meets it at a parameter
+//! t ∈ [ε, 1 − ε] with ε = [`ENDPOINT_TRIM`]: both ends are trimmed by the
+//! same small fraction of the segment's length, so a segment that starts or
+//! ends on a surface (a shadow ray) is not blocked by that surface's own f32
+//! rounding. Every caller — tests, `qvis stats`, benchmarks — uses this one
+//! rule; it is the ground truth that every accuracy figure is measured against.
+
+use std::time::Duration;
+
+use glam::{DVec3, Vec3A};
+use obvhs::{BvhBuildParams, cwbvh::CwBvh, cwbvh::builder::build_cwbvh_from_tris, ray::Ray};
+
+use crate::scene::Scene;
+
+/// Fraction of a segment's length trimmed from each end before intersecting.
+pub const ENDPOINT_TRIM: f64 = 1e-4;
+
+/// An any-hit BVH ray caster over a scene's local triangles.
+pub struct Reference {
+    bvh: CwBvh,
+    /// Triangles in the BVH's primitive order, so leaves read them in sequence.
+    triangles: Vec<obvhs::triangle::Triangle>,
+}
+
+impl Reference {
+    /// Build the BVH (obvhs's medium preset, parallel).
+    pub fn new(scene: &Scene) -> Self {
+        let triangles: Vec<obvhs::triangle::Triangle> = scene
+            .triangles
+            .iter()
+            .map(|t| obvhs::triangle::Triangle {
+                v0: t[0].into(),
+                v1: t[1].into(),
+                v2: t[2].into(),
+            })
+            .collect();
+        let bvh = build_cwbvh_from_tris(
+            &triangles,
+            BvhBuildParams::medium_build(),
+            &mut Duration::default(),
+        );
+        let triangles = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| triangles[i as usize])
+            .collect();
+        Self { bvh, triangles }
+    }
+
+    /// Is the segment between local points `p0` and `p1` occluded?
+    pub fn occluded(&self, p0: DVec3, p1: DVec3) -> bool {
+        let delta = p1 - p0;
+        let length = delta.length();
+        if !(length > 0.0) || self.triangles.is_empty() {
+            return false;
+        }
+        let direction = Vec3A::from((delta / length).as_vec3());
+        let ray = Ray::new(
+            Vec3A::from(p0.as_vec3()),
+            direction,
+            (length * ENDPOINT_TRIM) as f32,
+            (length * (1.0 - ENDPOINT_TRIM)) as f32,
+        );
+        !self
+            .bvh
+            .ray_traverse_miss(ray, |ray, id| self.triangles[id].intersect(ray))
+    }
+}

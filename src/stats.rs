@@ -1,1 +1,237 @@
-//! stats
+//! `qvis stats`: what a scene discretizes into, and how well it answers.
+//!
+//! Slices every frame of a direction set on the CPU, then classifies random
+//! segments (uniform in the bounding box enlarged by 10%, fixed seed) with
+//! both segment-query variants and with the exact reference, single-threaded
+//! and in the same run, so every throughput stands beside its error.
+
+use std::fmt;
+use std::time::{Duration, Instant};
+
+use crate::direction::{DirectionError, DirectionSet};
+use crate::frame::{FrameError, FrameParams};
+use crate::query::{Index, LocalSegment, QueryOptions, Variant};
+use crate::reference::Reference;
+use crate::scene::Scene;
+use crate::workload;
+
+/// What to measure.
+#[derive(Clone, Copy, Debug)]
+pub struct StatsConfig {
+    /// Cells per cube face of the direction set (K = 3r²).
+    pub direction_resolution: u32,
+    pub frame: FrameParams,
+    /// Random segments to classify.
+    pub segments: usize,
+    pub seed: u64,
+    pub endpoint_tolerance: f64,
+}
+
+impl Default for StatsConfig {
+    fn default() -> Self {
+        Self {
+            direction_resolution: 8,
+            frame: FrameParams::default(),
+            segments: 100_000,
+            seed: 1,
+            endpoint_tolerance: crate::query::DEFAULT_ENDPOINT_TOLERANCE,
+        }
+    }
+}
+
+/// Errors of `qvis stats` parameters.
+#[derive(Debug, thiserror::Error)]
+pub enum StatsError {
+    #[error(transparent)]
+    Direction(#[from] DirectionError),
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+}
+
+/// Disagreements of an approximate classifier with the exact reference.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Confusion {
+    pub segments: usize,
+    /// Approximate says occluded, exact says free.
+    pub false_occluded: usize,
+    /// Approximate says free, exact says occluded.
+    pub false_free: usize,
+}
+
+impl Confusion {
+    /// Compare answers segment by segment.
+    pub fn of(approx: &[bool], exact: &[bool]) -> Self {
+        let mut c = Self {
+            segments: exact.len(),
+            ..Self::default()
+        };
+        for (&a, &e) in approx.iter().zip(exact) {
+            c.false_occluded += usize::from(a && !e);
+            c.false_free += usize::from(!a && e);
+        }
+        c
+    }
+
+    /// Fraction of segments misclassified either way.
+    pub fn rate(&self) -> f64 {
+        self.fraction(self.false_occluded + self.false_free)
+    }
+
+    pub fn false_occluded_rate(&self) -> f64 {
+        self.fraction(self.false_occluded)
+    }
+
+    pub fn false_free_rate(&self) -> f64 {
+        self.fraction(self.false_free)
+    }
+
+    fn fraction(&self, n: usize) -> f64 {
+        n as f64 / self.segments.max(1) as f64
+    }
+}
+
+/// One classifier's measurement.
+#[derive(Clone, Debug)]
+pub struct Classifier {
+    pub name: &'static str,
+    pub seconds: f64,
+    pub confusion: Confusion,
+}
+
+/// Everything `qvis stats` prints.
+#[derive(Clone, Debug)]
+pub struct StatsReport {
+    pub config: StatsConfig,
+    pub directions: usize,
+    pub worst_angle_degrees: f64,
+    pub frame_pixels: (u32, u32),
+    pub occupied_voxels: u64,
+    pub total_voxels: u64,
+    pub grid_bytes: usize,
+    pub slicing: Duration,
+    pub reference_build: Duration,
+    pub exact_occluded: usize,
+    pub exact: Classifier,
+    pub approximate: Vec<Classifier>,
+}
+
+/// Slice the scene and measure both variants against the exact reference.
+pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<(StatsReport, Index<crate::slice::Occupancy>), StatsError> {
+    config.frame.validate()?;
+    let directions = DirectionSet::new(config.direction_resolution)?;
+    let worst_angle_degrees = directions.worst_angle().to_degrees();
+    let (index, slicing) = timed(|| Index::build(scene, directions, config.frame));
+    let (reference, reference_build) = timed(|| Reference::new(scene));
+    let segments = workload::uniform_in_box(&scene.local_bounds, config.segments, config.seed);
+
+    let (exact, seconds) = timed(|| classify(&segments, |s| reference.occluded(s.p0, s.p1)));
+    let exact_classifier = Classifier {
+        name: "exact (obvhs)",
+        seconds: seconds.as_secs_f64(),
+        confusion: Confusion::of(&exact, &exact),
+    };
+    let approximate = [(Variant::Midpoint, "midpoint"), (Variant::Traced, "traced")]
+        .into_iter()
+        .map(|(variant, name)| {
+            let options = QueryOptions {
+                variant,
+                endpoint_tolerance: config.endpoint_tolerance,
+            };
+            let (answers, seconds) = timed(|| classify(&segments, |s| index.occluded(s, &options)));
+            Classifier {
+                name,
+                seconds: seconds.as_secs_f64(),
+                confusion: Confusion::of(&answers, &exact),
+            }
+        })
+        .collect();
+
+    let report = StatsReport {
+        config: *config,
+        directions: index.directions.len(),
+        worst_angle_degrees,
+        frame_pixels: (index.frames[0].nu, index.frames[0].nv),
+        occupied_voxels: index.columns.iter().map(|c| c.count_occupied()).sum(),
+        total_voxels: index
+            .frames
+            .iter()
+            .map(|f| f.columns() as u64 * u64::from(f.slices))
+            .sum(),
+        grid_bytes: index.columns.iter().map(|c| c.size_bytes()).sum(),
+        slicing,
+        reference_build,
+        exact_occluded: exact.iter().filter(|&&o| o).count(),
+        exact: exact_classifier,
+        approximate,
+    };
+    Ok((report, index))
+}
+
+/// Classify on the calling thread only, so throughputs compare one core each.
+fn classify(segments: &[LocalSegment], f: impl Fn(&LocalSegment) -> bool) -> Vec<bool> {
+    segments.iter().map(f).collect()
+}
+
+fn timed<T>(f: impl FnOnce() -> T) -> (T, Duration) {
+    let start = Instant::now();
+    let out = f();
+    (out, start.elapsed())
+}
+
+impl fmt::Display for StatsReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let c = &self.config;
+        writeln!(
+            f,
+            "directions      {} (r = {}), worst angle to nearest {:.3}°",
+            self.directions, c.direction_resolution, self.worst_angle_degrees
+        )?;
+        writeln!(
+            f,
+            "frames          resolution {}, {} slices (first frame {} × {} pixels)",
+            c.frame.resolution, c.frame.slices, self.frame_pixels.0, self.frame_pixels.1
+        )?;
+        writeln!(
+            f,
+            "occupied voxels {} of {} ({:.3}%), dense grids {:.1} MB",
+            self.occupied_voxels,
+            self.total_voxels,
+            100.0 * self.occupied_voxels as f64 / self.total_voxels.max(1) as f64,
+            self.grid_bytes as f64 / 1e6
+        )?;
+        writeln!(
+            f,
+            "slicing (CPU)   {:.3} s for all frames, {:.2} ms per frame; exact BVH build {:.3} s",
+            self.slicing.as_secs_f64(),
+            self.slicing.as_secs_f64() * 1e3 / self.directions as f64,
+            self.reference_build.as_secs_f64()
+        )?;
+        writeln!(
+            f,
+            "segments        {} uniform in the bounds enlarged by 10% (seed {}), {:.2}% occluded (exact); tolerance {} slices; one thread",
+            c.segments,
+            c.seed,
+            100.0 * self.exact_occluded as f64 / c.segments.max(1) as f64,
+            c.endpoint_tolerance
+        )?;
+        writeln!(
+            f,
+            "{:<14} {:>12} {:>10} {:>10} {:>10} {:>10}",
+            "classifier", "M seg/s", "× exact", "wrong %", "false occ", "false free"
+        )?;
+        for cl in std::iter::once(&self.exact).chain(&self.approximate) {
+            let rate = c.segments as f64 / cl.seconds / 1e6;
+            writeln!(
+                f,
+                "{:<14} {:>12.2} {:>10.2} {:>10.3} {:>9.3}% {:>9.3}%",
+                cl.name,
+                rate,
+                self.exact.seconds / cl.seconds,
+                100.0 * cl.confusion.rate(),
+                100.0 * cl.confusion.false_occluded_rate(),
+                100.0 * cl.confusion.false_free_rate()
+            )?;
+        }
+        Ok(())
+    }
+}

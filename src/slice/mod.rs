@@ -1,1 +1,144 @@
-//! slicing
+//! Slicing: the occupancy bit of every voxel of a frame.
+//!
+//! The reference rule is conservative: a voxel is occupied when a triangle
+//! meets its closed box, so thin and edge-on geometry is never lost.
+//! [`cpu`] computes it exactly per pixel column (see there); [`overlap`] is an
+//! independent separating-axis triangle–box test that the tests hold it to.
+
+pub mod cpu;
+pub mod overlap;
+
+/// The occupancy grid of one frame: each column's d bits packed in u64 words.
+///
+/// Column (i, j) starts at word `(j · nu + i) · words_per_column`; slice s is
+/// bit `s % 64` of the column's word `s / 64`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Occupancy {
+    nu: u32,
+    nv: u32,
+    slices: u32,
+    words_per_column: usize,
+    words: Vec<u64>,
+}
+
+impl Occupancy {
+    /// An empty grid.
+    pub fn new(nu: u32, nv: u32, slices: u32) -> Self {
+        let words_per_column = slices.div_ceil(64) as usize;
+        Self {
+            nu,
+            nv,
+            slices,
+            words_per_column,
+            words: vec![0; nu as usize * nv as usize * words_per_column],
+        }
+    }
+
+    pub fn nu(&self) -> u32 {
+        self.nu
+    }
+
+    pub fn nv(&self) -> u32 {
+        self.nv
+    }
+
+    pub fn slices(&self) -> u32 {
+        self.slices
+    }
+
+    /// Words per column.
+    pub fn words_per_column(&self) -> usize {
+        self.words_per_column
+    }
+
+    /// The packed words of every column, column after column.
+    pub fn words(&self) -> &[u64] {
+        &self.words
+    }
+
+    /// The packed bits of column (i, j).
+    pub fn column(&self, i: u32, j: u32) -> &[u64] {
+        let start = self.column_start(i, j);
+        &self.words[start..start + self.words_per_column]
+    }
+
+    /// Is voxel (i, j, s) occupied?
+    pub fn get(&self, i: u32, j: u32, s: u32) -> bool {
+        let column = self.column(i, j);
+        column[(s / 64) as usize] >> (s % 64) & 1 == 1
+    }
+
+    /// Is any slice in `s1..=s2` of column (i, j) occupied? Callers pass
+    /// `s1 <= s2 < slices` and a pixel inside the grid.
+    #[inline]
+    pub fn any_in(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool {
+        any_in_column(self.column(i, j), s1, s2)
+    }
+
+    /// Number of occupied voxels.
+    pub fn count_occupied(&self) -> u64 {
+        self.words.iter().map(|w| u64::from(w.count_ones())).sum()
+    }
+
+    /// Heap bytes of the grid: n_u · n_v · ⌈d/64⌉ · 8.
+    pub fn size_bytes(&self) -> usize {
+        self.words.len() * 8
+    }
+
+    fn column_start(&self, i: u32, j: u32) -> usize {
+        debug_assert!(i < self.nu && j < self.nv);
+        (j as usize * self.nu as usize + i as usize) * self.words_per_column
+    }
+}
+
+/// Is any bit in `s1..=s2` of a packed column set?
+#[inline]
+pub fn any_in_column(column: &[u64], s1: u32, s2: u32) -> bool {
+    let (w1, w2) = ((s1 / 64) as usize, (s2 / 64) as usize);
+    let low = u64::MAX << (s1 % 64);
+    let high = u64::MAX >> (63 - s2 % 64);
+    if w1 == w2 {
+        return column[w1] & low & high != 0;
+    }
+    column[w1] & low != 0
+        || column[w1 + 1..w2].iter().any(|&w| w != 0)
+        || column[w2] & high != 0
+}
+
+/// Set bits `s1..=s2` of a packed column.
+#[inline]
+fn set_range(column: &mut [u64], s1: u32, s2: u32) {
+    let (w1, w2) = ((s1 / 64) as usize, (s2 / 64) as usize);
+    let low = u64::MAX << (s1 % 64);
+    let high = u64::MAX >> (63 - s2 % 64);
+    if w1 == w2 {
+        column[w1] |= low & high;
+        return;
+    }
+    column[w1] |= low;
+    column[w1 + 1..w2].iter_mut().for_each(|w| *w = u64::MAX);
+    column[w2] |= high;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranges_match_a_linear_scan() {
+        for slices in [1u32, 63, 64, 65, 127, 200] {
+            let mut grid = Occupancy::new(1, 1, slices);
+            let words = grid.words_per_column;
+            for (a, b) in [(0, 0), (3, 70), (slices - 1, slices - 1), (0, slices - 1)] {
+                let (a, b) = (a.min(slices - 1), b.min(slices - 1));
+                set_range(&mut grid.words[..words], a, b);
+            }
+            for s1 in 0..slices {
+                for s2 in s1..slices {
+                    let scan = (s1..=s2).any(|s| grid.get(0, 0, s));
+                    assert_eq!(grid.any_in(0, 0, s1, s2), scan, "d={slices} [{s1}, {s2}]");
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,174 @@
+//! Conservative CPU slicing, parallel over bands of pixel rows (rayon).
+//!
+//! A closed voxel box [i, i+1] × [j, j+1] × [s, s+1] meets a triangle exactly
+//! when the triangle's part inside the column prism [i, i+1] × [j, j+1] × ℝ
+//! reaches into the slab [s, s+1]. That part is convex, so its depth range is
+//! the min and max z of the polygon left after clipping the triangle (in 3D,
+//! so edge-on triangles need no special case) to the prism's four sides; all
+//! slices that range touches are occupied. Clipping to the row strip first and
+//! then to each column makes the cost proportional to the columns covered.
+//!
+//! Each rayon task owns a band of rows of the grid, so no voxel needs a lock
+//! or an atomic; triangles are binned to the bands their rows span.
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+use super::{Occupancy, set_range};
+use crate::frame::Frame;
+use crate::scene::Scene;
+
+/// Rows of the grid per parallel task.
+const BAND_ROWS: usize = 4;
+
+/// The occupancy grid of `frame` over the scene.
+pub fn slice(scene: &Scene, frame: &Frame) -> Occupancy {
+    let voxel_tris: Vec<[DVec3; 3]> = scene
+        .triangles
+        .par_iter()
+        .map(|tri| tri.map(|p| frame.to_voxel(p.as_dvec3())))
+        .collect();
+    let mut grid = Occupancy::new(frame.nu, frame.nv, frame.slices);
+    let bins = bin_by_band(&voxel_tris, frame.nv);
+    let words_per_column = grid.words_per_column();
+    let band_words = BAND_ROWS * frame.nu as usize * words_per_column;
+    let raster = Raster {
+        nu: frame.nu,
+        slices: frame.slices,
+        words_per_column,
+    };
+    grid.words
+        .par_chunks_mut(band_words)
+        .zip(bins.par_iter())
+        .enumerate()
+        .for_each(|(band, (words, bin))| {
+            let first_row = (band * BAND_ROWS) as u32;
+            for &t in bin {
+                raster.triangle(&voxel_tris[t as usize], first_row, words);
+            }
+        });
+    grid
+}
+
+/// For each band of rows, the triangles whose row range meets it.
+fn bin_by_band(tris: &[[DVec3; 3]], nv: u32) -> Vec<Vec<u32>> {
+    let bands = (nv as usize).div_ceil(BAND_ROWS);
+    let mut bins = vec![Vec::new(); bands];
+    for (t, tri) in tris.iter().enumerate() {
+        let (lo, hi) = span(tri.map(|p| p.y), nv);
+        if lo <= hi {
+            for bin in &mut bins[lo as usize / BAND_ROWS..=hi as usize / BAND_ROWS] {
+                bin.push(t as u32);
+            }
+        }
+    }
+    bins
+}
+
+/// The cells `[k, k+1]` of a grid of `n` that the closed range of `values` touches
+/// (empty when `lo > hi`).
+fn span<const N: usize>(values: [f64; N], n: u32) -> (i64, i64) {
+    let min = values.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    cell_range(min, max, n)
+}
+
+/// Cells of a grid of `n` unit cells touched by the closed interval [min, max].
+fn cell_range(min: f64, max: f64, n: u32) -> (i64, i64) {
+    let top = f64::from(n) - 1.0;
+    let lo = (min.ceil() - 1.0).clamp(0.0, f64::from(n));
+    let hi = max.floor().clamp(-1.0, top);
+    (lo as i64, hi as i64)
+}
+
+/// Writes triangles into one band of rows.
+struct Raster {
+    nu: u32,
+    slices: u32,
+    words_per_column: usize,
+}
+
+impl Raster {
+    fn triangle(&self, tri: &[DVec3; 3], first_row: u32, words: &mut [u64]) {
+        let rows = (words.len() / (self.nu as usize * self.words_per_column)) as u32;
+        let (lo, hi) = span(tri.map(|p| p.y), first_row + rows);
+        let lo = lo.max(i64::from(first_row));
+        let whole = Polygon::from_triangle(tri);
+        for j in lo..=hi {
+            let strip = whole.clip(1, j as f64, 1.0).clip(1, (j + 1) as f64, -1.0);
+            if strip.is_empty() {
+                continue;
+            }
+            let row = (j as u32 - first_row) as usize;
+            let (ilo, ihi) = strip.cell_range(0, self.nu);
+            for i in ilo..=ihi {
+                let cell = strip.clip(0, i as f64, 1.0).clip(0, (i + 1) as f64, -1.0);
+                let (s1, s2) = cell.cell_range(2, self.slices);
+                if s1 <= s2 {
+                    let start = (row * self.nu as usize + i as usize) * self.words_per_column;
+                    let column = &mut words[start..start + self.words_per_column];
+                    set_range(column, s1 as u32, s2 as u32);
+                }
+            }
+        }
+    }
+}
+
+/// A convex polygon of at most 7 vertices (a triangle clipped by four planes).
+#[derive(Clone, Copy)]
+struct Polygon {
+    len: usize,
+    points: [DVec3; 8],
+}
+
+impl Polygon {
+    fn from_triangle(tri: &[DVec3; 3]) -> Self {
+        let mut points = [DVec3::ZERO; 8];
+        points[..3].copy_from_slice(tri);
+        Self { len: 3, points }
+    }
+
+    fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Cells of a grid of `n` touched along `axis` (empty when lo > hi).
+    fn cell_range(&self, axis: usize, n: u32) -> (i64, i64) {
+        if self.is_empty() {
+            return (1, 0);
+        }
+        let values = self.points[..self.len].iter().map(|p| p[axis]);
+        let min = values.clone().fold(f64::INFINITY, f64::min);
+        let max = values.fold(f64::NEG_INFINITY, f64::max);
+        cell_range(min, max, n)
+    }
+
+    /// Keep the closed half-space `side · (p[axis] − c) ≥ 0` (Sutherland–Hodgman).
+    /// Points created on the plane get exactly `c` on that axis.
+    fn clip(&self, axis: usize, c: f64, side: f64) -> Self {
+        let mut out = Self {
+            len: 0,
+            points: [DVec3::ZERO; 8],
+        };
+        let inside = |p: &DVec3| side * (p[axis] - c) >= 0.0;
+        for k in 0..self.len {
+            let a = self.points[k];
+            let b = self.points[(k + 1) % self.len];
+            if inside(&a) {
+                out.push(a);
+            }
+            if inside(&a) != inside(&b) {
+                let t = (c - a[axis]) / (b[axis] - a[axis]);
+                let mut p = a + (b - a) * t;
+                p[axis] = c;
+                out.push(p);
+            }
+        }
+        out
+    }
+
+    fn push(&mut self, p: DVec3) {
+        self.points[self.len] = p;
+        self.len += 1;
+    }
+}
