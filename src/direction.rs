@@ -53,8 +53,8 @@ pub enum DirectionError {
     Resolution { got: u32, max: u32 },
 }
 
-/// The largest face resolution: K = 3 · 1024² directions.
-pub const MAX_RESOLUTION: u32 = 1024;
+/// The largest face resolution: K = 3 · 256² = 196,608 directions.
+pub const MAX_RESOLUTION: u32 = 256;
 
 impl DirectionSet {
     /// Build the set with `resolution` × `resolution` cells per cube face.
@@ -199,19 +199,29 @@ impl DirectionSet {
         min
     }
 
-    /// The worst angle, taken over every cell's corners and edge midpoints
-    /// (where, on a near-square grid, the Voronoi vertices of the centres lie).
+    /// The worst angle: the covering radius of the centres, which is attained
+    /// at a vertex of their spherical Voronoi diagram. Each such vertex is the
+    /// circumcentre of three mutually neighbouring centres, so the largest
+    /// distance from any neighbour triple's circumcentre to its nearest member
+    /// is the exact figure.
     fn measure_worst_angle(&self) -> f64 {
-        let r = self.resolution as usize;
-        let steps = 2 * r;
         let mut worst: f64 = 0.0;
-        for face in 0..3 {
-            for j in 0..=steps {
-                for i in 0..=steps {
-                    let alpha = [i, j].map(|x| x as f64 / steps as f64 * 2.0 - 1.0);
-                    let d = unwarp(FacePoint { face, alpha });
-                    let k = self.nearest(d);
-                    worst = worst.max(line_angle(d, self.centres[k]));
+        for (k, hood) in self.neighbours.iter().enumerate() {
+            let a = self.centres[k];
+            let others: Vec<DVec3> = hood
+                .iter()
+                .filter(|&&n| n as usize != k)
+                .map(|&n| self.centres[n as usize])
+                .map(|c| c * c.dot(a).signum())
+                .collect();
+            for (x, &b) in others.iter().enumerate() {
+                for &c in &others[x + 1..] {
+                    let normal = (b - a).cross(c - a);
+                    if normal.length_squared() > 1e-30 {
+                        let p = normal.normalize();
+                        let nearest = self.centres[self.nearest(p)];
+                        worst = worst.max(line_angle(p, nearest));
+                    }
                 }
             }
         }

@@ -1,0 +1,188 @@
+//! Conservative slicing: the SAT triangle–box test against brute force, and
+//! the CPU slicer against the SAT test, point sampling, and a known shell.
+
+use glam::{DVec3, Vec3};
+use proptest::prelude::*;
+use qvis::frame::{Frame, FrameParams};
+use qvis::scene::{LoadStats, Scene};
+use qvis::slice::{cpu, overlap::triangle_meets_box};
+
+/// Points on a triangle on a barycentric grid of `n` steps per edge.
+fn samples(tri: &[DVec3; 3], n: usize) -> impl Iterator<Item = DVec3> + '_ {
+    (0..=n).flat_map(move |i| {
+        (0..=n - i).map(move |j| {
+            let (a, b) = (i as f64 / n as f64, j as f64 / n as f64);
+            tri[0] + (tri[1] - tri[0]) * a + (tri[2] - tri[0]) * b
+        })
+    })
+}
+
+fn inside(p: DVec3, lo: DVec3, hi: DVec3) -> bool {
+    p.cmpge(lo).all() && p.cmple(hi).all()
+}
+
+fn scene_of(triangles: &[[Vec3; 3]]) -> Scene {
+    let world: Vec<[DVec3; 3]> = triangles.iter().map(|t| t.map(Vec3::as_dvec3)).collect();
+    Scene::from_world("test", &world, LoadStats::default())
+}
+
+fn coord() -> impl Strategy<Value = f64> {
+    -2.0f64..2.0
+}
+
+fn point() -> impl Strategy<Value = DVec3> {
+    (coord(), coord(), coord()).prop_map(|(x, y, z)| DVec3::new(x, y, z))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+
+    /// SAT says no ⇒ no sample lies in the box; SAT says yes ⇒ a sample lies
+    /// within the sampling spacing of the box.
+    #[test]
+    fn sat_agrees_with_point_sampling(a in point(), b in point(), c in point()) {
+        let tri = [a, b, c];
+        let (lo, hi) = (DVec3::splat(-0.5), DVec3::splat(0.5));
+        let n = 400;
+        let spacing = (b - a).length().max((c - a).length()) / n as f64;
+        let pad = DVec3::splat(spacing * 1.01);
+        let meets = triangle_meets_box(&tri, lo, hi);
+        if meets {
+            prop_assert!(samples(&tri, n).any(|p| inside(p, lo - pad, hi + pad)));
+        } else {
+            prop_assert!(!samples(&tri, n).any(|p| inside(p, lo, hi)));
+        }
+    }
+}
+
+#[test]
+fn sat_exact_cases() {
+    let (lo, hi) = (DVec3::ZERO, DVec3::ONE);
+    let v = DVec3::new;
+    // Lying in a face plane, inside the face.
+    assert!(triangle_meets_box(&[v(0.2, 0.2, 1.0), v(0.8, 0.2, 1.0), v(0.5, 0.8, 1.0)], lo, hi));
+    // In the plane of a face but just outside it.
+    assert!(!triangle_meets_box(&[v(0.2, 0.2, 1.0 + 1e-9), v(0.8, 0.2, 1.0 + 1e-9), v(0.5, 0.8, 1.0 + 1e-9)], lo, hi));
+    // Edge-on (zero thickness along y), cutting through the box.
+    assert!(triangle_meets_box(&[v(-1.0, 0.5, -1.0), v(2.0, 0.5, -1.0), v(0.5, 0.5, 3.0)], lo, hi));
+    // Touching the corner (1, 1, 1) with a vertex.
+    assert!(triangle_meets_box(&[v(1.0, 1.0, 1.0), v(2.0, 1.0, 1.0), v(2.0, 2.0, 3.0)], lo, hi));
+    // In the plane x + y + z = 3.001, just beyond the corner (1, 1, 1).
+    assert!(!triangle_meets_box(&[v(1.5, 1.5, 0.001), v(1.5, 0.001, 1.5), v(0.001, 1.5, 1.5)], lo, hi));
+    // A huge triangle whose plane cuts the box though no vertex or edge is near.
+    assert!(triangle_meets_box(&[v(-100.0, -100.0, 0.5), v(100.0, -100.0, 0.5), v(0.0, 100.0, 0.5)], lo, hi));
+}
+
+/// Voxel-coordinate triangles of `scene` in `frame`.
+fn voxel_triangles(scene: &Scene, frame: &Frame) -> Vec<[DVec3; 3]> {
+    scene.triangles.iter().map(|t| t.map(|p| frame.to_voxel(p.as_dvec3()))).collect()
+}
+
+fn tri_strategy() -> impl Strategy<Value = [Vec3; 3]> {
+    let p = (-1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0).prop_map(|(x, y, z)| Vec3::new(x, y, z));
+    [p.clone(), p.clone(), p]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// Every voxel's bit equals the SAT test of its box against the triangles.
+    #[test]
+    fn slicer_equals_sat_per_voxel(
+        tris in prop::collection::vec(tri_strategy(), 1..6),
+        w in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
+    ) {
+        let w = DVec3::new(w.0, w.1, w.2);
+        prop_assume!(w.length() > 0.1);
+        let scene = scene_of(&tris);
+        prop_assume!(!scene.triangles.is_empty());
+        let frame = Frame::new(&scene, w.normalize(), FrameParams { resolution: 9, slices: 7 });
+        let grid = cpu::slice(&scene, &frame);
+        let vt = voxel_triangles(&scene, &frame);
+        for j in 0..frame.nv {
+            for i in 0..frame.nu {
+                for s in 0..frame.slices {
+                    let lo = DVec3::new(f64::from(i), f64::from(j), f64::from(s));
+                    let sat = vt.iter().any(|t| triangle_meets_box(t, lo, lo + 1.0));
+                    prop_assert_eq!(grid.get(i, j, s), sat, "voxel ({}, {}, {})", i, j, s);
+                }
+            }
+        }
+    }
+
+    /// Every voxel a dense sampling of a triangle touches is occupied.
+    #[test]
+    fn slicer_keeps_every_sampled_point(
+        tris in prop::collection::vec(tri_strategy(), 1..4),
+        w in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
+    ) {
+        let w = DVec3::new(w.0, w.1, w.2);
+        prop_assume!(w.length() > 0.1);
+        let scene = scene_of(&tris);
+        prop_assume!(!scene.triangles.is_empty());
+        let frame = Frame::new(&scene, w.normalize(), FrameParams { resolution: 32, slices: 31 });
+        let grid = cpu::slice(&scene, &frame);
+        for tri in voxel_triangles(&scene, &frame) {
+            for p in samples(&tri, 60) {
+                let [i, j, s] = [p.x.min(f64::from(frame.nu) - 1.0), p.y.min(f64::from(frame.nv) - 1.0), p.z.min(f64::from(frame.slices) - 1.0)].map(|x| x.max(0.0) as u32);
+                prop_assert!(grid.get(i, j, s), "sample {} in empty voxel ({}, {}, {})", p, i, j, s);
+            }
+        }
+    }
+}
+
+/// The 12 triangles of the cube [-1, 1]³.
+fn cube() -> Vec<[Vec3; 3]> {
+    let mut out = Vec::new();
+    for axis in 0..3 {
+        for side in [-1.0f32, 1.0] {
+            let corner = |a: f32, b: f32| {
+                let mut p = Vec3::ZERO;
+                p[axis] = side;
+                p[(axis + 1) % 3] = a;
+                p[(axis + 2) % 3] = b;
+                p
+            };
+            out.push([corner(-1.0, -1.0), corner(1.0, -1.0), corner(1.0, 1.0)]);
+            out.push([corner(-1.0, -1.0), corner(1.0, 1.0), corner(-1.0, 1.0)]);
+        }
+    }
+    out
+}
+
+#[test]
+fn closed_box_occupies_exactly_its_shell() {
+    let scene = scene_of(&cube());
+    for w in [DVec3::X, DVec3::Y, DVec3::Z] {
+        let frame = Frame::new(&scene, w, FrameParams { resolution: 16, slices: 15 });
+        let grid = cpu::slice(&scene, &frame);
+        assert_eq!((frame.nu, frame.nv), (16, 16));
+        let (nu, nv, d) = (frame.nu, frame.nv, frame.slices);
+        for j in 0..nv {
+            for i in 0..nu {
+                for s in 0..d {
+                    let shell = i == 0 || j == 0 || s == 0 || i == nu - 1 || j == nv - 1 || s == d - 1;
+                    assert_eq!(grid.get(i, j, s), shell, "w={w} voxel ({i}, {j}, {s})");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn edge_on_and_thin_geometry_never_vanishes() {
+    // A 1 mm wide needle seen along its length, and a wall seen exactly edge-on.
+    let needle = [Vec3::new(0.0, 0.0, -1.0), Vec3::new(0.001, 0.0, -1.0), Vec3::new(0.0, 0.0, 1.0)];
+    let wall = [Vec3::new(0.5, -1.0, -1.0), Vec3::new(0.5, 1.0, -1.0), Vec3::new(0.5, 1.0, 1.0)];
+    let scene = scene_of(&[needle, wall]);
+    for w in [DVec3::Z, DVec3::Y, DVec3::X, DVec3::new(1.0, 0.0, 1.0).normalize()] {
+        let frame = Frame::new(&scene, w, FrameParams { resolution: 64, slices: 63 });
+        let grid = cpu::slice(&scene, &frame);
+        for tri in voxel_triangles(&scene, &frame) {
+            for p in samples(&tri, 200) {
+                let [i, j, s] = [p.x.min(f64::from(frame.nu) - 1.0), p.y.min(f64::from(frame.nv) - 1.0), p.z.min(f64::from(frame.slices) - 1.0)].map(|x| x.max(0.0) as u32);
+                assert!(grid.get(i, j, s), "w={w}: {p} lost");
+            }
+        }
+    }
+}
