@@ -66,9 +66,7 @@ impl DirectionSet {
             });
         }
         let r = resolution as usize;
-        let centres: Vec<DVec3> = (0..3 * r * r)
-            .map(|k| cell_centre(resolution, k))
-            .collect();
+        let centres: Vec<DVec3> = (0..3 * r * r).map(|k| cell_centre(resolution, k)).collect();
         let mut set = Self {
             resolution,
             centres,
@@ -130,7 +128,10 @@ impl DirectionSet {
                 (base[0] + di + 0.5) / r * 2.0 - 1.0,
                 (base[1] + dj + 0.5) / r * 2.0 - 1.0,
             ];
-            self.containing_cell(unwarp(FacePoint { face: p.face, alpha }))
+            self.containing_cell(unwarp(FacePoint {
+                face: p.face,
+                alpha,
+            }))
         };
         [
             (corner(0.0, 0.0), (1.0 - frac[0]) * (1.0 - frac[1])),

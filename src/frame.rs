@@ -116,6 +116,12 @@ impl Frame {
         (DVec3::new(p.dot(self.u), p.dot(self.v), p.dot(self.w)) - self.min) / self.voxel
     }
 
+    /// Slices in one voxel edge: the depth of the voxel's longest edge, in slices.
+    #[inline]
+    pub fn slices_per_edge(&self) -> f64 {
+        self.voxel.max_element() / self.voxel.z
+    }
+
     /// Number of pixels (columns).
     pub fn columns(&self) -> usize {
         self.nu as usize * self.nv as usize
@@ -170,11 +176,21 @@ mod tests {
 
     #[test]
     fn slice_counts_must_be_balanced() {
-        let ok = FrameParams { resolution: 64, slices: 127 };
+        let ok = FrameParams {
+            resolution: 64,
+            slices: 127,
+        };
         assert!(ok.validate().is_ok());
         for slices in [0, 2, 128, 65_536] {
             assert!(FrameParams { slices, ..ok }.validate().is_err());
         }
-        assert!(FrameParams { resolution: 0, ..ok }.validate().is_err());
+        assert!(
+            FrameParams {
+                resolution: 0,
+                ..ok
+            }
+            .validate()
+            .is_err()
+        );
     }
 }

@@ -9,7 +9,11 @@ use qvis::scene::Scene;
 use qvis::stats::StatsConfig;
 
 #[derive(Parser)]
-#[command(name = "qvis", version, about = "Fast approximate quantitative visibility queries")]
+#[command(
+    name = "qvis",
+    version,
+    about = "Fast approximate quantitative visibility queries"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -46,7 +50,7 @@ struct StatsArgs {
     /// Seed of the random segments.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Slices trimmed off each end of a segment.
+    /// Voxel edges trimmed off each end of a segment.
     #[arg(long, default_value_t = qvis::query::DEFAULT_ENDPOINT_TOLERANCE)]
     tolerance: f64,
 }
@@ -54,8 +58,7 @@ struct StatsArgs {
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -90,7 +93,11 @@ fn stats(args: &StatsArgs) -> Result<()> {
 
 fn print_scene(scene: &Scene) {
     let s = &scene.stats;
-    println!("scene           {} (content hash {})", scene.name, &scene.content_hash[..16]);
+    println!(
+        "scene           {} (content hash {})",
+        scene.name,
+        &scene.content_hash[..16]
+    );
     println!(
         "triangles       {} read: {} kept, {} degenerate and {} non-finite dropped; {} point/line primitives skipped; {} mesh instances",
         s.triangles_read,
@@ -101,7 +108,12 @@ fn print_scene(scene: &Scene) {
         s.mesh_instances
     );
     let b = scene.world_bounds();
-    println!("bounds          {:.4} .. {:.4} (size {:.4})", b.min, b.max, b.size());
+    println!(
+        "bounds          {:.4} .. {:.4} (size {:.4})",
+        b.min,
+        b.max,
+        b.size()
+    );
     for w in &s.warnings {
         println!("warning         {w}");
     }

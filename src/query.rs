@@ -13,12 +13,17 @@
 //!   through. The direction approximation then costs nothing in accuracy; it
 //!   costs a few more lookups (L · sin δ / pixel, few when the set is fine).
 //!
-//! **Endpoint tolerance.** Both variants trim `tolerance` slices (voxel
-//! depths) off each end of the segment before testing. A shadow ray starts on
-//! a surface, whose own voxels would otherwise block it. The default,
-//! [`DEFAULT_ENDPOINT_TOLERANCE`], was chosen by measurement on rays leaving a
-//! ground plane (see `tests/segments.rs`); segments shorter than twice the
-//! tolerance are free.
+//! **Endpoint tolerance.** Both variants trim `tolerance` voxel edges (the
+//! voxel's longest edge, measured along the direction) off each end of the
+//! segment before testing. A shadow ray starts on a surface, whose own voxels
+//! would otherwise block it: within one pixel a surface tilted by β from the
+//! image plane spans √2 · tan β pixels of depth, plus one voxel for the
+//! conservative boundary. The default, [`DEFAULT_ENDPOINT_TOLERANCE`] = 3,
+//! frees every ray leaving a surface at 30° or more from it; measured on a
+//! ground plane by `cargo test --release --test segments tolerance_sweep --
+//! --ignored --nocapture` (at 3: 2.6% of rays at 20–30° blocked, 32% at
+//! 10–20°; 8 frees all above 10°). The price: segments shorter than twice the
+//! tolerance are free, and an occluder within the tolerance of an end is missed.
 //!
 //! Zero-length segments and segments that miss the frame are free; non-finite
 //! input is rejected by [`Segment::to_local`] before any of this runs.
@@ -32,8 +37,8 @@ use crate::frame::{Frame, FrameParams};
 use crate::scene::{Bounds, Scene};
 use crate::slice::{Occupancy, cpu};
 
-/// Default endpoint tolerance, in slices.
-pub const DEFAULT_ENDPOINT_TOLERANCE: f64 = 1.5;
+/// Default endpoint tolerance, in voxel edges.
+pub const DEFAULT_ENDPOINT_TOLERANCE: f64 = 3.0;
 
 /// Largest absolute coordinate a query accepts (keeps every product finite in f64 and f32).
 pub const MAX_COORDINATE: f32 = 1e18;
@@ -96,7 +101,7 @@ pub enum Variant {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct QueryOptions {
     pub variant: Variant,
-    /// Slices trimmed off each end of a segment.
+    /// Voxel edges trimmed off each end of a segment.
     pub endpoint_tolerance: f64,
 }
 
@@ -176,9 +181,10 @@ impl<C: Columns> Index<C> {
         let q0 = frame.to_voxel(seg.p0);
         let q1 = frame.to_voxel(seg.p1);
         let columns = &self.columns[k];
+        let tolerance = frame.slices_per_edge() * options.endpoint_tolerance;
         match options.variant {
-            Variant::Midpoint => midpoint(frame, columns, q0, q1, options.endpoint_tolerance),
-            Variant::Traced => traced(frame, columns, q0, q1, options.endpoint_tolerance),
+            Variant::Midpoint => midpoint(frame, columns, q0, q1, tolerance),
+            Variant::Traced => traced(frame, columns, q0, q1, tolerance),
         }
     }
 
@@ -210,10 +216,13 @@ fn traced<C: Columns>(frame: &Frame, columns: &C, q0: DVec3, q1: DVec3, toleranc
     let Some((start, end)) = clip_to_image(frame, q0, delta, trim, 1.0 - trim) else {
         return false;
     };
-    let at = |t: f64| q0 + delta * t;
-    let mut cells = PixelWalk::new(at(start), delta, start, end);
+    // Walk the clipped piece, parameterised afresh over [0, 1]: a parameter of
+    // the whole segment could not resolve one pixel of a very long segment.
+    let a = q0 + delta * start;
+    let piece = delta * (end - start);
+    let mut cells = PixelWalk::new(a, piece, frame);
     while let Some((i, j, t0, t1)) = cells.next(frame) {
-        let (z0, z1) = (at(t0).z, at(t1).z);
+        let (z0, z1) = (a.z + piece.z * t0, a.z + piece.z * t1);
         if slice_range(z0.min(z1), z0.max(z1), frame.slices)
             .is_some_and(|(s1, s2)| columns.occluded(i, j, s1, s2))
         {
@@ -227,14 +236,15 @@ fn traced<C: Columns>(frame: &Frame, columns: &C, q0: DVec3, q1: DVec3, toleranc
 #[inline]
 fn pixel(frame: &Frame, x: f64, y: f64) -> Option<(u32, u32)> {
     let inside = x >= 0.0 && y >= 0.0 && x < f64::from(frame.nu) && y < f64::from(frame.nv);
-    inside.then(|| (x as u32, y as u32))
+    inside.then_some((x as u32, y as u32))
 }
 
 /// Slices `s1..=s2` covering depths [za, zb], clipped to the frame; `None` if empty.
 #[inline]
 fn slice_range(za: f64, zb: f64, slices: u32) -> Option<(u32, u32)> {
     let top = f64::from(slices);
-    if !(za <= zb) || zb < 0.0 || za >= top {
+    let overlaps = za <= zb && zb >= 0.0 && za < top; // false for NaN depths too
+    if !overlaps {
         return None;
     }
     let s1 = za.max(0.0) as u32;
@@ -245,7 +255,11 @@ fn slice_range(za: f64, zb: f64, slices: u32) -> Option<(u32, u32)> {
 /// Clip the parameter range [t0, t1] of `q0 + delta·t` to the frame's box
 /// (Liang–Barsky); `None` when nothing is left.
 fn clip_to_image(frame: &Frame, q0: DVec3, delta: DVec3, t0: f64, t1: f64) -> Option<(f64, f64)> {
-    let size = DVec3::new(f64::from(frame.nu), f64::from(frame.nv), f64::from(frame.slices));
+    let size = DVec3::new(
+        f64::from(frame.nu),
+        f64::from(frame.nv),
+        f64::from(frame.slices),
+    );
     let (mut lo, mut hi) = (t0, t1);
     for axis in 0..3 {
         let (p, d, n) = (q0[axis], delta[axis], size[axis]);
@@ -262,7 +276,8 @@ fn clip_to_image(frame: &Frame, q0: DVec3, delta: DVec3, t0: f64, t1: f64) -> Op
     (lo <= hi).then_some((lo, hi))
 }
 
-/// A 2D grid walk (Amanatides–Woo) over the pixels a parameter range crosses.
+/// A 2D grid walk (Amanatides–Woo) over the pixels that `start + dir·t`,
+/// t ∈ [0, 1], crosses.
 struct PixelWalk {
     cell: [i64; 2],
     step: [i64; 2],
@@ -271,30 +286,28 @@ struct PixelWalk {
     /// Parameter per pixel on each axis.
     delta: [f64; 2],
     t: f64,
-    end: f64,
+    /// Cells left before the walk must have left the frame (guards against rounding).
+    budget: u32,
 }
 
 impl PixelWalk {
-    fn new(start: DVec3, dir: DVec3, t: f64, end: f64) -> Self {
+    fn new(start: DVec3, dir: DVec3, frame: &Frame) -> Self {
         let mut walk = Self {
             cell: [0; 2],
             step: [0; 2],
             next: [f64::INFINITY; 2],
             delta: [f64::INFINITY; 2],
-            t,
-            end,
+            t: 0.0,
+            budget: frame.nu + frame.nv + 2,
         };
         for axis in 0..2 {
             let (p, d) = (start[axis], dir[axis]);
             walk.cell[axis] = p.floor() as i64;
-            if d > 0.0 {
-                walk.step[axis] = 1;
-                walk.delta[axis] = 1.0 / d;
-                walk.next[axis] = t + ((p.floor() + 1.0) - p) / d;
-            } else if d < 0.0 {
-                walk.step[axis] = -1;
-                walk.delta[axis] = -1.0 / d;
-                walk.next[axis] = t + (p.floor() - p) / d;
+            if d != 0.0 {
+                let boundary = if d > 0.0 { p.floor() + 1.0 } else { p.floor() };
+                walk.step[axis] = d.signum() as i64;
+                walk.delta[axis] = 1.0 / d.abs();
+                walk.next[axis] = (boundary - p) / d;
             }
         }
         walk
@@ -302,14 +315,12 @@ impl PixelWalk {
 
     /// The next pixel inside the frame and the parameter range spent in it.
     fn next(&mut self, frame: &Frame) -> Option<(u32, u32, f64, f64)> {
-        loop {
-            if self.t > self.end {
-                return None;
-            }
+        while self.t <= 1.0 && self.budget > 0 {
+            self.budget -= 1;
             let axis = usize::from(self.next[1] < self.next[0]);
-            let exit = self.next[axis].min(self.end);
+            let exit = self.next[axis].min(1.0);
             let (enter, cell) = (self.t, self.cell);
-            self.t = if exit >= self.end { f64::INFINITY } else { exit };
+            self.t = if exit >= 1.0 { f64::INFINITY } else { exit };
             self.cell[axis] += self.step[axis];
             self.next[axis] += self.delta[axis];
             let inside = cell[0] >= 0
@@ -320,5 +331,6 @@ impl PixelWalk {
                 return Some((cell[0] as u32, cell[1] as u32, enter, exit));
             }
         }
+        None
     }
 }

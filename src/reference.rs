@@ -53,7 +53,7 @@ impl Reference {
     pub fn occluded(&self, p0: DVec3, p1: DVec3) -> bool {
         let delta = p1 - p0;
         let length = delta.length();
-        if !(length > 0.0) || self.triangles.is_empty() {
+        if length == 0.0 || self.triangles.is_empty() {
             return false;
         }
         let direction = Vec3A::from((delta / length).as_vec3());

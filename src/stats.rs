@@ -116,7 +116,10 @@ pub struct StatsReport {
 }
 
 /// Slice the scene and measure both variants against the exact reference.
-pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<(StatsReport, Index<crate::slice::Occupancy>), StatsError> {
+pub fn measure(
+    scene: &Scene,
+    config: &StatsConfig,
+) -> Result<(StatsReport, Index<crate::slice::Occupancy>), StatsError> {
     config.frame.validate()?;
     let directions = DirectionSet::new(config.direction_resolution)?;
     let worst_angle_degrees = directions.worst_angle().to_degrees();
@@ -208,7 +211,7 @@ impl fmt::Display for StatsReport {
         )?;
         writeln!(
             f,
-            "segments        {} uniform in the bounds enlarged by 10% (seed {}), {:.2}% occluded (exact); tolerance {} slices; one thread",
+            "segments        {} uniform in the bounds enlarged by 10% (seed {}), {:.2}% occluded (exact); endpoint tolerance {} voxels; one thread",
             c.segments,
             c.seed,
             100.0 * self.exact_occluded as f64 / c.segments.max(1) as f64,

@@ -20,10 +20,12 @@ fn brute_nearest(set: &DirectionSet, d: DVec3) -> usize {
 fn random_directions(n: usize, seed: u64) -> Vec<DVec3> {
     let mut rng = Pcg64::seed_from_u64(seed);
     (0..n)
-        .map(|_| loop {
-            let p = DVec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - 1.0;
-            if p.length_squared() <= 1.0 && p.length_squared() > 1e-6 {
-                break p.normalize();
+        .map(|_| {
+            loop {
+                let p = DVec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - 1.0;
+                if p.length_squared() <= 1.0 && p.length_squared() > 1e-6 {
+                    break p.normalize();
+                }
             }
         })
         .collect()
@@ -59,7 +61,10 @@ fn assert_nearest(set: &DirectionSet, d: DVec3) {
     let fast = set.nearest(d);
     let brute = brute_nearest(set, d);
     let d = d.normalize();
-    let (cf, cb) = (d.dot(set.direction(fast)).abs(), d.dot(set.direction(brute)).abs());
+    let (cf, cb) = (
+        d.dot(set.direction(fast)).abs(),
+        d.dot(set.direction(brute)).abs(),
+    );
     assert!(
         fast == brute || cf == cb,
         "r={} d={d}: nearest {fast} (cos {cf}) but brute force {brute} (cos {cb})",
@@ -83,7 +88,10 @@ fn nearest_equals_brute_force() {
 #[test]
 fn antipodal_directions_share_an_entry() {
     let set = DirectionSet::new(8).unwrap();
-    for d in random_directions(10_000, 7).into_iter().chain(boundary_directions(&set)) {
+    for d in random_directions(10_000, 7)
+        .into_iter()
+        .chain(boundary_directions(&set))
+    {
         assert_eq!(set.nearest(d), set.nearest(-d), "{d}");
         assert_eq!(set.interpolate(d), set.interpolate(-d), "{d}");
     }
@@ -93,13 +101,23 @@ fn antipodal_directions_share_an_entry() {
 fn interpolation_weights_are_a_partition_of_unity() {
     for r in RESOLUTIONS {
         let set = DirectionSet::new(r).unwrap();
-        for d in random_directions(5_000, 11).into_iter().chain(boundary_directions(&set)) {
+        for d in random_directions(5_000, 11)
+            .into_iter()
+            .chain(boundary_directions(&set))
+        {
             let weights = set.interpolate(d);
-            assert!(weights.iter().all(|&(k, w)| w >= 0.0 && k < set.len()), "{d}: {weights:?}");
+            assert!(
+                weights.iter().all(|&(k, w)| w >= 0.0 && k < set.len()),
+                "{d}: {weights:?}"
+            );
             let sum: f64 = weights.iter().map(|&(_, w)| w).sum();
             assert!((sum - 1.0).abs() < 1e-12, "{d}: weights sum to {sum}");
             // The heaviest member is close: within two cells' worth of angle.
-            let (k, _) = weights.iter().copied().max_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
+            let (k, _) = weights
+                .iter()
+                .copied()
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap();
             assert!(line_angle(d.normalize(), set.direction(k)) <= 3.0 * set.worst_angle());
         }
     }
@@ -114,8 +132,14 @@ fn worst_angle_matches_a_brute_force_estimate() {
             .map(|d| line_angle(d, set.direction(brute_nearest(&set, d))))
             .fold(0.0, f64::max);
         let reported = set.worst_angle();
-        assert!(sampled <= reported * 1.000_001, "r={r}: sampled {sampled} > reported {reported}");
-        assert!(sampled >= reported * 0.9, "r={r}: reported {reported} far above sampled {sampled}");
+        assert!(
+            sampled <= reported * 1.000_001,
+            "r={r}: sampled {sampled} > reported {reported}"
+        );
+        assert!(
+            sampled >= reported * 0.9,
+            "r={r}: reported {reported} far above sampled {sampled}"
+        );
     }
 }
 
@@ -126,6 +150,9 @@ fn worst_angle_shrinks_with_resolution() {
         .to_vec();
     for pair in angles.windows(2) {
         let ratio = pair[0] / pair[1];
-        assert!((1.8..2.2).contains(&ratio), "halving the cell should halve the angle: {angles:?}");
+        assert!(
+            (1.8..2.2).contains(&ratio),
+            "halving the cell should halve the angle: {angles:?}"
+        );
     }
 }

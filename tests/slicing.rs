@@ -60,22 +60,58 @@ fn sat_exact_cases() {
     let (lo, hi) = (DVec3::ZERO, DVec3::ONE);
     let v = DVec3::new;
     // Lying in a face plane, inside the face.
-    assert!(triangle_meets_box(&[v(0.2, 0.2, 1.0), v(0.8, 0.2, 1.0), v(0.5, 0.8, 1.0)], lo, hi));
+    assert!(triangle_meets_box(
+        &[v(0.2, 0.2, 1.0), v(0.8, 0.2, 1.0), v(0.5, 0.8, 1.0)],
+        lo,
+        hi
+    ));
     // In the plane of a face but just outside it.
-    assert!(!triangle_meets_box(&[v(0.2, 0.2, 1.0 + 1e-9), v(0.8, 0.2, 1.0 + 1e-9), v(0.5, 0.8, 1.0 + 1e-9)], lo, hi));
+    assert!(!triangle_meets_box(
+        &[
+            v(0.2, 0.2, 1.0 + 1e-9),
+            v(0.8, 0.2, 1.0 + 1e-9),
+            v(0.5, 0.8, 1.0 + 1e-9)
+        ],
+        lo,
+        hi
+    ));
     // Edge-on (zero thickness along y), cutting through the box.
-    assert!(triangle_meets_box(&[v(-1.0, 0.5, -1.0), v(2.0, 0.5, -1.0), v(0.5, 0.5, 3.0)], lo, hi));
+    assert!(triangle_meets_box(
+        &[v(-1.0, 0.5, -1.0), v(2.0, 0.5, -1.0), v(0.5, 0.5, 3.0)],
+        lo,
+        hi
+    ));
     // Touching the corner (1, 1, 1) with a vertex.
-    assert!(triangle_meets_box(&[v(1.0, 1.0, 1.0), v(2.0, 1.0, 1.0), v(2.0, 2.0, 3.0)], lo, hi));
+    assert!(triangle_meets_box(
+        &[v(1.0, 1.0, 1.0), v(2.0, 1.0, 1.0), v(2.0, 2.0, 3.0)],
+        lo,
+        hi
+    ));
     // In the plane x + y + z = 3.001, just beyond the corner (1, 1, 1).
-    assert!(!triangle_meets_box(&[v(1.5, 1.5, 0.001), v(1.5, 0.001, 1.5), v(0.001, 1.5, 1.5)], lo, hi));
+    assert!(!triangle_meets_box(
+        &[v(1.5, 1.5, 0.001), v(1.5, 0.001, 1.5), v(0.001, 1.5, 1.5)],
+        lo,
+        hi
+    ));
     // A huge triangle whose plane cuts the box though no vertex or edge is near.
-    assert!(triangle_meets_box(&[v(-100.0, -100.0, 0.5), v(100.0, -100.0, 0.5), v(0.0, 100.0, 0.5)], lo, hi));
+    assert!(triangle_meets_box(
+        &[
+            v(-100.0, -100.0, 0.5),
+            v(100.0, -100.0, 0.5),
+            v(0.0, 100.0, 0.5)
+        ],
+        lo,
+        hi
+    ));
 }
 
 /// Voxel-coordinate triangles of `scene` in `frame`.
 fn voxel_triangles(scene: &Scene, frame: &Frame) -> Vec<[DVec3; 3]> {
-    scene.triangles.iter().map(|t| t.map(|p| frame.to_voxel(p.as_dvec3()))).collect()
+    scene
+        .triangles
+        .iter()
+        .map(|t| t.map(|p| frame.to_voxel(p.as_dvec3())))
+        .collect()
 }
 
 fn tri_strategy() -> impl Strategy<Value = [Vec3; 3]> {
@@ -154,14 +190,22 @@ fn cube() -> Vec<[Vec3; 3]> {
 fn closed_box_occupies_exactly_its_shell() {
     let scene = scene_of(&cube());
     for w in [DVec3::X, DVec3::Y, DVec3::Z] {
-        let frame = Frame::new(&scene, w, FrameParams { resolution: 16, slices: 15 });
+        let frame = Frame::new(
+            &scene,
+            w,
+            FrameParams {
+                resolution: 16,
+                slices: 15,
+            },
+        );
         let grid = cpu::slice(&scene, &frame);
         assert_eq!((frame.nu, frame.nv), (16, 16));
         let (nu, nv, d) = (frame.nu, frame.nv, frame.slices);
         for j in 0..nv {
             for i in 0..nu {
                 for s in 0..d {
-                    let shell = i == 0 || j == 0 || s == 0 || i == nu - 1 || j == nv - 1 || s == d - 1;
+                    let shell =
+                        i == 0 || j == 0 || s == 0 || i == nu - 1 || j == nv - 1 || s == d - 1;
                     assert_eq!(grid.get(i, j, s), shell, "w={w} voxel ({i}, {j}, {s})");
                 }
             }
@@ -172,15 +216,40 @@ fn closed_box_occupies_exactly_its_shell() {
 #[test]
 fn edge_on_and_thin_geometry_never_vanishes() {
     // A 1 mm wide needle seen along its length, and a wall seen exactly edge-on.
-    let needle = [Vec3::new(0.0, 0.0, -1.0), Vec3::new(0.001, 0.0, -1.0), Vec3::new(0.0, 0.0, 1.0)];
-    let wall = [Vec3::new(0.5, -1.0, -1.0), Vec3::new(0.5, 1.0, -1.0), Vec3::new(0.5, 1.0, 1.0)];
+    let needle = [
+        Vec3::new(0.0, 0.0, -1.0),
+        Vec3::new(0.001, 0.0, -1.0),
+        Vec3::new(0.0, 0.0, 1.0),
+    ];
+    let wall = [
+        Vec3::new(0.5, -1.0, -1.0),
+        Vec3::new(0.5, 1.0, -1.0),
+        Vec3::new(0.5, 1.0, 1.0),
+    ];
     let scene = scene_of(&[needle, wall]);
-    for w in [DVec3::Z, DVec3::Y, DVec3::X, DVec3::new(1.0, 0.0, 1.0).normalize()] {
-        let frame = Frame::new(&scene, w, FrameParams { resolution: 64, slices: 63 });
+    for w in [
+        DVec3::Z,
+        DVec3::Y,
+        DVec3::X,
+        DVec3::new(1.0, 0.0, 1.0).normalize(),
+    ] {
+        let frame = Frame::new(
+            &scene,
+            w,
+            FrameParams {
+                resolution: 64,
+                slices: 63,
+            },
+        );
         let grid = cpu::slice(&scene, &frame);
         for tri in voxel_triangles(&scene, &frame) {
             for p in samples(&tri, 200) {
-                let [i, j, s] = [p.x.min(f64::from(frame.nu) - 1.0), p.y.min(f64::from(frame.nv) - 1.0), p.z.min(f64::from(frame.slices) - 1.0)].map(|x| x.max(0.0) as u32);
+                let [i, j, s] = [
+                    p.x.min(f64::from(frame.nu) - 1.0),
+                    p.y.min(f64::from(frame.nv) - 1.0),
+                    p.z.min(f64::from(frame.slices) - 1.0),
+                ]
+                .map(|x| x.max(0.0) as u32);
                 assert!(grid.get(i, j, s), "w={w}: {p} lost");
             }
         }

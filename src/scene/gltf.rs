@@ -1,13 +1,600 @@
 //! glTF 2.0 (`.gltf` + buffers, `.glb`) geometry loading.
+//!
+//! Only geometry is read: the positions and indices of the triangle primitives
+//! of the mesh instances reachable from the scene. Images are never opened and
+//! only the buffers those accessors use are loaded, so a file whose textures
+//! were not shipped still loads.
+//!
+//! The scene is the default scene, else the first one; a file without scenes
+//! contributes every root node (a node that is no other node's child).
+//!
+//! The document is parsed without the crate's all-or-nothing validation,
+//! which rejects unknown required extensions (Crytek Sponza requires a vendor
+//! material extension). The crate's checks are still run, since its accessors
+//! unwrap what they check, but only errors in the parts geometry reading goes
+//! through are fatal; the others become warnings.
+//!
+//! Every check that keeps the crate from panicking on a malformed file is
+//! made here before the crate is asked to read, and notes which crate
+//! assumption it covers.
 
-use std::path::Path;
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap};
+use std::fs;
+use std::path::{Path, PathBuf};
 
-use glam::DVec3;
+use base64::Engine as _;
+use base64::engine::{DecodePaddingMode, GeneralPurpose, GeneralPurposeConfig};
+use glam::{DMat4, DQuat, DVec3};
+use gltf::accessor::{DataType, Dimensions};
+use gltf::buffer::{Source, View};
+use gltf::json::validation::{Checked, Error as ValidationError, Validate};
+use gltf::mesh::Mode;
+use gltf::scene::Transform;
+use gltf::{Accessor, Buffer, Document, Gltf, Mesh, Node, Primitive, Semantic};
 
 use super::{LoadStats, SceneError};
 
+/// Top-level members that geometry reading goes through.
+const GEOMETRY_MEMBERS: [&str; 7] = [
+    "scene",
+    "scenes",
+    "nodes",
+    "meshes",
+    "accessors",
+    "bufferViews",
+    "buffers",
+];
+
+/// Validation errors quoted in a fatal error message; the rest are counted.
+const QUOTED_ERRORS: usize = 5;
+
+/// Base64 as in data URIs; some writers drop the padding.
+const BASE64: GeneralPurpose = GeneralPurpose::new(
+    &base64::alphabet::STANDARD,
+    GeneralPurposeConfig::new().with_decode_padding_mode(DecodePaddingMode::Indifferent),
+);
+
+/// Buffer contents by buffer index; `None` for buffers not needed or not available.
+type Buffers<'a> = Vec<Option<Cow<'a, [u8]>>>;
+
+/// A mesh placed in the world by a node.
+type Instance<'a> = (Mesh<'a>, DMat4);
+
 /// Read every triangle of every mesh instance reachable from the default scene, in world space.
 pub fn read(path: &Path) -> Result<(Vec<[DVec3; 3]>, LoadStats), SceneError> {
-    let _ = path;
-    todo!("helper")
+    let bytes = fs::read(path).map_err(|source| io_error(path, source))?;
+    let gltf = parse(&bytes).map_err(|message| gltf_error(path, message))?;
+    let mut log = Log {
+        path,
+        stats: LoadStats::default(),
+    };
+    validate(gltf.document.as_json(), &mut log).map_err(|message| gltf_error(path, message))?;
+    let instances = instances(&gltf.document, &mut log);
+    let buffers = load_buffers(path, &gltf, &instances, &mut log)?;
+    let world = place(&instances, &buffers, &mut log);
+    Ok((world, log.stats))
+}
+
+/// Statistics of one file, and its warnings, logged as they come.
+struct Log<'p> {
+    path: &'p Path,
+    stats: LoadStats,
+}
+
+impl Log<'_> {
+    fn warn(&mut self, message: String) {
+        tracing::warn!("{}: {message}", self.path.display());
+        self.stats.warnings.push(message);
+    }
+}
+
+fn io_error(path: &Path, source: std::io::Error) -> SceneError {
+    SceneError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+fn gltf_error(path: &Path, message: impl ToString) -> SceneError {
+    SceneError::Gltf {
+        path: path.display().to_string(),
+        message: message.to_string(),
+    }
+}
+
+/// Parse JSON or GLB without validation.
+fn parse(bytes: &[u8]) -> Result<Gltf, String> {
+    // The crate subtracts the 12-byte header from the GLB length unchecked.
+    let glb_length = bytes.get(8..12).and_then(|b| <[u8; 4]>::try_from(b).ok());
+    if bytes.starts_with(b"glTF") && glb_length.is_some_and(|l| u32::from_le_bytes(l) < 12) {
+        return Err("GLB header gives a length shorter than the header".into());
+    }
+    Gltf::from_slice_without_validation(bytes).map_err(|e| e.to_string())
+}
+
+/// Run the crate's validation. Errors that could make geometry reading
+/// panic are fatal; those that cost at most some primitives, or name an
+/// unsupported required extension, are warnings; those in parts that geometry
+/// reading never touches (materials, textures, ...) make one warning in all.
+fn validate(root: &gltf::json::Root, log: &mut Log) -> Result<(), String> {
+    check_position_accessors(root)?;
+    let mut reports = Vec::new();
+    root.validate(root, gltf::json::Path::new, &mut |path, error| {
+        reports.push((path().to_string(), error));
+    });
+    let (mut fatal, mut unused) = (Vec::new(), Vec::new());
+    for (path, error) in reports {
+        let text = format!("{path}: {error}");
+        match bearing(&path, error) {
+            Bearing::Fatal => fatal.push(text),
+            Bearing::Tolerated => log.warn(format!("{text}; reading goes on")),
+            Bearing::Unused => unused.push(text),
+        }
+    }
+    if let Some(first) = unused.first() {
+        let count = unused.len();
+        log.warn(format!(
+            "{count} problems in parts that geometry does not use, ignored (first: {first})"
+        ));
+    }
+    if fatal.is_empty() {
+        return Ok(());
+    }
+    let more = fatal.len().saturating_sub(QUOTED_ERRORS);
+    let more = if more > 0 {
+        format!(" and {more} more")
+    } else {
+        String::new()
+    };
+    fatal.truncate(QUOTED_ERRORS);
+    Err(format!("invalid document: {}{more}", fatal.join("; ")))
+}
+
+/// The crate's primitive validation indexes the POSITION accessor unchecked.
+fn check_position_accessors(root: &gltf::json::Root) -> Result<(), String> {
+    let positions = Checked::Valid(gltf::json::mesh::Semantic::Positions);
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            if let Some(index) = primitive.attributes.get(&positions)
+                && index.value() >= root.accessors.len()
+            {
+                return Err(format!(
+                    "meshes[{m}].primitives[{p}]: POSITION accessor {index} does not exist"
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// How a validation error bears on geometry reading.
+enum Bearing {
+    /// The crate could panic reading geometry.
+    Fatal,
+    /// At most the primitives needing the data are skipped (an accessor
+    /// without a bufferView, as compressed meshes have; a primitive without
+    /// POSITION), or the data is never used (POSITION `min`/`max`); an
+    /// unsupported required extension may change geometry, so it is told too.
+    Tolerated,
+    /// Outside the members that geometry reading goes through.
+    Unused,
+}
+
+fn bearing(path: &str, error: ValidationError) -> Bearing {
+    let member = path.split(['.', '[']).next().unwrap_or_default();
+    let bounds = path.ends_with(".min") || path.ends_with(".max");
+    if matches!(error, ValidationError::Unsupported) {
+        Bearing::Tolerated
+    } else if !GEOMETRY_MEMBERS.contains(&member) {
+        Bearing::Unused
+    } else if bounds || matches!(error, ValidationError::Missing) {
+        Bearing::Tolerated
+    } else {
+        Bearing::Fatal
+    }
+}
+
+/// Mesh instances of the scene with their world matrices, depth first in document order.
+fn instances<'a>(doc: &'a Document, log: &mut Log) -> Vec<Instance<'a>> {
+    let mut stack: Vec<(Node, DMat4)> = roots(doc)
+        .into_iter()
+        .rev()
+        .map(|node| (node, DMat4::IDENTITY))
+        .collect();
+    // A node met twice means a cycle (or a child shared between parents,
+    // which glTF forbids too); skipping it keeps the walk finite.
+    let mut visited = vec![false; doc.nodes().len()];
+    let mut found = Vec::new();
+    while let Some((node, parent)) = stack.pop() {
+        if std::mem::replace(&mut visited[node.index()], true) {
+            log.warn(format!("node {} is reached twice; skipped", node.index()));
+            continue;
+        }
+        let world = parent * local_matrix(&node);
+        if let Some(mesh) = node.mesh() {
+            found.push((mesh, world));
+        }
+        let children: Vec<Node> = node.children().collect();
+        stack.extend(children.into_iter().rev().map(|child| (child, world)));
+    }
+    found
+}
+
+/// Root nodes of the default scene, else the first scene, else of the whole node forest.
+fn roots(doc: &Document) -> Vec<Node<'_>> {
+    if let Some(scene) = doc.default_scene().or_else(|| doc.scenes().next()) {
+        return scene.nodes().collect();
+    }
+    let mut is_child = vec![false; doc.nodes().len()];
+    for child in doc.nodes().flat_map(|node| node.children()) {
+        is_child[child.index()] = true;
+    }
+    doc.nodes().filter(|node| !is_child[node.index()]).collect()
+}
+
+/// The node's local transform in f64. A decomposed transform is composed in
+/// f64 (not through the crate's f32 matrix) with its rotation normalised, so
+/// that a quaternion stored to f32 precision does not scale the mesh (a zero
+/// quaternion gives NaN, and its triangles are dropped as non-finite).
+fn local_matrix(node: &Node) -> DMat4 {
+    let wide = |v: [f32; 3]| DVec3::from_array(v.map(f64::from));
+    match node.transform() {
+        Transform::Matrix { matrix } => {
+            DMat4::from_cols_array_2d(&matrix.map(|c| c.map(f64::from)))
+        }
+        Transform::Decomposed {
+            translation,
+            rotation,
+            scale,
+        } => DMat4::from_scale_rotation_translation(
+            wide(scale),
+            DQuat::from_array(rotation.map(f64::from)).normalize(),
+            wide(translation),
+        ),
+    }
+}
+
+fn is_triangles(mode: Mode) -> bool {
+    matches!(
+        mode,
+        Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+    )
+}
+
+/// Load the buffers that the triangle primitives of `instances` read, and no
+/// others: the rest may hold images or animations that were not shipped.
+fn load_buffers<'a>(
+    path: &Path,
+    gltf: &'a Gltf,
+    instances: &[Instance],
+    log: &mut Log,
+) -> Result<Buffers<'a>, SceneError> {
+    let mut buffers: Buffers = vec![None; gltf.buffers().len()];
+    for (index, buffer) in used_buffers(instances) {
+        buffers[index] = buffer_data(path, &buffer, gltf.blob.as_deref())?;
+        if buffers[index].is_none() {
+            log.warn(format!(
+                "buffer {index} has no uri and is not the GLB binary chunk; \
+                 primitives reading it are skipped"
+            ));
+        }
+    }
+    Ok(buffers)
+}
+
+/// Buffers read by the POSITION and index accessors of triangle primitives, by index.
+fn used_buffers<'a>(instances: &[Instance<'a>]) -> BTreeMap<usize, Buffer<'a>> {
+    let primitives = instances
+        .iter()
+        .flat_map(|(mesh, _)| mesh.primitives())
+        .filter(|primitive| is_triangles(primitive.mode()));
+    let mut used = BTreeMap::new();
+    for primitive in primitives {
+        let accessors = primitive
+            .get(&Semantic::Positions)
+            .into_iter()
+            .chain(primitive.indices());
+        for accessor in accessors {
+            let sparse = accessor
+                .sparse()
+                .map(|s| [s.indices().view(), s.values().view()]);
+            for view in accessor
+                .view()
+                .into_iter()
+                .chain(sparse.into_iter().flatten())
+            {
+                used.insert(view.buffer().index(), view.buffer());
+            }
+        }
+    }
+    used
+}
+
+/// A buffer's bytes: the GLB binary chunk, a data URI, or a file beside the
+/// document. `None` for a buffer without a uri that is not the GLB chunk.
+fn buffer_data<'a>(
+    path: &Path,
+    buffer: &Buffer,
+    blob: Option<&'a [u8]>,
+) -> Result<Option<Cow<'a, [u8]>>, SceneError> {
+    let uri = match buffer.source() {
+        Source::Bin => return Ok(blob.filter(|_| buffer.index() == 0).map(Cow::Borrowed)),
+        Source::Uri(uri) => uri,
+    };
+    let data = match uri.strip_prefix("data:") {
+        Some(data_uri) => decode_data_uri(data_uri)
+            .map_err(|message| gltf_error(path, format!("buffer {}: {message}", buffer.index())))?,
+        None => {
+            let file = path
+                .parent()
+                .unwrap_or(Path::new(""))
+                .join(percent_decode(uri));
+            fs::read(&file).map_err(|source| io_error(&file, source))?
+        }
+    };
+    Ok(Some(Cow::Owned(data)))
+}
+
+/// Decode what follows `data:` in a base64 data URI.
+fn decode_data_uri(data_uri: &str) -> Result<Vec<u8>, String> {
+    let (header, payload) = data_uri.split_once(',').ok_or("data URI without a comma")?;
+    if !header.ends_with(";base64") {
+        return Err(format!("data URI `data:{header},...` is not base64"));
+    }
+    BASE64
+        .decode(payload)
+        .map_err(|e| format!("data URI holds bad base64: {e}"))
+}
+
+/// glTF URIs are percent-encoded (`my%20model.bin` for `my model.bin`).
+fn percent_decode(uri: &str) -> PathBuf {
+    let mut decoded = Vec::with_capacity(uri.len());
+    let mut rest = uri.as_bytes();
+    while let Some((&byte, tail)) = rest.split_first() {
+        if byte == b'%'
+            && let Some(value) = tail.get(..2).and_then(hex_byte)
+        {
+            decoded.push(value);
+            rest = &tail[2..];
+        } else {
+            decoded.push(byte);
+            rest = tail;
+        }
+    }
+    PathBuf::from(String::from_utf8(decoded).unwrap_or_else(|_| uri.to_owned()))
+}
+
+/// The byte that two hex digits spell.
+fn hex_byte(digits: &[u8]) -> Option<u8> {
+    // `from_str_radix` alone would also take a sign (`%+f`).
+    if !digits.iter().all(u8::is_ascii_hexdigit) {
+        return None;
+    }
+    u8::from_str_radix(std::str::from_utf8(digits).ok()?, 16).ok()
+}
+
+/// What one mesh contributes to each of its instances.
+#[derive(Default)]
+struct MeshGeometry {
+    /// Triangles in mesh coordinates.
+    triangles: Vec<[DVec3; 3]>,
+    /// Point and line primitives skipped.
+    skipped: usize,
+}
+
+/// World triangles of all instances; each mesh is read once however often it is placed.
+fn place(instances: &[Instance], buffers: &Buffers, log: &mut Log) -> Vec<[DVec3; 3]> {
+    let mut meshes: HashMap<usize, MeshGeometry> = HashMap::new();
+    let mut world = Vec::new();
+    for (mesh, matrix) in instances {
+        let geometry = meshes
+            .entry(mesh.index())
+            .or_insert_with(|| read_mesh(mesh, buffers, log));
+        log.stats.skipped_point_line_primitives += geometry.skipped;
+        if !geometry.triangles.is_empty() {
+            log.stats.mesh_instances += 1;
+        }
+        let placed = geometry
+            .triangles
+            .iter()
+            .map(|tri| tri.map(|p| matrix.transform_point3(p)));
+        world.extend(placed);
+    }
+    world
+}
+
+fn read_mesh(mesh: &Mesh, buffers: &Buffers, log: &mut Log) -> MeshGeometry {
+    let mut geometry = MeshGeometry::default();
+    for primitive in mesh.primitives() {
+        if !is_triangles(primitive.mode()) {
+            geometry.skipped += 1;
+            continue;
+        }
+        let label = format!("mesh {} primitive {}", mesh.index(), primitive.index());
+        match read_primitive(&primitive, buffers) {
+            Ok((triangles, out_of_range)) => {
+                if out_of_range > 0 {
+                    log.warn(format!(
+                        "{label}: {out_of_range} triangles with out-of-range indices skipped"
+                    ));
+                }
+                geometry.triangles.extend(triangles);
+            }
+            Err(why) => log.warn(format!("{label}: {why}; skipped")),
+        }
+    }
+    geometry
+}
+
+/// The primitive's triangles in mesh coordinates, and how many were skipped
+/// for an index past the last vertex.
+fn read_primitive(
+    primitive: &Primitive,
+    buffers: &Buffers,
+) -> Result<(Vec<[DVec3; 3]>, usize), String> {
+    let positions = read_positions(primitive, buffers)?;
+    let indices = match read_indices(primitive, buffers)? {
+        Some(indices) => indices,
+        None => (0..positions.len()).collect(),
+    };
+    let mut triangles = Vec::new();
+    let mut out_of_range = 0;
+    for [a, b, c] in corners(primitive.mode(), &indices) {
+        match (positions.get(a), positions.get(b), positions.get(c)) {
+            (Some(&a), Some(&b), Some(&c)) => triangles.push([a, b, c]),
+            _ => out_of_range += 1,
+        }
+    }
+    Ok((triangles, out_of_range))
+}
+
+/// Vertex triples of a triangle list, strip or fan. Strip triangles follow
+/// the glTF order (odd ones swap their last two vertices), so all face alike.
+fn corners(mode: Mode, indices: &[usize]) -> Vec<[usize; 3]> {
+    match mode {
+        Mode::Triangles => indices
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect(),
+        Mode::TriangleStrip => indices
+            .windows(3)
+            .enumerate()
+            .map(|(i, w)| {
+                if i % 2 == 0 {
+                    [w[0], w[1], w[2]]
+                } else {
+                    [w[0], w[2], w[1]]
+                }
+            })
+            .collect(),
+        Mode::TriangleFan => match indices.split_first() {
+            Some((&first, rest)) => rest.windows(2).map(|w| [first, w[0], w[1]]).collect(),
+            None => Vec::new(),
+        },
+        Mode::Points | Mode::Lines | Mode::LineLoop | Mode::LineStrip => Vec::new(),
+    }
+}
+
+fn read_positions(primitive: &Primitive, buffers: &Buffers) -> Result<Vec<DVec3>, String> {
+    let accessor = primitive
+        .get(&Semantic::Positions)
+        .ok_or("no POSITION attribute")?;
+    // The crate reads positions as f32 triples whatever the accessor holds.
+    let kind = (accessor.data_type(), accessor.dimensions());
+    if kind != (DataType::F32, Dimensions::Vec3) {
+        return Err(format!(
+            "POSITION is {:?} {:?}, not F32 Vec3 (quantized positions are not supported)",
+            kind.0, kind.1
+        ));
+    }
+    check_accessor(&accessor, buffers)?;
+    let reader = primitive.reader(|buffer| buffers.get(buffer.index())?.as_deref());
+    let positions = reader.read_positions().ok_or("POSITION data is missing")?;
+    Ok(positions
+        .map(|p| DVec3::from_array(p.map(f64::from)))
+        .collect())
+}
+
+fn read_indices(primitive: &Primitive, buffers: &Buffers) -> Result<Option<Vec<usize>>, String> {
+    let Some(accessor) = primitive.indices() else {
+        return Ok(None);
+    };
+    // The crate reads indices as scalars of the component type, and has no
+    // reader for other component types (it panics).
+    let kind = (accessor.data_type(), accessor.dimensions());
+    if !matches!(
+        kind,
+        (
+            DataType::U8 | DataType::U16 | DataType::U32,
+            Dimensions::Scalar
+        )
+    ) {
+        return Err(format!(
+            "indices are {:?} {:?}, not unsigned integer scalars",
+            kind.0, kind.1
+        ));
+    }
+    check_accessor(&accessor, buffers)?;
+    let reader = primitive.reader(|buffer| buffers.get(buffer.index())?.as_deref());
+    let indices = reader.read_indices().ok_or("index data is missing")?;
+    Ok(Some(indices.into_u32().map(|i| i as usize).collect()))
+}
+
+/// Check what the crate's accessor iterator assumes: at least one element
+/// (it computes `count - 1`), offsets and sizes that fit in the loaded
+/// buffer (it adds them unchecked), and a stride no shorter than an element
+/// (it asserts that).
+fn check_accessor(accessor: &Accessor, buffers: &Buffers) -> Result<(), String> {
+    let (index, element) = (accessor.index(), accessor.size());
+    if accessor.count() == 0 {
+        return Err(format!("accessor {index} has no elements"));
+    }
+    let sparse = accessor.sparse();
+    if accessor.view().is_none() && sparse.is_none() {
+        return Err(format!(
+            "accessor {index} has no bufferView (compressed geometry such as \
+             KHR_draco_mesh_compression is not supported)"
+        ));
+    }
+    if let Some(view) = accessor.view() {
+        check_view(&view, accessor.offset(), element, accessor.count(), buffers)?;
+    }
+    if let Some(sparse) = sparse {
+        if sparse.count() == 0 {
+            return Err(format!("accessor {index} has an empty sparse part"));
+        }
+        let (indices, values) = (sparse.indices(), sparse.values());
+        let index_size = indices.index_type().size();
+        check_view(
+            &indices.view(),
+            indices.offset(),
+            index_size,
+            sparse.count(),
+            buffers,
+        )?;
+        check_view(
+            &values.view(),
+            values.offset(),
+            element,
+            sparse.count(),
+            buffers,
+        )?;
+    }
+    Ok(())
+}
+
+/// Check that a view lies inside its loaded buffer and can hold `count`
+/// elements from `offset` at all (the crate then slices safely), and that its
+/// stride is no shorter than an element.
+fn check_view(
+    view: &View,
+    offset: usize,
+    element: usize,
+    count: usize,
+    buffers: &Buffers,
+) -> Result<(), String> {
+    let buffer = view.buffer().index();
+    let available = buffers
+        .get(buffer)
+        .and_then(Option::as_deref)
+        .map_or(0, <[u8]>::len);
+    let inside = view
+        .offset()
+        .checked_add(view.length())
+        .is_some_and(|end| end <= available);
+    if !inside || offset > view.length() || count > view.length() {
+        return Err(format!(
+            "bufferView {} does not fit its data in buffer {buffer} ({available} bytes loaded)",
+            view.index()
+        ));
+    }
+    let stride = view.stride().unwrap_or(element);
+    if stride < element {
+        return Err(format!(
+            "bufferView {} has byteStride {stride}, shorter than an element ({element} bytes)",
+            view.index()
+        ));
+    }
+    Ok(())
 }

@@ -173,7 +173,10 @@ impl Scene {
         stats.dropped_non_finite = world.len() - finite.len();
         stats.dropped_degenerate = 0;
         let mut bounds = Bounds::EMPTY;
-        finite.iter().flat_map(|tri| tri.iter()).for_each(|&p| bounds.grow(p));
+        finite
+            .iter()
+            .flat_map(|tri| tri.iter())
+            .for_each(|&p| bounds.grow(p));
         let origin = if finite.is_empty() {
             DVec3::ZERO
         } else {

@@ -100,9 +100,7 @@ pub fn any_in_column(column: &[u64], s1: u32, s2: u32) -> bool {
     if w1 == w2 {
         return column[w1] & low & high != 0;
     }
-    column[w1] & low != 0
-        || column[w1 + 1..w2].iter().any(|&w| w != 0)
-        || column[w2] & high != 0
+    column[w1] & low != 0 || column[w1 + 1..w2].iter().any(|&w| w != 0) || column[w2] & high != 0
 }
 
 /// Set bits `s1..=s2` of a packed column.

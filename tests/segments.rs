@@ -1,0 +1,361 @@
+//! Segment queries: symmetry, surfaces, walls, precision under translation
+//! and scaling, and bad input.
+
+use glam::{DVec3, Vec3};
+use qvis::direction::DirectionSet;
+use qvis::frame::FrameParams;
+use qvis::query::{Index, LocalSegment, QueryError, QueryOptions, Segment, Variant};
+use qvis::reference::Reference;
+use qvis::scene::{LoadStats, Scene};
+use qvis::slice::Occupancy;
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64;
+
+const VARIANTS: [Variant; 2] = [Variant::Midpoint, Variant::Traced];
+
+/// Axis-aligned box [lo, hi] as 12 triangles.
+fn cuboid(lo: Vec3, hi: Vec3) -> Vec<[Vec3; 3]> {
+    let mut out = Vec::new();
+    for axis in 0..3 {
+        for side in [lo[axis], hi[axis]] {
+            let corner = |a: bool, b: bool| {
+                let mut p = Vec3::ZERO;
+                p[axis] = side;
+                let (ka, kb) = ((axis + 1) % 3, (axis + 2) % 3);
+                p[ka] = if a { hi[ka] } else { lo[ka] };
+                p[kb] = if b { hi[kb] } else { lo[kb] };
+                p
+            };
+            out.push([
+                corner(false, false),
+                corner(true, false),
+                corner(true, true),
+            ]);
+            out.push([
+                corner(false, false),
+                corner(true, true),
+                corner(false, true),
+            ]);
+        }
+    }
+    out
+}
+
+/// A 20 m ground plane at y = 0 and a 2 m box standing on it at the origin.
+fn ground_box() -> Vec<[Vec3; 3]> {
+    let g = 10.0;
+    let ground = [
+        [
+            Vec3::new(-g, 0.0, -g),
+            Vec3::new(g, 0.0, -g),
+            Vec3::new(g, 0.0, g),
+        ],
+        [
+            Vec3::new(-g, 0.0, -g),
+            Vec3::new(g, 0.0, g),
+            Vec3::new(-g, 0.0, g),
+        ],
+    ];
+    let mut tris = ground.to_vec();
+    tris.extend(cuboid(Vec3::new(-1.0, 0.0, -1.0), Vec3::new(1.0, 2.0, 1.0)));
+    tris
+}
+
+fn scene(triangles: &[[Vec3; 3]], offset: f32, scale: f32) -> Scene {
+    let world: Vec<[DVec3; 3]> = triangles
+        .iter()
+        .map(|t| t.map(|p| (p * scale + Vec3::splat(offset)).as_dvec3()))
+        .collect();
+    Scene::from_world("test", &world, LoadStats::default())
+}
+
+fn index(scene: &Scene) -> Index<Occupancy> {
+    let params = FrameParams {
+        resolution: 128,
+        slices: 127,
+    };
+    Index::build(scene, DirectionSet::new(8).unwrap(), params)
+}
+
+fn options(variant: Variant) -> QueryOptions {
+    QueryOptions {
+        variant,
+        ..QueryOptions::default()
+    }
+}
+
+fn local(scene: &Scene, p0: Vec3, p1: Vec3) -> LocalSegment {
+    Segment::new(p0, p1).to_local(scene.origin).unwrap()
+}
+
+/// Points on the ground away from the box, with upward directions of at
+/// least `min_elevation` degrees, lengths 0.5–5 m.
+fn rays_leaving_ground(n: usize, min_elevation: f64) -> Vec<(Vec3, Vec3)> {
+    let mut rng = Pcg64::seed_from_u64(5);
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let p0 = Vec3::new(
+            rng.random_range(-9.0..9.0),
+            0.0,
+            rng.random_range(-9.0..9.0),
+        );
+        if p0.x.abs() < 7.0 && p0.z.abs() < 7.0 {
+            continue; // keep well away from the box: only the ground is near
+        }
+        let elevation = rng.random_range(min_elevation..90.0f64).to_radians();
+        let azimuth = rng.random_range(0.0..std::f64::consts::TAU);
+        let d = DVec3::new(
+            azimuth.cos() * elevation.cos(),
+            elevation.sin(),
+            azimuth.sin() * elevation.cos(),
+        );
+        let p1 = p0 + (d * rng.random_range(0.5..5.0)).as_vec3();
+        if p1.x.abs() < 10.0 && p1.z.abs() < 10.0 {
+            out.push((p0, p1));
+        }
+    }
+    out
+}
+
+#[test]
+fn rays_leaving_the_ground_are_free() {
+    let triangles = ground_box();
+    let scene = scene(&triangles, 0.0, 1.0);
+    let index = index(&scene);
+    let reference = Reference::new(&scene);
+    // The default frees rays at 30° and more; a larger tolerance, grazing ones.
+    let cases = [
+        (30.0, Variant::Midpoint, 3.0),
+        (30.0, Variant::Traced, 3.0),
+        (12.0, Variant::Traced, 8.0),
+    ];
+    for (min_elevation, variant, tolerance) in cases {
+        let o = QueryOptions {
+            variant,
+            endpoint_tolerance: tolerance,
+        };
+        let rays = rays_leaving_ground(2_000, min_elevation);
+        let blocked = rays
+            .iter()
+            .filter(|(p0, p1)| index.occluded(&local(&scene, *p0, *p1), &o))
+            .count();
+        let exact = rays.iter().filter(|(p0, p1)| {
+            let s = local(&scene, *p0, *p1);
+            reference.occluded(s.p0, s.p1)
+        });
+        assert_eq!(
+            exact.count(),
+            0,
+            "the exact reference must not see the ground it starts on"
+        );
+        assert_eq!(
+            blocked,
+            0,
+            "{variant:?}: {blocked} of {} rays leaving the ground at ≥ {min_elevation}° blocked",
+            rays.len()
+        );
+    }
+}
+
+#[test]
+fn a_segment_through_a_wall_is_occluded() {
+    let scene = scene(&ground_box(), 0.0, 1.0);
+    let index = index(&scene);
+    for variant in VARIANTS {
+        let through = local(&scene, Vec3::new(5.0, 1.0, 0.3), Vec3::new(-5.0, 1.2, -0.2));
+        assert!(index.occluded(&through, &options(variant)), "{variant:?}");
+        let above = local(&scene, Vec3::new(5.0, 3.0, 0.0), Vec3::new(-5.0, 3.0, 0.0));
+        assert!(!index.occluded(&above, &options(variant)), "{variant:?}");
+        assert_eq!(index.visibility(&through, &options(variant)), 0.0);
+        assert_eq!(index.visibility(&above, &options(variant)), 1.0);
+    }
+}
+
+fn random_segments(n: usize, seed: u64) -> Vec<(Vec3, Vec3)> {
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let mut p = || {
+        Vec3::new(
+            rng.random_range(-11.0..11.0),
+            rng.random_range(-1.0..3.0),
+            rng.random_range(-11.0..11.0),
+        )
+    };
+    (0..n).map(|_| (p(), p())).collect()
+}
+
+#[test]
+fn answers_are_symmetric_in_the_ends() {
+    let scene = scene(&ground_box(), 0.0, 1.0);
+    let index = index(&scene);
+    for variant in VARIANTS {
+        for (p0, p1) in random_segments(20_000, 9) {
+            let (a, b) = (local(&scene, p0, p1), local(&scene, p1, p0));
+            let o = options(variant);
+            assert_eq!(
+                index.occluded(&a, &o),
+                index.occluded(&b, &o),
+                "{variant:?} {p0} {p1}"
+            );
+            assert_eq!(
+                index.visibility(&a, &o),
+                index.visibility(&b, &o),
+                "{variant:?} {p0} {p1}"
+            );
+        }
+    }
+}
+
+/// Segment ends on a 1/4 grid: exact in f32 at an offset of 10^6 and after scaling by 2^-10.
+fn grid_segments(n: usize) -> Vec<(Vec3, Vec3)> {
+    let mut rng = Pcg64::seed_from_u64(13);
+    let mut p = || {
+        Vec3::new(
+            rng.random_range(-44..44) as f32,
+            rng.random_range(-4..12) as f32,
+            rng.random_range(-44..44) as f32,
+        ) * 0.25
+    };
+    (0..n).map(|_| (p(), p())).collect()
+}
+
+fn answers(
+    triangles: &[[Vec3; 3]],
+    segments: &[(Vec3, Vec3)],
+    offset: f32,
+    scale: f32,
+) -> Vec<(bool, bool, f64)> {
+    let scene = scene(triangles, offset, scale);
+    let index = index(&scene);
+    let reference = Reference::new(&scene);
+    segments
+        .iter()
+        .map(|&(p0, p1)| {
+            let move_point = |p: Vec3| p * scale + Vec3::splat(offset);
+            let s = local(&scene, move_point(p0), move_point(p1));
+            (
+                index.occluded(&s, &options(Variant::Midpoint)),
+                index.occluded(&s, &options(Variant::Traced)),
+                index.visibility(&s, &options(Variant::Traced))
+                    + reference.occluded(s.p0, s.p1) as u8 as f64 * 10.0,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn translation_and_scaling_change_no_answer() {
+    let triangles = ground_box();
+    let segments = grid_segments(5_000);
+    let base = answers(&triangles, &segments, 0.0, 1.0);
+    assert!(
+        base.iter().any(|a| a.0) && base.iter().any(|a| !a.0),
+        "the workload must mix answers"
+    );
+    for (offset, scale) in [
+        (1e6, 1.0),
+        (-1e6, 1.0),
+        (0.0, (-10f32).exp2()),
+        (0.0, 1024.0),
+    ] {
+        let moved = answers(&triangles, &segments, offset, scale);
+        let differ = moved.iter().zip(&base).filter(|(a, b)| a != b).count();
+        assert_eq!(
+            differ, 0,
+            "{differ} answers change after translating by {offset} and scaling by {scale}"
+        );
+    }
+}
+
+#[test]
+fn degenerate_and_non_finite_triangles_are_dropped() {
+    let mut triangles = ground_box();
+    let p = Vec3::new(1.0, 2.0, 3.0);
+    triangles.push([p, p, Vec3::ONE]);
+    triangles.push([Vec3::ZERO, Vec3::X, Vec3::X * 2.0]);
+    triangles.push([Vec3::ZERO, Vec3::new(f32::NAN, 0.0, 0.0), Vec3::Y]);
+    triangles.push([Vec3::ZERO, Vec3::new(0.0, f32::INFINITY, 0.0), Vec3::Y]);
+    let scene = scene(&triangles, 0.0, 1.0);
+    assert_eq!(scene.stats.triangles_read, 18);
+    assert_eq!(scene.stats.dropped_degenerate, 2);
+    assert_eq!(scene.stats.dropped_non_finite, 2);
+    assert_eq!(scene.triangles.len(), 14);
+    assert_eq!(scene.world_bounds().max, DVec3::new(10.0, 2.0, 10.0));
+}
+
+#[test]
+fn bad_segments_are_errors_and_trivial_ones_free() {
+    let scene = scene(&ground_box(), 0.0, 1.0);
+    let nan = Vec3::new(f32::NAN, 0.0, 0.0);
+    assert!(matches!(
+        Segment::new(nan, Vec3::ONE).to_local(scene.origin),
+        Err(QueryError::NonFinite(_))
+    ));
+    assert!(matches!(
+        Segment::new(Vec3::ONE, Vec3::splat(f32::INFINITY)).to_local(scene.origin),
+        Err(QueryError::NonFinite(_))
+    ));
+    assert!(matches!(
+        Segment::new(Vec3::ONE, Vec3::splat(3e38)).to_local(scene.origin),
+        Err(QueryError::OutOfRange(_))
+    ));
+    let index = index(&scene);
+    for variant in VARIANTS {
+        let o = options(variant);
+        let inside_box = Vec3::new(0.0, 1.0, 0.0);
+        assert!(
+            !index.occluded(&local(&scene, inside_box, inside_box), &o),
+            "zero length"
+        );
+        let far = local(
+            &scene,
+            Vec3::new(100.0, 50.0, 0.0),
+            Vec3::new(100.0, -50.0, 0.0),
+        );
+        assert!(!index.occluded(&far, &o), "outside the bounds");
+        let huge = local(&scene, Vec3::splat(-1e17), Vec3::splat(1e17));
+        assert!(index.occluded(&huge, &o), "a huge segment through the box");
+    }
+}
+
+/// Measurement, not a test: the share of rays leaving the ground that each
+/// endpoint tolerance lets the surface block, by elevation. Run with
+/// `cargo test --release --test segments tolerance_sweep -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn tolerance_sweep() {
+    let scene = scene(&ground_box(), 0.0, 1.0);
+    let index = index(&scene);
+    let bands = [
+        (5.0, 10.0),
+        (10.0, 20.0),
+        (20.0, 30.0),
+        (30.0, 45.0),
+        (45.0, 90.0),
+    ];
+    println!("variant   tolerance  blocked % by elevation band {bands:?}");
+    for variant in VARIANTS {
+        for tolerance in [0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0] {
+            let o = QueryOptions {
+                variant,
+                endpoint_tolerance: tolerance,
+            };
+            let row: Vec<String> = bands
+                .iter()
+                .map(|&(lo, hi)| {
+                    let rays: Vec<_> = rays_leaving_ground(2_000, lo)
+                        .into_iter()
+                        .filter(|(p0, p1)| {
+                            ((p1.y - p0.y) / (*p1 - *p0).length()).asin().to_degrees() < hi as f32
+                        })
+                        .collect();
+                    let blocked = rays
+                        .iter()
+                        .filter(|(p0, p1)| index.occluded(&local(&scene, *p0, *p1), &o))
+                        .count();
+                    format!("{:6.2}", 100.0 * blocked as f64 / rays.len() as f64)
+                })
+                .collect();
+            println!("{variant:?}  {tolerance:4.1}  {}", row.join(" "));
+        }
+    }
+}
