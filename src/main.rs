@@ -86,7 +86,7 @@ fn stats(args: &StatsArgs) -> Result<()> {
         seed: args.seed,
         endpoint_tolerance: args.tolerance,
     };
-    let (report, _) = qvis::stats::measure(&scene, &config)?;
+    let report = qvis::stats::measure(&scene, &config)?;
     print!("{report}");
     Ok(())
 }

@@ -116,10 +116,7 @@ pub struct StatsReport {
 }
 
 /// Slice the scene and measure both variants against the exact reference.
-pub fn measure(
-    scene: &Scene,
-    config: &StatsConfig,
-) -> Result<(StatsReport, Index<crate::slice::Occupancy>), StatsError> {
+pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<StatsReport, StatsError> {
     config.frame.validate()?;
     let directions = DirectionSet::new(config.direction_resolution)?;
     let worst_angle_degrees = directions.worst_angle().to_degrees();
@@ -149,7 +146,7 @@ pub fn measure(
         })
         .collect();
 
-    let report = StatsReport {
+    Ok(StatsReport {
         config: *config,
         directions: index.directions.len(),
         worst_angle_degrees,
@@ -166,8 +163,7 @@ pub fn measure(
         exact_occluded: exact.iter().filter(|&&o| o).count(),
         exact: exact_classifier,
         approximate,
-    };
-    Ok((report, index))
+    })
 }
 
 /// Classify on the calling thread only, so throughputs compare one core each.
