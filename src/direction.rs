@@ -106,13 +106,15 @@ impl DirectionSet {
     }
 
     /// Index of the member nearest to the line of `d` (any non-zero, finite vector).
+    #[inline]
     pub fn nearest(&self, d: DVec3) -> usize {
-        let d = d.normalize();
         let cell = self.containing_cell(d);
-        if d.dot(self.centres[cell]).abs() > self.safe_cos {
+        // |d̂ · c| > safe_cos, without normalizing d: both sides squared.
+        let dot = d.dot(self.centres[cell]);
+        if dot * dot > self.safe_cos * self.safe_cos * d.length_squared() {
             return cell;
         }
-        self.best_of(d, &self.neighbours[cell])
+        self.best_of(d.normalize(), &self.neighbours[cell])
     }
 
     /// Four members with bilinear weights (≥ 0, summing to 1) for the line of `d`.
@@ -142,6 +144,7 @@ impl DirectionSet {
     }
 
     /// The cell of the cube map that the line of `d` falls in.
+    #[inline]
     fn containing_cell(&self, d: DVec3) -> usize {
         let p = face_point(d);
         let r = self.resolution as usize;

@@ -11,7 +11,7 @@
 //! frames, and one scaled by a power of two gets frames scaled exactly: no
 //! absolute epsilon appears anywhere.
 
-use glam::DVec3;
+use glam::{DAffine3, DMat3, DVec3};
 
 use crate::scene::Scene;
 
@@ -74,6 +74,8 @@ pub struct Frame {
     pub nu: u32,
     pub nv: u32,
     pub slices: u32,
+    /// Local scene coordinates → voxel coordinates, precomposed for the hot path.
+    voxel_from_local: DAffine3,
 }
 
 impl Frame {
@@ -98,22 +100,27 @@ impl Frame {
         let nv = pixels_for(extent.y, pixel, params.resolution);
         let thickness = extent.z / f64::from(params.slices);
         let size = DVec3::new(f64::from(nu) * pixel, f64::from(nv) * pixel, extent.z);
+        let min = centre - size * 0.5;
+        let voxel = DVec3::new(pixel, pixel, thickness);
+        // Rows u / pixel, v / pixel, w / thickness; then the grid's corner moves to 0.
+        let rows = DMat3::from_cols(u / voxel.x, v / voxel.y, w / voxel.z).transpose();
         Self {
             w,
             u,
             v,
-            min: centre - size * 0.5,
-            voxel: DVec3::new(pixel, pixel, thickness),
+            min,
+            voxel,
             nu,
             nv,
             slices: params.slices,
+            voxel_from_local: DAffine3::from_mat3_translation(rows, -min / voxel),
         }
     }
 
     /// Voxel coordinates of a local scene point.
     #[inline]
     pub fn to_voxel(&self, p: DVec3) -> DVec3 {
-        (DVec3::new(p.dot(self.u), p.dot(self.v), p.dot(self.w)) - self.min) / self.voxel
+        self.voxel_from_local.transform_point3(p)
     }
 
     /// Slices in one voxel edge: the depth of the voxel's longest edge, in slices.
