@@ -141,6 +141,23 @@ impl Index<Occupancy> {
     }
 }
 
+impl<C> Index<C> {
+    /// The same discretization with each frame's columns re-encoded.
+    pub fn map_columns<D>(&self, encode: impl Fn(&C) -> D + Send + Sync) -> Index<D>
+    where
+        C: Sync,
+        D: Send,
+    {
+        Index {
+            origin: self.origin,
+            local_bounds: self.local_bounds,
+            directions: self.directions.clone(),
+            frames: self.frames.clone(),
+            columns: self.columns.par_iter().map(encode).collect(),
+        }
+    }
+}
+
 impl<C: Columns> Index<C> {
     /// Is the segment occluded, answered in the frame of its nearest direction?
     pub fn occluded(&self, seg: &LocalSegment, options: &QueryOptions) -> bool {

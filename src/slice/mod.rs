@@ -34,6 +34,21 @@ impl Occupancy {
         }
     }
 
+    /// A grid from packed words, n_u · n_v · ⌈d/64⌉ of them; `None` if the count is wrong.
+    pub fn from_words(nu: u32, nv: u32, slices: u32, words: Vec<u64>) -> Option<Self> {
+        let mut grid = Self::new(nu, nv, slices);
+        (words.len() == grid.words.len()).then(|| {
+            grid.words = words;
+            grid
+        })
+    }
+
+    /// Mark voxel (i, j, s) occupied.
+    pub fn set(&mut self, i: u32, j: u32, s: u32) {
+        let start = self.column_start(i, j);
+        set_range(&mut self.words[start..start + self.words_per_column], s, s);
+    }
+
     pub fn nu(&self) -> u32 {
         self.nu
     }
