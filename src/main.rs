@@ -4,9 +4,11 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use glam::DVec3;
+use qvis::encoding::EncodingKind;
 use qvis::frame::FrameParams;
 use qvis::scene::Scene;
-use qvis::stats::StatsConfig;
+use qvis::stats::{StatsConfig, table};
 
 #[derive(Parser)]
 #[command(
@@ -53,6 +55,35 @@ struct StatsArgs {
     /// Voxel edges trimmed off each end of a segment.
     #[arg(long, default_value_t = qvis::query::DEFAULT_ENDPOINT_TOLERANCE)]
     tolerance: f64,
+    /// The encoding the segment queries read.
+    #[arg(long, value_enum, default_value_t = EncodingKind::Runs)]
+    encoding: EncodingKind,
+    /// Print the paper's Tables 1–2 for one direction instead: encoding sizes,
+    /// build times and query rates at n ∈ {128, 256, 512} × d ∈ {127, 255, 511}.
+    #[arg(long)]
+    table: bool,
+    /// The direction of `--table`, as x,y,z.
+    #[arg(long, default_value = "0,1,0", value_parser = parse_direction)]
+    direction: DVec3,
+    /// Random parallel rays per cell of `--table`.
+    #[arg(long, default_value_t = 1_000_000)]
+    rays: usize,
+}
+
+/// Parse "x,y,z" into a unit vector.
+fn parse_direction(text: &str) -> Result<DVec3, String> {
+    let parts: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("{p:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    let [x, y, z] = parts[..] else {
+        return Err(format!("expected x,y,z, got {text:?}"));
+    };
+    let d = DVec3::new(x, y, z);
+    if !d.is_finite() || d.length() == 0.0 {
+        return Err(format!("{text:?} is not a usable direction"));
+    }
+    Ok(d.normalize())
 }
 
 fn main() -> Result<()> {
@@ -76,6 +107,13 @@ fn main() -> Result<()> {
 fn stats(args: &StatsArgs) -> Result<()> {
     let scene = Scene::load(&args.scene)?;
     print_scene(&scene);
+    if args.table {
+        print!(
+            "{}",
+            table::measure(&scene, args.direction, args.rays, args.seed)
+        );
+        return Ok(());
+    }
     let config = StatsConfig {
         direction_resolution: args.directions,
         frame: FrameParams {
@@ -85,6 +123,7 @@ fn stats(args: &StatsArgs) -> Result<()> {
         segments: args.segments,
         seed: args.seed,
         endpoint_tolerance: args.tolerance,
+        encoding: args.encoding,
     };
     let report = qvis::stats::measure(&scene, &config)?;
     print!("{report}");

@@ -100,7 +100,7 @@ impl<'a> DepthTree<'a> {
 
     /// Figure 5 for tree positions d1 ≤ d2 in 1..=d; returns (occluded, steps).
     pub fn classify(&self, i: u32, j: u32, d1: u32, d2: u32) -> (bool, u32) {
-        let mut x = (self.slices + 1) / 2;
+        let mut x = self.slices.div_ceil(2);
         let mut half = x / 2;
         let mut steps = 0;
         loop {
@@ -151,7 +151,7 @@ impl Columns for DepthTree<'_> {
 pub fn pull(column: &[u64], d: u32, values: &mut [u16]) {
     values.fill(0);
     let mut remaining = column.to_vec();
-    pull_subtree(&mut remaining, (d + 1) / 2, values);
+    pull_subtree(&mut remaining, d.div_ceil(2), values);
 }
 
 /// Top-down: node x takes the first remaining occupied position in

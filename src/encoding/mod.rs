@@ -8,7 +8,8 @@
 //!
 //! * [`BitColumns`] — the dense grid itself, the baseline;
 //! * [`DepthTree`] — the paper's depth tree of quadtree depth images;
-//! * [`RunList`] — sorted occupied runs per column, in pixel tiles (ours).
+//! * [`RunTiles`] — sorted occupied runs per column in square pixel tiles,
+//!   uniform tiles stored once (ours).
 //!
 //! Out-of-range queries never panic: a pixel outside the frame or a range
 //! with `s1 > s2` or `s1 ≥ d` is free, and `s2` is clamped to the last slice.
@@ -20,7 +21,7 @@ pub mod runs;
 
 pub use bits::BitColumns;
 pub use depth_tree::DepthTree;
-pub use runs::RunList;
+pub use runs::RunTiles;
 
 use crate::slice::Occupancy;
 
@@ -68,7 +69,7 @@ pub enum EncodingKind {
     Bits,
     /// The paper's depth tree with quadtree depth images.
     DepthTree,
-    /// Sorted occupied runs per column, in pixel tiles.
+    /// Sorted occupied runs per column in square pixel tiles.
     Runs,
 }
 
@@ -89,7 +90,7 @@ impl EncodingKind {
 pub enum FrameColumns<'a> {
     Bits(BitColumns<'a>),
     DepthTree(DepthTree<'a>),
-    Runs(RunList<'a>),
+    Runs(RunTiles<'a>),
 }
 
 impl FrameColumns<'static> {
@@ -98,7 +99,7 @@ impl FrameColumns<'static> {
         match kind {
             EncodingKind::Bits => Self::Bits(BitColumns::build(grid)),
             EncodingKind::DepthTree => Self::DepthTree(DepthTree::build(grid)),
-            EncodingKind::Runs => Self::Runs(RunList::build(grid)),
+            EncodingKind::Runs => Self::Runs(RunTiles::build(grid)),
         }
     }
 }

@@ -1,81 +1,127 @@
-//! Run lists: each column's occupied slices as sorted runs, in pixel tiles.
+//! Run tiles: each column's occupied slices as sorted runs, grouped in square
+//! pixel tiles, where a tile whose columns are all alike stores them once.
 //!
-//! The design for speed: a query reads one tile base, two pixel offsets
-//! (usually one cache line) and then the pixel's runs, typically one more
-//! cache line — two or three dependent loads, where the depth tree chases up
-//! to m quadtree paths. Size stays small because conservative slicing of
-//! surfaces yields few, short runs per column.
+//! The design for speed: a query reads one tile entry, at most two adjacent
+//! pixel offsets, and the pixel's runs — three dependent loads at most, where
+//! the depth tree walks up to m quadtree paths. The design for size:
+//! conservative slicing of surfaces yields few, short runs per column, and a
+//! *uniform* tile (every column the same, as under a flat floor or in empty
+//! space) costs one tile entry and one run list, which keeps the 2D
+//! coherence that the paper's quadtrees exploit.
 //!
-//! Layout (all flat arrays, pointer-free):
-//! * `runs`: `(first, last)` slice pairs as u16, each column's runs sorted
-//!   and disjoint, columns in row-major pixel order;
-//! * `offsets`: per pixel, the index of its first run relative to its tile's
-//!   base, as u16; a pixel's runs end where the next pixel's begin;
-//! * `bases`: per tile of `tile` consecutive pixels, the absolute index of its
-//!   first run, as u32, plus one closing entry.
+//! Layout (flat, pointer-free arrays):
+//! * `tiles`: per tile (row-major over the tile grid) `[run base, offset base]`
+//!   as u32, the offset base's top bit marking a uniform tile; one closing
+//!   entry holds the total run count;
+//! * `offsets`: for each mixed tile, side² + 1 run offsets (u16, relative to
+//!   the tile's run base) of its pixels in row-major order, the last closing
+//!   the tile; pixels outside the frame own no runs;
+//! * `runs`: `[first, last]` slice pairs (u16), sorted and disjoint per column.
 //!
-//! `tile` is the largest power of two (at most 64) for which a tile's run
-//! offsets fit in u16 whatever the occupancy: a column holds at most
-//! ⌈d / 2⌉ runs, so `tile · ⌈d / 2⌉ ≤ 65,536`.
+//! The tile side is the largest of 8, 4, 2, 1 for which a tile's run offsets
+//! fit in u16 whatever the occupancy: a column holds at most ⌈d/2⌉ runs, so
+//! side² · ⌈d/2⌉ ≤ 65,535.
 
 use std::borrow::Cow;
 
 use super::{Columns, clamp_query};
 use crate::slice::Occupancy;
 
-/// A frame's columns as run lists.
+/// Top bit of a tile's offset base: all its columns share one run list.
+const UNIFORM: u32 = 1 << 31;
+
+/// A frame's columns as run tiles.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct RunList<'a> {
+pub struct RunTiles<'a> {
     nu: u32,
     nv: u32,
     slices: u32,
-    tile: u32,
-    bases: Cow<'a, [u32]>,
+    side: u32,
+    tiles: Cow<'a, [[u32; 2]]>,
     offsets: Cow<'a, [u16]>,
     runs: Cow<'a, [[u16; 2]]>,
 }
 
-/// Pixels per tile for `slices` slices.
-pub fn tile_pixels(slices: u32) -> u32 {
+/// Tile side for `slices` slices.
+pub fn tile_side(slices: u32) -> u32 {
     let max_runs = slices.div_ceil(2).max(1);
-    let fit = 65_536 / max_runs;
-    (1u32 << fit.max(1).ilog2()).min(64)
+    [8u32, 4, 2, 1]
+        .into_iter()
+        .find(|side| side * side * max_runs <= 65_535)
+        .unwrap_or(1)
 }
 
-impl RunList<'static> {
+impl RunTiles<'static> {
     pub fn build(grid: &Occupancy) -> Self {
         let (nu, nv, d) = (grid.nu(), grid.nv(), grid.slices());
-        let tile = tile_pixels(d);
-        let pixels = nu as usize * nv as usize;
-        let mut bases = Vec::with_capacity(pixels.div_ceil(tile as usize) + 1);
-        let mut offsets = Vec::with_capacity(pixels);
-        let mut runs = Vec::new();
-        for p in 0..pixels {
-            if p % tile as usize == 0 {
-                bases.push(runs.len() as u32);
+        let side = tile_side(d);
+        let (mut tiles, mut offsets, mut runs) = (Vec::new(), Vec::new(), Vec::new());
+        for ty in 0..nv.div_ceil(side) {
+            for tx in 0..nu.div_ceil(side) {
+                let pixels: Vec<_> = tile_pixels(nu, nv, side, tx, ty).collect();
+                let columns: Vec<_> = pixels
+                    .iter()
+                    .map(|p| p.map_or_else(Vec::new, |(i, j)| column_runs(grid.column(i, j), d)))
+                    .collect();
+                tiles.push(append_tile(&columns, &pixels, &mut offsets, &mut runs));
             }
-            offsets.push((runs.len() - *bases.last().unwrap_or(&0) as usize) as u16);
-            let (i, j) = ((p % nu as usize) as u32, (p / nu as usize) as u32);
-            push_runs(grid.column(i, j), d, &mut runs);
         }
-        bases.push(runs.len() as u32);
-        Self {
-            nu,
-            nv,
-            slices: d,
-            tile,
-            bases: Cow::Owned(bases),
-            offsets: Cow::Owned(offsets),
-            runs: Cow::Owned(runs),
-        }
+        tiles.push([runs.len() as u32, offsets.len() as u32]);
+        Self::from_parts(
+            (nu, nv, d, side),
+            Cow::Owned(tiles),
+            Cow::Owned(offsets),
+            Cow::Owned(runs),
+        )
     }
 }
 
-impl<'a> RunList<'a> {
+/// Append one tile's runs (once if uniform) and offsets; return its tile entry.
+fn append_tile(
+    columns: &[Vec<[u16; 2]>],
+    pixels: &[Option<(u32, u32)>],
+    offsets: &mut Vec<u16>,
+    runs: &mut Vec<[u16; 2]>,
+) -> [u32; 2] {
+    let base = runs.len() as u32;
+    let mut inside = columns
+        .iter()
+        .zip(pixels)
+        .filter(|(_, p)| p.is_some())
+        .map(|(c, _)| c);
+    let first = inside.next().cloned().unwrap_or_default();
+    if inside.all(|c| *c == first) {
+        runs.extend_from_slice(&first);
+        return [base, UNIFORM];
+    }
+    let offset_base = offsets.len() as u32;
+    for column in columns {
+        offsets.push((runs.len() as u32 - base) as u16);
+        runs.extend_from_slice(column);
+    }
+    offsets.push((runs.len() as u32 - base) as u16);
+    [base, offset_base]
+}
+
+/// The pixels of tile (tx, ty) in row-major order, `None` outside the frame.
+fn tile_pixels(
+    nu: u32,
+    nv: u32,
+    side: u32,
+    tx: u32,
+    ty: u32,
+) -> impl Iterator<Item = Option<(u32, u32)>> {
+    (0..side * side).map(move |k| {
+        let (i, j) = (tx * side + k % side, ty * side + k / side);
+        (i < nu && j < nv).then_some((i, j))
+    })
+}
+
+impl<'a> RunTiles<'a> {
     /// Reassemble from stored parts (the caller validates them).
     pub fn from_parts(
-        (nu, nv, slices, tile): (u32, u32, u32, u32),
-        bases: Cow<'a, [u32]>,
+        (nu, nv, slices, side): (u32, u32, u32, u32),
+        tiles: Cow<'a, [[u32; 2]]>,
         offsets: Cow<'a, [u16]>,
         runs: Cow<'a, [[u16; 2]]>,
     ) -> Self {
@@ -83,19 +129,19 @@ impl<'a> RunList<'a> {
             nu,
             nv,
             slices,
-            tile,
-            bases,
+            side,
+            tiles,
             offsets,
             runs,
         }
     }
 
-    pub fn tile(&self) -> u32 {
-        self.tile
+    pub fn side(&self) -> u32 {
+        self.side
     }
 
-    pub fn bases(&self) -> &[u32] {
-        &self.bases
+    pub fn tiles(&self) -> &[[u32; 2]] {
+        &self.tiles
     }
 
     pub fn offsets(&self) -> &[u16] {
@@ -106,57 +152,60 @@ impl<'a> RunList<'a> {
         &self.runs
     }
 
-    /// The runs of pixel p.
+    /// The runs of pixel (i, j), which lies inside the frame.
     #[inline]
-    fn column(&self, p: usize) -> &[[u16; 2]] {
-        let tile = self.tile as usize;
-        let base = self.bases[p / tile] as usize;
-        let start = base + self.offsets[p] as usize;
-        let end = if (p + 1) % tile != 0 && p + 1 < self.offsets.len() {
-            base + self.offsets[p + 1] as usize
-        } else {
-            self.bases[p / tile + 1] as usize
-        };
-        &self.runs[start..end]
+    fn column(&self, i: u32, j: u32) -> &[[u16; 2]] {
+        let side = self.side;
+        let tiles_u = self.nu.div_ceil(side);
+        let t = ((j / side) * tiles_u + i / side) as usize;
+        let [base, offset_base] = self.tiles[t];
+        let base = base as usize;
+        if offset_base & UNIFORM != 0 {
+            return &self.runs[base..self.tiles[t + 1][0] as usize];
+        }
+        let k = offset_base as usize + ((j % side) * side + i % side) as usize;
+        &self.runs[base + self.offsets[k] as usize..base + self.offsets[k + 1] as usize]
     }
 }
 
-impl Columns for RunList<'_> {
+impl Columns for RunTiles<'_> {
     #[inline]
     fn occluded(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool {
         let Some((s1, s2)) = clamp_query(self.nu, self.nv, self.slices, i, j, s1, s2) else {
             return false;
         };
-        let p = j as usize * self.nu as usize + i as usize;
         // The first run ending at or after s1 decides.
-        self.column(p)
+        self.column(i, j)
             .iter()
             .find(|r| u32::from(r[1]) >= s1)
             .is_some_and(|r| u32::from(r[0]) <= s2)
     }
 
     fn size_bytes(&self) -> usize {
-        self.bases.len() * 4 + self.offsets.len() * 2 + self.runs.len() * 4
+        self.tiles.len() * 8 + self.offsets.len() * 2 + self.runs.len() * 4
     }
 }
 
-/// Append the occupied runs of a packed column.
-fn push_runs(column: &[u64], d: u32, runs: &mut Vec<[u16; 2]>) {
+/// The occupied runs of a packed column.
+fn column_runs(column: &[u64], d: u32) -> Vec<[u16; 2]> {
+    let mut runs = Vec::new();
     let mut s = 0;
-    while s < d {
-        let Some(start) = next_bit(column, s, d, true) else {
-            return;
-        };
+    while let Some(start) = next_bit(column, s, d, true) {
         let end = next_bit(column, start, d, false).unwrap_or(d);
         runs.push([start as u16, (end - 1) as u16]);
         s = end;
     }
+    runs
 }
 
 /// First slice ≥ `from` (below `d`) whose bit equals `set`.
 fn next_bit(column: &[u64], from: u32, d: u32, set: bool) -> Option<u32> {
+    if from >= d {
+        return None;
+    }
+    let pick = |w: u64| if set { w } else { !w };
     let mut w = (from / 64) as usize;
-    let mut word = if set { column[w] } else { !column[w] } & (u64::MAX << (from % 64));
+    let mut word = pick(column[w]) & (u64::MAX << (from % 64));
     loop {
         if word != 0 {
             let s = w as u32 * 64 + word.trailing_zeros();
@@ -166,6 +215,6 @@ fn next_bit(column: &[u64], from: u32, d: u32, set: bool) -> Option<u32> {
         if w >= column.len() {
             return None;
         }
-        word = if set { column[w] } else { !column[w] };
+        word = pick(column[w]);
     }
 }

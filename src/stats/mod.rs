@@ -9,11 +9,14 @@ use std::fmt;
 use std::time::{Duration, Instant};
 
 use crate::direction::{DirectionError, DirectionSet};
+use crate::encoding::{Columns, EncodingKind, FrameColumns};
 use crate::frame::{FrameError, FrameParams};
 use crate::query::{Index, LocalSegment, QueryOptions, Variant};
 use crate::reference::Reference;
 use crate::scene::Scene;
 use crate::workload;
+
+pub mod table;
 
 /// What to measure.
 #[derive(Clone, Copy, Debug)]
@@ -25,6 +28,8 @@ pub struct StatsConfig {
     pub segments: usize,
     pub seed: u64,
     pub endpoint_tolerance: f64,
+    /// The encoding the segment queries read.
+    pub encoding: EncodingKind,
 }
 
 impl Default for StatsConfig {
@@ -35,6 +40,7 @@ impl Default for StatsConfig {
             segments: 100_000,
             seed: 1,
             endpoint_tolerance: crate::query::DEFAULT_ENDPOINT_TOLERANCE,
+            encoding: EncodingKind::Runs,
         }
     }
 }
@@ -108,6 +114,9 @@ pub struct StatsReport {
     pub occupied_voxels: u64,
     pub total_voxels: u64,
     pub grid_bytes: usize,
+    /// Bytes of all frames in the chosen encoding, and the time to encode them.
+    pub encoded_bytes: usize,
+    pub encoding: Duration,
     pub slicing: Duration,
     pub reference_build: Duration,
     pub exact_occluded: usize,
@@ -121,6 +130,8 @@ pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<StatsReport, Stats
     let directions = DirectionSet::new(config.direction_resolution)?;
     let worst_angle_degrees = directions.worst_angle().to_degrees();
     let (index, slicing) = timed(|| Index::build(scene, directions, config.frame));
+    let (encoded, encoding) =
+        timed(|| index.map_columns(|grid| FrameColumns::build(config.encoding, grid)));
     let (reference, reference_build) = timed(|| Reference::new(scene));
     let segments = workload::uniform_in_box(&scene.local_bounds, config.segments, config.seed);
 
@@ -137,7 +148,8 @@ pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<StatsReport, Stats
                 variant,
                 endpoint_tolerance: config.endpoint_tolerance,
             };
-            let (answers, seconds) = timed(|| classify(&segments, |s| index.occluded(s, &options)));
+            let (answers, seconds) =
+                timed(|| classify(&segments, |s| encoded.occluded(s, &options)));
             Classifier {
                 name,
                 seconds: seconds.as_secs_f64(),
@@ -158,6 +170,8 @@ pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<StatsReport, Stats
             .map(|f| f.columns() as u64 * u64::from(f.slices))
             .sum(),
         grid_bytes: index.columns.iter().map(|c| c.size_bytes()).sum(),
+        encoded_bytes: encoded.columns.iter().map(|c| c.size_bytes()).sum(),
+        encoding,
         slicing,
         reference_build,
         exact_occluded: exact.iter().filter(|&&o| o).count(),
@@ -197,6 +211,14 @@ impl fmt::Display for StatsReport {
             self.total_voxels,
             100.0 * self.occupied_voxels as f64 / self.total_voxels.max(1) as f64,
             self.grid_bytes as f64 / 1e6
+        )?;
+        writeln!(
+            f,
+            "encoding        {}: {:.2} MB ({:.1} KB per frame), encoded in {:.3} s",
+            c.encoding.name(),
+            self.encoded_bytes as f64 / 1e6,
+            self.encoded_bytes as f64 / 1024.0 / self.directions as f64,
+            self.encoding.as_secs_f64()
         )?;
         writeln!(
             f,
