@@ -78,30 +78,68 @@ pub struct Frame {
     voxel_from_local: DAffine3,
 }
 
+/// How a frame's resolution and slice count are chosen.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FrameSizing {
+    /// The same resolution and slice count for every direction.
+    Fixed(FrameParams),
+    /// Per direction, as many pixels and slices (2^m − 1) as cover the
+    /// scene's tight extents with voxels of about this edge length (local
+    /// units; the pixel is at most this, a slice at most this thick).
+    VoxelSize(f64),
+}
+
+impl FrameSizing {
+    /// The default: voxels of 1/256 of the scene's diagonal (a power of two,
+    /// so a scene scaled by a power of two gets the same grid).
+    pub fn default_for(scene: &Scene) -> Self {
+        Self::VoxelSize(scene.local_bounds.diagonal() / 256.0)
+    }
+}
+
 impl Frame {
     /// The frame of unit direction `w` over the scene's triangles.
     pub fn new(scene: &Scene, w: DVec3, params: FrameParams) -> Self {
+        Self::sized(scene, w, FrameSizing::Fixed(params))
+    }
+
+    /// The frame of unit direction `w`, sized as `sizing` says.
+    pub fn sized(scene: &Scene, w: DVec3, sizing: FrameSizing) -> Self {
         let (u, v) = orthonormal_basis(w);
-        let mut lo = DVec3::splat(f64::INFINITY);
-        let mut hi = DVec3::splat(f64::NEG_INFINITY);
-        for p in scene.triangles.iter().flatten() {
-            let p = p.as_dvec3();
-            let q = DVec3::new(p.dot(u), p.dot(v), p.dot(w));
-            lo = lo.min(q);
-            hi = hi.max(q);
-        }
+        let (lo, hi) = projected_bounds(scene, u, v, w);
         // A flat scene seen edge-on has a zero extent; give every axis a floor
         // relative to the scene's size (a power of two, so scaling stays exact).
         let floor = scene.local_bounds.diagonal().max(f64::MIN_POSITIVE) * (-20f64).exp2();
         let extent = (hi - lo).max(DVec3::splat(floor));
-        let centre = (hi + lo) * 0.5;
+        let params = match sizing {
+            FrameSizing::Fixed(params) => params,
+            FrameSizing::VoxelSize(size) => params_for_voxel(extent, size),
+        };
         let pixel = extent.x.max(extent.y) / f64::from(params.resolution);
         let nu = pixels_for(extent.x, pixel, params.resolution);
         let nv = pixels_for(extent.y, pixel, params.resolution);
         let thickness = extent.z / f64::from(params.slices);
         let size = DVec3::new(f64::from(nu) * pixel, f64::from(nv) * pixel, extent.z);
-        let min = centre - size * 0.5;
-        let voxel = DVec3::new(pixel, pixel, thickness);
+        let min = (hi + lo) * 0.5 - size * 0.5;
+        Self::from_parts(
+            w,
+            u,
+            v,
+            min,
+            DVec3::new(pixel, pixel, thickness),
+            [nu, nv, params.slices],
+        )
+    }
+
+    /// Reassemble a frame from its basis, grid corner, voxel size and counts.
+    pub fn from_parts(
+        w: DVec3,
+        u: DVec3,
+        v: DVec3,
+        min: DVec3,
+        voxel: DVec3,
+        [nu, nv, slices]: [u32; 3],
+    ) -> Self {
         // Rows u / pixel, v / pixel, w / thickness; then the grid's corner moves to 0.
         let rows = DMat3::from_cols(u / voxel.x, v / voxel.y, w / voxel.z).transpose();
         Self {
@@ -112,7 +150,7 @@ impl Frame {
             voxel,
             nu,
             nv,
-            slices: params.slices,
+            slices,
             voxel_from_local: DAffine3::from_mat3_translation(rows, -min / voxel),
         }
     }
@@ -133,6 +171,27 @@ impl Frame {
     pub fn columns(&self) -> usize {
         self.nu as usize * self.nv as usize
     }
+}
+
+/// The lowest and highest (u, v, w) projections of the scene's vertices.
+fn projected_bounds(scene: &Scene, u: DVec3, v: DVec3, w: DVec3) -> (DVec3, DVec3) {
+    let mut lo = DVec3::splat(f64::INFINITY);
+    let mut hi = DVec3::splat(f64::NEG_INFINITY);
+    for p in scene.triangles.iter().flatten() {
+        let p = p.as_dvec3();
+        let q = DVec3::new(p.dot(u), p.dot(v), p.dot(w));
+        lo = lo.min(q);
+        hi = hi.max(q);
+    }
+    (lo, hi)
+}
+
+/// Resolution and slice count (2^m − 1) covering `extent` with voxels of edge `size`.
+fn params_for_voxel(extent: DVec3, size: f64) -> FrameParams {
+    let cells = |length: f64| (length / size).ceil().clamp(1.0, f64::from(u32::MAX)) as u32;
+    let resolution = cells(extent.x.max(extent.y)).min(MAX_RESOLUTION);
+    let slices = (cells(extent.z).min(MAX_SLICES) + 1).next_power_of_two() - 1;
+    FrameParams { resolution, slices }
 }
 
 /// Pixels needed to cover `extent` with pixels of size `pixel`, at least one.

@@ -8,6 +8,7 @@
 //! triangle count. [`reference`] is the exact BVH ray caster every accuracy
 //! figure is measured against. See `ARCHITECTURE.md` for the walk-through.
 
+pub mod archive;
 pub mod direction;
 pub mod encoding;
 pub mod frame;

@@ -1,14 +1,11 @@
 //! The `qvis` command line.
 
+mod cli;
+
 use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use glam::DVec3;
-use qvis::encoding::EncodingKind;
-use qvis::frame::FrameParams;
-use qvis::scene::Scene;
-use qvis::stats::{StatsConfig, table};
 
 #[derive(Parser)]
 #[command(
@@ -24,66 +21,19 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Load a scene, slice it, and measure both segment queries against the exact reference.
-    Stats(StatsArgs),
+    Stats(cli::stats::StatsArgs),
+    /// Build a scene's archive: slice and encode every direction, written atomically.
+    Build(cli::build::BuildArgs),
+    /// Answer segments from an archive (a file of segments or random ones).
+    Query(cli::query::QueryArgs),
+    /// Print an archive's header, sections and per-direction sizes, and verify its checksums.
+    Inspect(cli::inspect::InspectArgs),
     /// Write the procedural sample scenes (pinetree, 5trees, simple scenes) as .glb files.
     Samples {
         /// Folder to write into.
         #[arg(long, default_value = "scenes")]
         out: PathBuf,
     },
-}
-
-#[derive(clap::Args)]
-struct StatsArgs {
-    /// Scene file (.gltf, .glb or .obj).
-    scene: PathBuf,
-    /// Cells per cube face of the direction set (K = 3r² directions).
-    #[arg(long, default_value_t = 8)]
-    directions: u32,
-    /// Pixels along the longer side of each frame's image.
-    #[arg(long, default_value_t = 128)]
-    resolution: u32,
-    /// Slices per frame (2^m − 1).
-    #[arg(long, default_value_t = 127)]
-    slices: u32,
-    /// Random segments to classify.
-    #[arg(long, default_value_t = 100_000)]
-    segments: usize,
-    /// Seed of the random segments.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Voxel edges trimmed off each end of a segment.
-    #[arg(long, default_value_t = qvis::query::DEFAULT_ENDPOINT_TOLERANCE)]
-    tolerance: f64,
-    /// The encoding the segment queries read.
-    #[arg(long, value_enum, default_value_t = EncodingKind::Runs)]
-    encoding: EncodingKind,
-    /// Print the paper's Tables 1–2 for one direction instead: encoding sizes,
-    /// build times and query rates at n ∈ {128, 256, 512} × d ∈ {127, 255, 511}.
-    #[arg(long)]
-    table: bool,
-    /// The direction of `--table`, as x,y,z.
-    #[arg(long, default_value = "0,1,0", value_parser = parse_direction)]
-    direction: DVec3,
-    /// Random parallel rays per cell of `--table`.
-    #[arg(long, default_value_t = 1_000_000)]
-    rays: usize,
-}
-
-/// Parse "x,y,z" into a unit vector.
-fn parse_direction(text: &str) -> Result<DVec3, String> {
-    let parts: Vec<f64> = text
-        .split(',')
-        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("{p:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    let [x, y, z] = parts[..] else {
-        return Err(format!("expected x,y,z, got {text:?}"));
-    };
-    let d = DVec3::new(x, y, z);
-    if !d.is_finite() || d.length() == 0.0 {
-        return Err(format!("{text:?} is not a usable direction"));
-    }
-    Ok(d.normalize())
 }
 
 fn main() -> Result<()> {
@@ -94,66 +44,15 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::Stats(args) => stats(&args)?,
+        Command::Stats(args) => cli::stats::run(&args),
+        Command::Build(args) => cli::build::run(&args),
+        Command::Query(args) => cli::query::run(&args),
+        Command::Inspect(args) => cli::inspect::run(&args),
         Command::Samples { out } => {
             for path in qvis::scene::samples::write_all(&out)? {
                 println!("wrote {}", path.display());
             }
+            Ok(())
         }
-    }
-    Ok(())
-}
-
-fn stats(args: &StatsArgs) -> Result<()> {
-    let scene = Scene::load(&args.scene)?;
-    print_scene(&scene);
-    if args.table {
-        print!(
-            "{}",
-            table::measure(&scene, args.direction, args.rays, args.seed)
-        );
-        return Ok(());
-    }
-    let config = StatsConfig {
-        direction_resolution: args.directions,
-        frame: FrameParams {
-            resolution: args.resolution,
-            slices: args.slices,
-        },
-        segments: args.segments,
-        seed: args.seed,
-        endpoint_tolerance: args.tolerance,
-        encoding: args.encoding,
-    };
-    let report = qvis::stats::measure(&scene, &config)?;
-    print!("{report}");
-    Ok(())
-}
-
-fn print_scene(scene: &Scene) {
-    let s = &scene.stats;
-    println!(
-        "scene           {} (content hash {})",
-        scene.name,
-        &scene.content_hash[..16]
-    );
-    println!(
-        "triangles       {} read: {} kept, {} degenerate and {} non-finite dropped; {} point/line primitives skipped; {} mesh instances",
-        s.triangles_read,
-        s.kept(),
-        s.dropped_degenerate,
-        s.dropped_non_finite,
-        s.skipped_point_line_primitives,
-        s.mesh_instances
-    );
-    let b = scene.world_bounds();
-    println!(
-        "bounds          {:.4} .. {:.4} (size {:.4})",
-        b.min,
-        b.max,
-        b.size()
-    );
-    for w in &s.warnings {
-        println!("warning         {w}");
     }
 }

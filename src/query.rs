@@ -64,6 +64,36 @@ pub enum QueryError {
     NonFinite(Vec3),
     #[error("segment end point {0} lies beyond ±{MAX_COORDINATE:e}")]
     OutOfRange(Vec3),
+    #[error("{0} bytes of segments: not a whole number of {SEGMENT_BYTES}-byte records")]
+    WireLength(usize),
+}
+
+/// Bytes per segment in the binary wire format: `p0.x p0.y p0.z p1.x p1.y
+/// p1.z` as little-endian f32, no header (files and HTTP bodies alike).
+pub const SEGMENT_BYTES: usize = 24;
+
+/// Decode the binary wire format.
+pub fn decode_segments(bytes: &[u8]) -> Result<Vec<Segment>, QueryError> {
+    if !bytes.len().is_multiple_of(SEGMENT_BYTES) {
+        return Err(QueryError::WireLength(bytes.len()));
+    }
+    let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    Ok(bytes
+        .chunks_exact(SEGMENT_BYTES)
+        .map(|r| {
+            let v: Vec<f32> = r.chunks_exact(4).map(f).collect();
+            Segment::new(Vec3::new(v[0], v[1], v[2]), Vec3::new(v[3], v[4], v[5]))
+        })
+        .collect())
+}
+
+/// Encode segments in the binary wire format.
+pub fn encode_segments(segments: &[Segment]) -> Vec<u8> {
+    segments
+        .iter()
+        .flat_map(|s| s.p0.to_array().into_iter().chain(s.p1.to_array()))
+        .flat_map(f32::to_le_bytes)
+        .collect()
 }
 
 impl Segment {

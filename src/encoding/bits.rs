@@ -40,6 +40,18 @@ impl<'a> BitColumns<'a> {
     pub fn words(&self) -> &[u64] {
         &self.words
     }
+
+    /// Check that stored parts hold exactly one column per pixel.
+    pub fn validate(&self) -> Result<(), String> {
+        let expected = self.nu as usize * self.nv as usize * self.slices.div_ceil(64) as usize;
+        if self.words.len() != expected {
+            return Err(format!(
+                "{} words where {expected} are needed",
+                self.words.len()
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Columns for BitColumns<'_> {

@@ -27,7 +27,7 @@
 //! **Classify** is Figure 5 as a loop: at most m steps, each one quadtree
 //! lookup (O(log n)).
 
-use super::quadtree::{QuadForest, QuadForestBuilder};
+use super::quadtree::{QuadForest, QuadForestBuilder, levels_for};
 use super::{Columns, clamp_query};
 use crate::slice::Occupancy;
 
@@ -90,6 +90,27 @@ impl<'a> DepthTree<'a> {
 
     pub fn images(&self) -> &QuadForest<'a> {
         &self.images
+    }
+
+    /// Check that stored parts cannot make a lookup fail: one image per
+    /// slice, the padded side of the frame, and a sound node array.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.images.roots().len() != self.slices as usize {
+            return Err(format!(
+                "{} depth images for {} slices",
+                self.images.roots().len(),
+                self.slices
+            ));
+        }
+        if self.images.levels() != levels_for(self.nu, self.nv) {
+            return Err(format!(
+                "quadtree depth {} for a {} × {} image",
+                self.images.levels(),
+                self.nu,
+                self.nv
+            ));
+        }
+        self.images.validate()
     }
 
     /// C(x) of pixel (i, j): the pulled value of tree node x.

@@ -76,6 +76,19 @@ pub enum EncodingKind {
 impl EncodingKind {
     pub const ALL: [Self; 3] = [Self::Bits, Self::DepthTree, Self::Runs];
 
+    /// The code stored in archives.
+    pub fn code(self) -> u32 {
+        match self {
+            Self::Bits => 1,
+            Self::DepthTree => 2,
+            Self::Runs => 3,
+        }
+    }
+
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.code() == code)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Self::Bits => "bits",
@@ -105,6 +118,15 @@ impl FrameColumns<'static> {
 }
 
 impl FrameColumns<'_> {
+    /// Check that stored parts are sound enough for every query to stay in bounds.
+    pub fn validate(&self) -> Result<(), String> {
+        match self {
+            Self::Bits(c) => c.validate(),
+            Self::DepthTree(c) => c.validate(),
+            Self::Runs(c) => c.validate(),
+        }
+    }
+
     pub fn kind(&self) -> EncodingKind {
         match self {
             Self::Bits(_) => EncodingKind::Bits,

@@ -104,6 +104,11 @@ impl<'a> QuadForest<'a> {
     }
 }
 
+/// log2 of the padded side of an n_u × n_v image.
+pub fn levels_for(nu: u32, nv: u32) -> u32 {
+    nu.max(nv).max(1).next_power_of_two().trailing_zeros()
+}
+
 /// Builds a [`QuadForest`] image by image.
 pub struct QuadForestBuilder {
     nu: u32,
@@ -120,7 +125,7 @@ const MIXED: u32 = u32::MAX;
 
 impl QuadForestBuilder {
     pub fn new(nu: u32, nv: u32) -> Self {
-        let levels = nu.max(nv).max(1).next_power_of_two().trailing_zeros();
+        let levels = levels_for(nu, nv);
         Self {
             nu,
             nv,

@@ -152,6 +152,57 @@ impl<'a> RunTiles<'a> {
         &self.runs
     }
 
+    /// Check that stored parts cannot send a lookup out of bounds: one tile
+    /// entry per tile plus the closing one, run bases rising to the run
+    /// count, and each mixed tile's offsets inside the array, rising, and
+    /// within the tile's runs; runs inside the frame's slices.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.side != tile_side(self.slices) {
+            return Err(format!(
+                "tile side {} for {} slices",
+                self.side, self.slices
+            ));
+        }
+        let count = (self.nu.div_ceil(self.side) * self.nv.div_ceil(self.side)) as usize;
+        if self.tiles.len() != count + 1 {
+            return Err(format!(
+                "{} tile entries for {count} tiles",
+                self.tiles.len()
+            ));
+        }
+        if self.tiles[count][0] as usize != self.runs.len() {
+            return Err("the closing tile entry does not hold the run count".into());
+        }
+        let per_tile = (self.side * self.side) as usize + 1;
+        for (t, pair) in self.tiles.windows(2).enumerate() {
+            let ([base, offset_base], [next, _]) = (pair[0], pair[1]);
+            if base > next {
+                return Err(format!("tile {t}: run base {base} after {next}"));
+            }
+            if offset_base & UNIFORM == 0 {
+                let start = offset_base as usize;
+                let offsets = self
+                    .offsets
+                    .get(start..start + per_tile)
+                    .ok_or(format!("tile {t}: offsets outside the array"))?;
+                let rising = offsets.windows(2).all(|o| o[0] <= o[1]);
+                if !rising || base as usize + offsets[per_tile - 1] as usize > next as usize {
+                    return Err(format!(
+                        "tile {t}: offsets out of order or past the tile's runs"
+                    ));
+                }
+            }
+        }
+        match self
+            .runs
+            .iter()
+            .find(|r| r[0] > r[1] || u32::from(r[1]) >= self.slices)
+        {
+            Some(r) => Err(format!("run {r:?} outside {} slices", self.slices)),
+            None => Ok(()),
+        }
+    }
+
     /// The runs of pixel (i, j), which lies inside the frame.
     #[inline]
     fn column(&self, i: u32, j: u32) -> &[[u16; 2]] {

@@ -1,0 +1,180 @@
+//! The on-disk records of an archive (see `proto/archive.md`), as `#[repr(C)]`
+//! Pod structs whose sizes are asserted at compile time. Little endian only:
+//! the writer and reader refuse other targets at compile time.
+
+use bytemuck::{Pod, Zeroable};
+
+#[cfg(not(target_endian = "little"))]
+compile_error!("qvis archives are little endian; this target is not");
+
+/// First bytes of every archive.
+pub const MAGIC: [u8; 8] = *b"QVISARCH";
+/// First bytes of the footer.
+pub const FOOTER_MAGIC: [u8; 8] = *b"QVISEND\0";
+/// The format version this build writes and reads.
+pub const VERSION: u32 = 1;
+/// Written as a u32; reads back as this value only on a little-endian file.
+pub const ENDIAN_MARK: u32 = 0x0102_0304;
+/// Every section starts at a multiple of this, so arrays cast in place.
+pub const ALIGN: u64 = 64;
+
+/// How frames were sized, in [`Header::sizing`].
+pub const SIZING_FIXED: u32 = 1;
+pub const SIZING_VOXEL: u32 = 2;
+
+/// The file header, at offset 0.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct Header {
+    pub magic: [u8; 8],
+    pub version: u32,
+    pub endian: u32,
+    pub header_size: u32,
+    /// [`crate::encoding::EncodingKind::code`].
+    pub encoding: u32,
+    /// Cells per cube face r of the direction set.
+    pub direction_resolution: u32,
+    /// K = 3r², the number of directions.
+    pub directions: u32,
+    pub triangle_count: u64,
+    /// World position of local zero.
+    pub origin: [f64; 3],
+    /// Local bounds of the scene's triangles.
+    pub bounds_min: [f64; 3],
+    pub bounds_max: [f64; 3],
+    /// [`SIZING_FIXED`] or [`SIZING_VOXEL`].
+    pub sizing: u32,
+    pub fixed_resolution: u32,
+    pub fixed_slices: u32,
+    pub reserved0: u32,
+    pub voxel_size: f64,
+    /// BLAKE3 of the scene's kept world-space triangles.
+    pub content_hash: [u8; 32],
+    /// `CARGO_PKG_VERSION` of the writer, NUL padded.
+    pub tool_version: [u8; 16],
+    pub reserved: [u8; 64],
+    /// xxh3-64 of every byte above.
+    pub checksum: u64,
+}
+
+impl Header {
+    /// The scene's content hash as the hex string [`crate::scene::Scene`] holds.
+    pub fn content_hash_hex(&self) -> String {
+        self.content_hash
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
+}
+
+/// One entry of the section table.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+pub struct SectionEntry {
+    pub kind: u32,
+    /// Index of the direction the section belongs to.
+    pub direction: u32,
+    pub offset: u64,
+    pub length: u64,
+    /// xxh3-64 of the section's bytes.
+    pub checksum: u64,
+}
+
+/// The footer, in the last bytes of the file.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct Footer {
+    pub magic: [u8; 8],
+    pub version: u32,
+    pub section_count: u32,
+    pub table_offset: u64,
+    /// xxh3-64 of the section table.
+    pub table_checksum: u64,
+    pub file_length: u64,
+    pub reserved: [u8; 16],
+    /// xxh3-64 of every byte above.
+    pub checksum: u64,
+}
+
+/// A frame: basis, grid corner, voxel size and counts.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct FrameRecord {
+    pub w: [f64; 3],
+    pub u: [f64; 3],
+    pub v: [f64; 3],
+    pub min: [f64; 3],
+    pub voxel: [f64; 3],
+    pub nu: u32,
+    pub nv: u32,
+    pub slices: u32,
+    /// Quadtree levels (depth tree) or tile side (runs); 0 for bits.
+    pub encoding_param: u32,
+}
+
+const _: () = assert!(size_of::<Header>() == 256);
+const _: () = assert!(size_of::<SectionEntry>() == 32);
+const _: () = assert!(size_of::<Footer>() == 64);
+const _: () = assert!(size_of::<FrameRecord>() == 136);
+
+/// What a section holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SectionKind {
+    /// One [`FrameRecord`].
+    Frame,
+    /// Bit columns: u64 words.
+    BitWords,
+    /// Depth tree: one u32 root per depth image.
+    QuadRoots,
+    /// Depth tree: u32 quadtree nodes.
+    QuadNodes,
+    /// Run tiles: `[u32; 2]` tile entries.
+    RunTiles,
+    /// Run tiles: u16 offsets.
+    RunOffsets,
+    /// Run tiles: `[u16; 2]` runs.
+    Runs,
+}
+
+impl SectionKind {
+    pub const ALL: [Self; 7] = [
+        Self::Frame,
+        Self::BitWords,
+        Self::QuadRoots,
+        Self::QuadNodes,
+        Self::RunTiles,
+        Self::RunOffsets,
+        Self::Runs,
+    ];
+
+    pub fn code(self) -> u32 {
+        Self::ALL.iter().position(|&k| k == self).unwrap_or(0) as u32 + 1
+    }
+
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.get(code.checked_sub(1)? as usize).copied()
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Frame => "frame",
+            Self::BitWords => "bit-words",
+            Self::QuadRoots => "quad-roots",
+            Self::QuadNodes => "quad-nodes",
+            Self::RunTiles => "run-tiles",
+            Self::RunOffsets => "run-offsets",
+            Self::Runs => "runs",
+        }
+    }
+}
+
+/// xxh3-64, the checksum of every section, table, header and footer.
+pub fn checksum(bytes: &[u8]) -> u64 {
+    xxhash_rust::xxh3::xxh3_64(bytes)
+}
+
+/// The bytes of a record up to (not including) its trailing checksum.
+pub fn checked_bytes<T: Pod>(record: &T) -> &[u8] {
+    let bytes = bytemuck::bytes_of(record);
+    &bytes[..bytes.len() - 8]
+}

@@ -1,0 +1,87 @@
+//! Archives: one memory-mapped, versioned, checksummed file per scene.
+//!
+//! The format is specified in `proto/archive.md`. [`build`] slices and
+//! encodes a scene direction by direction and streams the sections into a
+//! temporary file beside the target, then fsyncs and renames it over the
+//! target, so a crash leaves the old archive or the new one, never a torn
+//! file. [`Archive::open`] maps the file and validates every offset and
+//! length before any slice is made; the encodings then read their arrays in
+//! place. All `unsafe` lives in [`view`].
+
+mod format;
+mod reader;
+mod view;
+mod writer;
+
+pub use format::{ALIGN, Header, SectionEntry, SectionKind, VERSION};
+pub use reader::{Archive, Verify};
+pub use writer::{BuildReport, Progress, build};
+
+use std::path::{Path, PathBuf};
+
+use crate::encoding::EncodingKind;
+use crate::frame::FrameSizing;
+
+/// Errors of archive building and reading; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ArchiveError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: corrupt archive: {what}")]
+    DataCorruption { path: PathBuf, what: String },
+    #[error("{path}: archive format version {found}, this build reads version {supported}")]
+    IncompatibleVersion {
+        path: PathBuf,
+        found: u32,
+        supported: u32,
+    },
+    #[error("{path}: invalid build parameters: {what}")]
+    InvalidParams { path: PathBuf, what: String },
+    #[error("{path}: build cancelled")]
+    Cancelled { path: PathBuf },
+}
+
+impl ArchiveError {
+    fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Self + '_ {
+        move |source| Self::Io {
+            path: path.to_owned(),
+            source,
+        }
+    }
+
+    fn corrupt(path: &Path, what: impl Into<String>) -> Self {
+        Self::DataCorruption {
+            path: path.to_owned(),
+            what: what.into(),
+        }
+    }
+}
+
+/// What to build. The defaults model only what the scene needs: voxels of
+/// 1/256 of its diagonal, each direction's grid tight around the scene's
+/// projection ([`FrameSizing::default_for`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BuildParams {
+    /// Cells per cube face r of the direction set (K = 3r² directions).
+    pub direction_resolution: u32,
+    /// How frames are sized; `None` picks [`FrameSizing::default_for`] the scene.
+    pub sizing: Option<FrameSizing>,
+    pub encoding: EncodingKind,
+}
+
+/// The default direction-set resolution: 13 × 13 cells per face, K = 507.
+pub const DEFAULT_DIRECTION_RESOLUTION: u32 = 13;
+
+impl Default for BuildParams {
+    fn default() -> Self {
+        Self {
+            direction_resolution: DEFAULT_DIRECTION_RESOLUTION,
+            sizing: None,
+            encoding: EncodingKind::Runs,
+        }
+    }
+}

@@ -1,0 +1,446 @@
+//! Opening an archive: validate, then read in place.
+//!
+//! **Always at open** (cheap, O(sections + array lengths)): file length,
+//! magic, version, endianness, header and footer checksums, the section
+//! table's checksum and every entry's kind, direction, alignment and range
+//! (checked arithmetic, inside the file), exactly the sections each
+//! direction's encoding needs, each frame record (finite, positive, matching
+//! its direction-set member), and each encoding's structure (array lengths,
+//! offsets, quadtree child links), so no query can index out of bounds or
+//! loop, whatever the bytes.
+//!
+//! **Section checksums**: all at open with [`Verify::AtOpen`] (the default);
+//! with [`Verify::Lazy`], a direction's sections are hashed the first time a
+//! batch needs that direction ([`Archive::check_directions`]).
+
+use std::borrow::Cow;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use bytemuck::{Pod, pod_read_unaligned};
+use glam::DVec3;
+use rayon::prelude::*;
+
+use super::ArchiveError;
+use super::format::{
+    self, ENDIAN_MARK, FOOTER_MAGIC, Footer, FrameRecord, Header, MAGIC, SectionEntry, SectionKind,
+    VERSION,
+};
+use super::view::Mapped;
+use crate::direction::DirectionSet;
+use crate::encoding::quadtree::QuadForest;
+use crate::encoding::{BitColumns, DepthTree, EncodingKind, FrameColumns, RunTiles};
+use crate::frame::{Frame, MAX_RESOLUTION, MAX_SLICES};
+use crate::query::{Index, LocalSegment};
+use crate::scene::Bounds;
+
+/// When section checksums are verified.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Verify {
+    /// Every section at open.
+    #[default]
+    AtOpen,
+    /// A direction's sections on its first use.
+    Lazy,
+}
+
+/// An open archive: `Send + Sync`, share it behind an `Arc`.
+pub struct Archive {
+    path: PathBuf,
+    header: Header,
+    sections: Vec<SectionEntry>,
+    /// Per direction, the indices of its sections in `sections`.
+    by_direction: Vec<Vec<usize>>,
+    /// Per direction, the lazy checksum verdict.
+    checked: Vec<OnceLock<Result<(), String>>>,
+    /// Borrows `map` (see `view`): declared before it, so dropped first.
+    index: Index<FrameColumns<'static>>,
+    map: Mapped,
+}
+
+impl Archive {
+    /// Open and validate an archive.
+    pub fn open(path: &Path, verify: Verify) -> Result<Self, ArchiveError> {
+        let file = File::open(path).map_err(ArchiveError::io(path))?;
+        let length = file.metadata().map_err(ArchiveError::io(path))?.len();
+        let minimum = (size_of::<Header>() + size_of::<Footer>()) as u64;
+        if length < minimum {
+            let what = format!("{length} bytes, shorter than a header and a footer");
+            return Err(ArchiveError::corrupt(path, what));
+        }
+        let map = Mapped::open(&file).map_err(ArchiveError::io(path))?;
+        // SAFETY: the borrows end up in `index`, which `Archive` drops before
+        // `map` and lends only through `&self` (view.rs, invariant 2).
+        let bytes = unsafe { map.lend() };
+        let layout = Layout::parse(path, bytes)?;
+        if verify == Verify::AtOpen {
+            let bad = layout
+                .sections
+                .par_iter()
+                .find_any(|s| !section_ok(bytes, s));
+            if let Some(s) = bad {
+                return Err(ArchiveError::corrupt(path, checksum_message(s)));
+            }
+        }
+        let index = layout.index(path, bytes)?;
+        let checked = (0..layout.by_direction.len())
+            .map(|_| match verify {
+                Verify::AtOpen => OnceLock::from(Ok(())),
+                Verify::Lazy => OnceLock::new(),
+            })
+            .collect();
+        Ok(Self {
+            path: path.to_owned(),
+            header: layout.header,
+            sections: layout.sections,
+            by_direction: layout.by_direction,
+            checked,
+            index,
+            map,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+
+    pub fn sections(&self) -> &[SectionEntry] {
+        &self.sections
+    }
+
+    /// File length in bytes.
+    pub fn size_bytes(&self) -> usize {
+        self.map.bytes().len()
+    }
+
+    pub fn encoding(&self) -> EncodingKind {
+        EncodingKind::from_code(self.header.encoding).unwrap_or(EncodingKind::Runs)
+    }
+
+    /// The discretization, reading the mapped file in place.
+    pub fn index(&self) -> &Index<FrameColumns<'_>> {
+        &self.index
+    }
+
+    /// Bytes of direction `k`'s sections.
+    pub fn direction_bytes(&self, k: usize) -> u64 {
+        self.by_direction[k]
+            .iter()
+            .map(|&s| self.sections[s].length)
+            .sum()
+    }
+
+    /// Verify the checksums of the given directions' sections (each once; a
+    /// no-op for directions already checked or opened with [`Verify::AtOpen`]).
+    pub fn check_directions(
+        &self,
+        directions: impl IntoIterator<Item = usize>,
+    ) -> Result<(), ArchiveError> {
+        for k in directions {
+            let verdict = self.checked[k].get_or_init(|| {
+                let bad = self.by_direction[k]
+                    .iter()
+                    .map(|&s| &self.sections[s])
+                    .find(|s| !section_ok(self.map.bytes(), s));
+                bad.map_or(Ok(()), |s| Err(checksum_message(s)))
+            });
+            if let Err(what) = verdict {
+                return Err(ArchiveError::corrupt(&self.path, what.clone()));
+            }
+        }
+        Ok(())
+    }
+
+    /// Verify the directions a batch of segments will read (see [`Verify::Lazy`]).
+    pub fn check_segments(
+        &self,
+        segments: &[LocalSegment],
+        interpolate: bool,
+    ) -> Result<(), ArchiveError> {
+        if self.checked.iter().all(|c| matches!(c.get(), Some(Ok(())))) {
+            return Ok(());
+        }
+        let set = &self.index.directions;
+        let mut needed = vec![false; set.len()];
+        for s in segments.iter().filter(|s| s.p0 != s.p1) {
+            let d = s.p1 - s.p0;
+            if interpolate {
+                set.interpolate(d)
+                    .iter()
+                    .for_each(|&(k, _)| needed[k] = true);
+            } else {
+                needed[set.nearest(d)] = true;
+            }
+        }
+        self.check_directions(
+            needed
+                .iter()
+                .enumerate()
+                .filter(|(_, n)| **n)
+                .map(|(k, _)| k),
+        )
+    }
+
+    /// Verify every section's checksum now.
+    pub fn verify_all(&self) -> Result<(), ArchiveError> {
+        self.check_directions(0..self.by_direction.len())
+    }
+}
+
+fn section_ok(bytes: &[u8], s: &SectionEntry) -> bool {
+    let range = s.offset as usize..(s.offset + s.length) as usize;
+    format::checksum(&bytes[range]) == s.checksum
+}
+
+fn checksum_message(s: &SectionEntry) -> String {
+    let kind = SectionKind::from_code(s.kind).map_or("?", SectionKind::name);
+    format!(
+        "checksum mismatch in the {kind} section of direction {} at offset {}",
+        s.direction, s.offset
+    )
+}
+
+/// The validated structure of the file, before any array is cast.
+struct Layout {
+    header: Header,
+    sections: Vec<SectionEntry>,
+    by_direction: Vec<Vec<usize>>,
+    directions: DirectionSet,
+    encoding: EncodingKind,
+}
+
+impl Layout {
+    fn parse(path: &Path, bytes: &[u8]) -> Result<Self, ArchiveError> {
+        let corrupt = |what: String| ArchiveError::corrupt(path, what);
+        let header: Header = pod_read_unaligned(&bytes[..size_of::<Header>()]);
+        if header.magic != MAGIC {
+            return Err(corrupt("not a qvis archive (bad magic)".into()));
+        }
+        if header.version != VERSION {
+            return Err(ArchiveError::IncompatibleVersion {
+                path: path.to_owned(),
+                found: header.version,
+                supported: VERSION,
+            });
+        }
+        if header.endian != ENDIAN_MARK || header.header_size as usize != size_of::<Header>() {
+            return Err(corrupt("unexpected endianness or header size".into()));
+        }
+        if format::checksum(format::checked_bytes(&header)) != header.checksum {
+            return Err(corrupt("header checksum mismatch".into()));
+        }
+        let footer: Footer = pod_read_unaligned(&bytes[bytes.len() - size_of::<Footer>()..]);
+        if footer.magic != FOOTER_MAGIC
+            || format::checksum(format::checked_bytes(&footer)) != footer.checksum
+        {
+            return Err(corrupt(
+                "missing or damaged footer (truncated file?)".into(),
+            ));
+        }
+        if footer.file_length != bytes.len() as u64 {
+            let what = format!(
+                "{} bytes where the footer says {}",
+                bytes.len(),
+                footer.file_length
+            );
+            return Err(corrupt(what));
+        }
+        let sections = read_table(bytes, &footer).map_err(corrupt)?;
+        let directions =
+            DirectionSet::new(header.direction_resolution).map_err(|e| corrupt(e.to_string()))?;
+        if directions.len() != header.directions as usize {
+            return Err(corrupt(format!(
+                "{} directions for resolution {}",
+                header.directions, header.direction_resolution
+            )));
+        }
+        let encoding = EncodingKind::from_code(header.encoding)
+            .ok_or_else(|| corrupt(format!("unknown encoding {}", header.encoding)))?;
+        let by_direction =
+            group_sections(&sections, directions.len(), encoding, footer.table_offset)
+                .map_err(corrupt)?;
+        Ok(Self {
+            header,
+            sections,
+            by_direction,
+            directions,
+            encoding,
+        })
+    }
+
+    /// Frames and encodings borrowing `bytes`, each validated.
+    fn index<'a>(
+        &self,
+        path: &Path,
+        bytes: &'a [u8],
+    ) -> Result<Index<FrameColumns<'a>>, ArchiveError> {
+        let corrupt =
+            |k: usize, what: String| ArchiveError::corrupt(path, format!("direction {k}: {what}"));
+        let mut frames = Vec::with_capacity(self.by_direction.len());
+        let mut columns = Vec::with_capacity(self.by_direction.len());
+        for (k, ids) in self.by_direction.iter().enumerate() {
+            let part = |n: usize| {
+                let s = &self.sections[ids[n]];
+                &bytes[s.offset as usize..(s.offset + s.length) as usize]
+            };
+            let record: FrameRecord = read_record(part(0)).map_err(|e| corrupt(k, e))?;
+            let frame =
+                frame_of(&record, self.directions.direction(k)).map_err(|e| corrupt(k, e))?;
+            let encoded = columns_of(self.encoding, &record, &part).map_err(|e| corrupt(k, e))?;
+            encoded.validate().map_err(|e| corrupt(k, e))?;
+            frames.push(frame);
+            columns.push(encoded);
+        }
+        let h = &self.header;
+        Ok(Index {
+            origin: DVec3::from_array(h.origin),
+            local_bounds: Bounds {
+                min: DVec3::from_array(h.bounds_min),
+                max: DVec3::from_array(h.bounds_max),
+            },
+            directions: self.directions.clone(),
+            frames,
+            columns,
+        })
+    }
+}
+
+/// The section table, in range and intact.
+fn read_table(bytes: &[u8], footer: &Footer) -> Result<Vec<SectionEntry>, String> {
+    let entry = size_of::<SectionEntry>() as u64;
+    let table_end = (footer.section_count as u64)
+        .checked_mul(entry)
+        .and_then(|n| n.checked_add(footer.table_offset))
+        .filter(|&end| end <= bytes.len() as u64 - size_of::<Footer>() as u64)
+        .ok_or("the section table lies outside the file")?;
+    let table = &bytes[footer.table_offset as usize..table_end as usize];
+    if format::checksum(table) != footer.table_checksum {
+        return Err("section table checksum mismatch".into());
+    }
+    Ok(table
+        .chunks_exact(entry as usize)
+        .map(pod_read_unaligned)
+        .collect())
+}
+
+/// Sections per direction, in the order the encoding needs them; each entry
+/// aligned and inside the data area.
+fn group_sections(
+    sections: &[SectionEntry],
+    directions: usize,
+    encoding: EncodingKind,
+    data_end: u64,
+) -> Result<Vec<Vec<usize>>, String> {
+    let expected = expected_sections(encoding);
+    let mut by_direction = vec![Vec::new(); directions];
+    for (n, s) in sections.iter().enumerate() {
+        let end = s
+            .offset
+            .checked_add(s.length)
+            .ok_or("section length overflows")?;
+        if s.offset % format::ALIGN != 0 || s.offset < size_of::<Header>() as u64 || end > data_end
+        {
+            return Err(format!("section {n} at {}..{end} is misplaced", s.offset));
+        }
+        let list = by_direction
+            .get_mut(s.direction as usize)
+            .ok_or(format!("section {n} names direction {}", s.direction))?;
+        list.push(n);
+    }
+    for (k, ids) in by_direction.iter().enumerate() {
+        let kinds: Vec<u32> = ids.iter().map(|&n| sections[n].kind).collect();
+        let want: Vec<u32> = expected.iter().map(|k| k.code()).collect();
+        if kinds != want {
+            return Err(format!(
+                "direction {k} has sections {kinds:?}, expected {want:?}"
+            ));
+        }
+    }
+    Ok(by_direction)
+}
+
+fn expected_sections(encoding: EncodingKind) -> Vec<SectionKind> {
+    let arrays = match encoding {
+        EncodingKind::Bits => vec![SectionKind::BitWords],
+        EncodingKind::DepthTree => vec![SectionKind::QuadRoots, SectionKind::QuadNodes],
+        EncodingKind::Runs => vec![
+            SectionKind::RunTiles,
+            SectionKind::RunOffsets,
+            SectionKind::Runs,
+        ],
+    };
+    std::iter::once(SectionKind::Frame).chain(arrays).collect()
+}
+
+fn read_record<T: Pod>(bytes: &[u8]) -> Result<T, String> {
+    if bytes.len() != size_of::<T>() {
+        return Err(format!(
+            "a {}-byte record where {} are expected",
+            bytes.len(),
+            size_of::<T>()
+        ));
+    }
+    Ok(pod_read_unaligned(bytes))
+}
+
+/// The frame of a record, checked for sane values and its direction.
+fn frame_of(r: &FrameRecord, member: DVec3) -> Result<Frame, String> {
+    let vectors = [r.w, r.u, r.v, r.min, r.voxel].map(DVec3::from_array);
+    let [w, u, v, min, voxel] = vectors;
+    if !vectors.iter().all(|x| x.is_finite()) || !voxel.cmpgt(DVec3::ZERO).all() {
+        return Err("non-finite frame or non-positive voxel size".into());
+    }
+    if (w - member).length() > 1e-9 {
+        return Err(format!("frame direction {w} is not the set's {member}"));
+    }
+    let counts_ok = (1..=MAX_RESOLUTION).contains(&r.nu)
+        && (1..=MAX_RESOLUTION).contains(&r.nv)
+        && (1..=MAX_SLICES).contains(&r.slices)
+        && (r.slices + 1).is_power_of_two();
+    if !counts_ok {
+        return Err(format!("grid of {} × {} × {} voxels", r.nu, r.nv, r.slices));
+    }
+    Ok(Frame::from_parts(
+        w,
+        u,
+        v,
+        min,
+        voxel,
+        [r.nu, r.nv, r.slices],
+    ))
+}
+
+/// The encoding's arrays, cast in place (the sections are 64-byte aligned).
+fn columns_of<'a>(
+    kind: EncodingKind,
+    r: &FrameRecord,
+    part: &dyn Fn(usize) -> &'a [u8],
+) -> Result<FrameColumns<'a>, String> {
+    let (nu, nv, slices) = (r.nu, r.nv, r.slices);
+    Ok(match kind {
+        EncodingKind::Bits => {
+            FrameColumns::Bits(BitColumns::from_parts(nu, nv, slices, cast(part(1))?))
+        }
+        EncodingKind::DepthTree => {
+            let images = QuadForest::from_parts(r.encoding_param, cast(part(1))?, cast(part(2))?);
+            FrameColumns::DepthTree(DepthTree::from_parts(nu, nv, slices, images))
+        }
+        EncodingKind::Runs => FrameColumns::Runs(RunTiles::from_parts(
+            (nu, nv, slices, r.encoding_param),
+            cast(part(1))?,
+            cast(part(2))?,
+            cast(part(3))?,
+        )),
+    })
+}
+
+fn cast<T: Pod>(bytes: &[u8]) -> Result<Cow<'_, [T]>, String> {
+    bytemuck::try_cast_slice(bytes)
+        .map(Cow::Borrowed)
+        .map_err(|e| format!("array of {} bytes: {e:?}", bytes.len()))
+}

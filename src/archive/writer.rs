@@ -1,0 +1,340 @@
+//! The streaming, crash-safe archive writer.
+//!
+//! Directions are sliced and encoded in parallel a batch at a time (two per
+//! thread) and written in order, so at most one batch of encodings is in
+//! memory. Bytes go to `.NAME.PID.tmp` beside the target (never matched as
+//! an archive, which ends in `.qvis`); only a complete, fsynced file is
+//! renamed over the target, and the directory is fsynced after the rename.
+//! A failed or cancelled build removes its temporary file.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use bytemuck::Zeroable;
+use rayon::prelude::*;
+
+use super::format::{
+    self, ALIGN, ENDIAN_MARK, FOOTER_MAGIC, Footer, FrameRecord, Header, MAGIC, SIZING_FIXED,
+    SIZING_VOXEL, SectionEntry, SectionKind, VERSION,
+};
+use super::{ArchiveError, BuildParams};
+use crate::direction::DirectionSet;
+use crate::encoding::{EncodingKind, FrameColumns};
+use crate::frame::{Frame, FrameSizing};
+use crate::scene::Scene;
+use crate::slice::cpu;
+
+/// Progress of a build, reported after each direction is written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Progress {
+    pub directions_done: usize,
+    pub directions_total: usize,
+}
+
+/// What a build did.
+#[derive(Clone, Debug)]
+pub struct BuildReport {
+    pub path: PathBuf,
+    pub bytes: u64,
+    pub directions: usize,
+    pub total: Duration,
+    /// Summed over threads: CPU time in slicing and in encoding.
+    pub slicing: Duration,
+    pub encoding: Duration,
+}
+
+/// Build the archive of `scene` at `target`. `progress` may stop the build by
+/// returning `Break`; the target is then left as it was.
+pub fn build(
+    scene: &Scene,
+    params: &BuildParams,
+    target: &Path,
+    mut progress: impl FnMut(Progress) -> ControlFlow<()>,
+) -> Result<BuildReport, ArchiveError> {
+    let start = Instant::now();
+    let invalid = |what: String| ArchiveError::InvalidParams {
+        path: target.to_owned(),
+        what,
+    };
+    let directions =
+        DirectionSet::new(params.direction_resolution).map_err(|e| invalid(e.to_string()))?;
+    let sizing = params
+        .sizing
+        .unwrap_or_else(|| FrameSizing::default_for(scene));
+    validate_sizing(sizing).map_err(invalid)?;
+
+    let temp = TempFile::create(target)?;
+    let mut out = SectionWriter::new(&temp)?;
+    out.write_all(bytemuck::bytes_of(&header(
+        scene,
+        params,
+        &directions,
+        sizing,
+    )))?;
+    let (mut slicing, mut encoding) = (Duration::ZERO, Duration::ZERO);
+    let batch = 2 * rayon::current_num_threads();
+    for first in (0..directions.len()).step_by(batch) {
+        let last = (first + batch).min(directions.len());
+        let encoded: Vec<Encoded> = (first..last)
+            .into_par_iter()
+            .map(|k| Encoded::new(scene, directions.direction(k), sizing, params.encoding))
+            .collect();
+        for (k, e) in (first..).zip(&encoded) {
+            out.direction(k as u32, e)?;
+            slicing += e.slicing;
+            encoding += e.encoding;
+            let report = Progress {
+                directions_done: k + 1,
+                directions_total: directions.len(),
+            };
+            if progress(report).is_break() {
+                return Err(ArchiveError::Cancelled {
+                    path: target.to_owned(),
+                });
+            }
+        }
+    }
+    let bytes = out.finish()?;
+    temp.commit()?;
+    Ok(BuildReport {
+        path: target.to_owned(),
+        bytes,
+        directions: directions.len(),
+        total: start.elapsed(),
+        slicing,
+        encoding,
+    })
+}
+
+fn validate_sizing(sizing: FrameSizing) -> Result<(), String> {
+    match sizing {
+        FrameSizing::Fixed(params) => params.validate().map_err(|e| e.to_string()),
+        FrameSizing::VoxelSize(size) if size.is_finite() && size > 0.0 => Ok(()),
+        FrameSizing::VoxelSize(size) => Err(format!("voxel size {size} is not positive")),
+    }
+}
+
+fn header(scene: &Scene, params: &BuildParams, set: &DirectionSet, sizing: FrameSizing) -> Header {
+    let mut header = Header::zeroed();
+    header.magic = MAGIC;
+    header.version = VERSION;
+    header.endian = ENDIAN_MARK;
+    header.header_size = size_of::<Header>() as u32;
+    header.encoding = params.encoding.code();
+    header.direction_resolution = set.resolution();
+    header.directions = set.len() as u32;
+    header.triangle_count = scene.triangles.len() as u64;
+    header.origin = scene.origin.to_array();
+    header.bounds_min = scene.local_bounds.min.to_array();
+    header.bounds_max = scene.local_bounds.max.to_array();
+    match sizing {
+        FrameSizing::Fixed(p) => {
+            header.sizing = SIZING_FIXED;
+            header.fixed_resolution = p.resolution;
+            header.fixed_slices = p.slices;
+        }
+        FrameSizing::VoxelSize(size) => {
+            header.sizing = SIZING_VOXEL;
+            header.voxel_size = size;
+        }
+    }
+    if let Ok(hash) = blake3::Hash::from_hex(&scene.content_hash) {
+        header.content_hash = *hash.as_bytes();
+    }
+    let version = env!("CARGO_PKG_VERSION").as_bytes();
+    let n = version.len().min(header.tool_version.len());
+    header.tool_version[..n].copy_from_slice(&version[..n]);
+    header.checksum = format::checksum(format::checked_bytes(&header));
+    header
+}
+
+/// One direction, sliced and encoded.
+struct Encoded {
+    frame: Frame,
+    columns: FrameColumns<'static>,
+    slicing: Duration,
+    encoding: Duration,
+}
+
+impl Encoded {
+    fn new(scene: &Scene, w: glam::DVec3, sizing: FrameSizing, kind: EncodingKind) -> Self {
+        let start = Instant::now();
+        let frame = Frame::sized(scene, w, sizing);
+        let grid = cpu::slice(scene, &frame);
+        let sliced = Instant::now();
+        let columns = FrameColumns::build(kind, &grid);
+        Self {
+            frame,
+            columns,
+            slicing: sliced - start,
+            encoding: sliced.elapsed(),
+        }
+    }
+
+    fn record(&self) -> FrameRecord {
+        let f = &self.frame;
+        FrameRecord {
+            w: f.w.to_array(),
+            u: f.u.to_array(),
+            v: f.v.to_array(),
+            min: f.min.to_array(),
+            voxel: f.voxel.to_array(),
+            nu: f.nu,
+            nv: f.nv,
+            slices: f.slices,
+            encoding_param: match &self.columns {
+                FrameColumns::Bits(_) => 0,
+                FrameColumns::DepthTree(t) => t.images().levels(),
+                FrameColumns::Runs(r) => r.side(),
+            },
+        }
+    }
+
+    /// The array sections of the encoding, in the order the reader expects.
+    fn arrays(&self) -> Vec<(SectionKind, &[u8])> {
+        use bytemuck::cast_slice;
+        match &self.columns {
+            FrameColumns::Bits(b) => vec![(SectionKind::BitWords, cast_slice(b.words()))],
+            FrameColumns::DepthTree(t) => vec![
+                (SectionKind::QuadRoots, cast_slice(t.images().roots())),
+                (SectionKind::QuadNodes, cast_slice(t.images().nodes())),
+            ],
+            FrameColumns::Runs(r) => vec![
+                (SectionKind::RunTiles, cast_slice(r.tiles())),
+                (SectionKind::RunOffsets, cast_slice(r.offsets())),
+                (SectionKind::Runs, cast_slice(r.runs())),
+            ],
+        }
+    }
+}
+
+/// Writes aligned, checksummed sections and keeps the section table.
+struct SectionWriter {
+    path: PathBuf,
+    out: BufWriter<File>,
+    position: u64,
+    table: Vec<SectionEntry>,
+}
+
+impl SectionWriter {
+    fn new(temp: &TempFile) -> Result<Self, ArchiveError> {
+        let file = File::create(&temp.path).map_err(ArchiveError::io(&temp.path))?;
+        Ok(Self {
+            path: temp.path.clone(),
+            out: BufWriter::with_capacity(1 << 20, file),
+            position: 0,
+            table: Vec::new(),
+        })
+    }
+
+    fn write_all(&mut self, bytes: &[u8]) -> Result<(), ArchiveError> {
+        self.out
+            .write_all(bytes)
+            .map_err(ArchiveError::io(&self.path))?;
+        self.position += bytes.len() as u64;
+        Ok(())
+    }
+
+    fn pad(&mut self) -> Result<(), ArchiveError> {
+        let padding = self.position.next_multiple_of(ALIGN) - self.position;
+        self.write_all(&[0u8; ALIGN as usize][..padding as usize])
+    }
+
+    fn section(
+        &mut self,
+        kind: SectionKind,
+        direction: u32,
+        bytes: &[u8],
+    ) -> Result<(), ArchiveError> {
+        self.pad()?;
+        self.table.push(SectionEntry {
+            kind: kind.code(),
+            direction,
+            offset: self.position,
+            length: bytes.len() as u64,
+            checksum: format::checksum(bytes),
+        });
+        self.write_all(bytes)
+    }
+
+    fn direction(&mut self, k: u32, encoded: &Encoded) -> Result<(), ArchiveError> {
+        self.section(SectionKind::Frame, k, bytemuck::bytes_of(&encoded.record()))?;
+        for (kind, bytes) in encoded.arrays() {
+            self.section(kind, k, bytes)?;
+        }
+        Ok(())
+    }
+
+    /// Write the table and footer, flush and fsync; returns the file length.
+    fn finish(mut self) -> Result<u64, ArchiveError> {
+        self.pad()?;
+        let table_offset = self.position;
+        let table = std::mem::take(&mut self.table);
+        let table_bytes: &[u8] = bytemuck::cast_slice(&table);
+        self.write_all(table_bytes)?;
+        let mut footer = Footer::zeroed();
+        footer.magic = FOOTER_MAGIC;
+        footer.version = VERSION;
+        footer.section_count = table.len() as u32;
+        footer.table_offset = table_offset;
+        footer.table_checksum = format::checksum(table_bytes);
+        footer.file_length = self.position + size_of::<Footer>() as u64;
+        footer.checksum = format::checksum(format::checked_bytes(&footer));
+        self.write_all(bytemuck::bytes_of(&footer))?;
+        let file = self
+            .out
+            .into_inner()
+            .map_err(|e| ArchiveError::io(&self.path)(e.into_error()))?;
+        file.sync_all().map_err(ArchiveError::io(&self.path))?;
+        Ok(footer.file_length)
+    }
+}
+
+/// A temporary file beside the target, removed unless committed.
+struct TempFile {
+    path: PathBuf,
+    target: PathBuf,
+    committed: bool,
+}
+
+impl TempFile {
+    fn create(target: &Path) -> Result<Self, ArchiveError> {
+        let name = target
+            .file_name()
+            .ok_or_else(|| ArchiveError::InvalidParams {
+                path: target.to_owned(),
+                what: "the target has no file name".into(),
+            })?
+            .to_string_lossy();
+        let path = target.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+        Ok(Self {
+            path,
+            target: target.to_owned(),
+            committed: false,
+        })
+    }
+
+    /// Rename over the target and fsync the directory, making the new archive durable.
+    fn commit(mut self) -> Result<(), ArchiveError> {
+        fs::rename(&self.path, &self.target).map_err(ArchiveError::io(&self.target))?;
+        self.committed = true;
+        let dir = match self.target.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_owned(),
+            _ => PathBuf::from("."),
+        };
+        File::open(&dir)
+            .and_then(|d| d.sync_all())
+            .map_err(ArchiveError::io(&dir))
+    }
+}
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = fs::remove_file(&self.path);
+        }
+    }
+}

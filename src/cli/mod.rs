@@ -1,0 +1,6 @@
+//! Subcommands of the `qvis` binary, one module each.
+
+pub mod build;
+pub mod inspect;
+pub mod query;
+pub mod stats;

@@ -1,0 +1,180 @@
+//! `qvis query`: answer segments from an archive, optionally beside the exact reference.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use qvis::archive::{Archive, Verify};
+use qvis::query::{LocalSegment, QueryOptions, Variant, decode_segments};
+use qvis::reference::Reference;
+use qvis::scene::Scene;
+use qvis::stats::Confusion;
+use qvis::workload;
+use rayon::prelude::*;
+
+#[derive(clap::Args)]
+pub struct QueryArgs {
+    /// The archive to query.
+    archive: PathBuf,
+    /// File of segments: 24-byte records of six little-endian f32 (p0, p1), no header.
+    #[arg(long, conflicts_with = "random", required_unless_present = "random")]
+    segments: Option<PathBuf>,
+    /// Generate this many segments uniform in the scene's bounds enlarged by 10%.
+    #[arg(long)]
+    random: Option<usize>,
+    /// Seed of --random.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write the answers here: one byte per segment (1 = occluded), or with
+    /// --interpolate one little-endian f32 visibility per segment.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Answer with the visibility over the interpolated directions.
+    #[arg(long)]
+    interpolate: bool,
+    /// The segment query: traced (every column crossed, more accurate) or the paper's midpoint.
+    #[arg(long, value_enum, default_value_t = Variant::Traced)]
+    variant: Variant,
+    /// Voxel edges trimmed off each end of a segment.
+    #[arg(long, default_value_t = qvis::query::DEFAULT_ENDPOINT_TOLERANCE)]
+    tolerance: f64,
+    /// Query threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Also run the exact reference on this scene file, in the same process.
+    #[arg(long)]
+    exact: Option<PathBuf>,
+    /// Verify each direction's checksums on first use instead of all at open.
+    #[arg(long)]
+    lazy: bool,
+}
+
+pub fn run(args: &QueryArgs) -> Result<()> {
+    let verify = if args.lazy {
+        Verify::Lazy
+    } else {
+        Verify::AtOpen
+    };
+    let archive = Archive::open(&args.archive, verify)?;
+    let segments = load_segments(args, &archive)?;
+    archive.check_segments(&segments, args.interpolate)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()?;
+    let options = QueryOptions {
+        variant: args.variant,
+        endpoint_tolerance: args.tolerance,
+    };
+    let index = archive.index();
+    let start = Instant::now();
+    let visibility: Vec<f32> = pool.install(|| {
+        segments
+            .par_iter()
+            .with_min_len(4096)
+            .map(|s| match args.interpolate {
+                true => index.visibility(s, &options) as f32,
+                false => f32::from(u8::from(!index.occluded(s, &options))),
+            })
+            .collect()
+    });
+    let seconds = start.elapsed().as_secs_f64();
+    println!(
+        "{} segments in {:.3} s: {:.2} M segments/s on {} threads ({:?}{})",
+        segments.len(),
+        seconds,
+        segments.len() as f64 / seconds / 1e6,
+        pool.current_num_threads(),
+        args.variant,
+        if args.interpolate {
+            ", interpolated"
+        } else {
+            ""
+        }
+    );
+    if let Some(out) = &args.out {
+        write_answers(out, &visibility, args.interpolate)?;
+    }
+    if let Some(scene) = &args.exact {
+        compare_exact(scene, &archive, &segments, &visibility, seconds, &pool)?;
+    }
+    Ok(())
+}
+
+fn load_segments(args: &QueryArgs, archive: &Archive) -> Result<Vec<LocalSegment>> {
+    let index = archive.index();
+    if let Some(n) = args.random {
+        return Ok(workload::uniform_in_box(&index.local_bounds, n, args.seed));
+    }
+    let Some(path) = &args.segments else {
+        bail!("give --segments FILE or --random N");
+    };
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let segments = decode_segments(&bytes).with_context(|| path.display().to_string())?;
+    segments
+        .iter()
+        .enumerate()
+        .map(|(n, s)| {
+            s.to_local(index.origin)
+                .with_context(|| format!("{}: segment {n}", path.display()))
+        })
+        .collect()
+}
+
+fn write_answers(path: &Path, visibility: &[f32], interpolate: bool) -> Result<()> {
+    let bytes: Vec<u8> = if interpolate {
+        visibility.iter().flat_map(|v| v.to_le_bytes()).collect()
+    } else {
+        visibility.iter().map(|&v| u8::from(v == 0.0)).collect()
+    };
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Run the exact reference on the same segments and print speed and error side by side.
+fn compare_exact(
+    scene_path: &Path,
+    archive: &Archive,
+    segments: &[LocalSegment],
+    visibility: &[f32],
+    seconds: f64,
+    pool: &rayon::ThreadPool,
+) -> Result<()> {
+    let scene = Scene::load(scene_path)?;
+    if scene.content_hash != archive.header().content_hash_hex() {
+        bail!(
+            "{} is not the scene this archive was built from (content hash differs)",
+            scene_path.display()
+        );
+    }
+    let reference = Reference::new(&scene);
+    // The archive's local frame and the scene's are the same origin (same content).
+    let start = Instant::now();
+    let exact: Vec<bool> = pool.install(|| {
+        segments
+            .par_iter()
+            .with_min_len(4096)
+            .map(|s| reference.occluded(s.p0, s.p1))
+            .collect()
+    });
+    let exact_seconds = start.elapsed().as_secs_f64();
+    let approx: Vec<bool> = visibility.iter().map(|&v| v < 0.5).collect();
+    let c = Confusion::of(&approx, &exact);
+    let mean_error = visibility
+        .iter()
+        .zip(&exact)
+        .map(|(&v, &e)| (f64::from(v) - if e { 0.0 } else { 1.0 }).abs())
+        .sum::<f64>()
+        / segments.len().max(1) as f64;
+    println!(
+        "exact (obvhs): {:.2} M segments/s; qvis is {:.2}× the exact reference",
+        segments.len() as f64 / exact_seconds / 1e6,
+        exact_seconds / seconds
+    );
+    println!(
+        "misclassified {:.3}% (false occluded {:.3}%, false free {:.3}%), mean |visibility error| {:.4}",
+        100.0 * c.rate(),
+        100.0 * c.false_occluded_rate(),
+        100.0 * c.false_free_rate(),
+        mean_error
+    );
+    Ok(())
+}
