@@ -8,6 +8,7 @@ use qvis::frame::FrameParams;
 use qvis::query::{Index, QueryOptions, Variant};
 use qvis::reference::Reference;
 use qvis::scene::Scene;
+use qvis::slice::SliceRule;
 use qvis::stats::{Confusion, StatsConfig, measure};
 use qvis::workload;
 
@@ -33,7 +34,8 @@ fn sample(name: &str) -> Scene {
 /// end), measured at 1.7%.
 #[test]
 fn five_trees_accuracy_floor() {
-    let report = measure(&sample("5trees"), &StatsConfig::default()).unwrap();
+    let config = StatsConfig { slicing: SliceRule::Conservative, ..StatsConfig::default() };
+    let report = measure(&sample("5trees"), &config).unwrap();
     let rate = |name: &str| {
         report
             .approximate
@@ -194,4 +196,17 @@ fn finer_frames_reduce_the_error() {
         fine < coarse * 0.8,
         "traced error at 256: {fine}, at 64: {coarse}"
     );
+}
+
+/// The sampled rule on 5trees at the default parameters: it keeps thin
+/// geometry in proportion to its coverage instead of filling every voxel a
+/// needle touches. Measured: traced 7.9% wrong (2.2% false occluded, 5.7%
+/// false free), midpoint 10.9%; the bounds leave a third of headroom.
+#[test]
+fn five_trees_sampled_accuracy_floor() {
+    let config = StatsConfig { slicing: SliceRule::Sampled, ..StatsConfig::default() };
+    let report = measure(&sample("5trees"), &config).unwrap();
+    let rate = |name: &str| report.approximate.iter().find(|c| c.name == name).unwrap().confusion;
+    assert!(rate("traced").rate() < 0.11, "traced misclassifies {:.2}%", 100.0 * rate("traced").rate());
+    assert!(rate("midpoint").rate() < 0.15, "midpoint misclassifies {:.2}%", 100.0 * rate("midpoint").rate());
 }

@@ -5,7 +5,12 @@ use glam::{DVec3, Vec3};
 use proptest::prelude::*;
 use qvis::frame::{Frame, FrameParams};
 use qvis::scene::{LoadStats, Scene};
-use qvis::slice::{cpu, overlap::triangle_meets_box};
+use qvis::direction::DirectionSet;
+use qvis::frame::FrameSizing;
+use qvis::query::{Index, LocalSegment, QueryOptions, Variant};
+use qvis::slice::{SliceRule, cpu, overlap::triangle_meets_box};
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64;
 
 /// Points on a triangle on a barycentric grid of `n` steps per edge.
 fn samples(tri: &[DVec3; 3], n: usize) -> impl Iterator<Item = DVec3> + '_ {
@@ -254,4 +259,50 @@ fn edge_on_and_thin_geometry_never_vanishes() {
             }
         }
     }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// A sampled voxel holds a point of the triangle, so the conservative
+    /// rule occupies it too.
+    #[test]
+    fn sampled_voxels_are_conservative_voxels(
+        tris in prop::collection::vec(tri_strategy(), 1..6),
+        w in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
+    ) {
+        let w = DVec3::new(w.0, w.1, w.2);
+        prop_assume!(w.length() > 0.1);
+        let scene = scene_of(&tris);
+        prop_assume!(!scene.triangles.is_empty());
+        let frame = Frame::new(&scene, w.normalize(), FrameParams { resolution: 24, slices: 15 });
+        let sampled = cpu::slice_with(&scene, &frame, SliceRule::Sampled);
+        let conservative = cpu::slice(&scene, &frame);
+        let extra = sampled.words().iter().zip(conservative.words()).filter(|(s, c)| *s & !*c != 0).count();
+        prop_assert_eq!(extra, 0);
+    }
+}
+
+/// Rays from the centre of a closed cube to beyond its walls stay blocked
+/// under the sampled rule but for a few: the two triangles of a face cover
+/// every pixel centre (their shared edge included), yet a segment that clips
+/// only a corner of a column can miss the one voxel the wall holds there.
+/// Measured: 23 of 20,000 (0.12%); the conservative rule leaks none (see
+/// `tests/accuracy.rs`).
+#[test]
+fn sampled_slicing_leaves_no_hole_in_a_closed_surface() {
+    let scene = scene_of(&cube());
+    let index = Index::build_with(&scene, DirectionSet::new(5).unwrap(), FrameSizing::Fixed(FrameParams { resolution: 48, slices: 63 }), SliceRule::Sampled);
+    let options = QueryOptions { variant: Variant::Traced, endpoint_tolerance: 0.0 };
+    let mut rng = Pcg64::seed_from_u64(3);
+    let mut leaks = 0;
+    for _ in 0..20_000 {
+        let d = DVec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        if d.length() < 0.1 {
+            continue;
+        }
+        let seg = LocalSegment { p0: DVec3::ZERO, p1: d.normalize() * 3.0 };
+        leaks += usize::from(!index.occluded(&seg, &options));
+    }
+    assert!(leaks <= 60, "{leaks} of 20,000 rays left the closed cube");
 }

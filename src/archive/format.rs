@@ -46,7 +46,8 @@ pub struct Header {
     pub sizing: u32,
     pub fixed_resolution: u32,
     pub fixed_slices: u32,
-    pub reserved0: u32,
+    /// [`crate::slice::SliceRule::code`].
+    pub slicing: u32,
     pub voxel_size: f64,
     /// BLAKE3 of the scene's kept world-space triangles.
     pub content_hash: [u8; 32],

@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 
 use crate::encoding::EncodingKind;
 use crate::frame::FrameSizing;
+use crate::slice::SliceRule;
 
 /// Errors of archive building and reading; each names the file.
 #[derive(Debug, thiserror::Error)]
@@ -71,6 +72,7 @@ pub struct BuildParams {
     /// How frames are sized; `None` picks [`FrameSizing::default_for`] the scene.
     pub sizing: Option<FrameSizing>,
     pub encoding: EncodingKind,
+    pub slicing: SliceRule,
 }
 
 /// The default direction-set resolution: 13 × 13 cells per face, K = 507.
@@ -82,6 +84,7 @@ impl Default for BuildParams {
             direction_resolution: DEFAULT_DIRECTION_RESOLUTION,
             sizing: None,
             encoding: EncodingKind::Runs,
+            slicing: SliceRule::default(),
         }
     }
 }

@@ -34,6 +34,7 @@ use crate::encoding::{BitColumns, DepthTree, EncodingKind, FrameColumns, RunTile
 use crate::frame::{Frame, MAX_RESOLUTION, MAX_SLICES};
 use crate::query::{Index, LocalSegment};
 use crate::scene::Bounds;
+use crate::slice::SliceRule;
 
 /// When section checksums are verified.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -116,6 +117,10 @@ impl Archive {
     /// File length in bytes.
     pub fn size_bytes(&self) -> usize {
         self.map.bytes().len()
+    }
+
+    pub fn slicing(&self) -> Option<SliceRule> {
+        SliceRule::from_code(self.header.slicing)
     }
 
     pub fn encoding(&self) -> EncodingKind {

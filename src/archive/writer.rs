@@ -22,7 +22,7 @@ use super::format::{
 };
 use super::{ArchiveError, BuildParams};
 use crate::direction::DirectionSet;
-use crate::encoding::{EncodingKind, FrameColumns};
+use crate::encoding::FrameColumns;
 use crate::frame::{Frame, FrameSizing};
 use crate::scene::Scene;
 use crate::slice::cpu;
@@ -80,7 +80,7 @@ pub fn build(
         let last = (first + batch).min(directions.len());
         let encoded: Vec<Encoded> = (first..last)
             .into_par_iter()
-            .map(|k| Encoded::new(scene, directions.direction(k), sizing, params.encoding))
+            .map(|k| Encoded::new(scene, directions.direction(k), sizing, params))
             .collect();
         for (k, e) in (first..).zip(&encoded) {
             out.direction(k as u32, e)?;
@@ -124,6 +124,7 @@ fn header(scene: &Scene, params: &BuildParams, set: &DirectionSet, sizing: Frame
     header.endian = ENDIAN_MARK;
     header.header_size = size_of::<Header>() as u32;
     header.encoding = params.encoding.code();
+    header.slicing = params.slicing.code();
     header.direction_resolution = set.resolution();
     header.directions = set.len() as u32;
     header.triangle_count = scene.triangles.len() as u64;
@@ -160,12 +161,12 @@ struct Encoded {
 }
 
 impl Encoded {
-    fn new(scene: &Scene, w: glam::DVec3, sizing: FrameSizing, kind: EncodingKind) -> Self {
+    fn new(scene: &Scene, w: glam::DVec3, sizing: FrameSizing, params: &BuildParams) -> Self {
         let start = Instant::now();
         let frame = Frame::sized(scene, w, sizing);
-        let grid = cpu::slice(scene, &frame);
+        let grid = cpu::slice_with(scene, &frame, params.slicing);
         let sliced = Instant::now();
-        let columns = FrameColumns::build(kind, &grid);
+        let columns = FrameColumns::build(params.encoding, &grid);
         Self {
             frame,
             columns,

@@ -9,6 +9,7 @@ use qvis::archive::{self, BuildParams};
 use qvis::encoding::EncodingKind;
 use qvis::frame::{FrameParams, FrameSizing};
 use qvis::scene::Scene;
+use qvis::slice::SliceRule;
 
 #[derive(clap::Args)]
 pub struct BuildArgs {
@@ -30,6 +31,9 @@ pub struct BuildArgs {
     /// that cover the scene with it (default: 1/256 of the scene's diagonal).
     #[arg(long, conflicts_with_all = ["resolution", "slices"])]
     voxel: Option<f64>,
+    /// Which voxels a triangle occupies.
+    #[arg(long, value_enum, default_value_t = SliceRule::default())]
+    slicing: SliceRule,
     /// How each frame's columns are stored.
     #[arg(long, value_enum, default_value_t = EncodingKind::Runs)]
     encoding: EncodingKind,
@@ -42,6 +46,7 @@ pub fn run(args: &BuildArgs) -> Result<()> {
         direction_resolution: args.directions,
         sizing: sizing(args)?,
         encoding: args.encoding,
+        slicing: args.slicing,
     };
     let bar = ProgressBar::new(0).with_style(ProgressStyle::with_template(
         "{bar:40} {pos}/{len} directions, {elapsed} elapsed, ETA {eta}",

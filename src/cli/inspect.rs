@@ -42,7 +42,11 @@ pub fn run(args: &InspectArgs) -> Result<()> {
         h.direction_resolution,
         set.worst_angle().to_degrees()
     );
-    println!("encoding        {}", archive.encoding().name());
+    println!(
+        "encoding        {}, {:?} slicing",
+        archive.encoding().name(),
+        archive.slicing()
+    );
     print_sections(&archive);
     print_directions(&archive, args.all);
     archive.verify_all()?;

@@ -2,5 +2,6 @@
 
 pub mod build;
 pub mod inspect;
+pub mod pencils;
 pub mod query;
 pub mod stats;

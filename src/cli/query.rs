@@ -17,11 +17,14 @@ pub struct QueryArgs {
     /// The archive to query.
     archive: PathBuf,
     /// File of segments: 24-byte records of six little-endian f32 (p0, p1), no header.
-    #[arg(long, conflicts_with = "random", required_unless_present = "random")]
+    #[arg(long, conflicts_with_all = ["random", "pencils"], required_unless_present_any = ["random", "pencils"])]
     segments: Option<PathBuf>,
     /// Generate this many segments uniform in the scene's bounds enlarged by 10%.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "pencils")]
     random: Option<usize>,
+    /// A JSON array of pencil queries (the HTTP API's); prints a JSON array of answers.
+    #[arg(long)]
+    pencils: Option<PathBuf>,
     /// Seed of --random.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -56,6 +59,10 @@ pub fn run(args: &QueryArgs) -> Result<()> {
         Verify::AtOpen
     };
     let archive = Archive::open(&args.archive, verify)?;
+    if let Some(path) = &args.pencils {
+        archive.verify_all()?;
+        return super::pencils::run(path, &archive, args.tolerance, args.exact.as_deref());
+    }
     let segments = load_segments(args, &archive)?;
     archive.check_segments(&segments, args.interpolate)?;
     let pool = rayon::ThreadPoolBuilder::new()

@@ -7,6 +7,7 @@ use glam::DVec3;
 use qvis::encoding::EncodingKind;
 use qvis::frame::FrameParams;
 use qvis::scene::Scene;
+use qvis::slice::SliceRule;
 use qvis::stats::{StatsConfig, table};
 
 #[derive(clap::Args)]
@@ -31,6 +32,9 @@ pub struct StatsArgs {
     /// Voxel edges trimmed off each end of a segment.
     #[arg(long, default_value_t = qvis::query::DEFAULT_ENDPOINT_TOLERANCE)]
     tolerance: f64,
+    /// Which voxels a triangle occupies.
+    #[arg(long, value_enum, default_value_t = SliceRule::default())]
+    slicing: SliceRule,
     /// The encoding the segment queries read.
     #[arg(long, value_enum, default_value_t = EncodingKind::Runs)]
     encoding: EncodingKind,
@@ -82,6 +86,7 @@ pub fn run(args: &StatsArgs) -> Result<()> {
         seed: args.seed,
         endpoint_tolerance: args.tolerance,
         encoding: args.encoding,
+        slicing: args.slicing,
     };
     let report = qvis::stats::measure(&scene, &config)?;
     print!("{report}");

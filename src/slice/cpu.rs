@@ -14,15 +14,20 @@
 use glam::DVec3;
 use rayon::prelude::*;
 
-use super::{Occupancy, set_range};
+use super::{Occupancy, SliceRule, set_range};
 use crate::frame::Frame;
 use crate::scene::Scene;
 
 /// Rows of the grid per parallel task.
 const BAND_ROWS: usize = 4;
 
-/// The occupancy grid of `frame` over the scene.
+/// The conservative occupancy grid of `frame` over the scene.
 pub fn slice(scene: &Scene, frame: &Frame) -> Occupancy {
+    slice_with(scene, frame, SliceRule::Conservative)
+}
+
+/// The occupancy grid of `frame` over the scene under `rule`.
+pub fn slice_with(scene: &Scene, frame: &Frame, rule: SliceRule) -> Occupancy {
     let voxel_tris: Vec<[DVec3; 3]> = scene
         .triangles
         .par_iter()
@@ -44,7 +49,11 @@ pub fn slice(scene: &Scene, frame: &Frame) -> Occupancy {
         .for_each(|(band, (words, bin))| {
             let first_row = (band * BAND_ROWS) as u32;
             for &t in bin {
-                raster.triangle(&voxel_tris[t as usize], first_row, words);
+                let tri = &voxel_tris[t as usize];
+                match rule {
+                    SliceRule::Conservative => raster.triangle(tri, first_row, words),
+                    SliceRule::Sampled => raster.sampled(tri, first_row, words),
+                }
             }
         });
     grid
@@ -112,6 +121,49 @@ impl Raster {
             }
         }
     }
+}
+
+impl Raster {
+    /// The sampled rule: each pixel-centre line the triangle's projection
+    /// covers (edges included, so closed surfaces keep no holes) is occupied
+    /// in the one slice where it meets the triangle.
+    fn sampled(&self, tri: &[DVec3; 3], first_row: u32, words: &mut [u64]) {
+        let [a, b, c] = *tri;
+        let area = (b - a).x * (c - a).y - (b - a).y * (c - a).x;
+        if area == 0.0 {
+            return; // edge-on: it blocks no ray parallel to the direction
+        }
+        let rows = (words.len() / (self.nu as usize * self.words_per_column)) as u32;
+        let (zmin, zmax) = (a.z.min(b.z).min(c.z), a.z.max(b.z).max(c.z));
+        let (jlo, jhi) = centre_range(tri.map(|p| p.y), first_row, first_row + rows);
+        let (ilo, ihi) = centre_range(tri.map(|p| p.x), 0, self.nu);
+        for j in jlo..jhi {
+            for i in ilo..ihi {
+                let p = glam::DVec2::new(f64::from(i) + 0.5, f64::from(j) + 0.5);
+                let edge = |u: DVec3, v: DVec3| {
+                    ((v.x - u.x) * (p.y - u.y) - (v.y - u.y) * (p.x - u.x)) / area
+                };
+                let (wa, wb, wc) = (edge(b, c), edge(c, a), edge(a, b));
+                if wa < 0.0 || wb < 0.0 || wc < 0.0 {
+                    continue;
+                }
+                let z = (wa * a.z + wb * b.z + wc * c.z).clamp(zmin, zmax);
+                let s = (z.max(0.0) as u32).min(self.slices - 1);
+                let start = ((j - first_row) as usize * self.nu as usize + i as usize)
+                    * self.words_per_column;
+                set_range(&mut words[start..start + self.words_per_column], s, s);
+            }
+        }
+    }
+}
+
+/// Cells k in [lo, hi) whose centre k + 0.5 lies within the values' range.
+fn centre_range(values: [f64; 3], lo: u32, hi: u32) -> (u32, u32) {
+    let min = values.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let first = (min - 0.5).ceil().clamp(f64::from(lo), f64::from(hi));
+    let end = ((max - 0.5).floor() + 1.0).clamp(f64::from(lo), f64::from(hi));
+    (first as u32, (end as u32).max(first as u32))
 }
 
 /// A convex polygon of at most 7 vertices (a triangle clipped by four planes).

@@ -8,6 +8,49 @@
 pub mod cpu;
 pub mod overlap;
 
+/// Which voxels a triangle occupies.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum SliceRule {
+    /// Every voxel the triangle meets (the reference): thin and edge-on
+    /// geometry never vanishes, so no shadow ray leaks, but a crown of
+    /// needles thinner than a voxel becomes solid.
+    Conservative,
+    /// The paper's rasterization: a voxel is occupied when the triangle
+    /// crosses its pixel's centre line within its slice. Thin geometry is
+    /// kept in proportion to its coverage, so pencil averages are nearly
+    /// unbiased, but single segments can pass through thin geometry. The
+    /// default: on foliage it halves the segment error and cuts the pencil
+    /// error tenfold (README, "Slicing rules").
+    #[default]
+    Sampled,
+}
+
+impl SliceRule {
+    pub fn code(self) -> u32 {
+        match self {
+            Self::Conservative => 0,
+            Self::Sampled => 1,
+        }
+    }
+
+    pub fn from_code(code: u32) -> Option<Self> {
+        [Self::Conservative, Self::Sampled]
+            .into_iter()
+            .find(|r| r.code() == code)
+    }
+}
+
 /// The occupancy grid of one frame: each column's d bits packed in u64 words.
 ///
 /// Column (i, j) starts at word `(j · nu + i) · words_per_column`; slice s is

@@ -10,10 +10,11 @@ use std::time::{Duration, Instant};
 
 use crate::direction::{DirectionError, DirectionSet};
 use crate::encoding::{Columns, EncodingKind, FrameColumns};
-use crate::frame::{FrameError, FrameParams};
+use crate::frame::{FrameError, FrameParams, FrameSizing};
 use crate::query::{Index, LocalSegment, QueryOptions, Variant};
 use crate::reference::Reference;
 use crate::scene::Scene;
+use crate::slice::SliceRule;
 use crate::workload;
 
 pub mod table;
@@ -30,6 +31,7 @@ pub struct StatsConfig {
     pub endpoint_tolerance: f64,
     /// The encoding the segment queries read.
     pub encoding: EncodingKind,
+    pub slicing: SliceRule,
 }
 
 impl Default for StatsConfig {
@@ -41,6 +43,7 @@ impl Default for StatsConfig {
             seed: 1,
             endpoint_tolerance: crate::query::DEFAULT_ENDPOINT_TOLERANCE,
             encoding: EncodingKind::Runs,
+            slicing: SliceRule::default(),
         }
     }
 }
@@ -129,7 +132,14 @@ pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<StatsReport, Stats
     config.frame.validate()?;
     let directions = DirectionSet::new(config.direction_resolution)?;
     let worst_angle_degrees = directions.worst_angle().to_degrees();
-    let (index, slicing) = timed(|| Index::build(scene, directions, config.frame));
+    let (index, slicing) = timed(|| {
+        Index::build_with(
+            scene,
+            directions,
+            FrameSizing::Fixed(config.frame),
+            config.slicing,
+        )
+    });
     let (encoded, encoding) =
         timed(|| index.map_columns(|grid| FrameColumns::build(config.encoding, grid)));
     let (reference, reference_build) = timed(|| Reference::new(scene));
@@ -222,7 +232,8 @@ impl fmt::Display for StatsReport {
         )?;
         writeln!(
             f,
-            "slicing (CPU)   {:.3} s for all frames, {:.2} ms per frame; exact BVH build {:.3} s",
+            "slicing (CPU)   {:?}: {:.3} s for all frames, {:.2} ms per frame; exact BVH build {:.3} s",
+            c.slicing,
             self.slicing.as_secs_f64(),
             self.slicing.as_secs_f64() * 1e3 / self.directions as f64,
             self.reference_build.as_secs_f64()

@@ -28,14 +28,16 @@
 //! Zero-length segments and segments that miss the frame are free; non-finite
 //! input is rejected by [`Segment::to_local`] before any of this runs.
 
+pub mod pencil;
+
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
 use crate::direction::DirectionSet;
 use crate::encoding::Columns;
-use crate::frame::{Frame, FrameParams};
+use crate::frame::{Frame, FrameParams, FrameSizing};
 use crate::scene::{Bounds, Scene};
-use crate::slice::{Occupancy, cpu};
+use crate::slice::{Occupancy, SliceRule, cpu};
 
 /// Default endpoint tolerance, in voxel edges.
 pub const DEFAULT_ENDPOINT_TOLERANCE: f64 = 3.0;
@@ -119,7 +121,10 @@ impl Segment {
 }
 
 /// Which segment query to run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
 pub enum Variant {
     /// The paper's: the column under the segment's midpoint.
     Midpoint,
@@ -155,12 +160,30 @@ pub struct Index<C> {
 }
 
 impl Index<Occupancy> {
-    /// Slice every frame of the scene on the CPU into dense occupancy grids.
+    /// Slice every frame of the scene conservatively on the CPU into dense grids.
     pub fn build(scene: &Scene, directions: DirectionSet, params: FrameParams) -> Self {
+        Self::build_with(
+            scene,
+            directions,
+            FrameSizing::Fixed(params),
+            SliceRule::Conservative,
+        )
+    }
+
+    /// Slice every frame, sized and sliced as given, on the CPU.
+    pub fn build_with(
+        scene: &Scene,
+        directions: DirectionSet,
+        sizing: FrameSizing,
+        rule: SliceRule,
+    ) -> Self {
         let frames: Vec<Frame> = (0..directions.len())
-            .map(|k| Frame::new(scene, directions.direction(k), params))
+            .map(|k| Frame::sized(scene, directions.direction(k), sizing))
             .collect();
-        let columns = frames.iter().map(|f| cpu::slice(scene, f)).collect();
+        let columns = frames
+            .iter()
+            .map(|f| cpu::slice_with(scene, f, rule))
+            .collect();
         Self {
             origin: scene.origin,
             local_bounds: scene.local_bounds,

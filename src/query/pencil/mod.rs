@@ -1,0 +1,422 @@
+//! Pencils: the average visibility between a point and an area, or two
+//! areas — the fraction of unoccluded segments — always with its error.
+//!
+//! **Sampling.** Segments join points drawn on the two ends by an
+//! Owen-scrambled Sobol sequence (`sobol_burley`): one 4D point per segment,
+//! two coordinates for each end, so S segments stratify both areas jointly.
+//! The sequence is deterministic for a seed.
+//!
+//! **Error.** R = 8 independent scrambles (replicates) each contribute S/R
+//! segments; the estimate is the mean of the replicate means, its standard
+//! error their spread over √R, and the 95% interval uses Student's t with
+//! R − 1 degrees of freedom. That is the honest interval for randomized QMC
+//! (the i.i.d. formula would overstate the error of stratified samples or, for
+//! unlucky scenes, understate it).
+//!
+//! **Discretization uncertainty.** Sampling noise is not the only error: the
+//! voxel grid itself may misclassify. Each segment is also answered in the
+//! frame of the runner-up direction, a differently oriented grid; the share
+//! of segments whose answer changes, δ, measures how much of the pencil runs
+//! within about a voxel of geometry, where the discrete answer is fragile.
+//! It is reported beside the interval, and an interval widened by δ on both
+//! sides. (Conservative slicing errs one way — towards occluded — and δ does
+//! not see a bias both grids share; the tests measure the coverage of both
+//! intervals against the exact reference.)
+//!
+//! **Budgets.** A fixed sample count, or a tolerance on the interval's
+//! half-width with a maximum count: the replicates then double their samples
+//! in rounds until the tolerance or the maximum is reached.
+//!
+//! **Form factors** ([`form_factor`]): from a point with a normal, the
+//! closed-form unoccluded factor, and the visibility-weighted one as that
+//! times the kernel-weighted visibility of the samples (a ratio estimator,
+//! exact when nothing occludes); between two areas, both from the samples.
+
+pub mod form_factor;
+pub mod shape;
+
+use glam::DVec3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::encoding::Columns;
+use crate::query::{Index, LocalSegment, QueryOptions, Variant};
+use crate::reference::Reference;
+use shape::{Region, Shape};
+
+/// Independent scrambles behind every interval.
+pub const REPLICATES: u32 = 8;
+/// Student's t, 97.5% quantile, R − 1 = 7 degrees of freedom.
+const T_975: f64 = 2.364_624;
+/// Samples when a query names no budget.
+pub const DEFAULT_SAMPLES: u32 = 64;
+/// The maximum of a tolerance budget when a query names none.
+pub const DEFAULT_MAX_SAMPLES: u32 = 4096;
+/// Largest sample count (the Sobol sequence holds 2^16 points per replicate).
+pub const MAX_SAMPLES: u32 = REPLICATES * 65_536;
+
+/// Errors of pencil queries.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PencilError {
+    #[error("bad shape: {0}")]
+    Shape(String),
+    #[error("bad budget: {0}")]
+    Budget(String),
+}
+
+/// How each segment picks its direction(s).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DirectionMode {
+    #[default]
+    Nearest,
+    /// The weighted few nearest directions.
+    Interpolated,
+}
+
+/// A pencil query, as clients send it (JSON).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PencilQuery {
+    pub from: Shape,
+    pub to: Shape,
+    /// A fixed number of segments (rounded up to a multiple of 8).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples: Option<u32>,
+    /// Or: sample until the 95% interval's half-width is at most this...
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<f64>,
+    /// ...or this many segments are used (default 4096).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_samples: Option<u32>,
+    #[serde(default)]
+    pub seed: u32,
+    #[serde(default)]
+    pub directions: DirectionMode,
+    /// The segment query (default: traced).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variant: Option<Variant>,
+}
+
+/// How many segments to draw.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Budget {
+    Samples(u32),
+    Tolerance { half_width: f64, max_samples: u32 },
+}
+
+/// Why sampling stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stop {
+    /// The requested sample count was drawn.
+    Samples,
+    /// The interval reached the tolerance.
+    ToleranceMet,
+    /// The maximum count was reached first.
+    MaxSamples,
+}
+
+/// Form factors of a pencil, beside its visibility.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FormFactors {
+    /// Without occlusion.
+    pub unoccluded: f64,
+    /// Standard error of `unoccluded` (0 when it is the closed form).
+    pub unoccluded_std_error: f64,
+    /// With the visibility of every sample weighting its kernel.
+    pub weighted: f64,
+    pub weighted_std_error: f64,
+}
+
+/// The answer to a pencil query.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PencilAnswer {
+    /// Average visibility in [0, 1].
+    pub visibility: f64,
+    pub segments: u32,
+    /// Standard error over the replicates.
+    pub std_error: f64,
+    /// 95% confidence interval of the sampling error, clamped to [0, 1].
+    pub ci95: [f64; 2],
+    /// Share of segments whose answer changes in the runner-up direction's grid.
+    pub discretization: f64,
+    /// `ci95` widened by `discretization` on both sides.
+    pub ci95_with_discretization: [f64; 2],
+    pub stop: Stop,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub form_factors: Option<FormFactors>,
+}
+
+/// One segment's answer: visibility in [0, 1], and in the runner-up grid.
+#[derive(Clone, Copy, Debug)]
+pub struct SegmentAnswer {
+    pub visibility: f64,
+    pub alternative: f64,
+}
+
+/// A validated pencil in local coordinates, with its budget.
+#[derive(Clone, Debug)]
+pub struct Pencil {
+    pub from: Region,
+    pub to: Region,
+    pub budget: Budget,
+    pub seed: u32,
+    pub directions: DirectionMode,
+    pub variant: Variant,
+}
+
+impl PencilQuery {
+    /// Validate shapes and budget; `origin` is the scene's local origin.
+    pub fn validate(&self, origin: DVec3) -> Result<Pencil, PencilError> {
+        Ok(Pencil {
+            from: self.from.to_region(origin)?,
+            to: self.to.to_region(origin)?,
+            budget: self.budget()?,
+            seed: self.seed,
+            directions: self.directions,
+            variant: self.variant.unwrap_or(Variant::Traced),
+        })
+    }
+
+    fn budget(&self) -> Result<Budget, PencilError> {
+        fn bad<T>(what: String) -> Result<T, PencilError> {
+            Err(PencilError::Budget(what))
+        }
+        let count = |n: u32| match n {
+            0 => bad("the sample count must be positive".into()),
+            n if n > MAX_SAMPLES => bad(format!("at most {MAX_SAMPLES} samples, got {n}")),
+            n => Ok(n),
+        };
+        match (self.samples, self.tolerance) {
+            (Some(_), Some(_)) => bad("give samples or tolerance, not both".into()),
+            (Some(n), None) => Ok(Budget::Samples(count(n)?)),
+            (None, Some(t)) if t.is_finite() && t > 0.0 => Ok(Budget::Tolerance {
+                half_width: t,
+                max_samples: count(self.max_samples.unwrap_or(DEFAULT_MAX_SAMPLES))?,
+            }),
+            (None, Some(t)) => bad(format!("tolerance {t} is not positive")),
+            (None, None) => Ok(Budget::Samples(DEFAULT_SAMPLES)),
+        }
+    }
+}
+
+/// Per-replicate running sums.
+#[derive(Clone, Copy, Default)]
+struct Sums {
+    n: u32,
+    visibility: f64,
+    changed: f64,
+    kernel: f64,
+    weighted_kernel: f64,
+}
+
+impl Pencil {
+    /// Estimate the pencil, answering each segment with `answer`.
+    pub fn estimate(&self, answer: impl Fn(&LocalSegment) -> SegmentAnswer) -> PencilAnswer {
+        let mut sums = [Sums::default(); REPLICATES as usize];
+        let (mut per_replicate, stop) = match self.budget {
+            Budget::Samples(n) => (n.div_ceil(REPLICATES), Stop::Samples),
+            Budget::Tolerance { max_samples, .. } => {
+                (4.min(max_samples.div_ceil(REPLICATES)), Stop::MaxSamples)
+            }
+        };
+        loop {
+            for (r, s) in sums.iter_mut().enumerate() {
+                self.draw(r as u32, s, per_replicate, &answer);
+            }
+            let Budget::Tolerance {
+                half_width,
+                max_samples,
+            } = self.budget
+            else {
+                return self.answer(&sums, stop);
+            };
+            let (_, se) = mean_and_error(sums.map(|s| s.visibility / f64::from(s.n)));
+            if T_975 * se <= half_width {
+                return self.answer(&sums, Stop::ToleranceMet);
+            }
+            if per_replicate * REPLICATES >= max_samples {
+                return self.answer(&sums, Stop::MaxSamples);
+            }
+            per_replicate = (2 * per_replicate).min(max_samples.div_ceil(REPLICATES));
+        }
+    }
+
+    /// Draw replicate `r`'s samples up to `until`.
+    fn draw(
+        &self,
+        r: u32,
+        s: &mut Sums,
+        until: u32,
+        answer: &impl Fn(&LocalSegment) -> SegmentAnswer,
+    ) {
+        let scramble = scramble_seed(self.seed, r);
+        let normals = (self.from.normal(), self.to.normal());
+        for i in s.n..until {
+            let [a, b, c, d] = sobol_burley::sample_4d(i, 0, scramble).map(f64::from);
+            let seg = LocalSegment {
+                p0: self.from.sample([a, b]),
+                p1: self.to.sample([c, d]),
+            };
+            let reply = answer(&seg);
+            s.visibility += reply.visibility;
+            s.changed += (reply.visibility - reply.alternative).abs();
+            if let (Some(nx), Some(ny)) = normals {
+                let k = form_factor::kernel(seg.p0, nx, seg.p1, ny);
+                s.kernel += k;
+                s.weighted_kernel += k * reply.visibility;
+            }
+        }
+        s.n = s.n.max(until);
+    }
+
+    fn answer(&self, sums: &[Sums; REPLICATES as usize], stop: Stop) -> PencilAnswer {
+        let (visibility, std_error) = mean_and_error(sums.map(|s| s.visibility / f64::from(s.n)));
+        let segments: u32 = sums.iter().map(|s| s.n).sum();
+        let discretization = sums.iter().map(|s| s.changed).sum::<f64>() / f64::from(segments);
+        let ci = |widen: f64| {
+            [
+                (visibility - T_975 * std_error - widen).max(0.0),
+                (visibility + T_975 * std_error + widen).min(1.0),
+            ]
+        };
+        PencilAnswer {
+            visibility,
+            segments,
+            std_error,
+            ci95: ci(0.0),
+            discretization,
+            ci95_with_discretization: ci(discretization),
+            stop,
+            form_factors: self.form_factors(sums),
+        }
+    }
+
+    fn form_factors(&self, sums: &[Sums; REPLICATES as usize]) -> Option<FormFactors> {
+        let (Some(nx), Some(_)) = (self.from.normal(), self.to.normal()) else {
+            return None;
+        };
+        if let Region::Point { position, .. } = self.from {
+            let closed = form_factor::point_to_polygon(position, nx, &self.to.outline());
+            let ratio = sums.map(|s| {
+                if s.kernel > 0.0 {
+                    s.weighted_kernel / s.kernel
+                } else {
+                    1.0
+                }
+            });
+            let (r, se) = mean_and_error(ratio);
+            return Some(FormFactors {
+                unoccluded: closed,
+                unoccluded_std_error: 0.0,
+                weighted: closed * r,
+                weighted_std_error: closed * se,
+            });
+        }
+        let area = self.to.area();
+        let (unoccluded, u_se) = mean_and_error(sums.map(|s| area * s.kernel / f64::from(s.n)));
+        let (weighted, w_se) =
+            mean_and_error(sums.map(|s| area * s.weighted_kernel / f64::from(s.n)));
+        Some(FormFactors {
+            unoccluded,
+            unoccluded_std_error: u_se,
+            weighted,
+            weighted_std_error: w_se,
+        })
+    }
+}
+
+/// Answer many queries in parallel (each one sequentially, so answers do not
+/// depend on the thread count); `answers_for` makes a pencil's segment oracle.
+pub fn answer_all<F>(
+    queries: &[PencilQuery],
+    origin: DVec3,
+    answers_for: impl Fn(&Pencil) -> F + Sync,
+) -> Vec<Result<PencilAnswer, PencilError>>
+where
+    F: Fn(&LocalSegment) -> SegmentAnswer,
+{
+    queries
+        .par_iter()
+        .map(|q| {
+            let pencil = q.validate(origin)?;
+            Ok(pencil.estimate(answers_for(&pencil)))
+        })
+        .collect()
+}
+
+/// Mean and standard error of the mean of replicate values.
+fn mean_and_error<const N: usize>(values: [f64; N]) -> (f64, f64) {
+    let n = N as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let variance = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (variance / n).sqrt())
+}
+
+/// The scramble of replicate `r` for a query seed (splitmix-style mixing, so
+/// neighbouring seeds give unrelated scrambles).
+fn scramble_seed(seed: u32, r: u32) -> u32 {
+    let mut x = (u64::from(seed) << 32 | u64::from(r)).wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    (x ^ (x >> 31)) as u32
+}
+
+/// Approximate segment answers from an index: the pencil's direction mode
+/// and variant, and the runner-up direction's grid for the discretization term.
+pub fn approximate<'a, C: Columns>(
+    index: &'a Index<C>,
+    pencil: &Pencil,
+    tolerance: f64,
+) -> impl Fn(&LocalSegment) -> SegmentAnswer + use<'a, C> {
+    let options = QueryOptions {
+        variant: pencil.variant,
+        endpoint_tolerance: tolerance,
+    };
+    let mode = pencil.directions;
+    move |seg| {
+        let delta = seg.p1 - seg.p0;
+        if delta == DVec3::ZERO {
+            return SegmentAnswer {
+                visibility: 1.0,
+                alternative: 1.0,
+            };
+        }
+        let visibility = match mode {
+            DirectionMode::Nearest => f64::from(u8::from(!index.occluded(seg, &options))),
+            DirectionMode::Interpolated => index.visibility(seg, &options),
+        };
+        let alternative = match runner_up(index, delta) {
+            Some(k) => f64::from(u8::from(!index.occluded_in(k, seg, &options))),
+            None => visibility,
+        };
+        SegmentAnswer {
+            visibility,
+            alternative,
+        }
+    }
+}
+
+/// The heaviest interpolation member other than the nearest direction.
+fn runner_up<C>(index: &Index<C>, delta: DVec3) -> Option<usize> {
+    let nearest = index.directions.nearest(delta);
+    index
+        .directions
+        .interpolate(delta)
+        .into_iter()
+        .filter(|&(k, _)| k != nearest)
+        .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
+        .map(|(k, _)| k)
+}
+
+/// Exact segment answers (the same samples, exact segment tests).
+pub fn exact(reference: &Reference) -> impl Fn(&LocalSegment) -> SegmentAnswer + '_ {
+    move |seg| {
+        let visibility = f64::from(u8::from(!reference.occluded(seg.p0, seg.p1)));
+        SegmentAnswer {
+            visibility,
+            alternative: visibility,
+        }
+    }
+}

@@ -1,0 +1,265 @@
+//! Pencil end shapes: a point, or an area (triangle, parallelogram, planar
+//! convex polygon of up to 16 vertices, disk), validated into regions that
+//! map the unit square onto themselves uniformly by area.
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+use super::PencilError;
+use crate::frame::orthonormal_basis;
+
+/// Most vertices of a polygon.
+pub const MAX_VERTICES: usize = 16;
+
+/// One end of a pencil, in world coordinates, as clients send it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Shape {
+    /// A point; the normal (of the surface it lies on) enables form factors.
+    Point {
+        position: [f64; 3],
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        normal: Option<[f64; 3]>,
+    },
+    Triangle {
+        vertices: [[f64; 3]; 3],
+    },
+    /// `corner + s·edges[0] + t·edges[1]`, s, t ∈ [0, 1]: the usual area light.
+    Parallelogram {
+        corner: [f64; 3],
+        edges: [[f64; 3]; 2],
+    },
+    /// A planar convex polygon, vertices in order (its winding gives its normal).
+    Polygon {
+        vertices: Vec<[f64; 3]>,
+    },
+    Disk {
+        centre: [f64; 3],
+        normal: [f64; 3],
+        radius: f64,
+    },
+}
+
+/// A validated shape in the scene's local coordinates.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Region {
+    Point {
+        position: DVec3,
+        normal: Option<DVec3>,
+    },
+    /// Convex, planar; `cdf` holds the cumulative area share of the fan
+    /// triangles (vertex 0, k, k + 1).
+    Polygon {
+        vertices: Vec<DVec3>,
+        normal: DVec3,
+        area: f64,
+        cdf: Vec<f64>,
+    },
+    Disk {
+        centre: DVec3,
+        normal: DVec3,
+        radius: f64,
+        basis: (DVec3, DVec3),
+    },
+}
+
+impl Shape {
+    /// Validate and move to local coordinates (world − `origin`).
+    pub fn to_region(&self, origin: DVec3) -> Result<Region, PencilError> {
+        let local = |p: &[f64; 3]| finite(p).map(|p| p - origin);
+        match self {
+            Shape::Point { position, normal } => Ok(Region::Point {
+                position: local(position)?,
+                normal: normal.as_ref().map(unit).transpose()?,
+            }),
+            Shape::Triangle { vertices } => {
+                polygon(vertices.iter().map(local).collect::<Result<_, _>>()?)
+            }
+            Shape::Parallelogram { corner, edges } => {
+                let (c, a, b) = (local(corner)?, finite(&edges[0])?, finite(&edges[1])?);
+                polygon(vec![c, c + a, c + a + b, c + b])
+            }
+            Shape::Polygon { vertices } => {
+                if vertices.len() > MAX_VERTICES {
+                    return Err(PencilError::Shape(format!(
+                        "a polygon has at most {MAX_VERTICES} vertices, got {}",
+                        vertices.len()
+                    )));
+                }
+                polygon(vertices.iter().map(local).collect::<Result<_, _>>()?)
+            }
+            Shape::Disk {
+                centre,
+                normal,
+                radius,
+            } => {
+                if !(radius.is_finite() && *radius > 0.0) {
+                    return Err(PencilError::Shape(format!(
+                        "disk radius {radius} is not positive"
+                    )));
+                }
+                let normal = unit(normal)?;
+                Ok(Region::Disk {
+                    centre: local(centre)?,
+                    normal,
+                    radius: *radius,
+                    basis: orthonormal_basis(normal),
+                })
+            }
+        }
+    }
+}
+
+fn finite(p: &[f64; 3]) -> Result<DVec3, PencilError> {
+    let v = DVec3::from_array(*p);
+    if v.is_finite() && v.abs().max_element() <= f64::from(crate::query::MAX_COORDINATE) {
+        Ok(v)
+    } else {
+        Err(PencilError::Shape(format!(
+            "{p:?} is not a finite, bounded point"
+        )))
+    }
+}
+
+fn unit(n: &[f64; 3]) -> Result<DVec3, PencilError> {
+    let v = finite(n)?;
+    if v.length() == 0.0 {
+        return Err(PencilError::Shape("a normal must not be zero".into()));
+    }
+    Ok(v.normalize())
+}
+
+/// Validate a convex planar polygon and prepare its fan sampling.
+fn polygon(vertices: Vec<DVec3>) -> Result<Region, PencilError> {
+    let bad = |what: String| Err(PencilError::Shape(what));
+    if vertices.len() < 3 {
+        return bad(format!(
+            "a polygon needs 3 vertices, got {}",
+            vertices.len()
+        ));
+    }
+    let v0 = vertices[0];
+    let cross: DVec3 = vertices
+        .windows(2)
+        .map(|e| (e[0] - v0).cross(e[1] - v0))
+        .sum();
+    let twice_area = cross.length();
+    let extent = vertices
+        .iter()
+        .map(|v| (*v - v0).length())
+        .fold(0.0, f64::max);
+    if !(twice_area > 1e-12 * extent * extent) {
+        return bad("the polygon has zero area".into());
+    }
+    let normal = cross / twice_area;
+    if vertices
+        .iter()
+        .any(|v| (*v - v0).dot(normal).abs() > 1e-6 * extent)
+    {
+        return bad("the polygon is not planar".into());
+    }
+    let n = vertices.len();
+    let convex = (0..n).all(|i| {
+        let (a, b, c) = (vertices[i], vertices[(i + 1) % n], vertices[(i + 2) % n]);
+        (b - a).cross(c - b).dot(normal) >= -1e-12 * extent * extent
+    });
+    if !convex {
+        return bad("the polygon is not convex (or its vertices are out of order)".into());
+    }
+    let areas: Vec<f64> = (1..n - 1)
+        .map(|k| 0.5 * (vertices[k] - v0).cross(vertices[k + 1] - v0).length())
+        .collect();
+    let area: f64 = areas.iter().sum();
+    let cdf = areas
+        .iter()
+        .scan(0.0, |acc, a| {
+            *acc += a / area;
+            Some(*acc)
+        })
+        .collect();
+    Ok(Region::Polygon {
+        vertices,
+        normal,
+        area,
+        cdf,
+    })
+}
+
+impl Region {
+    /// Area of the region (0 for a point).
+    pub fn area(&self) -> f64 {
+        match self {
+            Region::Point { .. } => 0.0,
+            Region::Polygon { area, .. } => *area,
+            Region::Disk { radius, .. } => std::f64::consts::PI * radius * radius,
+        }
+    }
+
+    /// The unit normal, where the region has one.
+    pub fn normal(&self) -> Option<DVec3> {
+        match self {
+            Region::Point { normal, .. } => *normal,
+            Region::Polygon { normal, .. } | Region::Disk { normal, .. } => Some(*normal),
+        }
+    }
+
+    /// The point at unit-square coordinates `u`, uniform by area.
+    pub fn sample(&self, u: [f64; 2]) -> DVec3 {
+        match self {
+            Region::Point { position, .. } => *position,
+            Region::Polygon { vertices, cdf, .. } => {
+                // Pick the fan triangle with u[0], then reuse what is left of it.
+                let k = cdf.iter().position(|&c| u[0] < c).unwrap_or(cdf.len() - 1);
+                let lo = if k == 0 { 0.0 } else { cdf[k - 1] };
+                let s = ((u[0] - lo) / (cdf[k] - lo)).clamp(0.0, 1.0).sqrt();
+                let (a, b, c) = (vertices[0], vertices[k + 1], vertices[k + 2]);
+                a * (1.0 - s) + b * (s * (1.0 - u[1])) + c * (s * u[1])
+            }
+            Region::Disk {
+                centre,
+                radius,
+                basis: (x, y),
+                ..
+            } => {
+                let [dx, dy] = concentric_disk(u);
+                *centre + (*x * dx + *y * dy) * *radius
+            }
+        }
+    }
+
+    /// A polygon approximating the region, for the closed-form form factor
+    /// (a disk becomes a regular 256-gon, of area within 0.01% of the disk's).
+    pub fn outline(&self) -> Vec<DVec3> {
+        match self {
+            Region::Point { position, .. } => vec![*position],
+            Region::Polygon { vertices, .. } => vertices.clone(),
+            Region::Disk {
+                centre,
+                radius,
+                basis: (x, y),
+                ..
+            } => (0..256)
+                .map(|k| {
+                    let a = std::f64::consts::TAU * f64::from(k) / 256.0;
+                    *centre + (*x * a.cos() + *y * a.sin()) * *radius
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Shirley and Chiu's concentric map from the unit square to the unit disk,
+/// which keeps the stratification of the square's samples.
+fn concentric_disk(u: [f64; 2]) -> [f64; 2] {
+    let (a, b) = (2.0 * u[0] - 1.0, 2.0 * u[1] - 1.0);
+    if a == 0.0 && b == 0.0 {
+        return [0.0, 0.0];
+    }
+    let quarter = std::f64::consts::FRAC_PI_4;
+    let (r, phi) = if a.abs() > b.abs() {
+        (a, quarter * (b / a))
+    } else {
+        (b, 2.0 * quarter - quarter * (a / b))
+    };
+    [r * phi.cos(), r * phi.sin()]
+}
