@@ -15,6 +15,7 @@ pub mod frame;
 pub mod query;
 pub mod reference;
 pub mod scene;
+pub mod server;
 pub mod slice;
 pub mod stats;
 pub mod workload;

@@ -20,6 +20,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Serve the scenes folder over HTTP, building missing archives in the background.
+    Serve(cli::serve::ServeArgs),
     /// Load a scene, slice it, and measure both segment queries against the exact reference.
     Stats(cli::stats::StatsArgs),
     /// Build a scene's archive: slice and encode every direction, written atomically.
@@ -42,8 +44,10 @@ fn main() -> Result<()> {
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     match Cli::parse().command {
+        Command::Serve(args) => cli::serve::run(&args),
         Command::Stats(args) => cli::stats::run(&args),
         Command::Build(args) => cli::build::run(&args),
         Command::Query(args) => cli::query::run(&args),

@@ -4,4 +4,5 @@ pub mod build;
 pub mod inspect;
 pub mod pencils;
 pub mod query;
+pub mod serve;
 pub mod stats;

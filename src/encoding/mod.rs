@@ -63,7 +63,10 @@ pub(crate) fn clamp_query(
 }
 
 /// Which encoding to build.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum EncodingKind {
     /// Dense bit columns.
     Bits,

@@ -148,7 +148,8 @@ fn polygon(vertices: Vec<DVec3>) -> Result<Region, PencilError> {
         .iter()
         .map(|v| (*v - v0).length())
         .fold(0.0, f64::max);
-    if !(twice_area > 1e-12 * extent * extent) {
+    let has_area = twice_area > 1e-12 * extent * extent; // false for NaN too
+    if !has_area {
         return bad("the polygon has zero area".into());
     }
     let normal = cross / twice_area;

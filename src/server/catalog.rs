@@ -1,0 +1,170 @@
+//! The scenes a server knows: where each comes from, its state, and its
+//! current archive.
+//!
+//! A ready scene's archive sits behind an `Arc`: a query batch clones it once
+//! and reads it to the end, while a rebuild swaps in a new one — batches in
+//! flight finish on the old archive, new batches see the new one.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
+
+use serde::Serialize;
+
+use crate::archive::Archive;
+use crate::reference::Reference;
+use crate::scene::Scene;
+
+/// Where a scene stands.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum SceneState {
+    Building,
+    Ready,
+    Failed(String),
+}
+
+/// An open archive and, once asked for, the exact reference of its scene.
+pub struct Loaded {
+    pub archive: Archive,
+    reference: OnceLock<Result<Arc<Reference>, String>>,
+    pub build_seconds: Option<f64>,
+}
+
+impl Loaded {
+    pub fn new(archive: Archive, build_seconds: Option<f64>) -> Self {
+        Self {
+            archive,
+            reference: OnceLock::new(),
+            build_seconds,
+        }
+    }
+
+    /// The exact reference, built from `source` on first use (checked to be
+    /// the scene the archive was built from).
+    pub fn reference(&self, source: &Path) -> Result<Arc<Reference>, String> {
+        self.reference
+            .get_or_init(|| {
+                let scene = Scene::load(source).map_err(|e| e.to_string())?;
+                if scene.content_hash != self.archive.header().content_hash_hex() {
+                    return Err(format!(
+                        "{} changed since its archive was built",
+                        source.display()
+                    ));
+                }
+                Ok(Arc::new(Reference::new(&scene)))
+            })
+            .clone()
+    }
+}
+
+/// One scene of the catalog.
+pub struct SceneEntry {
+    pub name: String,
+    /// The scene file.
+    pub source: PathBuf,
+    pub state: SceneState,
+    /// The archive queries read; kept while a rebuild runs.
+    pub loaded: Option<Arc<Loaded>>,
+    /// The job building it, if one is queued or running.
+    pub job: Option<u64>,
+}
+
+/// What the API reports of a scene.
+#[derive(Clone, Debug, Serialize)]
+pub struct SceneInfo {
+    pub name: String,
+    /// building, ready or failed.
+    pub state: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub job: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub archive: Option<ArchiveInfo>,
+}
+
+/// The served archive of a scene.
+#[derive(Clone, Debug, Serialize)]
+pub struct ArchiveInfo {
+    pub triangles: u64,
+    /// World-space bounds.
+    pub bounds: [[f64; 3]; 2],
+    pub archive_bytes: usize,
+    pub directions: u32,
+    pub direction_resolution: u32,
+    /// Pixels along the longer image side of the largest frame, and its slices.
+    pub max_resolution: u32,
+    pub max_slices: u32,
+    pub encoding: &'static str,
+    pub slicing: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub build_seconds: Option<f64>,
+}
+
+impl SceneEntry {
+    pub fn info(&self) -> SceneInfo {
+        let (state, error) = match &self.state {
+            SceneState::Building => ("building", None),
+            SceneState::Ready => ("ready", None),
+            SceneState::Failed(reason) => ("failed", Some(reason.clone())),
+        };
+        SceneInfo {
+            name: self.name.clone(),
+            state,
+            error,
+            job: self.job,
+            archive: self.loaded.as_ref().map(|l| archive_info(l)),
+        }
+    }
+}
+
+fn archive_info(loaded: &Loaded) -> ArchiveInfo {
+    let archive = &loaded.archive;
+    let h = archive.header();
+    let origin = glam::DVec3::from_array(h.origin);
+    let frames = &archive.index().frames;
+    ArchiveInfo {
+        triangles: h.triangle_count,
+        bounds: [
+            (glam::DVec3::from_array(h.bounds_min) + origin).to_array(),
+            (glam::DVec3::from_array(h.bounds_max) + origin).to_array(),
+        ],
+        archive_bytes: archive.size_bytes(),
+        directions: h.directions,
+        direction_resolution: h.direction_resolution,
+        max_resolution: frames.iter().map(|f| f.nu.max(f.nv)).max().unwrap_or(0),
+        max_slices: frames.iter().map(|f| f.slices).max().unwrap_or(0),
+        encoding: archive.encoding().name(),
+        slicing: archive
+            .slicing()
+            .map_or("unknown".into(), |r| format!("{r:?}").to_lowercase()),
+        build_seconds: loaded.build_seconds,
+    }
+}
+
+/// Scene files in `folder`: (name, path) by file stem, sorted.
+pub fn scene_files(folder: &Path) -> Vec<(String, PathBuf)> {
+    let Ok(entries) = std::fs::read_dir(folder) else {
+        return Vec::new();
+    };
+    let mut files: Vec<(String, PathBuf)> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "glb" | "gltf" | "obj"))
+        })
+        .filter_map(|p| Some((p.file_stem()?.to_str()?.to_owned(), p)))
+        .collect();
+    files.sort();
+    files
+}
+
+/// A scene name is a plain file stem: letters, digits, `-`, `_`, `.`, not starting with `.`.
+pub fn valid_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 128
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+}

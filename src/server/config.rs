@@ -1,0 +1,265 @@
+//! Server configuration: `config/default.toml` embedded as the defaults,
+//! then an optional file, then environment variables `QVIS__SECTION__KEY`.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::encoding::EncodingKind;
+use crate::slice::SliceRule;
+
+/// The embedded defaults.
+pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub server: ServerConfig,
+    pub storage: StorageConfig,
+    pub workers: WorkerConfig,
+    pub build: BuildConfig,
+    pub limits: Limits,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServerConfig {
+    pub bind: String,
+    pub token: String,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StorageConfig {
+    pub scenes: PathBuf,
+    pub archives: PathBuf,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorkerConfig {
+    pub query_threads: usize,
+    pub build_concurrency: usize,
+    pub requeue_interrupted: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BuildConfig {
+    pub directions: u32,
+    pub voxel_fraction: f64,
+    pub encoding: EncodingKind,
+    pub slicing: SliceRule,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    pub json_body_bytes: usize,
+    pub binary_body_bytes: usize,
+    pub upload_body_bytes: usize,
+    pub segments_per_request: usize,
+    pub pencils_per_request: usize,
+    pub request_timeout_seconds: u64,
+    pub pending_batches: usize,
+}
+
+/// A configuration problem, naming the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{source_name}: {message}")]
+    Parse {
+        source_name: String,
+        message: String,
+    },
+    #[error("configuration key {key}: {message}")]
+    Invalid { key: String, message: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl Config {
+    /// Defaults, then `file`, then the `QVIS__*` variables of `env`.
+    pub fn load(
+        file: Option<&Path>,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Self, ConfigError> {
+        let mut table: toml::Table = parse(DEFAULT_TOML, "embedded default.toml")?;
+        if let Some(path) = file {
+            let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+                path: path.to_owned(),
+                source,
+            })?;
+            merge(&mut table, parse(&text, &path.display().to_string())?);
+        }
+        for (name, value) in env {
+            if let Some(key) = name.strip_prefix("QVIS__") {
+                set_from_env(&mut table, key, &value)?;
+            }
+        }
+        let config: Config = table
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Parse {
+                source_name: "configuration".into(),
+                message: e.to_string(),
+            })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let invalid = |key: &str, message: String| {
+            Err(ConfigError::Invalid {
+                key: key.into(),
+                message,
+            })
+        };
+        if self.server.bind.parse::<std::net::SocketAddr>().is_err() {
+            return invalid(
+                "server.bind",
+                format!("{:?} is not an address:port", self.server.bind),
+            );
+        }
+        if self.workers.build_concurrency == 0 {
+            return invalid("workers.build_concurrency", "must be at least 1".into());
+        }
+        if !(self.build.voxel_fraction > 0.0 && self.build.voxel_fraction < 1.0) {
+            return invalid(
+                "build.voxel_fraction",
+                format!("{} is not in (0, 1)", self.build.voxel_fraction),
+            );
+        }
+        if crate::direction::DirectionSet::new(self.build.directions).is_err() {
+            return invalid(
+                "build.directions",
+                format!("{} is out of range", self.build.directions),
+            );
+        }
+        let limits = [
+            ("limits.json_body_bytes", self.limits.json_body_bytes),
+            ("limits.binary_body_bytes", self.limits.binary_body_bytes),
+            ("limits.upload_body_bytes", self.limits.upload_body_bytes),
+            (
+                "limits.segments_per_request",
+                self.limits.segments_per_request,
+            ),
+            (
+                "limits.pencils_per_request",
+                self.limits.pencils_per_request,
+            ),
+            ("limits.pending_batches", self.limits.pending_batches),
+        ];
+        if let Some((key, _)) = limits.iter().find(|(_, v)| *v == 0) {
+            return invalid(key, "must be positive".into());
+        }
+        if self.limits.request_timeout_seconds == 0 {
+            return invalid("limits.request_timeout_seconds", "must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+fn parse(text: &str, source_name: &str) -> Result<toml::Table, ConfigError> {
+    text.parse()
+        .map_err(|e: toml::de::Error| ConfigError::Parse {
+            source_name: source_name.into(),
+            message: e.to_string(),
+        })
+}
+
+/// Overlay `top` on `base`, table by table.
+fn merge(base: &mut toml::Table, top: toml::Table) {
+    for (key, value) in top {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(t)) => merge(b, t),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
+/// Set `SECTION__KEY` from an environment value, typed like the default it replaces.
+fn set_from_env(table: &mut toml::Table, key: &str, value: &str) -> Result<(), ConfigError> {
+    let path: Vec<String> = key.split("__").map(str::to_ascii_lowercase).collect();
+    let dotted = path.join(".");
+    let unknown = || ConfigError::Invalid {
+        key: dotted.clone(),
+        message: format!("QVIS__{key} names no configuration key"),
+    };
+    let [section, name] = &path[..] else {
+        return Err(unknown());
+    };
+    let slot = table
+        .get_mut(section)
+        .and_then(|s| s.as_table_mut())
+        .and_then(|s| s.get_mut(name))
+        .ok_or_else(unknown)?;
+    let typed = match slot {
+        toml::Value::String(_) => Ok(toml::Value::String(value.into())),
+        toml::Value::Integer(_) => value
+            .parse()
+            .map(toml::Value::Integer)
+            .map_err(|e| e.to_string()),
+        toml::Value::Float(_) => value
+            .parse()
+            .map(toml::Value::Float)
+            .map_err(|e| e.to_string()),
+        toml::Value::Boolean(_) => value
+            .parse()
+            .map(toml::Value::Boolean)
+            .map_err(|e| e.to_string()),
+        _ => Err("not settable from the environment".into()),
+    };
+    *slot = typed.map_err(|message| ConfigError::Invalid {
+        key: dotted.clone(),
+        message: format!("{value:?}: {message}"),
+    })?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_embedded_defaults_load() {
+        let c = Config::load(None, []).unwrap();
+        assert_eq!(c.server.bind, "127.0.0.1:8080");
+        assert_eq!(c.build.encoding, EncodingKind::Runs);
+    }
+
+    #[test]
+    fn environment_variables_override_and_are_typed() {
+        let env = [
+            (
+                "QVIS__SERVER__BIND".to_string(),
+                "127.0.0.1:9999".to_string(),
+            ),
+            ("QVIS__STORAGE__ARCHIVES".to_string(), "/tmp/a".to_string()),
+            ("QVIS__LIMITS__PENDING_BATCHES".to_string(), "3".to_string()),
+            ("PATH".to_string(), "/bin".to_string()),
+        ];
+        let c = Config::load(None, env).unwrap();
+        assert_eq!(c.server.bind, "127.0.0.1:9999");
+        assert_eq!(c.storage.archives, PathBuf::from("/tmp/a"));
+        assert_eq!(c.limits.pending_batches, 3);
+    }
+
+    #[test]
+    fn bad_values_name_their_key() {
+        let bad = |k: &str, v: &str| {
+            Config::load(None, [(k.to_string(), v.to_string())])
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(bad("QVIS__SERVER__BIND", "nowhere").contains("server.bind"));
+        assert!(bad("QVIS__LIMITS__PENDING_BATCHES", "many").contains("limits.pending_batches"));
+        assert!(bad("QVIS__LIMITS__PENDING_BATCHES", "0").contains("limits.pending_batches"));
+        assert!(bad("QVIS__NOPE__X", "1").contains("nope.x"));
+    }
+}

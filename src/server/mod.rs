@@ -1,0 +1,210 @@
+//! `qvis serve`: the HTTP service (tokio + axum) over the library.
+//!
+//! Requests are parsed and answered on the async runtime; every query batch
+//! runs on a dedicated rayon pool ([`AppState::on_pool`]), bounded by a count
+//! of pending batches beyond which the server answers 503 with `Retry-After`.
+//! Builds run on a background worker ([`worker`]) with bounded concurrency,
+//! write archives atomically, and swap them in behind an `Arc`.
+
+pub mod config;
+
+mod catalog;
+mod error;
+mod jobs;
+mod metrics;
+mod queries;
+mod routes;
+mod worker;
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::{Arc, RwLock};
+
+use tokio::sync::Semaphore;
+
+pub use catalog::{ArchiveInfo, SceneInfo};
+pub use config::Config;
+pub use jobs::{BuildRequest, JobInfo, JobState};
+pub use queries::{PencilsRequest, SegmentsRequest};
+
+use catalog::SceneEntry;
+use error::ApiError;
+use jobs::Jobs;
+use metrics::Metrics;
+
+/// Errors that stop the server from starting.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    #[error(transparent)]
+    Config(#[from] config::ConfigError),
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("could not start the query pool: {0}")]
+    Pool(String),
+}
+
+/// Everything the handlers and the worker share.
+pub struct AppState {
+    pub config: Config,
+    scenes: RwLock<BTreeMap<String, SceneEntry>>,
+    jobs: Jobs,
+    pool: rayon::ThreadPool,
+    pending: Arc<Semaphore>,
+    builds: Arc<Semaphore>,
+    metrics: Metrics,
+    /// Scenes found at start: `/readyz` waits until none of them is building.
+    initial: RwLock<Vec<String>>,
+    /// Jobs the last stop interrupted, re-queued once the catalog is loaded.
+    interrupted: std::sync::Mutex<Vec<JobInfo>>,
+}
+
+impl AppState {
+    fn new(config: Config) -> Result<Self, ServerError> {
+        let io = |what: String| move |source| ServerError::Io { what, source };
+        let jobs_folder = config.storage.archives.join("jobs");
+        std::fs::create_dir_all(uploads_folder(&config)).map_err(io(format!(
+            "creating {}",
+            uploads_folder(&config).display()
+        )))?;
+        let (jobs, interrupted) =
+            Jobs::open(&jobs_folder).map_err(io(format!("reading {}", jobs_folder.display())))?;
+        for job in &interrupted {
+            tracing::warn!(job = job.id, scene = %job.scene, "build interrupted by a restart");
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(config.workers.query_threads)
+            .thread_name(|i| format!("qvis-query-{i}"))
+            .build()
+            .map_err(|e| ServerError::Pool(e.to_string()))?;
+        Ok(Self {
+            pending: Arc::new(Semaphore::new(config.limits.pending_batches)),
+            builds: Arc::new(Semaphore::new(config.workers.build_concurrency)),
+            scenes: RwLock::new(BTreeMap::new()),
+            jobs,
+            pool,
+            metrics: Metrics::new(),
+            initial: RwLock::new(Vec::new()),
+            interrupted: std::sync::Mutex::new(interrupted),
+            config,
+        })
+    }
+
+    /// Run `f` on the query pool, refusing with 503 when too many batches wait.
+    async fn on_pool<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, ApiError> {
+        let permit = self
+            .pending
+            .clone()
+            .try_acquire_owned()
+            .map_err(|_| ApiError::busy())?;
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        self.pool.spawn(move || {
+            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+            drop(permit);
+            let _ = tx.send(result);
+        });
+        match rx.await {
+            Ok(Ok(value)) => Ok(value),
+            Ok(Err(_)) => Err(ApiError::internal("the query panicked; it was logged")),
+            Err(_) => Err(ApiError::internal("the query pool dropped the batch")),
+        }
+    }
+
+    fn scenes_read(&self) -> std::sync::RwLockReadGuard<'_, BTreeMap<String, SceneEntry>> {
+        self.scenes.read().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn scenes_write(&self) -> std::sync::RwLockWriteGuard<'_, BTreeMap<String, SceneEntry>> {
+        self.scenes.write().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn archive_path(&self, name: &str) -> PathBuf {
+        self.config.storage.archives.join(format!("{name}.qvis"))
+    }
+}
+
+/// Where uploaded scene files are kept.
+fn uploads_folder(config: &Config) -> PathBuf {
+    config.storage.archives.join("scenes")
+}
+
+/// A running server.
+pub struct Server {
+    pub addr: SocketAddr,
+    state: Arc<AppState>,
+    listener: tokio::net::TcpListener,
+}
+
+impl Server {
+    /// Bind the listener and start loading the catalog in the background.
+    pub async fn start(config: Config) -> Result<Self, ServerError> {
+        let listener = tokio::net::TcpListener::bind(&config.server.bind)
+            .await
+            .map_err(|source| ServerError::Io {
+                what: format!("binding {}", config.server.bind),
+                source,
+            })?;
+        let addr = listener.local_addr().map_err(|source| ServerError::Io {
+            what: "reading the bound address".into(),
+            source,
+        })?;
+        let state = Arc::new(AppState::new(config)?);
+        worker::load_catalog(&state);
+        tracing::info!(%addr, "listening");
+        Ok(Self {
+            addr,
+            state,
+            listener,
+        })
+    }
+
+    /// Serve until `shutdown` completes, then finish requests in flight and
+    /// stop running builds (their temporary files are removed; the jobs are
+    /// recorded as interrupted and re-queued at the next start if configured).
+    pub async fn run_until(
+        self,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> std::io::Result<()> {
+        let app = routes::router(self.state.clone());
+        axum::serve(self.listener, app)
+            .with_graceful_shutdown(shutdown)
+            .await?;
+        worker::stop(&self.state).await;
+        Ok(())
+    }
+}
+
+/// Serve with `config` until SIGINT or SIGTERM.
+pub async fn serve(config: Config) -> Result<(), ServerError> {
+    let server = Server::start(config).await?;
+    server
+        .run_until(shutdown_signal())
+        .await
+        .map_err(|source| ServerError::Io {
+            what: "serving".into(),
+            source,
+        })
+}
+
+async fn shutdown_signal() {
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = terminate => {}
+    }
+    tracing::info!("shutting down: finishing requests in flight");
+}

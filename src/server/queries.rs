@@ -1,0 +1,353 @@
+//! The query endpoints: segment batches (JSON or binary) and pencil batches.
+//! Wire formats: `proto/wire.md`.
+
+use std::sync::Arc;
+
+use axum::body::Bytes;
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderMap, header};
+use axum::response::{IntoResponse, Response};
+use glam::{DVec3, Vec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::AppState;
+use super::catalog::{Loaded, SceneState};
+use super::error::ApiError;
+use crate::query::pencil::{self, PencilAnswer, PencilQuery};
+use crate::query::{
+    DEFAULT_ENDPOINT_TOLERANCE, LocalSegment, QueryOptions, Segment, Variant, decode_segments,
+};
+
+/// Bytes per Embree-style ray record: origin xyz, tnear, direction xyz, tfar (f32 LE).
+pub const RAY_BYTES: usize = 32;
+
+/// A JSON segment batch.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SegmentsRequest {
+    /// `[x0, y0, z0, x1, y1, z1]` per segment.
+    #[serde(default)]
+    pub segments: Vec<[f32; 6]>,
+    /// Embree-style rays, answered like segments from origin + tnear·direction to origin + tfar·direction.
+    #[serde(default)]
+    pub rays: Vec<Ray>,
+    #[serde(flatten)]
+    pub options: SegmentOptions,
+}
+
+/// An Embree-style ray; an infinite `tfar` ends at the scene's bounds.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct Ray {
+    pub origin: [f32; 3],
+    pub direction: [f32; 3],
+    #[serde(default)]
+    pub tnear: f32,
+    pub tfar: f32,
+}
+
+/// Options of a segment batch (JSON fields or binary query parameters).
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct SegmentOptions {
+    /// Answer with visibilities over the interpolated directions.
+    #[serde(default)]
+    pub interpolate: bool,
+    /// Answer with the exact reference instead.
+    #[serde(default)]
+    pub exact: bool,
+    #[serde(default)]
+    pub variant: Option<Variant>,
+    /// Endpoint tolerance in voxel edges.
+    #[serde(default)]
+    pub tolerance: Option<f64>,
+    /// Binary bodies: `segments` (24-byte records, the default) or `rays` (32-byte records).
+    #[serde(default)]
+    pub layout: Option<Layout>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Layout {
+    Segments,
+    Rays,
+}
+
+/// A JSON pencil batch.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PencilsRequest {
+    pub pencils: Vec<PencilQuery>,
+    /// Answer with the exact reference (same samples) instead.
+    #[serde(default)]
+    pub exact: bool,
+    /// Endpoint tolerance in voxel edges.
+    #[serde(default)]
+    pub tolerance: Option<f64>,
+}
+
+#[derive(Serialize)]
+#[serde(untagged)]
+enum PencilOutcome {
+    Answer(PencilAnswer),
+    Refused { error: String },
+}
+
+/// `POST /v1/scenes/{name}/segments`.
+pub async fn segments(
+    State(state): State<Arc<AppState>>,
+    Path(name): Path<String>,
+    Query(query): Query<SegmentOptions>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    let binary = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|t| t.starts_with("application/octet-stream"));
+    let (world, options) = if binary {
+        (
+            decode_binary(&body, query.layout.unwrap_or(Layout::Segments))?,
+            query,
+        )
+    } else {
+        let request: SegmentsRequest = serde_json::from_slice(&body)
+            .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?;
+        let mut world: Vec<Segment> = request.segments.iter().map(|s| segment_of(*s)).collect();
+        world.extend(request.rays.iter().map(Ray::segment));
+        (world, request.options)
+    };
+    let limit = state.config.limits.segments_per_request;
+    if world.len() > limit {
+        return Err(ApiError::too_large(format!(
+            "{} segments; at most {limit} per request",
+            world.len()
+        )));
+    }
+    let loaded = ready(&state, &name)?;
+    let source = scene_source(&state, &name)?;
+    let segments = to_local(&world, &loaded)?;
+    let count = segments.len() as u64;
+    let worker_loaded = loaded.clone();
+    let answers = state
+        .on_pool(move || answer_segments(&worker_loaded, &source, &segments, options))
+        .await??;
+    state.metrics.segments.inc_by(count);
+    Ok(respond(answers, binary, options.interpolate))
+}
+
+/// Visibilities in [0, 1] (0 = occluded) for every segment.
+fn answer_segments(
+    loaded: &Loaded,
+    source: &std::path::Path,
+    segments: &[LocalSegment],
+    options: SegmentOptions,
+) -> Result<Vec<f32>, ApiError> {
+    let index = loaded.archive.index();
+    if options.exact {
+        let reference = loaded.reference(source).map_err(ApiError::conflict)?;
+        let free = |s: &LocalSegment| f32::from(u8::from(!reference.occluded(s.p0, s.p1)));
+        return Ok(segments.par_iter().with_min_len(4096).map(free).collect());
+    }
+    let query = QueryOptions {
+        variant: options.variant.unwrap_or(Variant::Traced),
+        endpoint_tolerance: options.tolerance.unwrap_or(DEFAULT_ENDPOINT_TOLERANCE),
+    };
+    Ok(segments
+        .par_iter()
+        .with_min_len(4096)
+        .map(|s| match options.interpolate {
+            true => index.visibility(s, &query) as f32,
+            false => f32::from(u8::from(!index.occluded(s, &query))),
+        })
+        .collect())
+}
+
+fn respond(visibility: Vec<f32>, binary: bool, interpolate: bool) -> Response {
+    match (binary, interpolate) {
+        (true, true) => {
+            let bytes: Vec<u8> = visibility.iter().flat_map(|v| v.to_le_bytes()).collect();
+            ([(header::CONTENT_TYPE, "application/octet-stream")], bytes).into_response()
+        }
+        (true, false) => {
+            let mut mask = vec![0u8; visibility.len().div_ceil(8)];
+            for (n, _) in visibility.iter().enumerate().filter(|(_, v)| **v == 0.0) {
+                mask[n / 8] |= 1 << (n % 8);
+            }
+            ([(header::CONTENT_TYPE, "application/octet-stream")], mask).into_response()
+        }
+        (false, true) => {
+            axum::Json(serde_json::json!({ "visibility": visibility })).into_response()
+        }
+        (false, false) => {
+            let occluded: Vec<bool> = visibility.iter().map(|&v| v == 0.0).collect();
+            axum::Json(serde_json::json!({ "occluded": occluded })).into_response()
+        }
+    }
+}
+
+/// `POST /v1/scenes/{name}/pencils`.
+pub async fn pencils(
+    State(state): State<Arc<AppState>>,
+    Path(name): Path<String>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    let request: PencilsRequest = serde_json::from_slice(&body)
+        .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?;
+    let limit = state.config.limits.pencils_per_request;
+    if request.pencils.len() > limit {
+        return Err(ApiError::too_large(format!(
+            "{} pencils; at most {limit} per request",
+            request.pencils.len()
+        )));
+    }
+    let loaded = ready(&state, &name)?;
+    let source = scene_source(&state, &name)?;
+    let count = request.pencils.len() as u64;
+    let answers = state
+        .on_pool(move || -> Result<_, ApiError> {
+            let index = loaded.archive.index();
+            let tolerance = request.tolerance.unwrap_or(DEFAULT_ENDPOINT_TOLERANCE);
+            Ok(if request.exact {
+                let reference = loaded.reference(&source).map_err(ApiError::conflict)?;
+                pencil::answer_all(&request.pencils, index.origin, |_| {
+                    pencil::exact(&reference)
+                })
+            } else {
+                pencil::answer_all(&request.pencils, index.origin, |p| {
+                    pencil::approximate(index, p, tolerance)
+                })
+            })
+        })
+        .await??;
+    state.metrics.pencils.inc_by(count);
+    let answers: Vec<PencilOutcome> = answers
+        .into_iter()
+        .map(|a| match a {
+            Ok(answer) => PencilOutcome::Answer(answer),
+            Err(e) => PencilOutcome::Refused {
+                error: e.to_string(),
+            },
+        })
+        .collect();
+    Ok(axum::Json(serde_json::json!({ "answers": answers })).into_response())
+}
+
+/// The scene's current archive, or why there is none.
+fn ready(state: &AppState, name: &str) -> Result<Arc<Loaded>, ApiError> {
+    let scenes = state.scenes_read();
+    let entry = scenes
+        .get(name)
+        .ok_or_else(|| ApiError::not_found(format!("no scene {name:?}")))?;
+    match (&entry.loaded, &entry.state) {
+        (Some(loaded), _) => Ok(loaded.clone()),
+        (None, SceneState::Failed(reason)) => {
+            Err(ApiError::conflict(format!("scene {name} failed: {reason}")))
+        }
+        (None, _) => Err(ApiError {
+            retry_after: Some(5),
+            ..ApiError::new(
+                axum::http::StatusCode::SERVICE_UNAVAILABLE,
+                "not_ready",
+                format!("scene {name} is building"),
+            )
+        }),
+    }
+}
+
+fn scene_source(state: &AppState, name: &str) -> Result<std::path::PathBuf, ApiError> {
+    state
+        .scenes_read()
+        .get(name)
+        .map(|e| e.source.clone())
+        .ok_or_else(|| ApiError::not_found(format!("no scene {name:?}")))
+}
+
+fn segment_of(s: [f32; 6]) -> Segment {
+    Segment::new(Vec3::new(s[0], s[1], s[2]), Vec3::new(s[3], s[4], s[5]))
+}
+
+impl Ray {
+    /// origin + tnear·direction → origin + tfar·direction; an infinite `tfar`
+    /// gives a far point that [`to_local`] clips to the scene's bounds.
+    fn segment(&self) -> Segment {
+        let (o, d) = (
+            Vec3::from_array(self.origin),
+            Vec3::from_array(self.direction),
+        );
+        let far = if self.tfar == f32::INFINITY {
+            1e30
+        } else {
+            self.tfar
+        };
+        Segment::new(o + d * self.tnear, o + d * far)
+    }
+}
+
+/// Validate and move to local coordinates, clipping far ends beyond the scene to its bounds.
+fn to_local(world: &[Segment], loaded: &Loaded) -> Result<Vec<LocalSegment>, ApiError> {
+    let index = loaded.archive.index();
+    let bounds = index.local_bounds.scaled(1.01);
+    world
+        .iter()
+        .enumerate()
+        .map(|(n, s)| {
+            let clipped = clip_far_end(*s, index.origin, &bounds);
+            clipped
+                .to_local(index.origin)
+                .map_err(|e| ApiError::bad_request(format!("segment {n}: {e}")))
+        })
+        .collect()
+}
+
+/// A segment whose far end lies beyond ±1e29 (an infinite ray) ends where it leaves the bounds.
+fn clip_far_end(s: Segment, origin: DVec3, bounds: &crate::scene::Bounds) -> Segment {
+    if !(s.p1.abs().max_element() >= 1e29 && s.p0.is_finite() && s.p1.is_finite()) {
+        return s;
+    }
+    let p0 = s.p0.as_dvec3() - origin;
+    let d = (s.p1.as_dvec3() - origin - p0).normalize();
+    let t = (0..3)
+        .filter(|&a| d[a] != 0.0)
+        .map(|a| {
+            ((if d[a] > 0.0 {
+                bounds.max[a]
+            } else {
+                bounds.min[a]
+            }) - p0[a])
+                / d[a]
+        })
+        .fold(f64::INFINITY, f64::min)
+        .max(0.0);
+    Segment::new(s.p0, (p0 + d * t + origin).as_vec3())
+}
+
+/// Decode a binary body of segment or ray records.
+fn decode_binary(body: &[u8], layout: Layout) -> Result<Vec<Segment>, ApiError> {
+    match layout {
+        Layout::Segments => decode_segments(body).map_err(|e| ApiError::bad_request(e.to_string())),
+        Layout::Rays => {
+            if !body.len().is_multiple_of(RAY_BYTES) {
+                return Err(ApiError::bad_request(format!(
+                    "{} bytes of rays: not a whole number of {RAY_BYTES}-byte records",
+                    body.len()
+                )));
+            }
+            Ok(body
+                .chunks_exact(RAY_BYTES)
+                .map(|r| {
+                    let f: Vec<f32> = r
+                        .chunks_exact(4)
+                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                        .collect();
+                    let ray = Ray {
+                        origin: [f[0], f[1], f[2]],
+                        tnear: f[3],
+                        direction: [f[4], f[5], f[6]],
+                        tfar: f[7],
+                    };
+                    ray.segment()
+                })
+                .collect())
+        }
+    }
+}
