@@ -166,6 +166,21 @@ fn centre_range(values: [f64; 3], lo: u32, hi: u32) -> (u32, u32) {
     (first as u32, (end as u32).max(first as u32))
 }
 
+/// The slices `s1..=s2` that [`slice`] marks in column (i, j) for `tri`
+/// (voxel coordinates), or `None` when it marks none: the same clips in the
+/// same order as the row-then-column pass, so the GPU slicer can replay here,
+/// bit for bit, the pairs it cannot decide in f32.
+pub(super) fn column_slices(tri: &[DVec3; 3], i: u32, j: u32, slices: u32) -> Option<(u32, u32)> {
+    let (i, j) = (f64::from(i), f64::from(j));
+    let cell = Polygon::from_triangle(tri)
+        .clip(1, j, 1.0)
+        .clip(1, j + 1.0, -1.0)
+        .clip(0, i, 1.0)
+        .clip(0, i + 1.0, -1.0);
+    let (s1, s2) = cell.cell_range(2, slices);
+    (s1 <= s2).then_some((s1 as u32, s2 as u32))
+}
+
 /// A convex polygon of at most 7 vertices (a triangle clipped by four planes).
 #[derive(Clone, Copy)]
 struct Polygon {

@@ -6,6 +6,7 @@
 //! independent separating-axis triangle–box test that the tests hold it to.
 
 pub mod cpu;
+pub mod gpu;
 pub mod overlap;
 
 /// Which voxels a triangle occupies.
