@@ -69,7 +69,7 @@ pub struct SceneEntry {
 }
 
 /// What the API reports of a scene.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
 pub struct SceneInfo {
     pub name: String,
     /// building, ready or failed.
@@ -83,7 +83,7 @@ pub struct SceneInfo {
 }
 
 /// The served archive of a scene.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
 pub struct ArchiveInfo {
     pub triangles: u64,
     /// World-space bounds.

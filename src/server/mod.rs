@@ -12,6 +12,7 @@ mod catalog;
 mod error;
 mod jobs;
 mod metrics;
+pub mod openapi;
 mod queries;
 mod routes;
 mod worker;

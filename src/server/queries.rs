@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::AppState;
 use super::catalog::{Loaded, SceneState};
-use super::error::ApiError;
+use super::error::{ApiError, ErrorBody};
 use crate::query::pencil::{self, PencilAnswer, PencilQuery};
 use crate::query::{
     DEFAULT_ENDPOINT_TOLERANCE, LocalSegment, QueryOptions, Segment, Variant, decode_segments,
@@ -23,7 +23,7 @@ use crate::query::{
 pub const RAY_BYTES: usize = 32;
 
 /// A JSON segment batch.
-#[derive(Debug, Default, Serialize, Deserialize)]
+#[derive(Debug, Default, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SegmentsRequest {
     /// `[x0, y0, z0, x1, y1, z1]` per segment.
@@ -37,7 +37,7 @@ pub struct SegmentsRequest {
 }
 
 /// An Embree-style ray; an infinite `tfar` ends at the scene's bounds.
-#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Ray {
     pub origin: [f32; 3],
     pub direction: [f32; 3],
@@ -47,7 +47,9 @@ pub struct Ray {
 }
 
 /// Options of a segment batch (JSON fields or binary query parameters).
-#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, Serialize, Deserialize, utoipa::ToSchema, utoipa::IntoParams,
+)]
 pub struct SegmentOptions {
     /// Answer with visibilities over the interpolated directions.
     #[serde(default)]
@@ -65,7 +67,7 @@ pub struct SegmentOptions {
     pub layout: Option<Layout>,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Layout {
     Segments,
@@ -73,7 +75,7 @@ pub enum Layout {
 }
 
 /// A JSON pencil batch.
-#[derive(Debug, Serialize, Deserialize)]
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PencilsRequest {
     pub pencils: Vec<PencilQuery>,
@@ -85,14 +87,33 @@ pub struct PencilsRequest {
     pub tolerance: Option<f64>,
 }
 
-#[derive(Serialize)]
+/// The answers of a pencil batch, in order.
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct PencilsResponse {
+    answers: Vec<PencilOutcome>,
+}
+
+#[derive(Serialize, utoipa::ToSchema)]
 #[serde(untagged)]
 enum PencilOutcome {
     Answer(PencilAnswer),
     Refused { error: String },
 }
 
-/// `POST /v1/scenes/{name}/segments`.
+/// Answer a batch of segments or rays (JSON, or binary records; `proto/wire.md`).
+#[utoipa::path(post, path = "/v1/scenes/{name}/segments", tag = "queries",
+    params(("name" = String, Path, description = "Scene name"), SegmentOptions),
+    request_body(content(
+        (SegmentsRequest = "application/json"),
+        (Vec<u8> = "application/octet-stream")
+    )),
+    responses(
+        (status = 200, description = "`{\"occluded\": [bool]}` or `{\"visibility\": [f32]}`; binary: a bitmask or f32 visibilities"),
+        (status = 400, description = "Bad input", body = ErrorBody),
+        (status = 404, description = "Unknown scene", body = ErrorBody),
+        (status = 413, description = "Too large", body = ErrorBody),
+        (status = 503, description = "Busy or still building; see Retry-After", body = ErrorBody),
+    ))]
 pub async fn segments(
     State(state): State<Arc<AppState>>,
     Path(name): Path<String>,
@@ -185,7 +206,17 @@ fn respond(visibility: Vec<f32>, binary: bool, interpolate: bool) -> Response {
     }
 }
 
-/// `POST /v1/scenes/{name}/pencils`.
+/// Answer a batch of pencil queries: visibility with its error, and form factors.
+#[utoipa::path(post, path = "/v1/scenes/{name}/pencils", tag = "queries",
+    params(("name" = String, Path, description = "Scene name")),
+    request_body = PencilsRequest,
+    responses(
+        (status = 200, description = "`{\"answers\": [PencilAnswer | {\"error\": string}]}`", body = PencilsResponse),
+        (status = 400, description = "Bad input", body = ErrorBody),
+        (status = 404, description = "Unknown scene", body = ErrorBody),
+        (status = 413, description = "Too many pencils", body = ErrorBody),
+        (status = 503, description = "Busy or still building", body = ErrorBody),
+    ))]
 pub async fn pencils(
     State(state): State<Arc<AppState>>,
     Path(name): Path<String>,
@@ -229,7 +260,7 @@ pub async fn pencils(
             },
         })
         .collect();
-    Ok(axum::Json(serde_json::json!({ "answers": answers })).into_response())
+    Ok(axum::Json(PencilsResponse { answers }).into_response())
 }
 
 /// The scene's current archive, or why there is none.

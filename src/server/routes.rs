@@ -16,9 +16,10 @@ use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::timeout::TimeoutLayer;
 use tracing::Instrument;
 
+use super::catalog::SceneInfo;
 use super::catalog::{SceneEntry, SceneState, valid_name};
-use super::error::{ApiError, code_for};
-use super::jobs::{BuildRequest, JobState};
+use super::error::{ApiError, ErrorBody, code_for};
+use super::jobs::{BuildRequest, JobInfo, JobState};
 use super::{AppState, queries, uploads_folder, worker};
 use crate::scene::Scene;
 
@@ -153,6 +154,8 @@ async fn require_token(
     next.run(request).await
 }
 
+/// Ready when every scene found at start is loaded or failed.
+#[utoipa::path(get, path = "/readyz", tag = "health", responses((status = 200, description = "ready"), (status = 503, description = "Scenes still building", body = ErrorBody)))]
 async fn readyz(State(state): State<Arc<AppState>>) -> Response {
     let initial = state
         .initial
@@ -181,6 +184,8 @@ async fn readyz(State(state): State<Arc<AppState>>) -> Response {
     }
 }
 
+/// Prometheus metrics.
+#[utoipa::path(get, path = "/metrics", tag = "health", responses((status = 200, description = "Prometheus text format")))]
 async fn metrics(State(state): State<Arc<AppState>>) -> Response {
     let jobs = state.jobs.all();
     for s in JobState::ALL {
@@ -205,11 +210,30 @@ async fn metrics(State(state): State<Arc<AppState>>) -> Response {
         .into_response()
 }
 
-async fn list_scenes(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
-    let scenes: Vec<_> = state.scenes_read().values().map(SceneEntry::info).collect();
-    Json(serde_json::json!({ "scenes": scenes }))
+/// Every scene and its state.
+#[utoipa::path(get, path = "/v1/scenes", tag = "scenes", responses((status = 200, description = "`{\"scenes\": [SceneInfo]}`", body = ScenesResponse)))]
+async fn list_scenes(State(state): State<Arc<AppState>>) -> Json<ScenesResponse> {
+    let scenes = state.scenes_read().values().map(SceneEntry::info).collect();
+    Json(ScenesResponse { scenes })
 }
 
+#[derive(serde::Serialize, utoipa::ToSchema)]
+pub struct ScenesResponse {
+    scenes: Vec<SceneInfo>,
+}
+
+#[derive(serde::Serialize, utoipa::ToSchema)]
+pub struct JobsResponse {
+    jobs: Vec<JobInfo>,
+}
+
+#[derive(serde::Serialize, utoipa::ToSchema)]
+pub struct JobResponse {
+    job: JobInfo,
+}
+
+/// One scene.
+#[utoipa::path(get, path = "/v1/scenes/{name}", tag = "scenes", params(("name" = String, Path)), responses((status = 200, body = SceneInfo), (status = 404, body = ErrorBody)))]
 async fn get_scene(
     State(state): State<Arc<AppState>>,
     Path(name): Path<String>,
@@ -227,7 +251,7 @@ struct CreateQuery {
 }
 
 /// A scene from the scenes folder, by path.
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 struct CreateFromPath {
     path: String,
@@ -235,7 +259,12 @@ struct CreateFromPath {
     name: Option<String>,
 }
 
-/// `POST /v1/scenes`: a `.glb` body (`?name=`), or `{"path": ...}` inside the scenes folder.
+/// Register a scene: a `.glb` body (`?name=`), or `{"path": ...}` inside the scenes folder.
+#[utoipa::path(post, path = "/v1/scenes", tag = "scenes",
+    params(("name" = Option<String>, Query, description = "Name of an uploaded scene")),
+    request_body(content((CreateFromPath = "application/json"), (Vec<u8> = "model/gltf-binary"))),
+    responses((status = 202, description = "`{\"job\": JobInfo}`", body = JobResponse), (status = 400, body = ErrorBody), (status = 409, body = ErrorBody), (status = 413, body = ErrorBody)),
+    security((), ("bearer" = [])))]
 async fn create_scene(
     State(state): State<Arc<AppState>>,
     Query(query): Query<CreateQuery>,
@@ -317,6 +346,8 @@ async fn store_upload(target: &std::path::Path, body: Bytes) -> Result<(), ApiEr
     .map_err(|e| ApiError::internal(e.to_string()))?
 }
 
+/// Forget a scene and delete its archive.
+#[utoipa::path(delete, path = "/v1/scenes/{name}", tag = "scenes", params(("name" = String, Path)), responses((status = 204), (status = 404, body = ErrorBody)), security((), ("bearer" = [])))]
 async fn delete_scene(
     State(state): State<Arc<AppState>>,
     Path(name): Path<String>,
@@ -335,6 +366,9 @@ async fn delete_scene(
     Ok(StatusCode::NO_CONTENT.into_response())
 }
 
+/// Rebuild a scene's archive with given parameters; the old one serves meanwhile.
+#[utoipa::path(post, path = "/v1/scenes/{name}/jobs", tag = "jobs", params(("name" = String, Path)), request_body = BuildRequest,
+    responses((status = 202, body = JobResponse), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)), security((), ("bearer" = [])))]
 async fn rebuild(
     State(state): State<Arc<AppState>>,
     Path(name): Path<String>,
@@ -357,8 +391,12 @@ async fn rebuild(
         .into_response())
 }
 
-async fn list_jobs(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
-    Json(serde_json::json!({ "jobs": state.jobs.all() }))
+/// Every build job.
+#[utoipa::path(get, path = "/v1/jobs", tag = "jobs", responses((status = 200, description = "`{\"jobs\": [JobInfo]}`", body = JobsResponse)))]
+async fn list_jobs(State(state): State<Arc<AppState>>) -> Json<JobsResponse> {
+    Json(JobsResponse {
+        jobs: state.jobs.all(),
+    })
 }
 
 fn job_of(state: &AppState, id: &str) -> Result<Arc<super::jobs::Job>, ApiError> {
@@ -368,6 +406,8 @@ fn job_of(state: &AppState, id: &str) -> Result<Arc<super::jobs::Job>, ApiError>
         .ok_or_else(|| ApiError::not_found(format!("no job {id:?}")))
 }
 
+/// One job: state, progress, timings, slicer, error.
+#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs", params(("id" = u64, Path)), responses((status = 200, body = JobInfo), (status = 404, body = ErrorBody)))]
 async fn get_job(
     State(state): State<Arc<AppState>>,
     Path(id): Path<String>,
@@ -375,6 +415,8 @@ async fn get_job(
     Ok(Json(job_of(&state, &id)?.info()).into_response())
 }
 
+/// Cancel a job (a running build stops at its next direction).
+#[utoipa::path(delete, path = "/v1/jobs/{id}", tag = "jobs", params(("id" = u64, Path)), responses((status = 202, body = JobInfo), (status = 404, body = ErrorBody)), security((), ("bearer" = [])))]
 async fn cancel_job(
     State(state): State<Arc<AppState>>,
     Path(id): Path<String>,

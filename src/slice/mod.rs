@@ -20,6 +20,7 @@ pub mod overlap;
     clap::ValueEnum,
     serde::Serialize,
     serde::Deserialize,
+    utoipa::ToSchema,
 )]
 #[serde(rename_all = "snake_case")]
 pub enum SliceRule {

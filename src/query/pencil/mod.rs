@@ -38,6 +38,7 @@ pub mod shape;
 use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
 
 use crate::encoding::Columns;
 use crate::query::{Index, LocalSegment, QueryOptions, Variant};
@@ -65,7 +66,7 @@ pub enum PencilError {
 }
 
 /// How each segment picks its direction(s).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum DirectionMode {
     #[default]
@@ -75,7 +76,7 @@ pub enum DirectionMode {
 }
 
 /// A pencil query, as clients send it (JSON).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PencilQuery {
     pub from: Shape,
@@ -106,7 +107,7 @@ pub enum Budget {
 }
 
 /// Why sampling stopped.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Stop {
     /// The requested sample count was drawn.
@@ -118,7 +119,7 @@ pub enum Stop {
 }
 
 /// Form factors of a pencil, beside its visibility.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct FormFactors {
     /// Without occlusion.
     pub unoccluded: f64,
@@ -130,7 +131,7 @@ pub struct FormFactors {
 }
 
 /// The answer to a pencil query.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct PencilAnswer {
     /// Average visibility in [0, 1].
     pub visibility: f64,

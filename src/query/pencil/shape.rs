@@ -12,7 +12,7 @@ use crate::frame::orthonormal_basis;
 pub const MAX_VERTICES: usize = 16;
 
 /// One end of a pencil, in world coordinates, as clients send it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Shape {
     /// A point; the normal (of the surface it lies on) enables form factors.
