@@ -87,6 +87,18 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// Parse a JSON body, or answer 400 saying why not.
+pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
+    serde_json::from_slice(body).map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))
+}
+
+/// Does the content type (of a request or a response) start with `prefix`?
+pub fn content_type_is(headers: &axum::http::HeaderMap, prefix: &str) -> bool {
+    headers
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(prefix.as_bytes()))
+}
+
 /// The code of an error status that no handler produced (body limits,
 /// timeouts, unknown routes, panics), for the JSON error body.
 pub fn code_for(status: StatusCode) -> &'static str {

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::AppState;
 use super::catalog::{Loaded, SceneState};
-use super::error::{ApiError, ErrorBody};
+use super::error::{ApiError, ErrorBody, content_type_is, parse_json};
 use crate::query::pencil::{self, PencilAnswer, PencilQuery};
 use crate::query::{
     DEFAULT_ENDPOINT_TOLERANCE, LocalSegment, QueryOptions, Segment, Variant, decode_segments,
@@ -121,18 +121,14 @@ pub async fn segments(
     headers: HeaderMap,
     body: Bytes,
 ) -> Result<Response, ApiError> {
-    let binary = headers
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .is_some_and(|t| t.starts_with("application/octet-stream"));
+    let binary = content_type_is(&headers, "application/octet-stream");
     let (world, options) = if binary {
         (
             decode_binary(&body, query.layout.unwrap_or(Layout::Segments))?,
             query,
         )
     } else {
-        let request: SegmentsRequest = serde_json::from_slice(&body)
-            .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?;
+        let request: SegmentsRequest = parse_json(&body)?;
         let mut world: Vec<Segment> = request.segments.iter().map(|s| segment_of(*s)).collect();
         world.extend(request.rays.iter().map(Ray::segment));
         (world, request.options)
@@ -222,8 +218,7 @@ pub async fn pencils(
     Path(name): Path<String>,
     body: Bytes,
 ) -> Result<Response, ApiError> {
-    let request: PencilsRequest = serde_json::from_slice(&body)
-        .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?;
+    let request: PencilsRequest = parse_json(&body)?;
     let limit = state.config.limits.pencils_per_request;
     if request.pencils.len() > limit {
         return Err(ApiError::too_large(format!(

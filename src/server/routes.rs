@@ -18,7 +18,7 @@ use tracing::Instrument;
 
 use super::catalog::SceneInfo;
 use super::catalog::{SceneEntry, SceneState, valid_name};
-use super::error::{ApiError, ErrorBody, code_for};
+use super::error::{ApiError, ErrorBody, code_for, content_type_is, parse_json};
 use super::jobs::{BuildRequest, JobInfo, JobState};
 use super::{AppState, queries, uploads_folder, worker};
 use crate::scene::Scene;
@@ -109,10 +109,7 @@ async fn observe(State(state): State<Arc<AppState>>, request: Request, next: Nex
 /// unknown methods) get the same JSON body as the handlers' own.
 async fn json_errors(response: Response) -> Response {
     let status = response.status();
-    let is_json = response
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    let is_json = content_type_is(response.headers(), "application/json");
     if !(status.is_client_error() || status.is_server_error()) || is_json {
         return response;
     }
@@ -271,12 +268,9 @@ async fn create_scene(
     headers: HeaderMap,
     body: Bytes,
 ) -> Result<Response, ApiError> {
-    let is_json = headers
-        .get(header::CONTENT_TYPE)
-        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    let is_json = content_type_is(&headers, "application/json");
     let (name, source) = if is_json {
-        let request: CreateFromPath = serde_json::from_slice(&body)
-            .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?;
+        let request: CreateFromPath = parse_json(&body)?;
         let source = worker::inside_scenes(&state, &request.path).ok_or_else(|| {
             ApiError::bad_request(format!(
                 "{:?} is not a file inside the scenes folder",
@@ -377,8 +371,7 @@ async fn rebuild(
     let request: BuildRequest = if body.is_empty() {
         BuildRequest::default()
     } else {
-        serde_json::from_slice(&body)
-            .map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))?
+        parse_json(&body)?
     };
     if !state.scenes_read().contains_key(&name) {
         return Err(ApiError::not_found(format!("no scene {name:?}")));
