@@ -90,6 +90,35 @@ pub enum FrameSizing {
 }
 
 impl FrameSizing {
+    /// The sizing that optional flags ask for: a voxel edge, or a fixed
+    /// resolution and slice count (128 pixels and the slices matching the
+    /// resolution when one is left out); `None` when no flag is given.
+    pub fn from_flags(
+        resolution: Option<u32>,
+        slices: Option<u32>,
+        voxel: Option<f64>,
+    ) -> Result<Option<Self>, String> {
+        match (resolution, slices, voxel) {
+            (None, None, None) => Ok(None),
+            (None, None, Some(size)) if size.is_finite() && size > 0.0 => {
+                Ok(Some(Self::VoxelSize(size)))
+            }
+            (None, None, Some(size)) => Err(format!(
+                "the voxel size must be a positive length, got {size}"
+            )),
+            (_, _, Some(_)) => {
+                Err("give a voxel size or a resolution and slice count, not both".into())
+            }
+            (resolution, slices, None) => {
+                let resolution = resolution.unwrap_or(128);
+                let slices = slices.unwrap_or_else(|| resolution.next_power_of_two() - 1);
+                let params = FrameParams { resolution, slices };
+                params.validate().map_err(|e| e.to_string())?;
+                Ok(Some(Self::Fixed(params)))
+            }
+        }
+    }
+
     /// The default: voxels of 1/256 of the scene's diagonal (a power of two,
     /// so a scene scaled by a power of two gets the same grid).
     pub fn default_for(scene: &Scene) -> Self {

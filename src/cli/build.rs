@@ -3,11 +3,11 @@
 use std::ops::ControlFlow;
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use qvis::archive::{self, BuildParams};
 use qvis::encoding::EncodingKind;
-use qvis::frame::{FrameParams, FrameSizing};
+use qvis::frame::FrameSizing;
 use qvis::scene::Scene;
 use qvis::slice::SliceRule;
 
@@ -44,7 +44,8 @@ pub fn run(args: &BuildArgs) -> Result<()> {
     super::stats::print_scene(&scene);
     let params = BuildParams {
         direction_resolution: args.directions,
-        sizing: sizing(args)?,
+        sizing: FrameSizing::from_flags(args.resolution, args.slices, args.voxel)
+            .map_err(anyhow::Error::msg)?,
         encoding: args.encoding,
         slicing: args.slicing,
     };
@@ -69,24 +70,4 @@ pub fn run(args: &BuildArgs) -> Result<()> {
         report.encoding.as_secs_f64()
     );
     Ok(())
-}
-
-/// The frame sizing the flags ask for; `None` leaves it to the scene.
-fn sizing(args: &BuildArgs) -> Result<Option<FrameSizing>> {
-    if let Some(size) = args.voxel {
-        if !(size.is_finite() && size > 0.0) {
-            bail!("--voxel must be a positive length, got {size}");
-        }
-        return Ok(Some(FrameSizing::VoxelSize(size)));
-    }
-    if args.resolution.is_none() && args.slices.is_none() {
-        return Ok(None);
-    }
-    let resolution = args.resolution.unwrap_or(128);
-    let slices = args
-        .slices
-        .unwrap_or_else(|| resolution.next_power_of_two() - 1);
-    let params = FrameParams { resolution, slices };
-    params.validate()?;
-    Ok(Some(FrameSizing::Fixed(params)))
 }

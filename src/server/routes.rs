@@ -313,11 +313,7 @@ async fn create_scene(
         },
     );
     let job = worker::submit(&state, &name, BuildRequest::default());
-    Ok((
-        StatusCode::ACCEPTED,
-        Json(serde_json::json!({ "job": job })),
-    )
-        .into_response())
+    Ok((StatusCode::ACCEPTED, Json(JobResponse { job })).into_response())
 }
 
 /// Check an uploaded glTF loads, then keep it (temporary file, then rename).

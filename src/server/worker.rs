@@ -10,7 +10,7 @@ use super::AppState;
 use super::catalog::{Loaded, SceneEntry, SceneState, scene_files};
 use super::jobs::{BuildRequest, Job, JobInfo, JobState};
 use crate::archive::{self, Archive, ArchiveError, BuildParams, BuildReport, Verify};
-use crate::frame::{FrameParams, FrameSizing};
+use crate::frame::FrameSizing;
 use crate::scene::Scene;
 
 /// Register every scene file of the scenes and uploads folders; open their
@@ -219,27 +219,16 @@ fn resolve(
     r: &BuildRequest,
     scene: &Scene,
 ) -> Result<BuildParams, String> {
-    let sizing = match (r.resolution, r.slices) {
-        (None, None) => {
-            let fraction = r.voxel_fraction.unwrap_or(defaults.voxel_fraction);
-            if !(fraction > 0.0 && fraction < 1.0) {
-                return Err(format!("voxel_fraction {fraction} is not in (0, 1)"));
-            }
-            FrameSizing::VoxelSize(scene.local_bounds.diagonal() * fraction)
-        }
-        (resolution, slices) => {
-            let resolution = resolution.unwrap_or(128);
-            let params = FrameParams {
-                resolution,
-                slices: slices.unwrap_or_else(|| resolution.next_power_of_two() - 1),
-            };
-            params.validate().map_err(|e| e.to_string())?;
-            FrameSizing::Fixed(params)
-        }
-    };
+    let fraction = r.voxel_fraction.unwrap_or(defaults.voxel_fraction);
+    if !(fraction > 0.0 && fraction < 1.0) {
+        return Err(format!("voxel_fraction {fraction} is not in (0, 1)"));
+    }
+    let voxel = (r.resolution.is_none() && r.slices.is_none())
+        .then(|| scene.local_bounds.diagonal() * fraction);
+    let sizing = FrameSizing::from_flags(r.resolution, r.slices, voxel)?;
     Ok(BuildParams {
         direction_resolution: r.directions.unwrap_or(defaults.directions),
-        sizing: Some(sizing),
+        sizing,
         encoding: r.encoding.unwrap_or(defaults.encoding),
         slicing: r.slicing.unwrap_or(defaults.slicing),
     })
