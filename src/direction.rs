@@ -155,9 +155,10 @@ impl DirectionSet {
         (p.face * r + j) * r + i
     }
 
-    /// The member of `candidates` nearest to unit `d`; ties go to the lowest index.
+    /// The member of `candidates` nearest to unit `d`; ties go to the lowest
+    /// index, and a NaN `d` gets the first candidate (a valid index always).
     fn best_of(&self, d: DVec3, candidates: &[u32]) -> usize {
-        let mut best = (f64::NEG_INFINITY, usize::MAX);
+        let mut best = (f64::NEG_INFINITY, candidates[0] as usize);
         for &k in candidates {
             let k = k as usize;
             let cos = d.dot(self.centres[k]).abs();

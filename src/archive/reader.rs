@@ -119,8 +119,9 @@ impl Archive {
         self.map.bytes().len()
     }
 
-    pub fn slicing(&self) -> Option<SliceRule> {
-        SliceRule::from_code(self.header.slicing)
+    /// The slicing rule (validated at open).
+    pub fn slicing(&self) -> SliceRule {
+        SliceRule::from_code(self.header.slicing).unwrap_or_default()
     }
 
     pub fn encoding(&self) -> EncodingKind {
@@ -266,6 +267,7 @@ impl Layout {
         }
         let encoding = EncodingKind::from_code(header.encoding)
             .ok_or_else(|| corrupt(format!("unknown encoding {}", header.encoding)))?;
+        check_geometry(&header).map_err(corrupt)?;
         let by_direction =
             group_sections(&sections, directions.len(), encoding, footer.table_offset)
                 .map_err(corrupt)?;
@@ -315,6 +317,19 @@ impl Layout {
     }
 }
 
+/// The scene's placement must be finite and its bounds ordered: queries
+/// subtract the origin from every point and clip against the bounds.
+fn check_geometry(h: &Header) -> Result<(), String> {
+    let [origin, lo, hi] = [h.origin, h.bounds_min, h.bounds_max].map(DVec3::from_array);
+    if !(origin.is_finite() && lo.is_finite() && hi.is_finite()) || lo.cmpgt(hi).any() {
+        return Err("non-finite origin or bounds, or bounds out of order".into());
+    }
+    if SliceRule::from_code(h.slicing).is_none() {
+        return Err(format!("unknown slicing rule {}", h.slicing));
+    }
+    Ok(())
+}
+
 /// The section table, in range and intact.
 fn read_table(bytes: &[u8], footer: &Footer) -> Result<Vec<SectionEntry>, String> {
     let entry = size_of::<SectionEntry>() as u64;
@@ -356,6 +371,17 @@ fn group_sections(
             .get_mut(s.direction as usize)
             .ok_or(format!("section {n} names direction {}", s.direction))?;
         list.push(n);
+    }
+    let mut spans: Vec<(u64, u64)> = sections
+        .iter()
+        .map(|s| (s.offset, s.offset + s.length))
+        .collect();
+    spans.sort_unstable();
+    if let Some(w) = spans.windows(2).find(|w| w[1].0 < w[0].1) {
+        return Err(format!(
+            "sections at {}..{} and {}..{} overlap",
+            w[0].0, w[0].1, w[1].0, w[1].1
+        ));
     }
     for (k, ids) in by_direction.iter().enumerate() {
         let kinds: Vec<u32> = ids.iter().map(|&n| sections[n].kind).collect();

@@ -223,7 +223,7 @@ impl<C: Columns> Index<C> {
     /// Is the segment occluded, answered in the frame of its nearest direction?
     pub fn occluded(&self, seg: &LocalSegment, options: &QueryOptions) -> bool {
         let delta = seg.p1 - seg.p0;
-        if delta == DVec3::ZERO || !self.touches_bounds(seg) {
+        if !has_direction(delta) || !self.touches_bounds(seg) {
             return false;
         }
         self.occluded_in(self.directions.nearest(delta), seg, options)
@@ -233,7 +233,7 @@ impl<C: Columns> Index<C> {
     /// 1 when every weighted direction sees it free, 0 when every one blocks it.
     pub fn visibility(&self, seg: &LocalSegment, options: &QueryOptions) -> f64 {
         let delta = seg.p1 - seg.p0;
-        if delta == DVec3::ZERO || !self.touches_bounds(seg) {
+        if !has_direction(delta) || !self.touches_bounds(seg) {
             return 1.0;
         }
         self.directions
@@ -271,6 +271,15 @@ impl<C: Columns> Index<C> {
         let hi = seg.p0.max(seg.p1);
         lo.cmple(self.local_bounds.max).all() && hi.cmpge(self.local_bounds.min).all()
     }
+}
+
+/// Does `delta` have a direction? Not when it is zero, so short that its
+/// square underflows, or not finite (possible only for callers that build a
+/// [`LocalSegment`] themselves, never through [`Segment::to_local`]).
+#[inline]
+fn has_direction(delta: DVec3) -> bool {
+    let length = delta.length_squared();
+    length > 0.0 && length.is_finite()
 }
 
 /// The paper's query: the column under the midpoint, between the trimmed ends.

@@ -134,9 +134,7 @@ fn archive_info(loaded: &Loaded) -> ArchiveInfo {
         max_resolution: frames.iter().map(|f| f.nu.max(f.nv)).max().unwrap_or(0),
         max_slices: frames.iter().map(|f| f.slices).max().unwrap_or(0),
         encoding: archive.encoding().name(),
-        slicing: archive
-            .slicing()
-            .map_or("unknown".into(), |r| format!("{r:?}").to_lowercase()),
+        slicing: format!("{:?}", archive.slicing()).to_lowercase(),
         build_seconds: loaded.build_seconds,
     }
 }
