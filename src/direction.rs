@@ -108,6 +108,9 @@ impl DirectionSet {
     /// Index of the member nearest to the line of `d` (any non-zero, finite vector).
     #[inline]
     pub fn nearest(&self, d: DVec3) -> usize {
+        // Scale to a largest component of 1, so no square below under- or
+        // overflows (a division: the reciprocal of a subnormal overflows).
+        let d = d / d.abs().max_element();
         let cell = self.containing_cell(d);
         // |d̂ · c| > safe_cos, without normalizing d: both sides squared.
         let dot = d.dot(self.centres[cell]);

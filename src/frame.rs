@@ -122,7 +122,13 @@ impl FrameSizing {
     /// The default: voxels of 1/256 of the scene's diagonal (a power of two,
     /// so a scene scaled by a power of two gets the same grid).
     pub fn default_for(scene: &Scene) -> Self {
-        Self::VoxelSize(scene.local_bounds.diagonal() / 256.0)
+        let diagonal = scene.local_bounds.diagonal();
+        // An empty scene has no diagonal; any size gives its one empty voxel.
+        Self::VoxelSize(if diagonal.is_finite() && diagonal > 0.0 {
+            diagonal / 256.0
+        } else {
+            1.0
+        })
     }
 }
 
@@ -217,7 +223,8 @@ fn projected_bounds(scene: &Scene, u: DVec3, v: DVec3, w: DVec3) -> (DVec3, DVec
 
 /// Resolution and slice count (2^m − 1) covering `extent` with voxels of edge `size`.
 fn params_for_voxel(extent: DVec3, size: f64) -> FrameParams {
-    let cells = |length: f64| (length / size).ceil().clamp(1.0, f64::from(u32::MAX)) as u32;
+    // `max` before `min`: a NaN ratio (an empty scene) becomes one cell.
+    let cells = |length: f64| (length / size).ceil().max(1.0).min(f64::from(u32::MAX)) as u32;
     let resolution = cells(extent.x.max(extent.y)).min(MAX_RESOLUTION);
     let slices = (cells(extent.z).min(MAX_SLICES) + 1).next_power_of_two() - 1;
     FrameParams { resolution, slices }

@@ -56,7 +56,9 @@ impl Reference {
         if length == 0.0 || self.triangles.is_empty() {
             return false;
         }
-        let direction = Vec3A::from((delta / length).as_vec3());
+        // + 0.0 turns −0.0 (also what a tiny f64 rounds to) into +0.0: obvhs
+        // sorts octants by `< 0.0` but inverts by sign bit, and misses on a mix.
+        let direction = Vec3A::from((delta / length).as_vec3() + 0.0);
         let ray = Ray::new(
             Vec3A::from(p0.as_vec3()),
             direction,

@@ -56,7 +56,8 @@ fn boundary_directions(set: &DirectionSet) -> Vec<DVec3> {
     out
 }
 
-/// Distance of `d` to the nearest member, compared with tolerance for exact ties.
+/// The nearest member, compared with brute force; members within a few ulps
+/// of each other are ties (the lookup rescales `d`, which moves the last bit).
 fn assert_nearest(set: &DirectionSet, d: DVec3) {
     let fast = set.nearest(d);
     let brute = brute_nearest(set, d);
@@ -66,7 +67,7 @@ fn assert_nearest(set: &DirectionSet, d: DVec3) {
         d.dot(set.direction(brute)).abs(),
     );
     assert!(
-        fast == brute || cf == cb,
+        fast == brute || (cf - cb).abs() <= 4.0 * f64::EPSILON,
         "r={} d={d}: nearest {fast} (cos {cf}) but brute force {brute} (cos {cb})",
         set.resolution()
     );

@@ -25,6 +25,13 @@
 //! 10–20°; 8 frees all above 10°). The price: segments shorter than twice the
 //! tolerance are free, and an occluder within the tolerance of an end is missed.
 //!
+//! Both variants answer on the part of the segment within the scene's bounds
+//! grown by half their diagonal: far ends are cut off (so the midpoint is the
+//! midpoint of that part), which keeps voxel coordinates precise: answers
+//! stay exact for ends up to 10^15 from the scene; beyond, f64 cancellation
+//! in the cut moves the cut ends (an ulp of 10^17 is 16), and answers up to
+//! ±[`MAX_COORDINATE`] are only promised not to fail.
+//!
 //! Zero-length segments and segments that miss the frame are free; non-finite
 //! input is rejected by [`Segment::to_local`] before any of this runs.
 
@@ -222,24 +229,22 @@ impl<C> Index<C> {
 impl<C: Columns> Index<C> {
     /// Is the segment occluded, answered in the frame of its nearest direction?
     pub fn occluded(&self, seg: &LocalSegment, options: &QueryOptions) -> bool {
-        let delta = seg.p1 - seg.p0;
-        if !has_direction(delta) || !self.touches_bounds(seg) {
+        let Some(seg) = self.near_part(seg) else {
             return false;
-        }
-        self.occluded_in(self.directions.nearest(delta), seg, options)
+        };
+        self.occluded_in(self.directions.nearest(seg.p1 - seg.p0), &seg, options)
     }
 
     /// Fraction of the segment's visibility over the interpolated directions:
     /// 1 when every weighted direction sees it free, 0 when every one blocks it.
     pub fn visibility(&self, seg: &LocalSegment, options: &QueryOptions) -> f64 {
-        let delta = seg.p1 - seg.p0;
-        if !has_direction(delta) || !self.touches_bounds(seg) {
+        let Some(seg) = self.near_part(seg) else {
             return 1.0;
-        }
+        };
         self.directions
-            .interpolate(delta)
+            .interpolate(seg.p1 - seg.p0)
             .iter()
-            .filter(|&&(k, _)| !self.occluded_in(k, seg, options))
+            .filter(|&&(k, _)| !self.occluded_in(k, &seg, options))
             .map(|&(_, weight)| weight)
             .sum()
     }
@@ -266,10 +271,46 @@ impl<C: Columns> Index<C> {
         }
     }
 
-    fn touches_bounds(&self, seg: &LocalSegment) -> bool {
-        let lo = seg.p0.min(seg.p1);
-        let hi = seg.p0.max(seg.p1);
-        lo.cmple(self.local_bounds.max).all() && hi.cmpge(self.local_bounds.min).all()
+    /// The part of the segment inside the scene's bounds grown by half their
+    /// diagonal on every side, or `None` when nothing (or no direction) is left. Far ends are
+    /// cut off so that voxel coordinates stay small and precise however long
+    /// the segment; the margin keeps every cut end much farther from the
+    /// geometry than any endpoint tolerance, so the trims change nothing.
+    fn near_part(&self, seg: &LocalSegment) -> Option<LocalSegment> {
+        let delta = seg.p1 - seg.p0;
+        if !has_direction(delta) {
+            return None;
+        }
+        let margin = DVec3::splat(0.5 * self.local_bounds.diagonal());
+        let area = Bounds {
+            min: self.local_bounds.min - margin,
+            max: self.local_bounds.max + margin,
+        };
+        let (mut t0, mut t1) = (0.0f64, 1.0f64);
+        for axis in 0..3 {
+            let (p, d) = (seg.p0[axis], delta[axis]);
+            if d == 0.0 {
+                if p < area.min[axis] || p > area.max[axis] {
+                    return None;
+                }
+                continue;
+            }
+            let (a, b) = ((area.min[axis] - p) / d, (area.max[axis] - p) / d);
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+        if t0 >= t1 {
+            return None;
+        }
+        let part = if t0 == 0.0 && t1 == 1.0 {
+            *seg
+        } else {
+            LocalSegment {
+                p0: seg.p0 + delta * t0,
+                p1: seg.p0 + delta * t1,
+            }
+        };
+        has_direction(part.p1 - part.p0).then_some(part)
     }
 }
 
