@@ -230,7 +230,10 @@ fn leaving(
 
 /// The three surfaces of the shadow-ray cases, with segments leaving them:
 /// (name, triangles, segments from the surface).
-fn surface_cases() -> Vec<(&'static str, Vec<Tri>, Vec<(Vec3, Vec3)>)> {
+/// A named scene and the rays that leave its surface.
+type SurfaceCase = (&'static str, Vec<Tri>, Vec<(Vec3, Vec3)>);
+
+fn surface_cases() -> Vec<SurfaceCase> {
     // A ground plane (with corner pillars for height), rays at ≥ 30°.
     let mut plane = ground(10.0).to_vec();
     plane.extend(pillars(0.0, 6.0));
@@ -1067,8 +1070,8 @@ fn arbitrary_coordinates_translated_far_keep_their_accuracy() {
     let rate = |answers: &[(bool, bool, u64, bool)], pick: fn(&(bool, bool, u64, bool)) -> bool| {
         answers.iter().filter(|a| pick(a) != a.3).count() as f64 / answers.len() as f64
     };
-    let picks: [(&str, fn(&(bool, bool, u64, bool)) -> bool); 2] =
-        [("midpoint", |a| a.0), ("traced", |a| a.1)];
+    type Pick = fn(&(bool, bool, u64, bool)) -> bool;
+    let picks: [(&str, Pick); 2] = [("midpoint", |a| a.0), ("traced", |a| a.1)];
     for rule in RULES {
         let base = all_answers(&triangles, &segments, 0.0, 1.0, rule);
         for offset in [1e6, -1e6] {

@@ -7,7 +7,7 @@ use axum::body::Bytes;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderMap, header};
 use axum::response::{IntoResponse, Response};
-use glam::{DVec3, Vec3};
+use glam::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -16,7 +16,8 @@ use super::catalog::{Loaded, SceneState};
 use super::error::{ApiError, ErrorBody, content_type_is, parse_json};
 use crate::query::pencil::{self, PencilAnswer, PencilQuery};
 use crate::query::{
-    DEFAULT_ENDPOINT_TOLERANCE, LocalSegment, QueryOptions, Segment, Variant, decode_segments,
+    DEFAULT_ENDPOINT_TOLERANCE, LocalSegment, QueryError, QueryOptions, Segment, Variant,
+    decode_segments,
 };
 
 /// Bytes per Embree-style ray record: origin xyz, tnear, direction xyz, tfar (f32 LE).
@@ -129,8 +130,12 @@ pub async fn segments(
         )
     } else {
         let request: SegmentsRequest = parse_json(&body)?;
-        let mut world: Vec<Segment> = request.segments.iter().map(|s| segment_of(*s)).collect();
-        world.extend(request.rays.iter().map(Ray::segment));
+        let mut world: Vec<Item> = request
+            .segments
+            .iter()
+            .map(|s| Item::Segment(segment_of(*s)))
+            .collect();
+        world.extend(request.rays.iter().map(|r| Item::Ray(*r)));
         (world, request.options)
     };
     let limit = state.config.limits.segments_per_request;
@@ -292,65 +297,53 @@ fn segment_of(s: [f32; 6]) -> Segment {
     Segment::new(Vec3::new(s[0], s[1], s[2]), Vec3::new(s[3], s[4], s[5]))
 }
 
-impl Ray {
-    /// origin + tnear·direction → origin + tfar·direction; an infinite `tfar`
-    /// gives a far point that [`to_local`] clips to the scene's bounds.
-    fn segment(&self) -> Segment {
-        let (o, d) = (
-            Vec3::from_array(self.origin),
-            Vec3::from_array(self.direction),
-        );
-        let far = if self.tfar == f32::INFINITY {
-            1e30
-        } else {
-            self.tfar
-        };
-        Segment::new(o + d * self.tnear, o + d * far)
-    }
+/// One query of a batch, before the scene's frame is known.
+enum Item {
+    Segment(Segment),
+    Ray(Ray),
 }
 
-/// Validate and move to local coordinates, clipping far ends beyond the scene to its bounds.
-fn to_local(world: &[Segment], loaded: &Loaded) -> Result<Vec<LocalSegment>, ApiError> {
+/// Validate and move to local coordinates. A ray ends at origin +
+/// tfar·direction; an infinite `tfar` ends beyond the scene, farther than the
+/// query's own cut (see `query`), so the cut and not an endpoint trim decides.
+fn to_local(world: &[Item], loaded: &Loaded) -> Result<Vec<LocalSegment>, ApiError> {
     let index = loaded.archive.index();
-    let bounds = index.local_bounds.scaled(1.01);
+    let reach = 2.0 * index.local_bounds.diagonal();
     world
         .iter()
         .enumerate()
-        .map(|(n, s)| {
-            let clipped = clip_far_end(*s, index.origin, &bounds);
-            clipped
-                .to_local(index.origin)
-                .map_err(|e| ApiError::bad_request(format!("segment {n}: {e}")))
+        .map(|(n, item)| {
+            let bad = |e: QueryError| ApiError::bad_request(format!("segment {n}: {e}"));
+            match item {
+                Item::Segment(s) => s.to_local(index.origin).map_err(bad),
+                Item::Ray(r) => {
+                    let (o, d) = (Vec3::from_array(r.origin), Vec3::from_array(r.direction));
+                    if r.tfar != f32::INFINITY {
+                        return Segment::new(o + d * r.tnear, o + d * r.tfar)
+                            .to_local(index.origin)
+                            .map_err(bad);
+                    }
+                    let start = Segment::new(o + d * r.tnear, d)
+                        .to_local(index.origin)
+                        .map_err(bad)?;
+                    let direction = d.as_dvec3().normalize_or_zero();
+                    let far = start.p0 + direction * (start.p0.length() + reach);
+                    Ok(LocalSegment {
+                        p0: start.p0,
+                        p1: far,
+                    })
+                }
+            }
         })
         .collect()
 }
 
-/// A segment whose far end lies beyond ±1e29 (an infinite ray) ends where it leaves the bounds.
-fn clip_far_end(s: Segment, origin: DVec3, bounds: &crate::scene::Bounds) -> Segment {
-    if !(s.p1.abs().max_element() >= 1e29 && s.p0.is_finite() && s.p1.is_finite()) {
-        return s;
-    }
-    let p0 = s.p0.as_dvec3() - origin;
-    let d = (s.p1.as_dvec3() - origin - p0).normalize();
-    let t = (0..3)
-        .filter(|&a| d[a] != 0.0)
-        .map(|a| {
-            ((if d[a] > 0.0 {
-                bounds.max[a]
-            } else {
-                bounds.min[a]
-            }) - p0[a])
-                / d[a]
-        })
-        .fold(f64::INFINITY, f64::min)
-        .max(0.0);
-    Segment::new(s.p0, (p0 + d * t + origin).as_vec3())
-}
-
 /// Decode a binary body of segment or ray records.
-fn decode_binary(body: &[u8], layout: Layout) -> Result<Vec<Segment>, ApiError> {
+fn decode_binary(body: &[u8], layout: Layout) -> Result<Vec<Item>, ApiError> {
     match layout {
-        Layout::Segments => decode_segments(body).map_err(|e| ApiError::bad_request(e.to_string())),
+        Layout::Segments => decode_segments(body)
+            .map(|segments| segments.into_iter().map(Item::Segment).collect())
+            .map_err(|e| ApiError::bad_request(e.to_string())),
         Layout::Rays => {
             if !body.len().is_multiple_of(RAY_BYTES) {
                 return Err(ApiError::bad_request(format!(
@@ -371,7 +364,7 @@ fn decode_binary(body: &[u8], layout: Layout) -> Result<Vec<Segment>, ApiError> 
                         direction: [f[4], f[5], f[6]],
                         tfar: f[7],
                     };
-                    ray.segment()
+                    Item::Ray(ray)
                 })
                 .collect())
         }

@@ -372,6 +372,7 @@ async fn rebuild(
     if !state.scenes_read().contains_key(&name) {
         return Err(ApiError::not_found(format!("no scene {name:?}")));
     }
+    worker::check_request(&state.config.build, &request).map_err(ApiError::bad_request)?;
     let job = worker::submit(&state, &name, request);
     Ok((
         StatusCode::ACCEPTED,

@@ -166,6 +166,8 @@ fn finish(state: &Arc<AppState>, job: &Arc<Job>, result: Result<(Archive, BuildR
     match result {
         Ok((archive, report)) => {
             let seconds = report.total.as_secs_f64();
+            // Swap first, so a job never reads succeeded while the old archive still serves.
+            set_loaded(state, &name, Loaded::new(archive, Some(seconds)));
             state.jobs.update(job, |i| {
                 i.state = JobState::Succeeded;
                 i.seconds = Some(seconds);
@@ -173,7 +175,6 @@ fn finish(state: &Arc<AppState>, job: &Arc<Job>, result: Result<(Archive, BuildR
                 i.encoding_seconds = Some(report.encoding.as_secs_f64());
             });
             tracing::info!(scene = %name, job = job.id(), seconds, bytes = report.bytes, "archive built");
-            set_loaded(state, &name, Loaded::new(archive, Some(seconds)));
         }
         Err(reason) => {
             let state_now = if reason == CANCELLED {
@@ -211,6 +212,20 @@ fn set_state(state: &AppState, name: &str, scene_state: SceneState) {
     if let Some(entry) = state.scenes_write().get_mut(name) {
         entry.state = scene_state;
     }
+}
+
+/// Check a request's parameters before it is queued (a 400, not a failed job).
+pub fn check_request(
+    defaults: &super::config::BuildConfig,
+    r: &BuildRequest,
+) -> Result<(), String> {
+    crate::direction::DirectionSet::new(r.directions.unwrap_or(defaults.directions))
+        .map_err(|e| e.to_string())?;
+    let fraction = r.voxel_fraction.unwrap_or(defaults.voxel_fraction);
+    if !(fraction > 0.0 && fraction < 1.0) {
+        return Err(format!("voxel_fraction {fraction} is not in (0, 1)"));
+    }
+    FrameSizing::from_flags(r.resolution, r.slices, None).map(|_| ())
 }
 
 /// Build parameters from a request, the configuration's defaults and the scene.

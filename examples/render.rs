@@ -1,0 +1,461 @@
+//! Soft shadows of `5trees` under an area light, through the pencil endpoint.
+//!
+//! ```text
+//! cargo run --release --example render -- [--width 320 --height 240 --samples 64 --out results/render]
+//! ```
+//!
+//! A pinhole camera finds each pixel's primary hit with an exact closest-hit
+//! BVH (obvhs, built here like `qvis::reference` builds its own). Each hit
+//! facing the light becomes one pencil, point → parallelogram light, and the
+//! pencils go to the server in batches over HTTP: once answered by qvis's
+//! archive, once by the exact reference (`"exact": true`, the same Sobol
+//! samples, so the difference is qvis's discretization error alone). Shading
+//! is albedo × (ambient + light form factor × visibility). Three PNGs come
+//! out — qvis's shadows, the reference's, and |Δ visibility| × 4 — with the
+//! time of each pass and the mean absolute error of visibility.
+//!
+//! By default the example starts its own server on 127.0.0.1:0 over a
+//! temporary copy of the scene, so it runs alone; `--url` talks to a running
+//! server instead (which must serve `5trees` built from the same file).
+
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use glam::{DVec3, Vec3A};
+use obvhs::cwbvh::CwBvh;
+use obvhs::cwbvh::builder::build_cwbvh_from_tris;
+use obvhs::ray::{Ray, RayHit};
+use obvhs::triangle::Triangle;
+use obvhs::{BvhBuildParams, ray::INVALID_ID};
+use qvis::client::Client;
+use qvis::query::pencil::form_factor::point_to_polygon;
+use qvis::query::pencil::shape::Shape;
+use qvis::query::pencil::{PencilAnswer, PencilQuery};
+use qvis::scene::Scene;
+use qvis::server::{Config, Server};
+use rayon::prelude::*;
+
+#[derive(Parser)]
+#[command(about = "Render 5trees' soft shadows with qvis pencils and the exact reference")]
+struct Args {
+    #[arg(long, default_value_t = 320)]
+    width: u32,
+    #[arg(long, default_value_t = 240)]
+    height: u32,
+    /// Segments per pencil (one pencil per pixel).
+    #[arg(long, default_value_t = 64)]
+    samples: u32,
+    /// Folder of the three PNGs.
+    #[arg(long, default_value = "results/render")]
+    out: PathBuf,
+    /// A running server to use instead of an in-process one.
+    #[arg(long)]
+    url: Option<String>,
+    /// The scene: primary hits are cast against it, and the in-process server serves it.
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/5trees.glb"))]
+    scene: PathBuf,
+    /// Cells per cube face of the in-process server's direction set.
+    #[arg(long, default_value_t = 13)]
+    directions: u32,
+    /// Pencils per request (the server's default limit is 4096).
+    #[arg(long, default_value_t = 4096)]
+    batch: usize,
+}
+
+/// The area light: a 6 m square 18 m up over the scene's left side, so the
+/// trees cast long soft shadows to the right across the ground.
+const LIGHT_CORNER: [f64; 3] = [-19.0, 18.0, -3.0];
+const LIGHT_EDGES: [[f64; 3]; 2] = [[6.0, 0.0, 0.0], [0.0, 0.0, 6.0]];
+const AMBIENT: f64 = 0.12;
+const GROUND_ALBEDO: [f64; 3] = [0.72, 0.66, 0.52];
+const PLANT_ALBEDO: [f64; 3] = [0.30, 0.56, 0.24];
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let name = args
+        .scene
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .context("the scene file has no name")?
+        .to_owned();
+    let server = match &args.url {
+        Some(_) => None,
+        None => Some(InProcess::start(&args.scene, args.directions)?),
+    };
+    let url = args
+        .url
+        .clone()
+        .or_else(|| server.as_ref().map(|s| s.url.clone()))
+        .expect("a server");
+    let client = Client::new(url.as_str());
+    let start = Instant::now();
+    client.wait_ready(Duration::from_secs(600))?;
+    let scene_info = client.wait_scene(&name, Duration::from_secs(600))?;
+    let archive = scene_info
+        .archive
+        .with_context(|| format!("{name} has no archive: {:?}", scene_info.error))?;
+    println!(
+        "server {url}: {name} ready after {:.2} s ({} directions, {:.1} MB)",
+        start.elapsed().as_secs_f64(),
+        archive.directions,
+        archive.archive_bytes as f64 / 1e6
+    );
+
+    let scene = Scene::load(&args.scene)?;
+    let start = Instant::now();
+    let caster = ClosestHit::new(&scene);
+    let camera = Camera::looking_at(
+        DVec3::new(15.0, 9.0, 20.0),
+        DVec3::new(-0.5, 2.0, -2.5),
+        55.0,
+        f64::from(args.width) / f64::from(args.height),
+    );
+    let hits = primary_hits(&caster, &scene, &camera, args.width, args.height);
+    let primary = start.elapsed();
+    let shaded: Vec<(usize, &Hit)> = hits
+        .iter()
+        .enumerate()
+        .filter_map(|(k, h)| h.as_ref().filter(|h| h.form_factor > 0.0).map(|h| (k, h)))
+        .collect();
+    let pencils: Vec<PencilQuery> = shaded
+        .iter()
+        .map(|&(k, h)| pencil_of(h, k as u32, args.samples))
+        .collect();
+    println!(
+        "primary hits: {:.3} s for {} pixels, {} pencils of {} segments",
+        primary.as_secs_f64(),
+        hits.len(),
+        pencils.len(),
+        args.samples
+    );
+
+    let mut visibility = Vec::new();
+    for exact in [false, true] {
+        let start = Instant::now();
+        let answers = answer(&client, &name, &pencils, exact, args.batch)?;
+        println!(
+            "{:<9} shadows: {:.3} s ({:.0} pencils/s)",
+            if exact { "reference" } else { "qvis" },
+            start.elapsed().as_secs_f64(),
+            pencils.len() as f64 / start.elapsed().as_secs_f64()
+        );
+        let mut per_pixel = vec![1.0; hits.len()];
+        for (&(k, _), a) in shaded.iter().zip(&answers) {
+            per_pixel[k] = a.visibility;
+        }
+        visibility.push(per_pixel);
+    }
+    let (qvis_v, exact_v) = (&visibility[0], &visibility[1]);
+    let mae = shaded
+        .iter()
+        .map(|&(k, _)| (qvis_v[k] - exact_v[k]).abs())
+        .sum::<f64>()
+        / shaded.len().max(1) as f64;
+    println!(
+        "mean absolute error of visibility: {mae:.4} over {} pixels",
+        shaded.len()
+    );
+
+    std::fs::create_dir_all(&args.out)?;
+    let exposure = exposure();
+    let size = (args.width, args.height);
+    write_png(
+        &args.out.join("qvis.png"),
+        size,
+        &shade(&hits, qvis_v, exposure),
+    )?;
+    write_png(
+        &args.out.join("reference.png"),
+        size,
+        &shade(&hits, exact_v, exposure),
+    )?;
+    let difference: Vec<[f64; 3]> = qvis_v
+        .iter()
+        .zip(exact_v)
+        .map(|(a, b)| [((a - b).abs() * 4.0).min(1.0); 3])
+        .collect();
+    write_png(&args.out.join("difference.png"), size, &difference)?;
+    println!(
+        "wrote qvis.png, reference.png, difference.png (|Δ| × 4) in {}",
+        args.out.display()
+    );
+    drop(server);
+    Ok(())
+}
+
+/// Answer all pencils, `batch` per request.
+fn answer(
+    client: &Client,
+    name: &str,
+    pencils: &[PencilQuery],
+    exact: bool,
+    batch: usize,
+) -> Result<Vec<PencilAnswer>> {
+    let mut answers = Vec::with_capacity(pencils.len());
+    for chunk in pencils.chunks(batch.max(1)) {
+        for answer in client.pencils(name, chunk, exact)? {
+            answers.push(answer.map_err(anyhow::Error::msg)?);
+        }
+    }
+    Ok(answers)
+}
+
+/// A primary hit: world position, normal facing the camera, and what it needs for shading.
+struct Hit {
+    position: DVec3,
+    normal: DVec3,
+    albedo: [f64; 3],
+    /// Unoccluded form factor to the light; 0 when it faces away.
+    form_factor: f64,
+}
+
+fn light_polygon() -> [DVec3; 4] {
+    let c = DVec3::from_array(LIGHT_CORNER);
+    let (a, b) = (
+        DVec3::from_array(LIGHT_EDGES[0]),
+        DVec3::from_array(LIGHT_EDGES[1]),
+    );
+    [c, c + a, c + a + b, c + b]
+}
+
+/// One pencil from a hit to the light; the pixel index seeds its samples, so
+/// both passes draw the same segments.
+fn pencil_of(hit: &Hit, seed: u32, samples: u32) -> PencilQuery {
+    PencilQuery {
+        from: Shape::Point {
+            position: (hit.position + hit.normal * 1e-3).to_array(),
+            normal: Some(hit.normal.to_array()),
+        },
+        to: Shape::Parallelogram {
+            corner: LIGHT_CORNER,
+            edges: LIGHT_EDGES,
+        },
+        samples: Some(samples),
+        tolerance: None,
+        max_samples: None,
+        seed,
+        directions: Default::default(),
+        variant: None,
+    }
+}
+
+/// Scale so that open ground at the scene's centre comes out near white.
+fn exposure() -> f64 {
+    0.8 / point_to_polygon(DVec3::ZERO, DVec3::Y, &light_polygon())
+}
+
+/// Linear RGB per pixel: sky for misses, albedo × (ambient + lit part) for hits.
+fn shade(hits: &[Option<Hit>], visibility: &[f64], exposure: f64) -> Vec<[f64; 3]> {
+    hits.iter()
+        .zip(visibility)
+        .map(|(hit, v)| match hit {
+            None => [0.55, 0.70, 0.90],
+            Some(h) => {
+                let light = AMBIENT + exposure * h.form_factor * v;
+                h.albedo.map(|a| a * light)
+            }
+        })
+        .collect()
+}
+
+/// A pinhole camera.
+struct Camera {
+    eye: DVec3,
+    forward: DVec3,
+    right: DVec3,
+    up: DVec3,
+    /// tan(vertical fov / 2).
+    tan_half: f64,
+    aspect: f64,
+}
+
+impl Camera {
+    fn looking_at(eye: DVec3, target: DVec3, fov_degrees: f64, aspect: f64) -> Self {
+        let forward = (target - eye).normalize();
+        let right = forward.cross(DVec3::Y).normalize();
+        Self {
+            eye,
+            forward,
+            right,
+            up: right.cross(forward),
+            tan_half: (fov_degrees.to_radians() / 2.0).tan(),
+            aspect,
+        }
+    }
+
+    /// The direction through the centre of pixel (x, y), y down.
+    fn direction(&self, x: u32, y: u32, width: u32, height: u32) -> DVec3 {
+        let u = (2.0 * (f64::from(x) + 0.5) / f64::from(width) - 1.0) * self.tan_half * self.aspect;
+        let v = (1.0 - 2.0 * (f64::from(y) + 0.5) / f64::from(height)) * self.tan_half;
+        (self.forward + self.right * u + self.up * v).normalize()
+    }
+}
+
+/// A closest-hit BVH over the scene's local triangles.
+struct ClosestHit {
+    bvh: CwBvh,
+    /// In the BVH's primitive order.
+    triangles: Vec<Triangle>,
+}
+
+impl ClosestHit {
+    fn new(scene: &Scene) -> Self {
+        let triangles: Vec<Triangle> = scene
+            .triangles
+            .iter()
+            .map(|t| Triangle {
+                v0: t[0].into(),
+                v1: t[1].into(),
+                v2: t[2].into(),
+            })
+            .collect();
+        let bvh = build_cwbvh_from_tris(
+            &triangles,
+            BvhBuildParams::medium_build(),
+            &mut Duration::default(),
+        );
+        let triangles = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| triangles[i as usize])
+            .collect();
+        Self { bvh, triangles }
+    }
+
+    /// The nearest triangle along a local ray: (t, triangle).
+    fn cast(&self, origin: DVec3, direction: DVec3) -> Option<(f64, &Triangle)> {
+        let ray = Ray::new(
+            Vec3A::from(origin.as_vec3()),
+            Vec3A::from(direction.as_vec3()),
+            0.0,
+            f32::INFINITY,
+        );
+        let mut hit = RayHit::none();
+        self.bvh
+            .ray_traverse(ray, &mut hit, |ray, id| self.triangles[id].intersect(ray));
+        (hit.primitive_id != INVALID_ID)
+            .then(|| (f64::from(hit.t), &self.triangles[hit.primitive_id as usize]))
+    }
+}
+
+fn primary_hits(
+    caster: &ClosestHit,
+    scene: &Scene,
+    camera: &Camera,
+    width: u32,
+    height: u32,
+) -> Vec<Option<Hit>> {
+    let light = light_polygon();
+    (0..width * height)
+        .into_par_iter()
+        .map(|k| {
+            let direction = camera.direction(k % width, k / width, width, height);
+            let (t, triangle) = caster.cast(camera.eye - scene.origin, direction)?;
+            let position = camera.eye + direction * t;
+            let mut normal = triangle.compute_normal().as_dvec3().normalize();
+            if normal.dot(direction) > 0.0 {
+                normal = -normal;
+            }
+            let on_ground = position.y < 0.02 && normal.y > 0.9;
+            Some(Hit {
+                position,
+                normal,
+                albedo: if on_ground {
+                    GROUND_ALBEDO
+                } else {
+                    PLANT_ALBEDO
+                },
+                form_factor: point_to_polygon(position, normal, &light),
+            })
+        })
+        .collect()
+}
+
+/// Linear RGB to an sRGB-ish 8-bit PNG (gamma 2.2).
+fn write_png(path: &Path, (width, height): (u32, u32), pixels: &[[f64; 3]]) -> Result<()> {
+    if pixels.len() != (width * height) as usize {
+        bail!("{} pixels for {width} × {height}", pixels.len());
+    }
+    let bytes: Vec<u8> = pixels
+        .iter()
+        .flatten()
+        .map(|c| (c.clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0).round() as u8)
+        .collect();
+    let file = std::fs::File::create(path).with_context(|| path.display().to_string())?;
+    let mut encoder = png::Encoder::new(BufWriter::new(file), width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.write_header()?.write_image_data(&bytes)?;
+    Ok(())
+}
+
+/// A server on its own runtime thread over a temporary copy of the scene.
+struct InProcess {
+    url: String,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<JoinHandle<()>>,
+    _folders: tempfile::TempDir,
+}
+
+impl InProcess {
+    fn start(scene: &Path, directions: u32) -> Result<Self> {
+        let folders = tempfile::tempdir()?;
+        let (scenes, archives) = (
+            folders.path().join("scenes"),
+            folders.path().join("archives"),
+        );
+        std::fs::create_dir_all(&scenes)?;
+        let file = scene.file_name().context("a scene file")?;
+        std::fs::copy(scene, scenes.join(file)).with_context(|| scene.display().to_string())?;
+        let text = |p: &Path| p.to_string_lossy().into_owned();
+        let env = [
+            ("QVIS__SERVER__BIND", "127.0.0.1:0".to_owned()),
+            ("QVIS__STORAGE__SCENES", text(&scenes)),
+            ("QVIS__STORAGE__ARCHIVES", text(&archives)),
+            ("QVIS__BUILD__DIRECTIONS", directions.to_string()),
+        ];
+        let config = Config::load(None, env.map(|(k, v)| (k.to_owned(), v)))?;
+        let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let thread = std::thread::spawn(move || {
+            let runtime = tokio::runtime::Runtime::new().expect("a tokio runtime");
+            runtime.block_on(async move {
+                let server = match Server::start(config).await {
+                    Ok(server) => server,
+                    Err(e) => return eprintln!("the server did not start: {e}"),
+                };
+                let _ = addr_tx.send(server.addr);
+                let shutdown = async {
+                    let _ = stop_rx.await;
+                };
+                if let Err(e) = server.run_until(shutdown).await {
+                    eprintln!("the server stopped: {e}");
+                }
+            });
+        });
+        let addr = addr_rx
+            .recv()
+            .context("the in-process server did not start")?;
+        Ok(Self {
+            url: format!("http://{addr}"),
+            stop: Some(stop_tx),
+            thread: Some(thread),
+            _folders: folders,
+        })
+    }
+}
+
+impl Drop for InProcess {
+    fn drop(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}

@@ -1,0 +1,777 @@
+//! A blocking HTTP client of `qvis serve` (ureq), with one typed call per
+//! endpoint.
+//!
+//! It exists so that tests, examples and scripts talk to the server exactly
+//! as a remote caller would — real sockets, real status codes — without each
+//! of them re-deriving the wire formats of `proto/wire.md`. Every call goes
+//! through one request helper, which attaches the bearer token, reads the
+//! whole answer and turns any 4xx/5xx into a [`ClientError::Api`] carrying
+//! the JSON error body's code and message.
+//!
+//! The client blocks: do not call it from an async runtime's worker threads.
+
+use std::time::{Duration, Instant};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize, Serializer};
+use ureq::http::{self, Method, header};
+
+use crate::query::pencil::{PencilAnswer, PencilQuery};
+use crate::query::{Segment, Variant, encode_segments};
+use crate::server::{BuildRequest, JobInfo};
+
+/// Largest answer body read (a million f32 visibilities is 4 MB).
+const MAX_BODY_BYTES: u64 = 1 << 30;
+/// How often the `wait_*` calls poll.
+const POLL: Duration = Duration::from_millis(50);
+/// A JSON number beyond f32's range: the server reads it as +∞ (JSON has no infinity).
+const JSON_INFINITY: f64 = 1e39;
+
+/// Why a call failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// The server answered with an error status and (normally) a JSON error body.
+    #[error("HTTP {status} {code}: {message}")]
+    Api {
+        status: u16,
+        code: String,
+        message: String,
+        /// Seconds from a `Retry-After` header (busy, or a scene still building).
+        retry_after: Option<u32>,
+    },
+    /// No answer: connection refused, reset, timed out.
+    #[error("transport: {0}")]
+    Transport(#[from] ureq::Error),
+    /// An answer that does not have the documented shape.
+    #[error("unexpected answer: {0}")]
+    Decode(String),
+    /// A `wait_*` call gave up.
+    #[error("gave up after {0:?} waiting for {1}")]
+    Timeout(Duration, String),
+}
+
+impl ClientError {
+    /// The HTTP status of an API error, `None` for the other kinds.
+    pub fn status(&self) -> Option<u16> {
+        match self {
+            Self::Api { status, .. } => Some(*status),
+            _ => None,
+        }
+    }
+
+    fn decode(what: impl std::fmt::Display) -> Self {
+        Self::Decode(what.to_string())
+    }
+}
+
+pub type Result<T, E = ClientError> = std::result::Result<T, E>;
+
+/// Where a scene stands (`SceneInfo.state`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SceneState {
+    Building,
+    Ready,
+    Failed,
+}
+
+/// The client's view of [`crate::server::SceneInfo`] (which only serializes).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+pub struct SceneView {
+    pub name: String,
+    pub state: SceneState,
+    #[serde(default)]
+    pub error: Option<String>,
+    /// The job building it, while one is queued or running.
+    #[serde(default)]
+    pub job: Option<u64>,
+    #[serde(default)]
+    pub archive: Option<ArchiveView>,
+}
+
+/// The client's view of [`crate::server::ArchiveInfo`].
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+pub struct ArchiveView {
+    pub triangles: u64,
+    /// World-space bounds, min then max.
+    pub bounds: [[f64; 3]; 2],
+    pub archive_bytes: usize,
+    pub directions: u32,
+    pub direction_resolution: u32,
+    pub max_resolution: u32,
+    pub max_slices: u32,
+    pub encoding: String,
+    pub slicing: String,
+    #[serde(default)]
+    pub build_seconds: Option<f64>,
+}
+
+/// Options of a segment or ray batch; whether visibilities or occlusion
+/// come back is chosen by the call (`visibility_*` vs `segments_*`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct SegmentOptions {
+    /// Answer with the exact reference instead of the archive.
+    pub exact: bool,
+    /// The segment query (server default: traced).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub variant: Option<Variant>,
+    /// Endpoint tolerance in voxel edges (server default: 3).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<f64>,
+}
+
+/// An Embree-style ray: origin + t·direction for t in [tnear, tfar]; an
+/// infinite `tfar` ends at the scene's bounds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Ray {
+    pub origin: [f32; 3],
+    pub direction: [f32; 3],
+    pub tnear: f32,
+    #[serde(serialize_with = "far_as_json")]
+    pub tfar: f32,
+}
+
+/// JSON cannot say ∞: an infinite `tfar` goes out as a number beyond f32's range.
+fn far_as_json<S: Serializer>(tfar: &f32, s: S) -> Result<S::Ok, S::Error> {
+    match tfar.is_finite() {
+        true => s.serialize_f32(*tfar),
+        false => s.serialize_f64(JSON_INFINITY.copysign(f64::from(*tfar))),
+    }
+}
+
+/// Items of a segment batch: how they travel in each encoding.
+trait Records: Serialize {
+    /// The JSON field holding them.
+    const FIELD: &'static str;
+    /// The binary `layout` parameter.
+    const LAYOUT: &'static str;
+    fn encode(items: &[Self]) -> Vec<u8>
+    where
+        Self: Sized;
+}
+
+/// A segment travels as `[x0, y0, z0, x1, y1, z1]` in JSON.
+#[derive(Serialize)]
+#[serde(transparent)]
+struct SegmentRecord([f32; 6]);
+
+impl Records for SegmentRecord {
+    const FIELD: &'static str = "segments";
+    const LAYOUT: &'static str = "segments";
+    fn encode(items: &[Self]) -> Vec<u8> {
+        let segments: Vec<Segment> = items.iter().map(|r| segment_of(r.0)).collect();
+        encode_segments(&segments)
+    }
+}
+
+impl Records for Ray {
+    const FIELD: &'static str = "rays";
+    const LAYOUT: &'static str = "rays";
+    fn encode(items: &[Self]) -> Vec<u8> {
+        items
+            .iter()
+            .flat_map(|r| {
+                let [ox, oy, oz] = r.origin;
+                let [dx, dy, dz] = r.direction;
+                [ox, oy, oz, r.tnear, dx, dy, dz, r.tfar]
+            })
+            .flat_map(f32::to_le_bytes)
+            .collect()
+    }
+}
+
+fn record_of(s: &Segment) -> SegmentRecord {
+    let ([a, b, c], [d, e, f]) = (s.p0.to_array(), s.p1.to_array());
+    SegmentRecord([a, b, c, d, e, f])
+}
+
+fn segment_of(r: [f32; 6]) -> Segment {
+    Segment::new(
+        glam::Vec3::new(r[0], r[1], r[2]),
+        glam::Vec3::new(r[3], r[4], r[5]),
+    )
+}
+
+/// A JSON segment batch on the wire.
+#[derive(Serialize)]
+struct JsonBatch<'a> {
+    #[serde(flatten)]
+    records: serde_json::Map<String, serde_json::Value>,
+    interpolate: bool,
+    #[serde(flatten)]
+    options: &'a SegmentOptions,
+}
+
+/// A JSON segment answer: one of the two fields is present.
+#[derive(Deserialize)]
+struct JsonAnswer {
+    occluded: Option<Vec<bool>>,
+    visibility: Option<Vec<f32>>,
+}
+
+#[derive(Serialize)]
+struct PencilsBody<'a> {
+    pencils: &'a [PencilQuery],
+    exact: bool,
+}
+
+/// One pencil's answer, or why the server refused that pencil.
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum PencilOutcome {
+    Refused { error: String },
+    Answer(PencilAnswer),
+}
+
+#[derive(Serialize)]
+struct RegisterBody<'a> {
+    path: &'a str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    name: Option<&'a str>,
+}
+
+#[derive(Deserialize)]
+struct JobReply {
+    job: JobInfo,
+}
+
+#[derive(Deserialize)]
+struct JobsReply {
+    jobs: Vec<JobInfo>,
+}
+
+#[derive(Deserialize)]
+struct ScenesReply {
+    scenes: Vec<SceneView>,
+}
+
+#[derive(Deserialize)]
+struct ErrorReply {
+    error: ErrorDetail,
+}
+
+#[derive(Deserialize)]
+struct ErrorDetail {
+    code: String,
+    message: String,
+}
+
+/// A request body and its content type.
+struct Payload<'a> {
+    content_type: &'a str,
+    bytes: &'a [u8],
+}
+
+/// A successful answer: its status (200, 202, 204) and body.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Reply {
+    pub status: u16,
+    pub body: Vec<u8>,
+}
+
+/// A client of one server.
+#[derive(Clone, Debug)]
+pub struct Client {
+    base: String,
+    token: Option<String>,
+    agent: ureq::Agent,
+}
+
+impl Client {
+    /// A client of the server at `base`, e.g. `http://127.0.0.1:8080`.
+    ///
+    /// Error statuses are answers here, not transport errors: the helper reads
+    /// their JSON bodies. The global timeout outlasts the server's own (60 s
+    /// by default) so that its 503 arrives rather than a client-side cut.
+    pub fn new(base: impl Into<String>) -> Self {
+        let agent = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .timeout_global(Some(Duration::from_secs(120)))
+            .build()
+            .new_agent();
+        Self {
+            base: base.into().trim_end_matches('/').to_owned(),
+            token: None,
+            agent,
+        }
+    }
+
+    /// The same client sending `Authorization: Bearer TOKEN` (for the mutating endpoints).
+    pub fn with_token(mut self, token: impl Into<String>) -> Self {
+        self.token = Some(token.into());
+        self
+    }
+
+    pub fn base(&self) -> &str {
+        &self.base
+    }
+
+    /// `GET /healthz`: the process is up.
+    pub fn health(&self) -> Result<()> {
+        self.send(Method::GET, "/healthz", None).map(drop)
+    }
+
+    /// `GET /readyz`: false (503) until the scenes found at start are loaded or failed.
+    pub fn ready(&self) -> Result<bool> {
+        match self.send(Method::GET, "/readyz", None) {
+            Ok(_) => Ok(true),
+            Err(e) if e.status() == Some(503) => Ok(false),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Poll `/readyz` until it says ready.
+    pub fn wait_ready(&self, timeout: Duration) -> Result<()> {
+        poll(timeout, "the server to be ready", || {
+            Ok(self.ready()?.then_some(()))
+        })
+    }
+
+    /// `GET /metrics`: Prometheus text.
+    pub fn metrics(&self) -> Result<String> {
+        let reply = self.send(Method::GET, "/metrics", None)?;
+        String::from_utf8(reply.body).map_err(ClientError::decode)
+    }
+
+    /// `GET /v1/scenes`.
+    pub fn scenes(&self) -> Result<Vec<SceneView>> {
+        Ok(self.get::<ScenesReply>("/v1/scenes")?.scenes)
+    }
+
+    /// `GET /v1/scenes/{name}`.
+    pub fn scene(&self, name: &str) -> Result<SceneView> {
+        self.get(&scene_path(name, ""))
+    }
+
+    /// Poll a scene until it is no longer building (ready or failed).
+    pub fn wait_scene(&self, name: &str, timeout: Duration) -> Result<SceneView> {
+        poll(timeout, &format!("scene {name}"), || {
+            let scene = self.scene(name)?;
+            Ok((scene.state != SceneState::Building).then_some(scene))
+        })
+    }
+
+    /// `POST /v1/scenes?name=N` with a `.glb` body: upload a scene and build it.
+    pub fn upload_glb(&self, name: &str, glb: &[u8]) -> Result<JobInfo> {
+        let payload = Payload {
+            content_type: "model/gltf-binary",
+            bytes: glb,
+        };
+        let path = format!("/v1/scenes?name={}", escape(name));
+        Ok(self.post::<JobReply>(&path, payload)?.job)
+    }
+
+    /// `POST /v1/scenes` with `{"path", "name"?}`: serve a file of the server's scenes folder.
+    pub fn register_path(&self, path: &str, name: Option<&str>) -> Result<JobInfo> {
+        let body = json_bytes(&RegisterBody { path, name })?;
+        Ok(self.post::<JobReply>("/v1/scenes", json(&body))?.job)
+    }
+
+    /// `DELETE /v1/scenes/{name}`: forget a scene, its archive and (if uploaded) its file.
+    pub fn delete_scene(&self, name: &str) -> Result<()> {
+        self.send(Method::DELETE, &scene_path(name, ""), None)
+            .map(drop)
+    }
+
+    /// `POST /v1/scenes/{name}/jobs`: rebuild with other parameters; the old
+    /// archive serves until the new one is swapped in.
+    pub fn rebuild(&self, name: &str, request: &BuildRequest) -> Result<JobInfo> {
+        let body = json_bytes(request)?;
+        Ok(self
+            .post::<JobReply>(&scene_path(name, "/jobs"), json(&body))?
+            .job)
+    }
+
+    /// `GET /v1/jobs`.
+    pub fn jobs(&self) -> Result<Vec<JobInfo>> {
+        Ok(self.get::<JobsReply>("/v1/jobs")?.jobs)
+    }
+
+    /// `GET /v1/jobs/{id}`.
+    pub fn job(&self, id: u64) -> Result<JobInfo> {
+        self.get(&format!("/v1/jobs/{id}"))
+    }
+
+    /// Poll a job until it has finished, whichever way.
+    pub fn wait_job(&self, id: u64, timeout: Duration) -> Result<JobInfo> {
+        poll(timeout, &format!("job {id}"), || {
+            let job = self.job(id)?;
+            Ok(job.state.is_finished().then_some(job))
+        })
+    }
+
+    /// `DELETE /v1/jobs/{id}`: cancel (at once if queued, at the next direction if running).
+    pub fn cancel_job(&self, id: u64) -> Result<JobInfo> {
+        decode(
+            &self
+                .send(Method::DELETE, &format!("/v1/jobs/{id}"), None)?
+                .body,
+        )
+    }
+
+    /// Occlusion of each segment, as JSON.
+    pub fn segments_json(
+        &self,
+        name: &str,
+        segments: &[Segment],
+        options: &SegmentOptions,
+    ) -> Result<Vec<bool>> {
+        let records: Vec<SegmentRecord> = segments.iter().map(record_of).collect();
+        occluded_of(self.json_batch(name, &records, options, false)?)
+    }
+
+    /// Visibility in [0, 1] of each segment over the interpolated directions, as JSON.
+    pub fn visibility_json(
+        &self,
+        name: &str,
+        segments: &[Segment],
+        options: &SegmentOptions,
+    ) -> Result<Vec<f32>> {
+        let records: Vec<SegmentRecord> = segments.iter().map(record_of).collect();
+        visibility_of(self.json_batch(name, &records, options, true)?)
+    }
+
+    /// Occlusion of each ray, as JSON.
+    pub fn rays_json(
+        &self,
+        name: &str,
+        rays: &[Ray],
+        options: &SegmentOptions,
+    ) -> Result<Vec<bool>> {
+        occluded_of(self.json_batch(name, rays, options, false)?)
+    }
+
+    /// Occlusion of each segment: 24-byte records in, a bitmask back.
+    pub fn segments_binary(
+        &self,
+        name: &str,
+        segments: &[Segment],
+        options: &SegmentOptions,
+    ) -> Result<Vec<bool>> {
+        let records: Vec<SegmentRecord> = segments.iter().map(record_of).collect();
+        let bytes = self.binary_batch(name, &records, options, false)?;
+        decode_bitmask(&bytes, records.len())
+    }
+
+    /// Visibility of each segment: 24-byte records in, f32 LE back.
+    pub fn visibility_binary(
+        &self,
+        name: &str,
+        segments: &[Segment],
+        options: &SegmentOptions,
+    ) -> Result<Vec<f32>> {
+        let records: Vec<SegmentRecord> = segments.iter().map(record_of).collect();
+        let bytes = self.binary_batch(name, &records, options, true)?;
+        decode_f32s(&bytes, records.len())
+    }
+
+    /// Occlusion of each ray: 32-byte records in, a bitmask back.
+    pub fn rays_binary(
+        &self,
+        name: &str,
+        rays: &[Ray],
+        options: &SegmentOptions,
+    ) -> Result<Vec<bool>> {
+        let bytes = self.binary_batch(name, rays, options, false)?;
+        decode_bitmask(&bytes, rays.len())
+    }
+
+    /// Send raw bytes to the segments endpoint as `application/octet-stream`
+    /// with a raw query string (`interpolate=true&layout=rays`, or empty),
+    /// for callers that hold encoded records already.
+    pub fn segments_raw(&self, name: &str, query: &str, body: &[u8]) -> Result<Vec<u8>> {
+        let path = scene_path(name, &format!("/segments?{query}"));
+        Ok(self.post_raw(&path, "application/octet-stream", body)?.body)
+    }
+
+    /// POST any body to any path: the escape hatch for what the typed calls
+    /// cannot say (malformed input, say). Error statuses are still errors.
+    pub fn post_raw(&self, path: &str, content_type: &str, body: &[u8]) -> Result<Reply> {
+        let payload = Payload {
+            content_type,
+            bytes: body,
+        };
+        self.send(Method::POST, path, Some(payload))
+    }
+
+    /// Pencils: one answer per query, or the server's reason for refusing that one.
+    pub fn pencils(
+        &self,
+        name: &str,
+        pencils: &[PencilQuery],
+        exact: bool,
+    ) -> Result<Vec<Result<PencilAnswer, String>>> {
+        #[derive(Deserialize)]
+        struct Reply {
+            answers: Vec<PencilOutcome>,
+        }
+        let body = json_bytes(&PencilsBody { pencils, exact })?;
+        let reply: Reply = self.post(&scene_path(name, "/pencils"), json(&body))?;
+        if reply.answers.len() != pencils.len() {
+            return Err(ClientError::decode(format!(
+                "{} answers to {} pencils",
+                reply.answers.len(),
+                pencils.len()
+            )));
+        }
+        Ok(reply
+            .answers
+            .into_iter()
+            .map(|o| match o {
+                PencilOutcome::Answer(a) => Ok(a),
+                PencilOutcome::Refused { error } => Err(error),
+            })
+            .collect())
+    }
+
+    /// A JSON segment batch of `records`.
+    fn json_batch<R: Records>(
+        &self,
+        name: &str,
+        records: &[R],
+        options: &SegmentOptions,
+        interpolate: bool,
+    ) -> Result<JsonAnswer> {
+        let mut fields = serde_json::Map::new();
+        let items = serde_json::to_value(records).map_err(ClientError::decode)?;
+        fields.insert(R::FIELD.to_owned(), items);
+        let batch = JsonBatch {
+            records: fields,
+            interpolate,
+            options,
+        };
+        let body = json_bytes(&batch)?;
+        let answer: JsonAnswer = self.post(&scene_path(name, "/segments"), json(&body))?;
+        let n = answer
+            .occluded
+            .as_ref()
+            .map(Vec::len)
+            .or(answer.visibility.as_ref().map(Vec::len));
+        match n {
+            Some(n) if n == records.len() => Ok(answer),
+            n => Err(ClientError::decode(format!(
+                "{n:?} answers to {} queries",
+                records.len()
+            ))),
+        }
+    }
+
+    /// A binary segment batch of `records`; the answer's raw bytes.
+    fn binary_batch<R: Records>(
+        &self,
+        name: &str,
+        records: &[R],
+        options: &SegmentOptions,
+        interpolate: bool,
+    ) -> Result<Vec<u8>> {
+        let mut query = format!(
+            "interpolate={interpolate}&exact={}&layout={}",
+            options.exact,
+            R::LAYOUT
+        );
+        if let Some(variant) = options.variant {
+            query += &format!("&variant={}", variant_name(variant));
+        }
+        if let Some(tolerance) = options.tolerance {
+            query += &format!("&tolerance={tolerance}");
+        }
+        self.segments_raw(name, &query, &R::encode(records))
+    }
+
+    fn get<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
+        decode(&self.send(Method::GET, path, None)?.body)
+    }
+
+    fn post<T: DeserializeOwned>(&self, path: &str, payload: Payload<'_>) -> Result<T> {
+        decode(&self.send(Method::POST, path, Some(payload))?.body)
+    }
+
+    /// The one request helper: token, body, whole answer, error statuses as
+    /// [`ClientError::Api`].
+    fn send(&self, method: Method, path: &str, payload: Option<Payload<'_>>) -> Result<Reply> {
+        let mut request = http::Request::builder()
+            .method(method)
+            .uri(format!("{}{path}", self.base));
+        if let Some(token) = &self.token {
+            request = request.header(header::AUTHORIZATION, format!("Bearer {token}"));
+        }
+        let response = match payload {
+            Some(p) => {
+                let request = request.header(header::CONTENT_TYPE, p.content_type);
+                self.agent
+                    .run(request.body(p.bytes).map_err(ClientError::decode)?)
+            }
+            None => self
+                .agent
+                .run(request.body(()).map_err(ClientError::decode)?),
+        }?;
+        let status = response.status().as_u16();
+        let retry_after = response
+            .headers()
+            .get(header::RETRY_AFTER)
+            .and_then(|v| v.to_str().ok()?.trim().parse().ok());
+        let bytes = response
+            .into_body()
+            .with_config()
+            .limit(MAX_BODY_BYTES)
+            .read_to_vec()?;
+        if status >= 400 {
+            return Err(api_error(status, retry_after, &bytes));
+        }
+        Ok(Reply {
+            status,
+            body: bytes,
+        })
+    }
+}
+
+/// An error answer from its JSON body (or, failing that, its text).
+fn api_error(status: u16, retry_after: Option<u32>, body: &[u8]) -> ClientError {
+    let (code, message) = match serde_json::from_slice::<ErrorReply>(body) {
+        Ok(reply) => (reply.error.code, reply.error.message),
+        Err(_) => (
+            "unknown".to_owned(),
+            String::from_utf8_lossy(body).trim().to_owned(),
+        ),
+    };
+    ClientError::Api {
+        status,
+        code,
+        message,
+        retry_after,
+    }
+}
+
+fn json(bytes: &[u8]) -> Payload<'_> {
+    Payload {
+        content_type: "application/json",
+        bytes,
+    }
+}
+
+fn json_bytes(value: &impl Serialize) -> Result<Vec<u8>> {
+    serde_json::to_vec(value).map_err(ClientError::decode)
+}
+
+fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T> {
+    serde_json::from_slice(bytes).map_err(ClientError::decode)
+}
+
+fn occluded_of(answer: JsonAnswer) -> Result<Vec<bool>> {
+    answer
+        .occluded
+        .ok_or_else(|| ClientError::decode("no \"occluded\" field"))
+}
+
+fn visibility_of(answer: JsonAnswer) -> Result<Vec<f32>> {
+    answer
+        .visibility
+        .ok_or_else(|| ClientError::decode("no \"visibility\" field"))
+}
+
+/// One bit per query, LSB first: bit k % 8 of byte k / 8, 1 = occluded.
+pub fn decode_bitmask(bytes: &[u8], n: usize) -> Result<Vec<bool>> {
+    if bytes.len() != n.div_ceil(8) {
+        return Err(ClientError::decode(format!(
+            "a bitmask of {} bytes for {n} queries",
+            bytes.len()
+        )));
+    }
+    Ok((0..n).map(|k| bytes[k / 8] >> (k % 8) & 1 == 1).collect())
+}
+
+/// Little-endian f32s, one per query.
+pub fn decode_f32s(bytes: &[u8], n: usize) -> Result<Vec<f32>> {
+    if bytes.len() != 4 * n {
+        return Err(ClientError::decode(format!(
+            "{} bytes of visibilities for {n} queries",
+            bytes.len()
+        )));
+    }
+    Ok(bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// `/v1/scenes/{name}{rest}`, the name escaped.
+fn scene_path(name: &str, rest: &str) -> String {
+    format!("/v1/scenes/{}{rest}", escape(name))
+}
+
+/// Percent-encode everything but RFC 3986's unreserved characters (scene
+/// names are those already; anything else must not change the path).
+fn escape(text: &str) -> String {
+    text.bytes()
+        .map(|b| match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'_' | b'.' | b'~' => {
+                char::from(b).to_string()
+            }
+            b => format!("%{b:02X}"),
+        })
+        .collect()
+}
+
+fn variant_name(variant: Variant) -> &'static str {
+    match variant {
+        Variant::Midpoint => "midpoint",
+        Variant::Traced => "traced",
+    }
+}
+
+/// Call `check` every [`POLL`] until it yields a value or `timeout` passes.
+fn poll<T>(
+    timeout: Duration,
+    what: &str,
+    mut check: impl FnMut() -> Result<Option<T>>,
+) -> Result<T> {
+    let start = Instant::now();
+    loop {
+        if let Some(value) = check()? {
+            return Ok(value);
+        }
+        if start.elapsed() > timeout {
+            return Err(ClientError::Timeout(timeout, what.to_owned()));
+        }
+        std::thread::sleep(POLL);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bitmasks_are_lsb_first() {
+        assert_eq!(
+            decode_bitmask(&[0b0000_0101, 0b1], 9).unwrap(),
+            [true, false, true, false, false, false, false, false, true]
+        );
+        assert!(decode_bitmask(&[0], 9).is_err());
+    }
+
+    #[test]
+    fn rays_encode_as_32_byte_records() {
+        let ray = Ray {
+            origin: [1.0, 2.0, 3.0],
+            direction: [0.0, 1.0, 0.0],
+            tnear: 0.5,
+            tfar: f32::INFINITY,
+        };
+        let bytes = Ray::encode(&[ray]);
+        assert_eq!(bytes.len(), 32);
+        assert_eq!(f32::from_le_bytes(bytes[12..16].try_into().unwrap()), 0.5);
+        assert_eq!(
+            f32::from_le_bytes(bytes[28..32].try_into().unwrap()),
+            f32::INFINITY
+        );
+        let json = serde_json::to_value(ray).unwrap();
+        assert_eq!(json["tfar"], serde_json::json!(1e39));
+    }
+
+    #[test]
+    fn names_are_escaped() {
+        assert_eq!(escape("a b/../c"), "a%20b%2F..%2Fc");
+        assert_eq!(escape("tree_1.v2"), "tree_1.v2");
+    }
+}
