@@ -25,16 +25,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use glam::{DVec3, Vec3A};
-use obvhs::cwbvh::CwBvh;
-use obvhs::cwbvh::builder::build_cwbvh_from_tris;
-use obvhs::ray::{Ray, RayHit};
-use obvhs::triangle::Triangle;
-use obvhs::{BvhBuildParams, ray::INVALID_ID};
+use glam::DVec3;
 use qvis::client::Client;
 use qvis::query::pencil::form_factor::point_to_polygon;
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{PencilAnswer, PencilQuery};
+use qvis::reference::Reference;
 use qvis::scene::Scene;
 use qvis::server::{Config, Server};
 use rayon::prelude::*;
@@ -107,7 +103,7 @@ fn main() -> Result<()> {
 
     let scene = Scene::load(&args.scene)?;
     let start = Instant::now();
-    let caster = ClosestHit::new(&scene);
+    let caster = Reference::new(&scene);
     let camera = Camera::looking_at(
         DVec3::new(15.0, 9.0, 20.0),
         DVec3::new(-0.5, 2.0, -2.5),
@@ -295,55 +291,8 @@ impl Camera {
     }
 }
 
-/// A closest-hit BVH over the scene's local triangles.
-struct ClosestHit {
-    bvh: CwBvh,
-    /// In the BVH's primitive order.
-    triangles: Vec<Triangle>,
-}
-
-impl ClosestHit {
-    fn new(scene: &Scene) -> Self {
-        let triangles: Vec<Triangle> = scene
-            .triangles
-            .iter()
-            .map(|t| Triangle {
-                v0: t[0].into(),
-                v1: t[1].into(),
-                v2: t[2].into(),
-            })
-            .collect();
-        let bvh = build_cwbvh_from_tris(
-            &triangles,
-            BvhBuildParams::medium_build(),
-            &mut Duration::default(),
-        );
-        let triangles = bvh
-            .primitive_indices
-            .iter()
-            .map(|&i| triangles[i as usize])
-            .collect();
-        Self { bvh, triangles }
-    }
-
-    /// The nearest triangle along a local ray: (t, triangle).
-    fn cast(&self, origin: DVec3, direction: DVec3) -> Option<(f64, &Triangle)> {
-        let ray = Ray::new(
-            Vec3A::from(origin.as_vec3()),
-            Vec3A::from(direction.as_vec3()),
-            0.0,
-            f32::INFINITY,
-        );
-        let mut hit = RayHit::none();
-        self.bvh
-            .ray_traverse(ray, &mut hit, |ray, id| self.triangles[id].intersect(ray));
-        (hit.primitive_id != INVALID_ID)
-            .then(|| (f64::from(hit.t), &self.triangles[hit.primitive_id as usize]))
-    }
-}
-
 fn primary_hits(
-    caster: &ClosestHit,
+    caster: &Reference,
     scene: &Scene,
     camera: &Camera,
     width: u32,
@@ -354,9 +303,8 @@ fn primary_hits(
         .into_par_iter()
         .map(|k| {
             let direction = camera.direction(k % width, k / width, width, height);
-            let (t, triangle) = caster.cast(camera.eye - scene.origin, direction)?;
+            let (t, mut normal) = caster.closest_hit(camera.eye - scene.origin, direction)?;
             let position = camera.eye + direction * t;
-            let mut normal = triangle.compute_normal().as_dvec3().normalize();
             if normal.dot(direction) > 0.0 {
                 normal = -normal;
             }

@@ -10,7 +10,8 @@
 use std::time::Duration;
 
 use glam::{DVec3, Vec3A};
-use obvhs::{BvhBuildParams, cwbvh::CwBvh, cwbvh::builder::build_cwbvh_from_tris, ray::Ray};
+use obvhs::ray::{Ray, RayHit};
+use obvhs::{BvhBuildParams, cwbvh::CwBvh, cwbvh::builder::build_cwbvh_from_tris};
 
 use crate::scene::Scene;
 
@@ -47,6 +48,26 @@ impl Reference {
             .map(|&i| triangles[i as usize])
             .collect();
         Self { bvh, triangles }
+    }
+
+    /// The nearest hit along a local ray from `origin` in unit `direction`:
+    /// its distance and the unit normal of the triangle hit (for renderers
+    /// that need primary hits beside their visibility queries).
+    pub fn closest_hit(&self, origin: DVec3, direction: DVec3) -> Option<(f64, DVec3)> {
+        let ray = Ray::new(
+            Vec3A::from(origin.as_vec3()),
+            Vec3A::from(direction.as_vec3() + 0.0),
+            0.0,
+            f32::INFINITY,
+        );
+        let mut hit = RayHit::none();
+        self.bvh
+            .ray_traverse(ray, &mut hit, |ray, id| self.triangles[id].intersect(ray));
+        let triangle = self.triangles.get(hit.primitive_id as usize)?;
+        Some((
+            f64::from(hit.t),
+            triangle.compute_normal().as_dvec3().normalize(),
+        ))
     }
 
     /// Is the segment between local points `p0` and `p1` occluded?

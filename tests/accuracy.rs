@@ -34,7 +34,10 @@ fn sample(name: &str) -> Scene {
 /// end), measured at 1.7%.
 #[test]
 fn five_trees_accuracy_floor() {
-    let config = StatsConfig { slicing: SliceRule::Conservative, ..StatsConfig::default() };
+    let config = StatsConfig {
+        slicing: SliceRule::Conservative,
+        ..StatsConfig::default()
+    };
     let report = measure(&sample("5trees"), &config).unwrap();
     let rate = |name: &str| {
         report
@@ -204,9 +207,27 @@ fn finer_frames_reduce_the_error() {
 /// false free), midpoint 10.9%; the bounds leave a third of headroom.
 #[test]
 fn five_trees_sampled_accuracy_floor() {
-    let config = StatsConfig { slicing: SliceRule::Sampled, ..StatsConfig::default() };
+    let config = StatsConfig {
+        slicing: SliceRule::Sampled,
+        ..StatsConfig::default()
+    };
     let report = measure(&sample("5trees"), &config).unwrap();
-    let rate = |name: &str| report.approximate.iter().find(|c| c.name == name).unwrap().confusion;
-    assert!(rate("traced").rate() < 0.11, "traced misclassifies {:.2}%", 100.0 * rate("traced").rate());
-    assert!(rate("midpoint").rate() < 0.15, "midpoint misclassifies {:.2}%", 100.0 * rate("midpoint").rate());
+    let rate = |name: &str| {
+        report
+            .approximate
+            .iter()
+            .find(|c| c.name == name)
+            .unwrap()
+            .confusion
+    };
+    assert!(
+        rate("traced").rate() < 0.11,
+        "traced misclassifies {:.2}%",
+        100.0 * rate("traced").rate()
+    );
+    assert!(
+        rate("midpoint").rate() < 0.15,
+        "midpoint misclassifies {:.2}%",
+        100.0 * rate("midpoint").rate()
+    );
 }

@@ -563,10 +563,7 @@ fn archive_answers_equal_in_memory_encodings() {
                 archive
                     .check_segments(&to_local(archive.index(), &segments), true)
                     .expect("an intact archive verifies");
-                assert_eq!(
-                    (archive.encoding(), archive.slicing()),
-                    (encoding, rule)
-                );
+                assert_eq!((archive.encoding(), archive.slicing()), (encoding, rule));
                 assert!(archive.index().frames == reference.frames, "{what}: frames");
                 assert!(
                     archive.index().columns == reference.columns,

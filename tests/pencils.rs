@@ -24,16 +24,33 @@ fn scene_of(triangles: &[[Vec3; 3]]) -> Scene {
 
 fn index_of(scene: &Scene, r: u32, cells: f64) -> Index<FrameColumns<'static>> {
     let sizing = FrameSizing::VoxelSize(scene.local_bounds.diagonal() / cells);
-    let dense = Index::build_with(scene, DirectionSet::new(r).unwrap(), sizing, SliceRule::Sampled);
+    let dense = Index::build_with(
+        scene,
+        DirectionSet::new(r).unwrap(),
+        sizing,
+        SliceRule::Sampled,
+    );
     dense.map_columns(|g| FrameColumns::build(EncodingKind::Runs, g))
 }
 
 fn quad(corner: [f64; 3], a: [f64; 3], b: [f64; 3]) -> Shape {
-    Shape::Parallelogram { corner, edges: [a, b] }
+    Shape::Parallelogram {
+        corner,
+        edges: [a, b],
+    }
 }
 
 fn query(from: Shape, to: Shape, samples: u32) -> PencilQuery {
-    PencilQuery { from, to, samples: Some(samples), tolerance: None, max_samples: None, seed: 1, directions: Default::default(), variant: None }
+    PencilQuery {
+        from,
+        to,
+        samples: Some(samples),
+        tolerance: None,
+        max_samples: None,
+        seed: 1,
+        directions: Default::default(),
+        variant: None,
+    }
 }
 
 fn answer(index: &Index<FrameColumns<'_>>, q: &PencilQuery) -> PencilAnswer {
@@ -43,7 +60,12 @@ fn answer(index: &Index<FrameColumns<'_>>, q: &PencilQuery) -> PencilAnswer {
 
 /// A wall in the plane z = 0 spanning x ∈ [x0, x1], y ∈ [-10, 10].
 fn wall(x0: f32, x1: f32) -> Vec<[Vec3; 3]> {
-    let (a, b, c, d) = (Vec3::new(x0, -10.0, 0.0), Vec3::new(x1, -10.0, 0.0), Vec3::new(x1, 10.0, 0.0), Vec3::new(x0, 10.0, 0.0));
+    let (a, b, c, d) = (
+        Vec3::new(x0, -10.0, 0.0),
+        Vec3::new(x1, -10.0, 0.0),
+        Vec3::new(x1, 10.0, 0.0),
+        Vec3::new(x0, 10.0, 0.0),
+    );
     vec![[a, b, c], [a, c, d]]
 }
 
@@ -53,13 +75,20 @@ fn light() -> Shape {
 }
 
 fn below() -> Shape {
-    Shape::Point { position: [0.0, 0.0, -5.0], normal: Some([0.0, 0.0, 1.0]) }
+    Shape::Point {
+        position: [0.0, 0.0, -5.0],
+        normal: Some([0.0, 0.0, 1.0]),
+    }
 }
 
 #[test]
 fn an_unoccluded_pencil_is_exactly_visible() {
     // The scene's only triangle lies far from the pencil.
-    let scene = scene_of(&[[Vec3::new(50.0, 50.0, 50.0), Vec3::new(51.0, 50.0, 50.0), Vec3::new(50.0, 51.0, 50.0)]]);
+    let scene = scene_of(&[[
+        Vec3::new(50.0, 50.0, 50.0),
+        Vec3::new(51.0, 50.0, 50.0),
+        Vec3::new(50.0, 51.0, 50.0),
+    ]]);
     let index = index_of(&scene, 4, 64.0);
     for samples in [8, 64, 1000] {
         let a = answer(&index, &query(below(), light(), samples));
@@ -68,7 +97,10 @@ fn an_unoccluded_pencil_is_exactly_visible() {
         assert_eq!(a.discretization, 0.0);
         assert_eq!(a.stop, Stop::Samples);
         let ff = a.form_factors.unwrap();
-        assert!((ff.weighted - ff.unoccluded).abs() < 1e-12, "nothing occludes: weighted = unoccluded");
+        assert!(
+            (ff.weighted - ff.unoccluded).abs() < 1e-12,
+            "nothing occludes: weighted = unoccluded"
+        );
     }
 }
 
@@ -76,38 +108,65 @@ fn an_unoccluded_pencil_is_exactly_visible() {
 fn closed_form_matches_analytic_and_numerical_form_factors() {
     // Point on the axis of a coaxial disk: F = R² / (h² + R²).
     for (h, radius) in [(1.0, 1.0), (3.0, 0.5), (0.2, 2.0)] {
-        let disk = Shape::Disk { centre: [0.0, 0.0, h], normal: [0.0, 0.0, -1.0], radius };
+        let disk = Shape::Disk {
+            centre: [0.0, 0.0, h],
+            normal: [0.0, 0.0, -1.0],
+            radius,
+        };
         let region = disk.to_region(DVec3::ZERO).unwrap();
         let f = point_to_polygon(DVec3::ZERO, DVec3::Z, &region.outline());
         let analytic = radius * radius / (h * h + radius * radius);
-        assert!((f - analytic).abs() < 2e-4 * analytic, "h={h} R={radius}: {f} vs {analytic}");
+        assert!(
+            (f - analytic).abs() < 2e-4 * analytic,
+            "h={h} R={radius}: {f} vs {analytic}"
+        );
     }
     // A tilted, off-axis square against a midpoint-rule integration of the kernel.
-    let (x, n) = (DVec3::new(0.3, -0.2, 0.0), DVec3::new(0.2, 0.1, 1.0).normalize());
-    let (c, e1, e2) = (DVec3::new(-0.5, 0.0, 1.0), DVec3::new(1.0, 0.0, 0.3), DVec3::new(0.0, 1.2, 0.0));
+    let (x, n) = (
+        DVec3::new(0.3, -0.2, 0.0),
+        DVec3::new(0.2, 0.1, 1.0).normalize(),
+    );
+    let (c, e1, e2) = (
+        DVec3::new(-0.5, 0.0, 1.0),
+        DVec3::new(1.0, 0.0, 0.3),
+        DVec3::new(0.0, 1.2, 0.0),
+    );
     let ny = e1.cross(e2).normalize();
     let steps = 800;
     let mut integral = 0.0;
     for a in 0..steps {
         for b in 0..steps {
-            let y = c + e1 * ((a as f64 + 0.5) / steps as f64) + e2 * ((b as f64 + 0.5) / steps as f64);
+            let y =
+                c + e1 * ((a as f64 + 0.5) / steps as f64) + e2 * ((b as f64 + 0.5) / steps as f64);
             integral += kernel(x, n, y, -ny);
         }
     }
     integral *= e1.cross(e2).length() / (steps * steps) as f64;
     let closed = point_to_polygon(x, n, &[c, c + e1, c + e1 + e2, c + e2]);
-    assert!((closed - integral).abs() < 1e-4 * closed, "{closed} vs {integral}");
+    assert!(
+        (closed - integral).abs() < 1e-4 * closed,
+        "{closed} vs {integral}"
+    );
 }
 
 #[test]
 fn area_to_area_form_factor_of_parallel_squares() {
     // Two parallel coaxial unit squares one unit apart: F = 0.19982 (Howell's catalogue, C-11).
-    let scene = scene_of(&[[Vec3::new(50.0, 50.0, 50.0), Vec3::new(51.0, 50.0, 50.0), Vec3::new(50.0, 51.0, 50.0)]]);
+    let scene = scene_of(&[[
+        Vec3::new(50.0, 50.0, 50.0),
+        Vec3::new(51.0, 50.0, 50.0),
+        Vec3::new(50.0, 51.0, 50.0),
+    ]]);
     let index = index_of(&scene, 4, 64.0);
     let from = quad([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
     let to = quad([0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]);
-    let ff = answer(&index, &query(from, to, 65_536)).form_factors.unwrap();
-    assert!((ff.unoccluded - 0.19982).abs() < 4.0 * ff.unoccluded_std_error.max(2e-4), "{ff:?}");
+    let ff = answer(&index, &query(from, to, 65_536))
+        .form_factors
+        .unwrap();
+    assert!(
+        (ff.unoccluded - 0.19982).abs() < 4.0 * ff.unoccluded_std_error.max(2e-4),
+        "{ff:?}"
+    );
 }
 
 #[test]
@@ -128,14 +187,25 @@ fn a_wall_blocks_all_and_a_wall_edge_half() {
 #[test]
 fn a_point_on_a_surface_facing_the_light_is_not_self_shadowed() {
     let ground = [
-        [Vec3::new(-10.0, 0.0, -10.0), Vec3::new(10.0, 0.0, -10.0), Vec3::new(10.0, 0.0, 10.0)],
-        [Vec3::new(-10.0, 0.0, -10.0), Vec3::new(10.0, 0.0, 10.0), Vec3::new(-10.0, 0.0, 10.0)],
+        [
+            Vec3::new(-10.0, 0.0, -10.0),
+            Vec3::new(10.0, 0.0, -10.0),
+            Vec3::new(10.0, 0.0, 10.0),
+        ],
+        [
+            Vec3::new(-10.0, 0.0, -10.0),
+            Vec3::new(10.0, 0.0, 10.0),
+            Vec3::new(-10.0, 0.0, 10.0),
+        ],
     ];
     let scene = scene_of(&ground);
     let index = index_of(&scene, 8, 128.0);
     let light = quad([-2.0, 6.0, -2.0], [4.0, 0.0, 0.0], [0.0, 0.0, 4.0]);
     for position in [[0.0, 0.0, 0.0], [3.5, 0.0, -2.25], [-6.0, 0.0, 5.0]] {
-        let point = Shape::Point { position, normal: Some([0.0, 1.0, 0.0]) };
+        let point = Shape::Point {
+            position,
+            normal: Some([0.0, 1.0, 0.0]),
+        };
         let a = answer(&index, &query(point, light.clone(), 256));
         assert_eq!(a.visibility, 1.0, "{position:?}: {a:?}");
     }
@@ -147,8 +217,15 @@ fn answers_are_deterministic_across_threads() {
     let index = index_of(&scene, 6, 128.0);
     let queries = light_queries(&scene, 64, 64);
     let run = |threads| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        pool.install(|| pencil::answer_all(&queries, index.origin, |p| pencil::approximate(&index, p, DEFAULT_ENDPOINT_TOLERANCE)))
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            pencil::answer_all(&queries, index.origin, |p| {
+                pencil::approximate(&index, p, DEFAULT_ENDPOINT_TOLERANCE)
+            })
+        })
     };
     assert_eq!(run(1), run(2));
     assert_eq!(run(2), run(2));
@@ -165,14 +242,28 @@ fn light_queries(scene: &Scene, n: usize, samples: u32) -> Vec<PencilQuery> {
     let size = b.size();
     let top = b.max.y + 0.2 * size.y;
     let c = b.centre();
-    let light = quad([c.x - size.x / 4.0, top, c.z - size.z / 4.0], [size.x / 2.0, 0.0, 0.0], [0.0, 0.0, size.z / 2.0]);
+    let light = quad(
+        [c.x - size.x / 4.0, top, c.z - size.z / 4.0],
+        [size.x / 2.0, 0.0, 0.0],
+        [0.0, 0.0, size.z / 2.0],
+    );
     let mut rng = Pcg64::seed_from_u64(17);
     (0..n)
         .map(|k| {
-            let t = [rng.random::<f64>(), rng.random::<f64>() * 0.1, rng.random::<f64>()];
+            let t = [
+                rng.random::<f64>(),
+                rng.random::<f64>() * 0.1,
+                rng.random::<f64>(),
+            ];
             let p = b.min + size * DVec3::from_array(t);
-            let from = Shape::Point { position: p.to_array(), normal: None };
-            PencilQuery { seed: k as u32, ..query(from, light.clone(), samples) }
+            let from = Shape::Point {
+                position: p.to_array(),
+                normal: None,
+            };
+            PencilQuery {
+                seed: k as u32,
+                ..query(from, light.clone(), samples)
+            }
         })
         .collect()
 }
@@ -182,15 +273,24 @@ fn light_queries(scene: &Scene, n: usize, samples: u32) -> Vec<PencilQuery> {
 fn accuracy(scene: &Scene, index: &Index<FrameColumns<'_>>) -> (f64, f64, f64) {
     let reference = Reference::new(scene);
     let queries = light_queries(scene, 1000, 64);
-    let approx = pencil::answer_all(&queries, index.origin, |p| pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE));
-    let truth_queries: Vec<_> = queries.iter().map(|q| PencilQuery { samples: Some(4096), ..q.clone() }).collect();
+    let approx = pencil::answer_all(&queries, index.origin, |p| {
+        pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
+    });
+    let truth_queries: Vec<_> = queries
+        .iter()
+        .map(|q| PencilQuery {
+            samples: Some(4096),
+            ..q.clone()
+        })
+        .collect();
     let truth = pencil::answer_all(&truth_queries, scene.origin, |_| pencil::exact(&reference));
     let (mut error, mut covered, mut widened) = (0.0, 0, 0);
     for (a, t) in approx.iter().zip(&truth) {
         let (a, t) = (a.as_ref().unwrap(), t.as_ref().unwrap().visibility);
         error += (a.visibility - t).abs();
         covered += usize::from(a.ci95[0] <= t && t <= a.ci95[1]);
-        widened += usize::from(a.ci95_with_discretization[0] <= t && t <= a.ci95_with_discretization[1]);
+        widened +=
+            usize::from(a.ci95_with_discretization[0] <= t && t <= a.ci95_with_discretization[1]);
     }
     let n = queries.len() as f64;
     (error / n, covered as f64 / n, widened as f64 / n)
@@ -211,7 +311,11 @@ fn five_trees_point_to_light_accuracy() {
     let scene = Scene::load(&sample_path("5trees")).unwrap();
     let index = index_of(&scene, 13, 256.0);
     let (mae, coverage, widened) = accuracy(&scene, &index);
-    println!("5trees: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)", 100.0 * coverage, 100.0 * widened);
+    println!(
+        "5trees: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
+        100.0 * coverage,
+        100.0 * widened
+    );
     assert!(mae < 0.03, "mean absolute error {mae}");
     assert!(coverage > 0.55, "coverage {coverage}");
     assert!(widened > 0.65, "widened coverage {widened}");
@@ -224,7 +328,11 @@ fn five_trees_point_to_light_accuracy() {
 #[test]
 fn real_scenes_point_to_light_accuracy() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes-real");
-    let models = ["fern-02/fern_02.glb", "painted-wooden-stool/painted_wooden_stool_1k.gltf", "medieval-fence/fence.glb"];
+    let models = [
+        "fern-02/fern_02.glb",
+        "painted-wooden-stool/painted_wooden_stool_1k.gltf",
+        "medieval-fence/fence.glb",
+    ];
     for model in models {
         let path = root.join(model);
         if !path.exists() {
@@ -234,7 +342,11 @@ fn real_scenes_point_to_light_accuracy() {
         let scene = Scene::load(&path).unwrap();
         let index = index_of(&scene, 8, 128.0);
         let (mae, coverage, widened) = accuracy(&scene, &index);
-        println!("{model}: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)", 100.0 * coverage, 100.0 * widened);
+        println!(
+            "{model}: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
+            100.0 * coverage,
+            100.0 * widened
+        );
         assert!(mae < 0.08, "{model}: mean absolute error {mae}");
         assert!(widened > 0.6, "{model}: widened coverage {widened}");
     }

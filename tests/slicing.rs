@@ -3,11 +3,11 @@
 
 use glam::{DVec3, Vec3};
 use proptest::prelude::*;
-use qvis::frame::{Frame, FrameParams};
-use qvis::scene::{LoadStats, Scene};
 use qvis::direction::DirectionSet;
 use qvis::frame::FrameSizing;
+use qvis::frame::{Frame, FrameParams};
 use qvis::query::{Index, LocalSegment, QueryOptions, Variant};
+use qvis::scene::{LoadStats, Scene};
 use qvis::slice::{SliceRule, cpu, overlap::triangle_meets_box};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
@@ -292,16 +292,34 @@ proptest! {
 #[test]
 fn sampled_slicing_leaves_no_hole_in_a_closed_surface() {
     let scene = scene_of(&cube());
-    let index = Index::build_with(&scene, DirectionSet::new(5).unwrap(), FrameSizing::Fixed(FrameParams { resolution: 48, slices: 63 }), SliceRule::Sampled);
-    let options = QueryOptions { variant: Variant::Traced, endpoint_tolerance: 0.0 };
+    let index = Index::build_with(
+        &scene,
+        DirectionSet::new(5).unwrap(),
+        FrameSizing::Fixed(FrameParams {
+            resolution: 48,
+            slices: 63,
+        }),
+        SliceRule::Sampled,
+    );
+    let options = QueryOptions {
+        variant: Variant::Traced,
+        endpoint_tolerance: 0.0,
+    };
     let mut rng = Pcg64::seed_from_u64(3);
     let mut leaks = 0;
     for _ in 0..20_000 {
-        let d = DVec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        let d = DVec3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
         if d.length() < 0.1 {
             continue;
         }
-        let seg = LocalSegment { p0: DVec3::ZERO, p1: d.normalize() * 3.0 };
+        let seg = LocalSegment {
+            p0: DVec3::ZERO,
+            p1: d.normalize() * 3.0,
+        };
         leaks += usize::from(!index.occluded(&seg, &options));
     }
     assert!(leaks <= 60, "{leaks} of 20,000 rays left the closed cube");
