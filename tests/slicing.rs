@@ -119,6 +119,22 @@ fn voxel_triangles(scene: &Scene, frame: &Frame) -> Vec<[DVec3; 3]> {
         .collect()
 }
 
+/// A scene of `tris` and its frame along `w`, unless `w` is too short to
+/// name a direction or every triangle is degenerate.
+fn random_frame(
+    tris: &[[Vec3; 3]],
+    w: (f64, f64, f64),
+    params: FrameParams,
+) -> Option<(Scene, Frame)> {
+    let w = DVec3::new(w.0, w.1, w.2);
+    let scene = scene_of(tris);
+    if w.length() <= 0.1 || scene.triangles.is_empty() {
+        return None;
+    }
+    let frame = Frame::new(&scene, w.normalize(), params);
+    Some((scene, frame))
+}
+
 fn tri_strategy() -> impl Strategy<Value = [Vec3; 3]> {
     let p = (-1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0).prop_map(|(x, y, z)| Vec3::new(x, y, z));
     [p.clone(), p.clone(), p]
@@ -133,11 +149,9 @@ proptest! {
         tris in prop::collection::vec(tri_strategy(), 1..6),
         w in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
     ) {
-        let w = DVec3::new(w.0, w.1, w.2);
-        prop_assume!(w.length() > 0.1);
-        let scene = scene_of(&tris);
-        prop_assume!(!scene.triangles.is_empty());
-        let frame = Frame::new(&scene, w.normalize(), FrameParams { resolution: 9, slices: 7 });
+        let Some((scene, frame)) = random_frame(&tris, w, FrameParams { resolution: 9, slices: 7 }) else {
+            return Ok(());
+        };
         let grid = cpu::slice(&scene, &frame);
         let vt = voxel_triangles(&scene, &frame);
         for j in 0..frame.nv {
@@ -157,11 +171,9 @@ proptest! {
         tris in prop::collection::vec(tri_strategy(), 1..4),
         w in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
     ) {
-        let w = DVec3::new(w.0, w.1, w.2);
-        prop_assume!(w.length() > 0.1);
-        let scene = scene_of(&tris);
-        prop_assume!(!scene.triangles.is_empty());
-        let frame = Frame::new(&scene, w.normalize(), FrameParams { resolution: 32, slices: 31 });
+        let Some((scene, frame)) = random_frame(&tris, w, FrameParams { resolution: 32, slices: 31 }) else {
+            return Ok(());
+        };
         let grid = cpu::slice(&scene, &frame);
         for tri in voxel_triangles(&scene, &frame) {
             for p in samples(&tri, 60) {
@@ -271,11 +283,9 @@ proptest! {
         tris in prop::collection::vec(tri_strategy(), 1..6),
         w in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
     ) {
-        let w = DVec3::new(w.0, w.1, w.2);
-        prop_assume!(w.length() > 0.1);
-        let scene = scene_of(&tris);
-        prop_assume!(!scene.triangles.is_empty());
-        let frame = Frame::new(&scene, w.normalize(), FrameParams { resolution: 24, slices: 15 });
+        let Some((scene, frame)) = random_frame(&tris, w, FrameParams { resolution: 24, slices: 15 }) else {
+            return Ok(());
+        };
         let sampled = cpu::slice_with(&scene, &frame, SliceRule::Sampled);
         let conservative = cpu::slice(&scene, &frame);
         let extra = sampled.words().iter().zip(conservative.words()).filter(|(s, c)| *s & !*c != 0).count();
