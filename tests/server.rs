@@ -1274,3 +1274,62 @@ fn the_token_guards_mutations_only() {
     );
     server.stop();
 }
+
+/// With `workers.gpu = require` and conservative slicing, builds slice on the
+/// GPU (lavapipe in CI), the job says so, and the archive equals a CPU build
+/// of the same parameters byte for byte. With the sampled rule, which the GPU
+/// slicer lacks, `require` fails the build with a message that says why.
+#[test]
+fn gpu_builds_equal_cpu_builds() {
+    if qvis::slice::gpu::GpuSlicer::new().is_err() {
+        println!("skipping: no GPU adapter (install mesa-vulkan-drivers)");
+        return;
+    }
+    let folders = Folders::with(&["ground_box"]);
+    let env = [
+        ("QVIS__WORKERS__GPU", "require"),
+        ("QVIS__BUILD__SLICING", "conservative"),
+    ];
+    let server = TestServer::ready(&folders, &env);
+    let jobs = server.client.jobs().expect("jobs");
+    assert!(
+        !jobs.is_empty()
+            && jobs
+                .iter()
+                .all(|j| j.state == JobState::Succeeded && j.slicer.starts_with("gpu")),
+        "{jobs:?}"
+    );
+    let scene = folders.scene("ground_box");
+    let params = qvis::archive::BuildParams {
+        direction_resolution: 4,
+        sizing: Some(qvis::frame::FrameSizing::VoxelSize(
+            scene.local_bounds.diagonal() * 0.00390625,
+        )),
+        encoding: qvis::encoding::EncodingKind::Runs,
+        slicing: qvis::slice::SliceRule::Conservative,
+    };
+    let cpu = folders.root.path().join("cpu.qvis");
+    qvis::archive::build(&scene, &params, &cpu, |_| {
+        std::ops::ControlFlow::Continue(())
+    })
+    .expect("a CPU build");
+    let gpu = folders.archives.join("ground_box.qvis");
+    assert!(
+        std::fs::read(&cpu).unwrap() == std::fs::read(&gpu).unwrap(),
+        "GPU and CPU archives differ"
+    );
+    server.stop();
+
+    let folders = Folders::with(&["ground_box"]);
+    let server = TestServer::ready(&folders, &[("QVIS__WORKERS__GPU", "require")]);
+    let scene = server.client.scene("ground_box").expect("the scene");
+    assert_eq!(scene.state, SceneState::Failed, "{scene:?}");
+    let jobs = server.client.jobs().expect("jobs");
+    assert!(
+        jobs[0]
+            .error
+            .as_deref()
+            .is_some_and(|e| e.contains("conservative")),
+        "{jobs:?}"
+    );
+}

@@ -15,7 +15,7 @@ mod writer;
 
 pub use format::{ALIGN, Header, SectionEntry, SectionKind, VERSION};
 pub use reader::{Archive, Verify};
-pub use writer::{BuildReport, Progress, build};
+pub use writer::{BuildReport, Progress, build, build_with};
 
 use std::path::{Path, PathBuf};
 

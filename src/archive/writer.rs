@@ -25,7 +25,7 @@ use crate::direction::DirectionSet;
 use crate::encoding::FrameColumns;
 use crate::frame::{Frame, FrameSizing};
 use crate::scene::Scene;
-use crate::slice::cpu;
+use crate::slice::Slicer;
 
 /// Progress of a build, reported after each direction is written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,16 +41,27 @@ pub struct BuildReport {
     pub bytes: u64,
     pub directions: usize,
     pub total: Duration,
-    /// Summed over threads: CPU time in slicing and in encoding.
+    /// Wall time of the slicing passes, and CPU time of encoding summed over threads.
     pub slicing: Duration,
     pub encoding: Duration,
 }
 
-/// Build the archive of `scene` at `target`. `progress` may stop the build by
-/// returning `Break`; the target is then left as it was.
+/// Build the archive of `scene` at `target` on the CPU. `progress` may stop
+/// the build by returning `Break`; the target is then left as it was.
 pub fn build(
     scene: &Scene,
     params: &BuildParams,
+    target: &Path,
+    progress: impl FnMut(Progress) -> ControlFlow<()>,
+) -> Result<BuildReport, ArchiveError> {
+    build_with(scene, params, &Slicer::Cpu, target, progress)
+}
+
+/// [`build`], slicing with `slicer`.
+pub fn build_with(
+    scene: &Scene,
+    params: &BuildParams,
+    slicer: &Slicer,
     target: &Path,
     mut progress: impl FnMut(Progress) -> ControlFlow<()>,
 ) -> Result<BuildReport, ArchiveError> {
@@ -78,10 +89,11 @@ pub fn build(
     let batch = 2 * rayon::current_num_threads();
     for first in (0..directions.len()).step_by(batch) {
         let last = (first + batch).min(directions.len());
-        let encoded: Vec<Encoded> = (first..last)
-            .into_par_iter()
-            .map(|k| Encoded::new(scene, directions.direction(k), sizing, params))
-            .collect();
+        let encoded = encode_batch(scene, &directions, first..last, sizing, params, slicer)
+            .map_err(|what| ArchiveError::InvalidParams {
+                path: target.to_owned(),
+                what,
+            })?;
         for (k, e) in (first..).zip(&encoded) {
             out.direction(k as u32, e)?;
             slicing += e.slicing;
@@ -152,6 +164,38 @@ fn header(scene: &Scene, params: &BuildParams, set: &DirectionSet, sizing: Frame
     header
 }
 
+/// Slice a batch of directions with `slicer`, then encode them in parallel.
+fn encode_batch(
+    scene: &Scene,
+    directions: &DirectionSet,
+    range: std::ops::Range<usize>,
+    sizing: FrameSizing,
+    params: &BuildParams,
+    slicer: &Slicer,
+) -> Result<Vec<Encoded>, String> {
+    let start = Instant::now();
+    let frames: Vec<Frame> = range
+        .map(|k| Frame::sized(scene, directions.direction(k), sizing))
+        .collect();
+    let grids = slicer.slice_frames(scene, &frames, params.slicing)?;
+    // The batch's slicing time, shared evenly among its directions.
+    let slicing = start.elapsed() / frames.len().max(1) as u32;
+    Ok(frames
+        .into_par_iter()
+        .zip(grids)
+        .map(|(frame, grid)| {
+            let start = Instant::now();
+            let columns = FrameColumns::build(params.encoding, &grid);
+            Encoded {
+                frame,
+                columns,
+                slicing,
+                encoding: start.elapsed(),
+            }
+        })
+        .collect())
+}
+
 /// One direction, sliced and encoded.
 struct Encoded {
     frame: Frame,
@@ -161,20 +205,6 @@ struct Encoded {
 }
 
 impl Encoded {
-    fn new(scene: &Scene, w: glam::DVec3, sizing: FrameSizing, params: &BuildParams) -> Self {
-        let start = Instant::now();
-        let frame = Frame::sized(scene, w, sizing);
-        let grid = cpu::slice_with(scene, &frame, params.slicing);
-        let sliced = Instant::now();
-        let columns = FrameColumns::build(params.encoding, &grid);
-        Self {
-            frame,
-            columns,
-            slicing: sliced - start,
-            encoding: sliced.elapsed(),
-        }
-    }
-
     fn record(&self) -> FrameRecord {
         let f = &self.frame;
         FrameRecord {

@@ -41,6 +41,16 @@ pub struct WorkerConfig {
     pub query_threads: usize,
     pub build_concurrency: usize,
     pub requeue_interrupted: bool,
+    pub gpu: GpuMode,
+}
+
+/// When builds slice on the GPU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GpuMode {
+    Auto,
+    Require,
+    Off,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -62,6 +62,8 @@ pub struct AppState {
     initial: RwLock<Vec<String>>,
     /// Jobs the last stop interrupted, re-queued once the catalog is loaded.
     interrupted: std::sync::Mutex<Vec<JobInfo>>,
+    /// The GPU slicer, looked for on the first build that may use it.
+    gpu: std::sync::OnceLock<Result<Arc<crate::slice::gpu::GpuSlicer>, String>>,
 }
 
 impl AppState {
@@ -91,6 +93,7 @@ impl AppState {
             metrics: Metrics::new(),
             initial: RwLock::new(Vec::new()),
             interrupted: std::sync::Mutex::new(interrupted),
+            gpu: std::sync::OnceLock::new(),
             config,
         })
     }

@@ -8,10 +8,13 @@ use std::time::Duration;
 
 use super::AppState;
 use super::catalog::{Loaded, SceneEntry, SceneState, scene_files};
+use super::config::GpuMode;
 use super::jobs::{BuildRequest, Job, JobInfo, JobState};
 use crate::archive::{self, Archive, ArchiveError, BuildParams, BuildReport, Verify};
 use crate::frame::FrameSizing;
 use crate::scene::Scene;
+use crate::slice::gpu::GpuSlicer;
+use crate::slice::{SliceRule, Slicer};
 
 /// Register every scene file of the scenes and uploads folders; open their
 /// archives in the background, building those missing or stale. Interrupted
@@ -134,15 +137,14 @@ pub fn submit(state: &Arc<AppState>, name: &str, request: BuildRequest) -> JobIn
 
 /// Slice, encode and write the archive; open it.
 fn run_build(state: &AppState, job: &Job, source: &Path) -> Result<(Archive, BuildReport), String> {
-    state.jobs.update(job, |i| {
-        i.state = JobState::Running;
-        i.slicer = "cpu (rayon)".into();
-    });
+    state.jobs.update(job, |i| i.state = JobState::Running);
     let info = job.info();
     let scene = Scene::load(source).map_err(|e| e.to_string())?;
     let params = resolve(&state.config.build, &info.params, &scene)?;
+    let slicer = slicer_for(state, params.slicing)?;
+    state.jobs.update(job, |i| i.slicer = slicer.describe());
     let target = state.archive_path(&info.scene);
-    let report = archive::build(&scene, &params, &target, |p| {
+    let report = archive::build_with(&scene, &params, &slicer, &target, |p| {
         job.progress(p.directions_done, p.directions_total);
         if job.cancel_requested() {
             ControlFlow::Break(())
@@ -159,6 +161,25 @@ fn run_build(state: &AppState, job: &Job, source: &Path) -> Result<(Archive, Bui
 }
 
 const CANCELLED: &str = "cancelled";
+
+/// The slicer the configuration's `workers.gpu` picks for a build under `rule`.
+fn slicer_for(state: &AppState, rule: SliceRule) -> Result<Slicer, String> {
+    let gpu = || {
+        state
+            .gpu
+            .get_or_init(|| GpuSlicer::new().map(Arc::new).map_err(|e| e.to_string()))
+            .clone()
+    };
+    match state.config.workers.gpu {
+        GpuMode::Off => Ok(Slicer::Cpu),
+        GpuMode::Auto if rule != SliceRule::Conservative => Ok(Slicer::Cpu),
+        GpuMode::Auto => Ok(gpu().map_or(Slicer::Cpu, Slicer::Gpu)),
+        GpuMode::Require if rule != SliceRule::Conservative => {
+            Err("workers.gpu = require, but the GPU slicer implements the conservative rule only: build with slicing = conservative".into())
+        }
+        GpuMode::Require => gpu().map(Slicer::Gpu).map_err(|e| format!("workers.gpu = require: {e}")),
+    }
+}
 
 /// Record a job's end and swap in its archive.
 fn finish(state: &Arc<AppState>, job: &Arc<Job>, result: Result<(Archive, BuildReport), String>) {

@@ -9,6 +9,52 @@ pub mod cpu;
 pub mod gpu;
 pub mod overlap;
 
+/// Where frames are sliced.
+#[derive(Clone, Default)]
+pub enum Slicer {
+    /// The CPU slicer (rayon), both rules.
+    #[default]
+    Cpu,
+    /// The wgpu slicer, conservative rule only (bit-exact with the CPU's).
+    Gpu(std::sync::Arc<gpu::GpuSlicer>),
+}
+
+impl Slicer {
+    /// Slice a batch of frames under `rule`; the GPU refuses the sampled rule.
+    pub fn slice_frames(
+        &self,
+        scene: &crate::scene::Scene,
+        frames: &[crate::frame::Frame],
+        rule: SliceRule,
+    ) -> Result<Vec<Occupancy>, String> {
+        use rayon::prelude::*;
+        match self {
+            Self::Cpu => Ok(frames
+                .par_iter()
+                .map(|f| cpu::slice_with(scene, f, rule))
+                .collect()),
+            Self::Gpu(_) if rule != SliceRule::Conservative => {
+                Err("the GPU slicer implements the conservative rule only".into())
+            }
+            Self::Gpu(gpu) => gpu.slice_frames(scene, frames).map_err(|e| e.to_string()),
+        }
+    }
+
+    /// Which slicer this is, and on which adapter.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Cpu => "cpu (rayon)".into(),
+            Self::Gpu(gpu) => {
+                let info = gpu.adapter_info();
+                format!(
+                    "gpu ({}, {:?}, {:?})",
+                    info.name, info.backend, info.device_type
+                )
+            }
+        }
+    }
+}
+
 /// Which voxels a triangle occupies.
 #[derive(
     Clone,
