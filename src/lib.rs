@@ -9,6 +9,7 @@
 //! figure is measured against. See `ARCHITECTURE.md` for the walk-through.
 
 pub mod archive;
+pub mod bench;
 pub mod client;
 pub mod direction;
 pub mod encoding;

@@ -30,6 +30,8 @@ enum Command {
     Query(cli::query::QueryArgs),
     /// Print an archive's header, sections and per-direction sizes, and verify its checksums.
     Inspect(cli::inspect::InspectArgs),
+    /// Benchmark configurations against the exact reference: speed, errors, sizes, memory; CSV, Markdown, SVG.
+    Bench(cli::bench::BenchArgs),
     /// Write the procedural sample scenes (pinetree, 5trees, simple scenes) as .glb files.
     Samples {
         /// Folder to write into.
@@ -52,6 +54,7 @@ fn main() -> Result<()> {
         Command::Build(args) => cli::build::run(&args),
         Command::Query(args) => cli::query::run(&args),
         Command::Inspect(args) => cli::inspect::run(&args),
+        Command::Bench(args) => cli::bench::run(&args),
         Command::Samples { out } => {
             for path in qvis::scene::samples::write_all(&out)? {
                 println!("wrote {}", path.display());

@@ -1,5 +1,6 @@
 //! Subcommands of the `qvis` binary, one module each.
 
+pub mod bench;
 pub mod build;
 pub mod inspect;
 pub mod pencils;

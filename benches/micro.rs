@@ -1,0 +1,147 @@
+//! Microbenchmarks of the query's inner steps (criterion):
+//!
+//! * `mapping` — a segment to (direction, pixel, slices): the nearest
+//!   member of the direction set, then both ends in that frame's voxel
+//!   coordinates; the fixed cost of every segment query;
+//! * `column/<encoding>` — one column question (is any of slices s1..=s2 of
+//!   pixel (i, j) occupied?) in each encoding of the same sliced frame;
+//! * `pencil/S` — the pencil estimator's own cost (Sobol sampling, region
+//!   mapping, replicate sums, interval) with a trivial segment oracle, so
+//!   what is left in a real pencil is the segment queries.
+//!
+//! Run with `cargo bench --bench micro`; the scene is the sample `5trees`,
+//! built in memory.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use glam::DVec3;
+use qvis::direction::DirectionSet;
+use qvis::encoding::{Columns, EncodingKind, FrameColumns};
+use qvis::frame::{Frame, FrameSizing};
+use qvis::query::pencil::shape::Shape;
+use qvis::query::pencil::{PencilQuery, SegmentAnswer};
+use qvis::scene::{LoadStats, Scene, samples};
+use qvis::slice::{SliceRule, cpu};
+use qvis::workload;
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64;
+
+/// Queries per timed batch.
+const BATCH: usize = 4096;
+
+fn five_trees() -> Scene {
+    let world: Vec<[DVec3; 3]> = samples::sample_triangles("5trees")
+        .expect("5trees is a sample")
+        .iter()
+        .map(|t| t.map(|p| p.as_dvec3()))
+        .collect();
+    Scene::from_world("5trees", &world, LoadStats::default())
+}
+
+fn mapping(c: &mut Criterion) {
+    let scene = five_trees();
+    let set = DirectionSet::new(13).expect("valid resolution");
+    let sizing = FrameSizing::default_for(&scene);
+    let frames: Vec<Frame> = (0..set.len())
+        .map(|k| Frame::sized(&scene, set.direction(k), sizing))
+        .collect();
+    let segments = workload::uniform_in_box(&scene.local_bounds, BATCH, 1);
+    let mut group = c.benchmark_group("mapping");
+    group.throughput(Throughput::Elements(BATCH as u64));
+    group.bench_function("nearest+to_voxel", |b| {
+        b.iter(|| {
+            let mut acc = 0u64;
+            for s in &segments {
+                let k = set.nearest(s.p1 - s.p0);
+                let frame = &frames[k];
+                let (q0, q1) = (frame.to_voxel(s.p0), frame.to_voxel(s.p1));
+                let mid = (q0 + q1) * 0.5;
+                acc = acc.wrapping_add(k as u64 + mid.x as u64 + q0.z.min(q1.z) as u64);
+            }
+            black_box(acc)
+        })
+    });
+    group.finish();
+}
+
+fn columns(c: &mut Criterion) {
+    let scene = five_trees();
+    let frame = Frame::sized(&scene, DVec3::Y, FrameSizing::default_for(&scene));
+    let grid = cpu::slice_with(&scene, &frame, SliceRule::Sampled);
+    let mut rng = Pcg64::seed_from_u64(1);
+    let rays: Vec<(u32, u32, u32, u32)> = (0..BATCH)
+        .map(|_| {
+            let (a, b) = (
+                rng.random_range(0..frame.slices),
+                rng.random_range(0..frame.slices),
+            );
+            (
+                rng.random_range(0..frame.nu),
+                rng.random_range(0..frame.nv),
+                a.min(b),
+                a.max(b),
+            )
+        })
+        .collect();
+    let mut group = c.benchmark_group("column");
+    group.throughput(Throughput::Elements(BATCH as u64));
+    for kind in EncodingKind::ALL {
+        let encoded = FrameColumns::build(kind, &grid);
+        group.bench_with_input(
+            BenchmarkId::from_parameter(kind.name()),
+            &encoded,
+            |b, e| {
+                b.iter(|| {
+                    rays.iter()
+                        .filter(|&&(i, j, s1, s2)| e.occluded(i, j, s1, s2))
+                        .count()
+                })
+            },
+        );
+    }
+    group.finish();
+}
+
+fn pencil(c: &mut Criterion) {
+    let mut group = c.benchmark_group("pencil");
+    for samples in [16u32, 64, 256] {
+        let query = PencilQuery {
+            from: Shape::Point {
+                position: [0.0, 0.0, 0.0],
+                normal: Some([0.0, 1.0, 0.0]),
+            },
+            to: Shape::Parallelogram {
+                corner: [-4.0, 10.0, -4.0],
+                edges: [[8.0, 0.0, 0.0], [0.0, 0.0, 8.0]],
+            },
+            samples: Some(samples),
+            tolerance: None,
+            max_samples: None,
+            seed: 7,
+            directions: Default::default(),
+            variant: None,
+        };
+        let pencil = query.validate(DVec3::ZERO).expect("a valid pencil");
+        group.throughput(Throughput::Elements(u64::from(samples)));
+        group.bench_with_input(BenchmarkId::from_parameter(samples), &pencil, |b, p| {
+            b.iter(|| {
+                p.estimate(|_| SegmentAnswer {
+                    visibility: 1.0,
+                    alternative: 1.0,
+                })
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    targets = mapping, columns, pencil
+}
+criterion_main!(benches);

@@ -1,0 +1,287 @@
+//! What a benchmark sweeps: build configurations, each with the query modes
+//! run against its archive, and the sizes of the workloads.
+//!
+//! A build is the expensive part (slicing every direction), so a sweep is a
+//! list of builds, each carrying the query modes (segment variant × nearest
+//! or interpolated directions) answered from the one archive it makes.
+
+use std::fmt;
+
+use crate::encoding::EncodingKind;
+use crate::frame::{FrameParams, FrameSizing};
+use crate::query::Variant;
+use crate::query::pencil::DirectionMode;
+use crate::scene::Scene;
+use crate::slice::SliceRule;
+
+/// How frames are sized, in terms that carry from scene to scene.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sizing {
+    /// Voxels of 1/n of the scene's diagonal, each direction's grid tight
+    /// around the scene's projection (the archive default is n = 256).
+    Fraction(u32),
+    /// The same resolution and slice count for every direction.
+    Fixed(FrameParams),
+}
+
+impl Sizing {
+    /// The frame sizing for `scene`.
+    pub fn for_scene(self, scene: &Scene) -> FrameSizing {
+        match self {
+            Self::Fraction(n) => {
+                FrameSizing::VoxelSize(scene.local_bounds.diagonal() / f64::from(n))
+            }
+            Self::Fixed(params) => FrameSizing::Fixed(params),
+        }
+    }
+}
+
+impl fmt::Display for Sizing {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Fraction(n) => write!(f, "v/{n}"),
+            Self::Fixed(p) => write!(f, "n{}d{}", p.resolution, p.slices),
+        }
+    }
+}
+
+/// One archive to build.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BuildConfig {
+    /// Cells per cube face r (K = 3r² directions).
+    pub direction_resolution: u32,
+    pub sizing: Sizing,
+    pub encoding: EncodingKind,
+    pub slicing: SliceRule,
+}
+
+impl BuildConfig {
+    /// The archive default (r = 13, voxels of 1/256 of the diagonal, run
+    /// tiles, sampled slicing): the baseline every other build varies.
+    pub const DEFAULT: Self = Self {
+        direction_resolution: 13,
+        sizing: Sizing::Fraction(256),
+        encoding: EncodingKind::Runs,
+        slicing: SliceRule::Sampled,
+    };
+
+    /// K = 3r².
+    pub fn directions(&self) -> usize {
+        3 * (self.direction_resolution as usize).pow(2)
+    }
+}
+
+impl fmt::Display for BuildConfig {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let slicing = match self.slicing {
+            SliceRule::Sampled => "sampled",
+            SliceRule::Conservative => "conservative",
+        };
+        write!(
+            f,
+            "r{} {} {} {}",
+            self.direction_resolution,
+            self.sizing,
+            self.encoding.name(),
+            slicing
+        )
+    }
+}
+
+/// How queries are answered from an archive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct QueryMode {
+    pub variant: Variant,
+    /// Nearest direction, or the weighted four of [`crate::direction::DirectionSet::interpolate`]
+    /// (a segment is then occluded when its visibility is below 1/2).
+    pub directions: DirectionMode,
+}
+
+impl QueryMode {
+    pub const TRACED: Self = Self {
+        variant: Variant::Traced,
+        directions: DirectionMode::Nearest,
+    };
+    pub const MIDPOINT: Self = Self {
+        variant: Variant::Midpoint,
+        directions: DirectionMode::Nearest,
+    };
+    pub const ALL: [Self; 4] = [
+        Self::TRACED,
+        Self::MIDPOINT,
+        Self {
+            variant: Variant::Traced,
+            directions: DirectionMode::Interpolated,
+        },
+        Self {
+            variant: Variant::Midpoint,
+            directions: DirectionMode::Interpolated,
+        },
+    ];
+
+    pub fn variant_name(&self) -> &'static str {
+        match self.variant {
+            Variant::Traced => "traced",
+            Variant::Midpoint => "midpoint",
+        }
+    }
+
+    pub fn directions_name(&self) -> &'static str {
+        match self.directions {
+            DirectionMode::Nearest => "nearest",
+            DirectionMode::Interpolated => "interpolated",
+        }
+    }
+}
+
+impl fmt::Display for QueryMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.variant_name())?;
+        if self.directions == DirectionMode::Interpolated {
+            f.write_str(" interp")?;
+        }
+        Ok(())
+    }
+}
+
+/// One point of the sweep: an archive and a way of querying it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Config {
+    pub build: BuildConfig,
+    pub query: QueryMode,
+}
+
+impl fmt::Display for Config {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} {}", self.build, self.query)
+    }
+}
+
+/// The whole sweep and its workload sizes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sweep {
+    pub name: &'static str,
+    /// Each build with the query modes run against it.
+    pub builds: Vec<(BuildConfig, Vec<QueryMode>)>,
+    /// Segments per workload.
+    pub segments: usize,
+    /// Point → light pencils per sample count.
+    pub pencils: usize,
+    /// Segments per pencil (S).
+    pub samples: Vec<u32>,
+    /// Segments of the exact answer that pencil errors are measured against.
+    pub truth_samples: u32,
+    /// Timed passes per measurement; the median is reported.
+    pub passes: usize,
+    pub seed: u64,
+}
+
+impl Sweep {
+    /// A few minutes on 2 cores for the two sample trees: the archive default
+    /// and one change at a time from it (fewer directions, coarser voxels,
+    /// conservative slicing), and the three encodings at r = 8, 1/128 (where
+    /// dense bit columns stay small). Both segment variants everywhere,
+    /// interpolated directions on the default only.
+    pub fn small() -> Self {
+        let at = |r, n, encoding, slicing| BuildConfig {
+            direction_resolution: r,
+            sizing: Sizing::Fraction(n),
+            encoding,
+            slicing,
+        };
+        let both = vec![QueryMode::TRACED, QueryMode::MIDPOINT];
+        let (runs, sampled) = (EncodingKind::Runs, SliceRule::Sampled);
+        Self {
+            name: "default",
+            builds: vec![
+                (BuildConfig::DEFAULT, QueryMode::ALL.to_vec()),
+                (at(8, 256, runs, sampled), both.clone()),
+                (at(13, 128, runs, sampled), both.clone()),
+                (at(13, 256, runs, SliceRule::Conservative), both.clone()),
+                (at(8, 128, runs, sampled), both),
+                (
+                    at(8, 128, EncodingKind::Bits, sampled),
+                    vec![QueryMode::TRACED],
+                ),
+                (
+                    at(8, 128, EncodingKind::DepthTree, sampled),
+                    vec![QueryMode::TRACED],
+                ),
+            ],
+            segments: 100_000,
+            pencils: 500,
+            samples: vec![16, 64, 256],
+            truth_samples: 4096,
+            passes: 5,
+            seed: 1,
+        }
+    }
+
+    /// Every combination of r ∈ {8, 13, 18}, five sizings and both slicing
+    /// rules with run tiles, plus bit columns and the depth tree at r = 8
+    /// for the three coarser sizings (finer bit grids run to gigabytes),
+    /// every query mode on every build; more segments and passes.
+    pub fn full() -> Self {
+        let sizings = [
+            Sizing::Fraction(128),
+            Sizing::Fraction(256),
+            Sizing::Fraction(512),
+            Sizing::Fixed(FrameParams {
+                resolution: 128,
+                slices: 127,
+            }),
+            Sizing::Fixed(FrameParams {
+                resolution: 256,
+                slices: 255,
+            }),
+        ];
+        let mut builds = Vec::new();
+        for direction_resolution in [8, 13, 18] {
+            for sizing in sizings {
+                for slicing in [SliceRule::Sampled, SliceRule::Conservative] {
+                    let build = BuildConfig {
+                        direction_resolution,
+                        sizing,
+                        encoding: EncodingKind::Runs,
+                        slicing,
+                    };
+                    builds.push((build, QueryMode::ALL.to_vec()));
+                }
+            }
+        }
+        for encoding in [EncodingKind::Bits, EncodingKind::DepthTree] {
+            for sizing in [sizings[0], sizings[1], sizings[3]] {
+                let build = BuildConfig {
+                    direction_resolution: 8,
+                    sizing,
+                    encoding,
+                    slicing: SliceRule::Sampled,
+                };
+                builds.push((build, QueryMode::ALL.to_vec()));
+            }
+        }
+        Self {
+            name: "full",
+            builds,
+            segments: 200_000,
+            pencils: 1000,
+            passes: 7,
+            ..Self::small()
+        }
+    }
+
+    /// Every configuration, in the order they are measured.
+    pub fn configs(&self) -> impl Iterator<Item = Config> + '_ {
+        self.builds.iter().flat_map(|(build, modes)| {
+            modes.iter().map(|&query| Config {
+                build: *build,
+                query,
+            })
+        })
+    }
+
+    /// Progress steps of one scene: preparation, each build, each configuration.
+    pub fn steps(&self) -> usize {
+        1 + self.builds.len() + self.configs().count()
+    }
+}

@@ -1,0 +1,297 @@
+//! The measurements, one small function each: median wall time over passes,
+//! segment answers beside the exact ones, pencil errors against a dense
+//! exact answer, resident memory, and the machine.
+//!
+//! Every throughput is taken on two rayon pools, one thread and all of the
+//! machine's, so a speed-up that only comes from parallelism is told apart
+//! from one per core; the exact reference is timed on the same segments and
+//! the same pools.
+
+use std::time::Instant;
+
+use rayon::ThreadPool;
+use rayon::prelude::*;
+
+use crate::query::LocalSegment;
+use crate::query::pencil::PencilAnswer;
+use crate::stats::Confusion;
+
+/// The two pools every throughput is measured on.
+pub struct Pools {
+    pub single: ThreadPool,
+    pub all: ThreadPool,
+}
+
+impl Pools {
+    /// One thread, and as many as the machine has.
+    pub fn new() -> Result<Self, rayon::ThreadPoolBuildError> {
+        Ok(Self {
+            single: rayon::ThreadPoolBuilder::new().num_threads(1).build()?,
+            all: rayon::ThreadPoolBuilder::new().build()?,
+        })
+    }
+
+    /// Threads of the larger pool.
+    pub fn threads(&self) -> usize {
+        self.all.current_num_threads()
+    }
+}
+
+/// Items per second on one thread and on all threads (medians over passes).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Speed {
+    pub single: f64,
+    pub all: f64,
+}
+
+impl Speed {
+    /// How many times faster than `other`, per pool.
+    pub fn ratio(&self, other: &Speed) -> Speed {
+        Speed {
+            single: self.single / other.single,
+            all: self.all / other.all,
+        }
+    }
+}
+
+/// Items per second of each of `works`, on both pools: per pool, pass by
+/// pass, every work in turn, so that works compared with each other meet the
+/// same neighbours on this shared machine; the median of the passes, not
+/// the mean, so that one pass slowed by a neighbour does not move a figure.
+pub fn speeds(
+    pools: &Pools,
+    passes: usize,
+    items: usize,
+    works: &[&(dyn Fn() + Sync)],
+) -> Vec<Speed> {
+    let mut seconds = vec![[Vec::new(), Vec::new()]; works.len()];
+    for (p, pool) in [&pools.single, &pools.all].into_iter().enumerate() {
+        for _ in 0..passes.max(1) {
+            for (w, work) in works.iter().enumerate() {
+                let start = Instant::now();
+                pool.install(work);
+                seconds[w][p].push(start.elapsed().as_secs_f64());
+            }
+        }
+    }
+    seconds
+        .iter_mut()
+        .map(|[single, all]| Speed {
+            single: items as f64 / median(single),
+            all: items as f64 / median(all),
+        })
+        .collect()
+}
+
+/// The median of `values` (the mean of the middle two for an even count).
+pub fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => values[n / 2],
+        _ => 0.5 * (values[n / 2 - 1] + values[n / 2]),
+    }
+}
+
+/// `work`'s output and its speed on `items` items. The output comes from an
+/// untimed first run on all threads, which also takes the page faults,
+/// cold caches and lazy set-up that belong to no configuration's figure;
+/// the work must not depend on the thread count.
+pub fn throughput<T: Send>(
+    pools: &Pools,
+    passes: usize,
+    items: usize,
+    work: impl Fn() -> T + Send + Sync,
+) -> (T, Speed) {
+    let out = pools.all.install(&work);
+    let timed = || drop(std::hint::black_box(work()));
+    (out, speeds(pools, passes, items, &[&timed])[0])
+}
+
+/// Like [`throughput`], with `baseline` (the exact reference on the same
+/// items) timed in the same passes, interleaved: `work`'s output, its
+/// speed, and the baseline's speed.
+pub fn paired<A: Send, B: Send>(
+    pools: &Pools,
+    passes: usize,
+    items: usize,
+    work: impl Fn() -> A + Send + Sync,
+    baseline: impl Fn() -> B + Send + Sync,
+) -> (A, Speed, Speed) {
+    let out = pools.all.install(&work);
+    drop(pools.all.install(&baseline));
+    let timed = || drop(std::hint::black_box(work()));
+    let timed_baseline = || drop(std::hint::black_box(baseline()));
+    let s = speeds(pools, passes, items, &[&timed, &timed_baseline]);
+    (out, s[0], s[1])
+}
+
+/// Classify every segment in parallel (in chunks large enough that rayon's
+/// overhead does not show) with `occluded`.
+pub fn classify(
+    segments: &[LocalSegment],
+    occluded: impl Fn(&LocalSegment) -> bool + Send + Sync,
+) -> Vec<bool> {
+    segments
+        .par_iter()
+        .with_min_len(4096)
+        .map(occluded)
+        .collect()
+}
+
+/// A segment classifier's speed, the exact reference's beside it, and
+/// their disagreements.
+#[derive(Clone, Copy, Debug)]
+pub struct SegmentResult {
+    pub speed: Speed,
+    pub exact: Speed,
+    pub confusion: Confusion,
+}
+
+/// Measure `occluded` on `segments` against the `exact` answers, timing
+/// `exact_occluded` (the reference) in the same passes.
+pub fn segments(
+    pools: &Pools,
+    passes: usize,
+    segments: &[LocalSegment],
+    exact: &[bool],
+    occluded: impl Fn(&LocalSegment) -> bool + Send + Sync,
+    exact_occluded: impl Fn(&LocalSegment) -> bool + Send + Sync,
+) -> SegmentResult {
+    let (answers, speed, exact_speed) = paired(
+        pools,
+        passes,
+        segments.len(),
+        || classify(segments, &occluded),
+        || classify(segments, &exact_occluded),
+    );
+    SegmentResult {
+        speed,
+        exact: exact_speed,
+        confusion: Confusion::of(&answers, exact),
+    }
+}
+
+/// How well pencil answers match the exact answer with many segments.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PencilError {
+    pub pencils: usize,
+    pub mean_absolute: f64,
+    pub rms: f64,
+    /// Share of pencils whose 95% interval holds the exact answer.
+    pub coverage: f64,
+    /// The same for the interval widened by the discretization term.
+    pub coverage_widened: f64,
+    /// Mean discretization term.
+    pub discretization: f64,
+}
+
+impl PencilError {
+    /// Compare answers with the dense exact `truth`, pencil by pencil.
+    pub fn of(answers: &[PencilAnswer], truth: &[PencilAnswer]) -> Self {
+        let n = answers.len().min(truth.len());
+        let mut e = Self {
+            pencils: n,
+            ..Self::default()
+        };
+        let inside = |ci: [f64; 2], t: f64| f64::from(u8::from(ci[0] <= t && t <= ci[1]));
+        for (a, t) in answers.iter().zip(truth) {
+            let (d, t) = (a.visibility - t.visibility, t.visibility);
+            e.mean_absolute += d.abs();
+            e.rms += d * d;
+            e.coverage += inside(a.ci95, t);
+            e.coverage_widened += inside(a.ci95_with_discretization, t);
+            e.discretization += a.discretization;
+        }
+        let n = n.max(1) as f64;
+        e.mean_absolute /= n;
+        e.rms = (e.rms / n).sqrt();
+        e.coverage /= n;
+        e.coverage_widened /= n;
+        e.discretization /= n;
+        e
+    }
+}
+
+/// Resident set size of this process in bytes (`VmRSS` of
+/// `/proc/self/status`); 0 where that file does not exist. Mapped archive
+/// pages count once touched, so this is what a server would hold.
+pub fn resident_bytes() -> u64 {
+    let Ok(status) = std::fs::read_to_string("/proc/self/status") else {
+        return 0;
+    };
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        .map_or(0, |kb| kb * 1024)
+}
+
+/// The machine the figures were taken on.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Machine {
+    pub cores: usize,
+    pub cpu: String,
+}
+
+impl Machine {
+    /// Available parallelism and the first `model name` of `/proc/cpuinfo`.
+    pub fn detect() -> Self {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let cpu = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|text| {
+                text.lines()
+                    .filter_map(|l| l.split_once(':'))
+                    .find(|(k, _)| k.trim() == "model name")
+                    .map(|(_, v)| v.trim().to_owned())
+            })
+            .unwrap_or_else(|| "unknown CPU".into());
+        Self { cores, cpu }
+    }
+}
+
+/// Today's UTC date as `YYYY-MM-DD`, from the system clock.
+pub fn today() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let (y, m, d) = civil_from_days((secs / 86_400) as i64);
+    format!("{y:04}-{m:02}-{d:02}")
+}
+
+/// Year, month, day of `days` since 1970-01-01 in the proleptic Gregorian
+/// calendar (Howard Hinnant's `civil_from_days`): no date crate for one line.
+pub fn civil_from_days(days: i64) -> (i64, u32, u32) {
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    (y, m, d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dates_from_days() {
+        assert_eq!(civil_from_days(0), (1970, 1, 1));
+        assert_eq!(civil_from_days(59), (1970, 3, 1));
+        assert_eq!(civil_from_days(11_016), (2000, 2, 29));
+        assert_eq!(civil_from_days(19_723), (2024, 1, 1));
+        assert_eq!(civil_from_days(-1), (1969, 12, 31));
+    }
+
+    #[test]
+    fn medians() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+}

@@ -1,0 +1,71 @@
+//! `qvis bench`: speed, accuracy, size and memory of every configuration
+//! of a sweep, measured in one run against the exact reference.
+//!
+//! Why one run: the machine is shared and noisy, so a throughput means
+//! something only beside the exact reference's on the same segments, the
+//! same threads and the same minute; and an accuracy figure only beside the
+//! speed it was bought with. For each scene the exact side is prepared once
+//! ([`run::Exact`]: reference, workloads, exact answers and speeds, dense
+//! pencil answers), then each build of the [`Sweep`] is written as a real
+//! archive and opened (what the server serves, read in place from the mapped
+//! file), and each query mode is measured against it ([`run::measure_config`]).
+//!
+//! * [`config`] — what is swept ([`Config`] = build × query mode, [`Sweep`]);
+//! * [`measure`] — one function per measurement (median timing on one and
+//!   all threads, segment confusion via [`crate::stats::Confusion`], pencil
+//!   error and coverage, resident memory, machine, date);
+//! * [`run`] — the per-scene driver and the workloads;
+//! * [`report`] — [`Row`], `bench.csv`, `summary.md`, Pareto fronts;
+//! * [`plot`] — the SVG plots;
+//! * [`scaling`] — the forest family and `--scaling`.
+
+pub mod config;
+pub mod measure;
+pub mod plot;
+pub mod report;
+pub mod run;
+pub mod scaling;
+
+use std::path::{Path, PathBuf};
+
+pub use config::{BuildConfig, Config, QueryMode, Sizing, Sweep};
+pub use measure::{Machine, Pools, Speed};
+pub use report::Row;
+pub use run::{Workload, bench_scene};
+
+use crate::archive::ArchiveError;
+use crate::query::pencil::PencilError;
+
+/// Errors of a benchmark run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Archive(#[from] ArchiveError),
+    #[error("pencil query refused: {0}")]
+    Pencil(PencilError),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: plotting failed: {message}")]
+    Plot { path: PathBuf, message: String },
+}
+
+impl BenchError {
+    fn io(path: &Path, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.to_owned(),
+            source,
+        }
+    }
+}
+
+/// Write `text` to `dir/name`, creating `dir`; the path written.
+pub fn write_file(dir: &Path, name: &str, text: &str) -> Result<PathBuf, BenchError> {
+    std::fs::create_dir_all(dir).map_err(|e| BenchError::io(dir, e))?;
+    let path = dir.join(name);
+    std::fs::write(&path, text).map_err(|e| BenchError::io(&path, e))?;
+    Ok(path)
+}

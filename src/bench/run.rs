@@ -1,0 +1,494 @@
+//! One scene's benchmark: the exact side once, then every build of the
+//! sweep and every query mode against it.
+//!
+//! The exact reference's answers, speeds and dense pencil answers do not
+//! depend on the configuration, so [`Exact::prepare`] computes them once per
+//! scene and every configuration is compared with the same numbers.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+
+use glam::DVec3;
+
+use super::BenchError;
+use super::config::{BuildConfig, Config, QueryMode, Sweep};
+use super::measure::{self, PencilError, Pools, Speed};
+use super::report::{BuildResult, Measured, Row};
+use crate::archive::{self, Archive, BuildParams, Verify};
+use crate::encoding::{Columns, FrameColumns};
+use crate::query::pencil::{self, DirectionMode, PencilAnswer, PencilQuery, shape::Shape};
+use crate::query::{DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment, QueryOptions};
+use crate::reference::Reference;
+use crate::scene::Scene;
+use crate::workload::{self, AreaLight};
+
+/// The segment workloads, each deterministic per seed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Workload {
+    /// Both ends uniform in the bounds enlarged by 10% (the paper's test).
+    Uniform,
+    /// From lit surface points to an area light above the scene.
+    Shadow,
+    /// Short hemisphere rays from surface points (5% of the diagonal).
+    Ambient,
+    /// Across the whole scene, between opposite faces of the enlarged bounds.
+    Long,
+}
+
+impl Workload {
+    pub const ALL: [Self; 4] = [Self::Uniform, Self::Shadow, Self::Ambient, Self::Long];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Uniform => "uniform",
+            Self::Shadow => "shadow",
+            Self::Ambient => "ambient",
+            Self::Long => "long",
+        }
+    }
+
+    /// `n` segments of this workload in `scene`'s local coordinates.
+    pub fn generate(self, scene: &Scene, n: usize, seed: u64) -> Vec<LocalSegment> {
+        let bounds = &scene.local_bounds;
+        match self {
+            Self::Uniform => workload::uniform_in_box(bounds, n, seed),
+            Self::Shadow => workload::shadow(&scene.triangles, &AreaLight::above(bounds), n, seed),
+            Self::Ambient => workload::ambient_occlusion(&scene.triangles, bounds, n, seed),
+            Self::Long => workload::long_across(bounds, n, seed),
+        }
+    }
+}
+
+/// One workload with the exact answers and speed.
+pub struct ExactSegments {
+    pub workload: Workload,
+    pub segments: Vec<LocalSegment>,
+    pub occluded: Vec<bool>,
+    pub speed: Speed,
+}
+
+/// Point → light pencils at one sample count, with the exact side.
+pub struct ExactPencils {
+    pub samples: u32,
+    /// The exact reference's speed on the same samples (pencils per second).
+    pub speed: Speed,
+    /// The exact reference's own error at this S: sampling error only.
+    pub error: PencilError,
+}
+
+/// Everything exact about one scene, shared by all its configurations.
+pub struct Exact<'a> {
+    pub scene: &'a Scene,
+    pub reference: Reference,
+    pub segments: Vec<ExactSegments>,
+    /// Receivers (point, normal) of the pencils, local coordinates.
+    pub receivers: Vec<(DVec3, DVec3)>,
+    pub light: AreaLight,
+    pub pencils: Vec<ExactPencils>,
+    /// The exact answer with `truth_samples` segments, per receiver.
+    pub truth: Vec<PencilAnswer>,
+}
+
+impl<'a> Exact<'a> {
+    /// Build the reference, generate the workloads, and measure the exact
+    /// side: segment answers and speeds, the dense pencil answers, and the
+    /// exact pencil speeds at every sample count of the sweep.
+    pub fn prepare(scene: &'a Scene, sweep: &Sweep, pools: &Pools) -> Result<Self, BenchError> {
+        let reference = Reference::new(scene);
+        let segments = Workload::ALL
+            .iter()
+            .enumerate()
+            .map(|(k, &workload)| {
+                let segments = workload.generate(scene, sweep.segments, sweep.seed + k as u64);
+                let (occluded, speed) =
+                    measure::throughput(pools, sweep.passes, segments.len(), || {
+                        measure::classify(&segments, |s| reference.occluded(s.p0, s.p1))
+                    });
+                ExactSegments {
+                    workload,
+                    segments,
+                    occluded,
+                    speed,
+                }
+            })
+            .collect();
+        let light = AreaLight::above(&scene.local_bounds);
+        let receivers =
+            workload::lit_surface_points(&scene.triangles, &light, sweep.pencils, sweep.seed + 100);
+        let mut exact = Self {
+            scene,
+            reference,
+            segments,
+            receivers,
+            light,
+            pencils: Vec::new(),
+            truth: Vec::new(),
+        };
+        let dense = exact.queries(sweep.truth_samples, QueryMode::TRACED);
+        exact.truth = pools
+            .all
+            .install(|| exact.answer_exact(&dense))
+            .map_err(BenchError::Pencil)?;
+        for &samples in &sweep.samples {
+            let queries = exact.queries(samples, QueryMode::TRACED);
+            let (answers, speed) = measure::throughput(pools, sweep.passes, queries.len(), || {
+                exact.answer_exact(&queries)
+            });
+            let error = PencilError::of(&answers.map_err(BenchError::Pencil)?, &exact.truth);
+            exact.pencils.push(ExactPencils {
+                samples,
+                speed,
+                error,
+            });
+        }
+        Ok(exact)
+    }
+
+    /// The point → light pencils at `samples` segments each, answered in `mode`.
+    pub fn queries(&self, samples: u32, mode: QueryMode) -> Vec<PencilQuery> {
+        let origin = self.scene.origin;
+        let world = |p: DVec3| (p + origin).to_array();
+        let to = Shape::Parallelogram {
+            corner: world(self.light.corner),
+            edges: self.light.edges.map(|e| e.to_array()),
+        };
+        self.receivers
+            .iter()
+            .enumerate()
+            .map(|(k, &(position, normal))| PencilQuery {
+                from: Shape::Point {
+                    position: world(position),
+                    normal: Some(normal.to_array()),
+                },
+                to: to.clone(),
+                samples: Some(samples),
+                tolerance: None,
+                max_samples: None,
+                seed: k as u32,
+                directions: mode.directions,
+                variant: Some(mode.variant),
+            })
+            .collect()
+    }
+
+    fn answer_exact(
+        &self,
+        queries: &[PencilQuery],
+    ) -> Result<Vec<PencilAnswer>, pencil::PencilError> {
+        pencil::answer_all(queries, self.scene.origin, |_| {
+            pencil::exact(&self.reference)
+        })
+        .into_iter()
+        .collect()
+    }
+
+    /// The exact reference's rows: one per workload and per sample count.
+    /// Its speed is the median of every time it was measured: once here in
+    /// [`Exact::prepare`], and once beside each configuration in `measured`
+    /// (the rows of [`measure_config`]), so the one figure that every
+    /// configuration is compared with rests on the most passes.
+    pub fn rows(&self, pools: &Pools, measured: &[Row]) -> Vec<Row> {
+        let rss = measure::resident_bytes();
+        let median_speed = |own: Speed, workload: &str| {
+            let beside = measured.iter().filter(|r| r.workload() == workload);
+            let (mut single, mut all): (Vec<f64>, Vec<f64>) = std::iter::once(own)
+                .chain(beside.map(|r| r.exact))
+                .map(|s| (s.single, s.all))
+                .unzip();
+            Speed {
+                single: measure::median(&mut single),
+                all: measure::median(&mut all),
+            }
+        };
+        let segment_rows = self.segments.iter().map(|s| {
+            let measured = Measured::Segments {
+                workload: s.workload.name(),
+                confusion: crate::stats::Confusion::of(&s.occluded, &s.occluded),
+            };
+            let mut row = Row {
+                measured,
+                items: s.segments.len(),
+                ..self.row(None, pools, s.speed, rss)
+            };
+            row.exact = median_speed(s.speed, &row.workload());
+            row.speed = row.exact;
+            row
+        });
+        let pencil_rows = self.pencils.iter().map(|p| {
+            let measured = Measured::Pencils {
+                samples: p.samples,
+                error: p.error,
+            };
+            let mut row = Row {
+                measured,
+                items: self.receivers.len(),
+                ..self.row(None, pools, p.speed, rss)
+            };
+            row.exact = median_speed(p.speed, &row.workload());
+            row.speed = row.exact;
+            row
+        });
+        segment_rows.chain(pencil_rows).collect()
+    }
+
+    /// A row of this scene with everything but the measurement filled in.
+    fn row(
+        &self,
+        config: Option<(Config, BuildResult)>,
+        pools: &Pools,
+        exact: Speed,
+        resident_bytes: u64,
+    ) -> Row {
+        Row {
+            scene: self.scene.name.clone(),
+            triangles: self.scene.triangles.len(),
+            config,
+            measured: Measured::Segments {
+                workload: "",
+                confusion: Default::default(),
+            },
+            items: 0,
+            threads: pools.threads(),
+            speed: Speed::default(),
+            exact,
+            resident_bytes,
+        }
+    }
+}
+
+/// Build `build`'s archive at `path` and open it: the archive the server
+/// would serve, read in place from the mapped file.
+pub fn build_archive(
+    scene: &Scene,
+    build: &BuildConfig,
+    path: &Path,
+) -> Result<(Archive, BuildResult), BenchError> {
+    let params = BuildParams {
+        direction_resolution: build.direction_resolution,
+        sizing: Some(build.sizing.for_scene(scene)),
+        encoding: build.encoding,
+        slicing: build.slicing,
+    };
+    let report = archive::build(scene, &params, path, |_| ControlFlow::Continue(()))?;
+    let archive = Archive::open(path, Verify::AtOpen)?;
+    let result = BuildResult {
+        directions: report.directions,
+        slicing_cpu_seconds: report.slicing.as_secs_f64(),
+        encoding_cpu_seconds: report.encoding.as_secs_f64(),
+        wall_seconds: report.total.as_secs_f64(),
+        archive_bytes: report.bytes,
+    };
+    Ok((archive, result))
+}
+
+/// One configuration's rows: every workload, then every sample count, each
+/// timed pass by pass against the exact reference on the same items (the
+/// exact speed in a row is the one measured beside it, not the scene's).
+pub fn measure_config<C: Columns>(
+    exact: &Exact<'_>,
+    index: &Index<C>,
+    config: Config,
+    build: BuildResult,
+    sweep: &Sweep,
+    pools: &Pools,
+) -> Result<Vec<Row>, BenchError> {
+    let options = QueryOptions {
+        variant: config.query.variant,
+        endpoint_tolerance: DEFAULT_ENDPOINT_TOLERANCE,
+    };
+    let occluded = |s: &LocalSegment| match config.query.directions {
+        DirectionMode::Nearest => index.occluded(s, &options),
+        DirectionMode::Interpolated => index.visibility(s, &options) < 0.5,
+    };
+    let reference = |s: &LocalSegment| exact.reference.occluded(s.p0, s.p1);
+    let mut rows = Vec::new();
+    for e in &exact.segments {
+        let result = measure::segments(
+            pools,
+            sweep.passes,
+            &e.segments,
+            &e.occluded,
+            occluded,
+            reference,
+        );
+        rows.push(Row {
+            measured: Measured::Segments {
+                workload: e.workload.name(),
+                confusion: result.confusion,
+            },
+            items: e.segments.len(),
+            speed: result.speed,
+            ..exact.row(
+                Some((config, build)),
+                pools,
+                result.exact,
+                measure::resident_bytes(),
+            )
+        });
+    }
+    for e in &exact.pencils {
+        let queries = exact.queries(e.samples, config.query);
+        let (answers, speed, exact_speed) = measure::paired(
+            pools,
+            sweep.passes,
+            queries.len(),
+            || {
+                pencil::answer_all(&queries, index.origin, |p| {
+                    pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
+                })
+                .into_iter()
+                .collect::<Result<Vec<_>, _>>()
+            },
+            || exact.answer_exact(&queries),
+        );
+        let error = PencilError::of(&answers.map_err(BenchError::Pencil)?, &exact.truth);
+        rows.push(Row {
+            measured: Measured::Pencils {
+                samples: e.samples,
+                error,
+            },
+            items: queries.len(),
+            speed,
+            ..exact.row(
+                Some((config, build)),
+                pools,
+                exact_speed,
+                measure::resident_bytes(),
+            )
+        });
+    }
+    Ok(rows)
+}
+
+/// The whole benchmark of one scene. Archives are written under `scratch`
+/// and removed once measured; `progress` hears the name of each step
+/// ([`Sweep::steps`] in all) before it starts.
+pub fn bench_scene(
+    scene: &Scene,
+    sweep: &Sweep,
+    pools: &Pools,
+    scratch: &Path,
+    progress: &mut dyn FnMut(&str),
+) -> Result<Vec<Row>, BenchError> {
+    progress(&format!("{}: exact reference", scene.name));
+    let exact = Exact::prepare(scene, sweep, pools)?;
+    let mut rows = Vec::new();
+    std::fs::create_dir_all(scratch).map_err(|e| BenchError::io(scratch, e))?;
+    for (build, modes) in &sweep.builds {
+        progress(&format!("{}: build {build}", scene.name));
+        let path = scratch.join(format!("{}.qvis", sanitize(&scene.name)));
+        let (archive, result) = build_archive(scene, build, &path)?;
+        for &query in modes {
+            let config = Config {
+                build: *build,
+                query,
+            };
+            progress(&format!("{}: {config}", scene.name));
+            let index: &Index<FrameColumns<'_>> = archive.index();
+            rows.extend(measure_config(&exact, index, config, result, sweep, pools)?);
+        }
+        drop(archive);
+        std::fs::remove_file(&path).map_err(|e| BenchError::io(&path, e))?;
+    }
+    let mut all = exact.rows(pools, &rows);
+    all.extend(rows);
+    Ok(all)
+}
+
+/// A file name made of the scene's name (letters, digits, `-`, `_` kept).
+fn sanitize(name: &str) -> String {
+    name.chars()
+        .map(|c| match c {
+            'a'..='z' | 'A'..='Z' | '0'..='9' | '-' | '_' => c,
+            _ => '_',
+        })
+        .collect()
+}
+
+/// A scratch folder for archives, unique to this process.
+pub fn scratch_dir() -> PathBuf {
+    std::env::temp_dir().join(format!("qvis-bench-{}", std::process::id()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::config::Sizing;
+    use crate::bench::{plot, report};
+    use crate::encoding::EncodingKind;
+    use crate::scene::{LoadStats, samples};
+    use crate::slice::SliceRule;
+
+    /// A whole (tiny) run on a sample scene: every row is there, the exact
+    /// reference agrees with itself, and the CSV, summary and plots are written.
+    #[test]
+    fn a_tiny_sweep_runs_end_to_end() {
+        let world: Vec<[DVec3; 3]> = samples::sample_triangles("ground_box")
+            .unwrap()
+            .iter()
+            .map(|t| t.map(|p| p.as_dvec3()))
+            .collect();
+        let scene = Scene::from_world("ground_box", &world, LoadStats::default());
+        let build = BuildConfig {
+            direction_resolution: 3,
+            sizing: Sizing::Fraction(32),
+            encoding: EncodingKind::Runs,
+            slicing: SliceRule::Sampled,
+        };
+        let sweep = Sweep {
+            builds: vec![(build, vec![QueryMode::TRACED, QueryMode::MIDPOINT])],
+            segments: 2000,
+            pencils: 20,
+            samples: vec![16],
+            truth_samples: 256,
+            passes: 1,
+            ..Sweep::small()
+        };
+        let pools = Pools::new().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut steps = 0;
+        let rows = bench_scene(
+            &scene,
+            &sweep,
+            &pools,
+            &dir.path().join("scratch"),
+            &mut |_| steps += 1,
+        )
+        .unwrap();
+        assert_eq!(steps, sweep.steps());
+        // (exact + 2 configurations) × (4 workloads + 1 sample count).
+        assert_eq!(rows.len(), 3 * 5);
+        for r in rows.iter().filter(|r| r.config.is_none()) {
+            if let Some(c) = r.confusion() {
+                assert_eq!(c.rate(), 0.0);
+            }
+        }
+        for r in rows.iter().filter(|r| r.config.is_some()) {
+            assert!(r.speed.single > 0.0 && r.exact.single > 0.0, "{r:?}");
+            if let Some(c) = r.confusion() {
+                assert!(c.rate() < 0.5, "{}: {c:?}", r.workload());
+            }
+        }
+        let csv = report::csv(&rows);
+        assert_eq!(csv.lines().count(), 1 + rows.len());
+        let ctx = report::Context {
+            date: "2000-01-01",
+            machine: &measure::Machine::detect(),
+            sweep: "test",
+            segments: sweep.segments,
+            pencils: sweep.pencils,
+            passes: sweep.passes,
+            truth_samples: sweep.truth_samples,
+        };
+        let summary = report::summary(&rows, &ctx);
+        assert!(summary.contains("## ground_box") && summary.contains("Pareto"));
+        let refs: Vec<&Row> = rows.iter().collect();
+        plot::segments(&refs, &dir.path().join("s.svg")).unwrap();
+        plot::pencils(&refs, &dir.path().join("p.svg")).unwrap();
+        assert!(
+            std::fs::read_to_string(dir.path().join("s.svg"))
+                .unwrap()
+                .starts_with("<svg")
+        );
+    }
+}
