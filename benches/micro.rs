@@ -25,8 +25,6 @@ use qvis::query::pencil::{PencilQuery, SegmentAnswer};
 use qvis::scene::{LoadStats, Scene, samples};
 use qvis::slice::{SliceRule, cpu};
 use qvis::workload;
-use rand::{RngExt, SeedableRng};
-use rand_pcg::Pcg64;
 
 /// Queries per timed batch.
 const BATCH: usize = 4096;
@@ -70,21 +68,7 @@ fn columns(c: &mut Criterion) {
     let scene = five_trees();
     let frame = Frame::sized(&scene, DVec3::Y, FrameSizing::default_for(&scene));
     let grid = cpu::slice_with(&scene, &frame, SliceRule::Sampled);
-    let mut rng = Pcg64::seed_from_u64(1);
-    let rays: Vec<(u32, u32, u32, u32)> = (0..BATCH)
-        .map(|_| {
-            let (a, b) = (
-                rng.random_range(0..frame.slices),
-                rng.random_range(0..frame.slices),
-            );
-            (
-                rng.random_range(0..frame.nu),
-                rng.random_range(0..frame.nv),
-                a.min(b),
-                a.max(b),
-            )
-        })
-        .collect();
+    let rays = qvis::workload::column_queries(&frame, BATCH, 1);
     let mut group = c.benchmark_group("column");
     group.throughput(Throughput::Elements(BATCH as u64));
     for kind in EncodingKind::ALL {

@@ -204,6 +204,30 @@ fn unit_sphere(u: [f64; 2]) -> DVec3 {
     DVec3::new(r * phi.cos(), r * phi.sin(), z)
 }
 
+/// `n` column queries `(i, j, s1, s2)` of a frame: a uniform pixel and a
+/// uniform slice range — the paper's random parallel rays.
+pub fn column_queries(
+    frame: &crate::frame::Frame,
+    n: usize,
+    seed: u64,
+) -> Vec<(u32, u32, u32, u32)> {
+    let mut rng = Pcg64::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let (a, b) = (
+                rng.random_range(0..frame.slices),
+                rng.random_range(0..frame.slices),
+            );
+            (
+                rng.random_range(0..frame.nu),
+                rng.random_range(0..frame.nv),
+                a.min(b),
+                a.max(b),
+            )
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

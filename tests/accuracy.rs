@@ -39,14 +39,7 @@ fn five_trees_accuracy_floor() {
         ..StatsConfig::default()
     };
     let report = measure(&sample("5trees"), &config).unwrap();
-    let rate = |name: &str| {
-        report
-            .approximate
-            .iter()
-            .find(|c| c.name == name)
-            .unwrap()
-            .confusion
-    };
+    let rate = |name: &str| report.confusion(name).unwrap();
     let (traced, midpoint) = (rate("traced"), rate("midpoint"));
     assert!(
         traced.rate() < 0.20,
@@ -186,13 +179,7 @@ fn finer_frames_reduce_the_error() {
             ..StatsConfig::default()
         };
         let report = measure(&scene, &config).unwrap();
-        report
-            .approximate
-            .iter()
-            .find(|c| c.name == "traced")
-            .unwrap()
-            .confusion
-            .rate()
+        report.confusion("traced").unwrap().rate()
     };
     let (coarse, fine) = (rate(64, 63), rate(256, 255));
     assert!(
@@ -212,14 +199,7 @@ fn five_trees_sampled_accuracy_floor() {
         ..StatsConfig::default()
     };
     let report = measure(&sample("5trees"), &config).unwrap();
-    let rate = |name: &str| {
-        report
-            .approximate
-            .iter()
-            .find(|c| c.name == name)
-            .unwrap()
-            .confusion
-    };
+    let rate = |name: &str| report.confusion(name).unwrap();
     assert!(
         rate("traced").rate() < 0.11,
         "traced misclassifies {:.2}%",

@@ -127,6 +127,16 @@ pub struct StatsReport {
     pub approximate: Vec<Classifier>,
 }
 
+impl StatsReport {
+    /// The confusion of the approximate classifier called `name` ("midpoint" or "traced").
+    pub fn confusion(&self, name: &str) -> Option<Confusion> {
+        self.approximate
+            .iter()
+            .find(|c| c.name == name)
+            .map(|c| c.confusion)
+    }
+}
+
 /// Slice the scene and measure both variants against the exact reference.
 pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<StatsReport, StatsError> {
     config.frame.validate()?;

@@ -11,8 +11,6 @@ use std::fmt;
 use std::time::Instant;
 
 use glam::DVec3;
-use rand::{RngExt, SeedableRng};
-use rand_pcg::Pcg64;
 
 use crate::encoding::{Columns, EncodingKind, FrameColumns};
 use crate::frame::{Frame, FrameParams};
@@ -74,7 +72,7 @@ fn measure_cell(
 ) -> Vec<Cell> {
     let frame = Frame::new(scene, direction, params);
     let grid = cpu::slice(scene, &frame);
-    let rays = parallel_rays(&frame, queries, seed);
+    let rays = crate::workload::column_queries(&frame, queries, seed);
     EncodingKind::ALL
         .iter()
         .map(|&kind| {
@@ -112,25 +110,6 @@ fn step_counts(tree: &crate::encoding::DepthTree<'_>, rays: &[(u32, u32, u32, u3
         max = max.max(steps);
     }
     (total as f64 / rays.len().max(1) as f64, max)
-}
-
-/// Uniform pixels and uniform slice ranges of the frame.
-fn parallel_rays(frame: &Frame, n: usize, seed: u64) -> Vec<(u32, u32, u32, u32)> {
-    let mut rng = Pcg64::seed_from_u64(seed);
-    (0..n)
-        .map(|_| {
-            let (a, b) = (
-                rng.random_range(0..frame.slices),
-                rng.random_range(0..frame.slices),
-            );
-            (
-                rng.random_range(0..frame.nu),
-                rng.random_range(0..frame.nv),
-                a.min(b),
-                a.max(b),
-            )
-        })
-        .collect()
 }
 
 impl EncodingTable {
