@@ -74,16 +74,7 @@ pub fn run(args: &QueryArgs) -> Result<()> {
     };
     let index = archive.index();
     let start = Instant::now();
-    let visibility: Vec<f32> = pool.install(|| {
-        segments
-            .par_iter()
-            .with_min_len(4096)
-            .map(|s| match args.interpolate {
-                true => index.visibility(s, &options) as f32,
-                false => f32::from(u8::from(!index.occluded(s, &options))),
-            })
-            .collect()
-    });
+    let visibility = pool.install(|| index.visibilities(&segments, &options, args.interpolate));
     let seconds = start.elapsed().as_secs_f64();
     println!(
         "{} segments in {:.3} s: {:.2} M segments/s on {} threads ({:?}{})",

@@ -249,6 +249,25 @@ impl<C: Columns> Index<C> {
             .sum()
     }
 
+    /// The visibility of each segment, in parallel on the current rayon pool:
+    /// 1 free and 0 occluded, or with `interpolate` the weighted visibility
+    /// over the interpolated directions.
+    pub fn visibilities(
+        &self,
+        segments: &[LocalSegment],
+        options: &QueryOptions,
+        interpolate: bool,
+    ) -> Vec<f32> {
+        segments
+            .par_iter()
+            .with_min_len(4096)
+            .map(|s| match interpolate {
+                true => self.visibility(s, options) as f32,
+                false => f32::from(u8::from(!self.occluded(s, options))),
+            })
+            .collect()
+    }
+
     /// Answer many segments in parallel; `out[i]` is segment i's answer.
     pub fn occluded_batch(&self, segments: &[LocalSegment], options: &QueryOptions) -> Vec<bool> {
         segments

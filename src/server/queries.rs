@@ -174,14 +174,7 @@ fn answer_segments(
         variant: options.variant.unwrap_or(Variant::Traced),
         endpoint_tolerance: options.tolerance.unwrap_or(DEFAULT_ENDPOINT_TOLERANCE),
     };
-    Ok(segments
-        .par_iter()
-        .with_min_len(4096)
-        .map(|s| match options.interpolate {
-            true => index.visibility(s, &query) as f32,
-            false => f32::from(u8::from(!index.occluded(s, &query))),
-        })
-        .collect())
+    Ok(index.visibilities(segments, &query, options.interpolate))
 }
 
 fn respond(visibility: Vec<f32>, binary: bool, interpolate: bool) -> Response {
