@@ -18,6 +18,7 @@ use ureq::http::{self, Method, header};
 
 use crate::query::pencil::{PencilAnswer, PencilQuery};
 use crate::query::{Segment, Variant, encode_segments};
+pub use crate::server::{ArchiveInfo, SceneInfo, SceneStatus};
 use crate::server::{BuildRequest, JobInfo};
 
 /// Largest answer body read (a million f32 visibilities is 4 MB).
@@ -65,46 +66,6 @@ impl ClientError {
 }
 
 pub type Result<T, E = ClientError> = std::result::Result<T, E>;
-
-/// Where a scene stands (`SceneInfo.state`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SceneState {
-    Building,
-    Ready,
-    Failed,
-}
-
-/// The client's view of [`crate::server::SceneInfo`] (which only serializes).
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-pub struct SceneView {
-    pub name: String,
-    pub state: SceneState,
-    #[serde(default)]
-    pub error: Option<String>,
-    /// The job building it, while one is queued or running.
-    #[serde(default)]
-    pub job: Option<u64>,
-    #[serde(default)]
-    pub archive: Option<ArchiveView>,
-}
-
-/// The client's view of [`crate::server::ArchiveInfo`].
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-pub struct ArchiveView {
-    pub triangles: u64,
-    /// World-space bounds, min then max.
-    pub bounds: [[f64; 3]; 2],
-    pub archive_bytes: usize,
-    pub directions: u32,
-    pub direction_resolution: u32,
-    pub max_resolution: u32,
-    pub max_slices: u32,
-    pub encoding: String,
-    pub slicing: String,
-    #[serde(default)]
-    pub build_seconds: Option<f64>,
-}
 
 /// Options of a segment or ray batch; whether visibilities or occlusion
 /// come back is chosen by the call (`visibility_*` vs `segments_*`).
@@ -242,7 +203,7 @@ struct JobsReply {
 
 #[derive(Deserialize)]
 struct ScenesReply {
-    scenes: Vec<SceneView>,
+    scenes: Vec<SceneInfo>,
 }
 
 #[derive(Deserialize)]
@@ -334,20 +295,20 @@ impl Client {
     }
 
     /// `GET /v1/scenes`.
-    pub fn scenes(&self) -> Result<Vec<SceneView>> {
+    pub fn scenes(&self) -> Result<Vec<SceneInfo>> {
         Ok(self.get::<ScenesReply>("/v1/scenes")?.scenes)
     }
 
     /// `GET /v1/scenes/{name}`.
-    pub fn scene(&self, name: &str) -> Result<SceneView> {
+    pub fn scene(&self, name: &str) -> Result<SceneInfo> {
         self.get(&scene_path(name, ""))
     }
 
     /// Poll a scene until it is no longer building (ready or failed).
-    pub fn wait_scene(&self, name: &str, timeout: Duration) -> Result<SceneView> {
+    pub fn wait_scene(&self, name: &str, timeout: Duration) -> Result<SceneInfo> {
         poll(timeout, &format!("scene {name}"), || {
             let scene = self.scene(name)?;
-            Ok((scene.state != SceneState::Building).then_some(scene))
+            Ok((scene.state != SceneStatus::Building).then_some(scene))
         })
     }
 

@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use glam::Vec3;
 use qvis::archive::{Archive, Verify};
-use qvis::client::{Client, ClientError, Ray, SceneState, SegmentOptions};
+use qvis::client::{Client, ClientError, Ray, SceneStatus, SegmentOptions};
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{self, PencilAnswer, PencilQuery};
 use qvis::query::{DEFAULT_ENDPOINT_TOLERANCE, QueryOptions, Segment, Variant};
@@ -315,7 +315,7 @@ fn health_readiness_listing_and_metrics() {
     let names: Vec<&str> = scenes.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(names, ["ground_box", "thin_walls"]);
     for scene in &scenes {
-        assert_eq!(scene.state, SceneState::Ready, "{scene:?}");
+        assert_eq!(scene.state, SceneStatus::Ready, "{scene:?}");
         assert_eq!(scene.job, None);
         let archive = scene.archive.as_ref().expect("archive details");
         assert_eq!((archive.directions, archive.direction_resolution), (48, 4));
@@ -818,7 +818,7 @@ fn scenes_are_uploaded_registered_rebuilt_cancelled_and_deleted() {
     );
     assert_eq!(
         client.wait_scene("walls", WAIT).unwrap().state,
-        SceneState::Ready
+        SceneStatus::Ready
     );
     let segments = segments_in(6, 500, Vec3::new(-4.0, 0.0, -2.0), Vec3::new(4.0, 3.0, 2.0));
     let expected = library_occluded(
@@ -881,7 +881,7 @@ fn scenes_are_uploaded_registered_rebuilt_cancelled_and_deleted() {
         JobState::Cancelled
     );
     let scene = client.wait_scene("ground2", WAIT).unwrap();
-    assert_eq!(scene.state, SceneState::Ready);
+    assert_eq!(scene.state, SceneStatus::Ready);
     assert_eq!(scene.archive.unwrap().directions, 27);
     let all = client.jobs().unwrap();
     assert!(
@@ -916,7 +916,7 @@ fn a_corrupt_archive_at_start_fails_only_its_scene() {
     let server = TestServer::ready(&folders, &[]);
     let client = &server.client;
     let walls = client.scene("thin_walls").unwrap();
-    assert_eq!(walls.state, SceneState::Failed);
+    assert_eq!(walls.state, SceneStatus::Failed);
     assert!(
         walls.error.as_deref().unwrap_or("").contains("corrupt"),
         "{walls:?}"
@@ -929,7 +929,10 @@ fn a_corrupt_archive_at_start_fails_only_its_scene() {
     let (status, message) =
         status_of(client.segments_binary("thin_walls", &one, &Default::default()));
     assert_eq!(status, 409, "{message}");
-    assert_eq!(client.scene("ground_box").unwrap().state, SceneState::Ready);
+    assert_eq!(
+        client.scene("ground_box").unwrap().state,
+        SceneStatus::Ready
+    );
     let segments = ground_box_segments(7, 200);
     let expected = library_occluded(
         &folders.archive("ground_box"),
@@ -953,7 +956,10 @@ fn a_corrupt_archive_at_start_fails_only_its_scene() {
         JobState::Succeeded
     );
     wait_for_archive(client, "thin_walls", 48);
-    assert_eq!(client.scene("thin_walls").unwrap().state, SceneState::Ready);
+    assert_eq!(
+        client.scene("thin_walls").unwrap().state,
+        SceneStatus::Ready
+    );
     assert_eq!(
         client
             .segments_binary("thin_walls", &one, &Default::default())
@@ -1077,7 +1083,7 @@ fn a_restart_loads_archives_without_rebuilding() {
         "no new job, the old ones kept"
     );
     for scene in second.client.scenes().unwrap() {
-        assert_eq!(scene.state, SceneState::Ready);
+        assert_eq!(scene.state, SceneStatus::Ready);
         let archive = scene.archive.unwrap();
         assert_eq!(
             archive.build_seconds, None,
@@ -1323,7 +1329,7 @@ fn gpu_builds_equal_cpu_builds() {
     let folders = Folders::with(&["ground_box"]);
     let server = TestServer::ready(&folders, &[("QVIS__WORKERS__GPU", "require")]);
     let scene = server.client.scene("ground_box").expect("the scene");
-    assert_eq!(scene.state, SceneState::Failed, "{scene:?}");
+    assert_eq!(scene.state, SceneStatus::Failed, "{scene:?}");
     let jobs = server.client.jobs().expect("jobs");
     assert!(
         jobs[0]

@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::archive::Archive;
 use crate::reference::Reference;
@@ -68,22 +68,31 @@ pub struct SceneEntry {
     pub job: Option<u64>,
 }
 
+/// Where a scene stands, as the API reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SceneStatus {
+    Building,
+    Ready,
+    Failed,
+}
+
 /// What the API reports of a scene.
-#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SceneInfo {
     pub name: String,
-    /// building, ready or failed.
-    pub state: &'static str,
-    #[serde(skip_serializing_if = "Option::is_none")]
+    pub state: SceneStatus,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// The job building it, while one is queued or running.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub job: Option<u64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub archive: Option<ArchiveInfo>,
 }
 
 /// The served archive of a scene.
-#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ArchiveInfo {
     pub triangles: u64,
     /// World-space bounds.
@@ -94,18 +103,18 @@ pub struct ArchiveInfo {
     /// Pixels along the longer image side of the largest frame, and its slices.
     pub max_resolution: u32,
     pub max_slices: u32,
-    pub encoding: &'static str,
+    pub encoding: String,
     pub slicing: String,
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub build_seconds: Option<f64>,
 }
 
 impl SceneEntry {
     pub fn info(&self) -> SceneInfo {
         let (state, error) = match &self.state {
-            SceneState::Building => ("building", None),
-            SceneState::Ready => ("ready", None),
-            SceneState::Failed(reason) => ("failed", Some(reason.clone())),
+            SceneState::Building => (SceneStatus::Building, None),
+            SceneState::Ready => (SceneStatus::Ready, None),
+            SceneState::Failed(reason) => (SceneStatus::Failed, Some(reason.clone())),
         };
         SceneInfo {
             name: self.name.clone(),
@@ -133,7 +142,7 @@ fn archive_info(loaded: &Loaded) -> ArchiveInfo {
         direction_resolution: h.direction_resolution,
         max_resolution: frames.iter().map(|f| f.nu.max(f.nv)).max().unwrap_or(0),
         max_slices: frames.iter().map(|f| f.slices).max().unwrap_or(0),
-        encoding: archive.encoding().name(),
+        encoding: archive.encoding().name().into(),
         slicing: format!("{:?}", archive.slicing()).to_lowercase(),
         build_seconds: loaded.build_seconds,
     }

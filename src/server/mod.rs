@@ -24,7 +24,7 @@ use std::sync::{Arc, RwLock};
 
 use tokio::sync::Semaphore;
 
-pub use catalog::{ArchiveInfo, SceneInfo};
+pub use catalog::{ArchiveInfo, SceneInfo, SceneStatus};
 pub use config::Config;
 pub use jobs::{BuildRequest, JobInfo, JobState};
 pub use queries::{PencilsRequest, SegmentsRequest};
