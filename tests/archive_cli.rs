@@ -164,3 +164,23 @@ fn help_of_each_archive_command_succeeds() {
         assert!(stdout.contains("Usage"), "{command} --help: {stdout}");
     }
 }
+
+#[test]
+fn exact_comparison_against_another_scene_is_refused() {
+    let (_dir, archive) = built_archive();
+    let other = repo("scenes/thin_walls.glb");
+    let args = [
+        "query",
+        text(&archive),
+        "--random",
+        "100",
+        "--exact",
+        text(&other),
+    ];
+    let (output, _, stderr) = qvis(&args);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("not the scene this archive was built from"),
+        "{stderr}"
+    );
+}

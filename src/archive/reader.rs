@@ -33,7 +33,7 @@ use crate::encoding::quadtree::QuadForest;
 use crate::encoding::{BitColumns, DepthTree, EncodingKind, FrameColumns, RunTiles};
 use crate::frame::{Frame, MAX_RESOLUTION, MAX_SLICES};
 use crate::query::{Index, LocalSegment};
-use crate::scene::Bounds;
+use crate::scene::{Bounds, Scene};
 use crate::slice::SliceRule;
 
 /// When section checksums are verified.
@@ -190,6 +190,23 @@ impl Archive {
                 .filter(|(_, n)| **n)
                 .map(|(k, _)| k),
         )
+    }
+
+    /// Was this archive built from `scene` (same kept triangles)?
+    pub fn built_from(&self, scene: &Scene) -> bool {
+        scene.content_hash == self.header.content_hash_hex()
+    }
+
+    /// Load the scene file this archive was built from, refusing any other.
+    pub fn load_scene(&self, path: &Path) -> Result<Scene, String> {
+        let scene = Scene::load(path).map_err(|e| e.to_string())?;
+        if !self.built_from(&scene) {
+            return Err(format!(
+                "{} is not the scene this archive was built from (content hash differs)",
+                path.display()
+            ));
+        }
+        Ok(scene)
     }
 
     /// Verify every section's checksum now.

@@ -3,11 +3,10 @@
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use qvis::archive::Archive;
 use qvis::query::pencil::{self, PencilAnswer, PencilQuery};
 use qvis::reference::Reference;
-use qvis::scene::Scene;
 use serde::Serialize;
 
 /// Segments of the exact answer that coverage is judged against.
@@ -87,13 +86,7 @@ fn add_exact(
     queries: &[PencilQuery],
     entries: &mut [Entry],
 ) -> Result<()> {
-    let scene = Scene::load(scene_path)?;
-    if scene.content_hash != archive.header().content_hash_hex() {
-        bail!(
-            "{} is not the scene this archive was built from",
-            scene_path.display()
-        );
-    }
+    let scene = archive.load_scene(scene_path).map_err(anyhow::Error::msg)?;
     let reference = Reference::new(&scene);
     let start = Instant::now();
     let same = pencil::answer_all(queries, scene.origin, |_| pencil::exact(&reference));

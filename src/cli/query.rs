@@ -7,7 +7,6 @@ use anyhow::{Context, Result, bail};
 use qvis::archive::{Archive, Verify};
 use qvis::query::{LocalSegment, QueryOptions, Variant, decode_segments};
 use qvis::reference::Reference;
-use qvis::scene::Scene;
 use qvis::stats::Confusion;
 use qvis::workload;
 use rayon::prelude::*;
@@ -136,13 +135,7 @@ fn compare_exact(
     seconds: f64,
     pool: &rayon::ThreadPool,
 ) -> Result<()> {
-    let scene = Scene::load(scene_path)?;
-    if scene.content_hash != archive.header().content_hash_hex() {
-        bail!(
-            "{} is not the scene this archive was built from (content hash differs)",
-            scene_path.display()
-        );
-    }
+    let scene = archive.load_scene(scene_path).map_err(anyhow::Error::msg)?;
     let reference = Reference::new(&scene);
     // The archive's local frame and the scene's are the same origin (same content).
     let start = Instant::now();

@@ -270,11 +270,8 @@ impl<C: Columns> Index<C> {
 
     /// Answer many segments in parallel; `out[i]` is segment i's answer.
     pub fn occluded_batch(&self, segments: &[LocalSegment], options: &QueryOptions) -> Vec<bool> {
-        segments
-            .par_iter()
-            .with_min_len(4096)
-            .map(|s| self.occluded(s, options))
-            .collect()
+        let free = self.visibilities(segments, options, false);
+        free.into_iter().map(|v| v == 0.0).collect()
     }
 
     /// Is the segment occluded in the frame of member `k`?

@@ -12,7 +12,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::archive::Archive;
 use crate::reference::Reference;
-use crate::scene::Scene;
 
 /// Where a scene stands.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -43,13 +42,7 @@ impl Loaded {
     pub fn reference(&self, source: &Path) -> Result<Arc<Reference>, String> {
         self.reference
             .get_or_init(|| {
-                let scene = Scene::load(source).map_err(|e| e.to_string())?;
-                if scene.content_hash != self.archive.header().content_hash_hex() {
-                    return Err(format!(
-                        "{} changed since its archive was built",
-                        source.display()
-                    ));
-                }
+                let scene = self.archive.load_scene(source)?;
                 Ok(Arc::new(Reference::new(&scene)))
             })
             .clone()

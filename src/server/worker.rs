@@ -54,8 +54,7 @@ fn open_or_build(state: &Arc<AppState>, name: &str, source: &Path) {
     }
     match Archive::open(&path, Verify::AtOpen) {
         Ok(archive) => {
-            let current =
-                Scene::load(source).map(|s| s.content_hash == archive.header().content_hash_hex());
+            let current = Scene::load(source).map(|s| archive.built_from(&s));
             if matches!(current, Ok(false)) {
                 tracing::info!(
                     scene = name,
