@@ -72,6 +72,16 @@ pub struct Limits {
     pub pencils_per_request: usize,
     pub request_timeout_seconds: u64,
     pub pending_batches: usize,
+    /// Pencil samples (segments) summed over one request's pencils.
+    pub pencil_samples: usize,
+    /// Triangles a scene may hold once every instance is expanded.
+    pub triangles: usize,
+    /// Estimated peak memory of one build, in bytes.
+    pub build_memory: u64,
+    /// Estimated CPU seconds of one build.
+    pub build_seconds: f64,
+    /// Starts of one job that may end in a crash before it is failed for good.
+    pub build_attempts: u32,
 }
 
 /// A configuration problem, naming the key.
@@ -162,9 +172,16 @@ impl Config {
                 self.limits.pencils_per_request,
             ),
             ("limits.pending_batches", self.limits.pending_batches),
+            ("limits.pencil_samples", self.limits.pencil_samples),
+            ("limits.triangles", self.limits.triangles),
+            ("limits.build_memory", self.limits.build_memory as usize),
+            ("limits.build_attempts", self.limits.build_attempts as usize),
         ];
         if let Some((key, _)) = limits.iter().find(|(_, v)| *v == 0) {
             return invalid(key, "must be positive".into());
+        }
+        if !(self.limits.build_seconds > 0.0) {
+            return invalid("limits.build_seconds", "must be positive".into());
         }
         if self.limits.request_timeout_seconds == 0 {
             return invalid("limits.request_timeout_seconds", "must be positive".into());
