@@ -3,10 +3,7 @@
 //! two, answers equal to the library's on the archive the server wrote, bad
 //! input, limits, a rebuild under load, restarts, overload and the token.
 //!
-//! Each test runs its own server on its own tokio runtime in a spawned
-//! thread (the blocking client must not run on the runtime's workers), over
-//! a temporary copy of a few small scenes, with 4×4 cells per cube face
-//! (48 directions) so that builds take a fraction of a second.
+//! Each test runs its own server (`common::server`).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -26,147 +23,8 @@ use qvis::server::{BuildRequest, Config, JobInfo, JobState, Server};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
-/// Long enough for any build or load here, even on two busy cores.
-const WAIT: Duration = Duration::from_secs(60);
-
-// ---------------------------------------------------------------- harness
-
-/// A temporary scenes folder (copies of `scenes/`) and archives folder.
-struct Folders {
-    root: tempfile::TempDir,
-    scenes: PathBuf,
-    archives: PathBuf,
-}
-
-impl Folders {
-    fn with(names: &[&str]) -> Self {
-        let root = tempfile::tempdir().expect("a temporary folder");
-        let scenes = root.path().join("scenes");
-        let archives = root.path().join("archives");
-        std::fs::create_dir_all(&scenes).unwrap();
-        std::fs::create_dir_all(&archives).unwrap();
-        for name in names {
-            let file = format!("{name}.glb");
-            std::fs::copy(repo_scene(name), scenes.join(&file)).expect("copy a sample scene");
-        }
-        Self {
-            root,
-            scenes,
-            archives,
-        }
-    }
-
-    fn archive(&self, name: &str) -> Archive {
-        let path = self.archives.join(format!("{name}.qvis"));
-        Archive::open(&path, Verify::AtOpen).expect("the server's archive opens")
-    }
-
-    fn scene(&self, name: &str) -> Scene {
-        Scene::load(&self.scenes.join(format!("{name}.glb"))).expect("the scene loads")
-    }
-}
-
-fn repo_scene(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenes/{name}.glb"))
-}
-
-/// A server on its own runtime and thread, stopped through its shutdown future.
-struct TestServer {
-    client: Client,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    thread: Option<JoinHandle<()>>,
-}
-
-impl TestServer {
-    /// Serve `folders` with 48 directions per build, plus `env` overrides.
-    fn start(folders: &Folders, env: &[(&str, &str)]) -> Self {
-        let mut vars = vec![
-            ("QVIS__SERVER__BIND".to_owned(), "127.0.0.1:0".to_owned()),
-            (
-                "QVIS__STORAGE__SCENES".to_owned(),
-                path_text(&folders.scenes),
-            ),
-            (
-                "QVIS__STORAGE__ARCHIVES".to_owned(),
-                path_text(&folders.archives),
-            ),
-            ("QVIS__BUILD__DIRECTIONS".to_owned(), "4".to_owned()),
-            ("QVIS__WORKERS__QUERY_THREADS".to_owned(), "2".to_owned()),
-        ];
-        vars.extend(env.iter().map(|(k, v)| (k.to_string(), v.to_string())));
-        let config = Config::load(None, vars).expect("a valid configuration");
-        let (addr_tx, addr_rx) = mpsc::channel();
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let thread = std::thread::spawn(move || {
-            let runtime = tokio::runtime::Builder::new_multi_thread()
-                .worker_threads(2)
-                .enable_all()
-                .build()
-                .expect("a runtime");
-            runtime.block_on(async move {
-                let server = Server::start(config).await.expect("the server starts");
-                addr_tx.send(server.addr).unwrap();
-                let shutdown = async {
-                    let _ = stop_rx.await;
-                };
-                server.run_until(shutdown).await.expect("the server serves");
-            });
-            runtime.shutdown_timeout(Duration::from_secs(10));
-        });
-        let addr = addr_rx.recv().expect("the server reports its address");
-        Self {
-            client: Client::new(format!("http://{addr}")),
-            stop: Some(stop_tx),
-            thread: Some(thread),
-        }
-    }
-
-    /// Start and wait for `/readyz`.
-    fn ready(folders: &Folders, env: &[(&str, &str)]) -> Self {
-        let server = Self::start(folders, env);
-        server
-            .client
-            .wait_ready(WAIT)
-            .expect("the server gets ready");
-        server
-    }
-
-    /// Stop gracefully: requests in flight finish, running builds are interrupted.
-    fn stop(mut self) {
-        if let Some(thread) = self.signal() {
-            thread.join().expect("the server thread ends cleanly");
-        }
-    }
-
-    fn signal(&mut self) -> Option<JoinHandle<()>> {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        self.thread.take()
-    }
-}
-
-impl Drop for TestServer {
-    fn drop(&mut self) {
-        if let Some(thread) = self.signal() {
-            let _ = thread.join();
-        }
-    }
-}
-
-fn path_text(path: &Path) -> String {
-    path.to_str().expect("a UTF-8 temporary path").to_owned()
-}
-
-/// The status of a failed call; panics on success or a transport error.
-fn status_of<T: std::fmt::Debug>(result: Result<T, ClientError>) -> (u16, String) {
-    match result {
-        Err(ClientError::Api {
-            status, message, ..
-        }) => (status, message),
-        other => panic!("expected an API error, got {other:?}"),
-    }
-}
+mod common;
+use common::server::{Folders, TestServer, WAIT, path_text, repo_scene, status_of};
 
 // ---------------------------------------------------------------- queries
 

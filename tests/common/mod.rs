@@ -1,0 +1,4 @@
+//! Helpers shared by the integration tests; each test binary takes what it
+//! needs with `mod common;`.
+
+pub mod server;
