@@ -5,21 +5,19 @@
 //!
 //! Each test runs its own server (`common::server`).
 
-use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Barrier, mpsc};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use glam::Vec3;
-use qvis::archive::{Archive, Verify};
+use qvis::archive::Archive;
 use qvis::client::{Client, ClientError, Ray, SceneStatus, SegmentOptions};
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{self, PencilAnswer, PencilQuery};
 use qvis::query::{DEFAULT_ENDPOINT_TOLERANCE, QueryOptions, Segment, Variant};
 use qvis::reference::Reference;
 use qvis::scene::Scene;
-use qvis::server::{BuildRequest, Config, JobInfo, JobState, Server};
+use qvis::server::{BuildRequest, JobInfo, JobState};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 

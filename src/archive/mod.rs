@@ -8,14 +8,16 @@
 //! length before any slice is made; the encodings then read their arrays in
 //! place. All `unsafe` lives in [`view`].
 
+mod estimate;
 mod format;
 mod reader;
 mod view;
 mod writer;
 
+pub use estimate::{BuildEstimate, estimate};
 pub use format::{ALIGN, Header, SectionEntry, SectionKind, VERSION};
 pub use reader::{Archive, Verify};
-pub use writer::{BuildReport, Progress, build, build_with};
+pub use writer::{BuildReport, Progress, build, build_with, rename_durably};
 
 use std::path::{Path, PathBuf};
 

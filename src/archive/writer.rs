@@ -348,18 +348,24 @@ impl TempFile {
         })
     }
 
-    /// Rename over the target and fsync the directory, making the new archive durable.
+    /// Rename over the target, making the new archive durable.
     fn commit(mut self) -> Result<(), ArchiveError> {
-        fs::rename(&self.path, &self.target).map_err(ArchiveError::io(&self.target))?;
         self.committed = true;
-        let dir = match self.target.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_owned(),
-            _ => PathBuf::from("."),
-        };
-        File::open(&dir)
-            .and_then(|d| d.sync_all())
-            .map_err(ArchiveError::io(&dir))
+        rename_durably(&self.path, &self.target)
     }
+}
+
+/// Rename a complete, fsynced archive `from` over `to` and fsync the
+/// directory, so that after a crash `to` is the old file or the new one.
+pub fn rename_durably(from: &Path, to: &Path) -> Result<(), ArchiveError> {
+    fs::rename(from, to).map_err(ArchiveError::io(to))?;
+    let dir = match to.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_owned(),
+        _ => PathBuf::from("."),
+    };
+    File::open(&dir)
+        .and_then(|d| d.sync_all())
+        .map_err(ArchiveError::io(&dir))
 }
 
 impl Drop for TempFile {

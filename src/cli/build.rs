@@ -49,6 +49,9 @@ pub fn run(args: &BuildArgs) -> Result<()> {
         encoding: args.encoding,
         slicing: args.slicing,
     };
+    if let Some(estimate) = archive::estimate(&scene, &params, rayon::current_num_threads()) {
+        println!("estimate: {estimate}");
+    }
     let bar = ProgressBar::new(0).with_style(ProgressStyle::with_template(
         "{bar:40} {pos}/{len} directions, {elapsed} elapsed, ETA {eta}",
     )?);

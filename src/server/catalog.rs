@@ -141,13 +141,15 @@ fn archive_info(loaded: &Loaded) -> ArchiveInfo {
     }
 }
 
-/// Scene files in `folder`: (name, path) by file stem, sorted.
+/// Scene files in `folder`: (name, path) by file stem, sorted; hidden files
+/// (the server's own temporary files among them) are never scenes.
 pub fn scene_files(folder: &Path) -> Vec<(String, PathBuf)> {
     let Ok(entries) = std::fs::read_dir(folder) else {
         return Vec::new();
     };
     let mut files: Vec<(String, PathBuf)> = entries
         .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.file_name().is_some_and(|n| !n.to_string_lossy().starts_with('.')))
         .filter(|p| {
             p.extension()
                 .and_then(|e| e.to_str())

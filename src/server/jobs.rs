@@ -105,6 +105,10 @@ pub struct JobInfo {
     /// Set when a stop interrupted the job: the next start re-queues it.
     #[serde(default)]
     pub resume: bool,
+    /// Runs of this build (and of the interrupted jobs it continues) that
+    /// ended in a crash of the server rather than a clean stop.
+    #[serde(default)]
+    pub crashes: u32,
 }
 
 /// A job shared between the API and its worker.
@@ -172,6 +176,11 @@ impl Jobs {
                 continue;
             };
             if !info.state.is_finished() || info.resume {
+                // A clean stop marks its running builds interrupted; a record
+                // still running was ended by a crash (perhaps its own).
+                if info.state == JobState::Running {
+                    info.crashes += 1;
+                }
                 info.state = JobState::Interrupted;
                 info.error = Some("the server stopped before the job finished".into());
                 info.finished_at.get_or_insert_with(now);
@@ -192,8 +201,8 @@ impl Jobs {
         Ok((jobs, interrupted))
     }
 
-    /// A new queued job.
-    pub fn create(&self, scene: &str, params: BuildRequest) -> Arc<Job> {
+    /// A new queued job, following `crashes` crashed runs of the same build.
+    pub fn create(&self, scene: &str, params: BuildRequest, crashes: u32) -> Arc<Job> {
         let id = self.next.fetch_add(1, Ordering::Relaxed);
         let info = JobInfo {
             id,
@@ -212,6 +221,7 @@ impl Jobs {
             encoding_seconds: None,
             error: None,
             resume: false,
+            crashes,
         };
         self.persist(&info);
         let job = Arc::new(job_of(info));

@@ -14,6 +14,7 @@ mod jobs;
 mod metrics;
 pub mod openapi;
 mod queries;
+mod registry;
 mod routes;
 mod worker;
 

@@ -20,8 +20,7 @@ use super::catalog::SceneInfo;
 use super::catalog::{SceneEntry, SceneState, valid_name};
 use super::error::{ApiError, ErrorBody, code_for, content_type_is, parse_json};
 use super::jobs::{BuildRequest, JobInfo, JobState};
-use super::{AppState, queries, uploads_folder, worker};
-use crate::scene::Scene;
+use super::{AppState, queries, registry, uploads_folder, worker};
 
 pub fn router(state: Arc<AppState>) -> Router {
     let limits = &state.config.limits;
@@ -64,6 +63,7 @@ pub fn router(state: Arc<AppState>) -> Router {
             timeout,
         ))
         .layer(middleware::map_response(json_errors))
+        .layer(middleware::from_fn(refuse_long_uris))
         .layer(middleware::from_fn_with_state(state.clone(), observe))
         .with_state(state)
 }
@@ -105,6 +105,24 @@ async fn observe(State(state): State<Arc<AppState>>, request: Request, next: Nex
     response
 }
 
+/// Longest request target (path and query) answered; no endpoint needs more.
+const MAX_URI_BYTES: usize = 8 * 1024;
+
+/// Refuse long request targets with the API's JSON error (hyper itself
+/// refuses targets over 64 KiB before the router sees them, without a body).
+async fn refuse_long_uris(request: Request, next: Next) -> Response {
+    let length = request.uri().path_and_query().map_or(0, |p| p.as_str().len());
+    if length > MAX_URI_BYTES {
+        return ApiError::new(
+            StatusCode::URI_TOO_LONG,
+            "uri_too_long",
+            format!("the request target is {length} bytes; at most {MAX_URI_BYTES}"),
+        )
+        .into_response();
+    }
+    next.run(request).await
+}
+
 /// Error answers that no handler shaped (body limits, timeouts, panics,
 /// unknown methods) get the same JSON body as the handlers' own.
 async fn json_errors(response: Response) -> Response {
@@ -128,7 +146,8 @@ async fn json_errors(response: Response) -> Response {
     error.into_response()
 }
 
-/// Mutating endpoints need `Authorization: Bearer TOKEN` when a token is configured.
+/// Mutating endpoints need `Authorization: Bearer TOKEN` when a token is
+/// configured (the scheme is case-insensitive, RFC 7235).
 async fn require_token(
     State(state): State<Arc<AppState>>,
     request: Request,
@@ -139,8 +158,10 @@ async fn require_token(
         .headers()
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "));
-    if !token.is_empty() && given != Some(token.as_str()) {
+        .and_then(|v| v.trim().split_once(' '))
+        .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
+        .map(|(_, credentials)| credentials.trim());
+    if !token.is_empty() && !given.is_some_and(|g| same_secret(g, token)) {
         return ApiError::new(
             StatusCode::UNAUTHORIZED,
             "unauthorized",
@@ -149,6 +170,16 @@ async fn require_token(
         .into_response();
     }
     next.run(request).await
+}
+
+/// Compare secrets in time independent of where they differ.
+fn same_secret(given: &str, token: &str) -> bool {
+    given.len() == token.len()
+        && given
+            .bytes()
+            .zip(token.bytes())
+            .fold(0u8, |diff, (a, b)| diff | (a ^ b))
+            == 0
 }
 
 /// Ready when every scene found at start is loaded or failed.
@@ -268,75 +299,149 @@ async fn create_scene(
     headers: HeaderMap,
     body: Bytes,
 ) -> Result<Response, ApiError> {
-    let is_json = content_type_is(&headers, "application/json");
-    let (name, source) = if is_json {
-        let request: CreateFromPath = parse_json(&body)?;
-        let source = worker::inside_scenes(&state, &request.path).ok_or_else(|| {
-            ApiError::bad_request(format!(
-                "{:?} is not a file inside the scenes folder",
-                request.path
-            ))
-        })?;
-        let stem = source
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .map(str::to_owned);
-        (request.name.or(stem).unwrap_or_default(), source)
+    let from_path = if content_type_is(&headers, "application/json") {
+        Some(parse_json::<CreateFromPath>(&body)?)
     } else {
-        let name = query
-            .name
-            .ok_or_else(|| ApiError::bad_request("give the scene's name as ?name="))?;
-        let source = uploads_folder(&state.config).join(format!("{name}.glb"));
-        (name, source)
+        None
+    };
+    let (name, source) = match &from_path {
+        Some(request) => {
+            let source = worker::scene_file_inside_scenes(&state, std::path::Path::new(&request.path))
+                .ok_or_else(|| {
+                    ApiError::bad_request(format!(
+                        "{:?} is not a scene file (.glb, .gltf, .obj) inside the scenes folder",
+                        request.path
+                    ))
+                })?;
+            let stem = source.file_stem().and_then(|s| s.to_str()).map(str::to_owned);
+            (request.name.clone().or(stem).unwrap_or_default(), source)
+        }
+        None => {
+            let name = query
+                .name
+                .ok_or_else(|| ApiError::bad_request("give the scene's name as ?name="))?;
+            let source = uploads_folder(&state.config).join(format!("{name}.glb"));
+            (name, source)
+        }
     };
     if !valid_name(&name) {
         return Err(ApiError::bad_request(format!(
             "{name:?} is not a valid scene name (letters, digits, - _ .)"
         )));
     }
-    if state.scenes_read().contains_key(&name) {
-        return Err(ApiError::conflict(format!(
-            "scene {name} exists; delete it or rebuild it"
-        )));
+    let reservation = Reservation::take(&state, &name, &source)?;
+    let checked = {
+        let (state, source) = (state.clone(), source.clone());
+        let upload = from_path.is_none().then_some(body);
+        tokio::task::spawn_blocking(move || admit(&state, &source, upload))
+            .await
+            .map_err(|e| ApiError::internal(e.to_string()))?
+    };
+    checked?;
+    if from_path.is_some() {
+        registry::remember(&state, &name, &source).map_err(|e| {
+            tracing::error!(scene = name, error = %e, "could not record a registered scene");
+            ApiError::internal("could not record the scene")
+        })?;
     }
-    if !is_json {
-        store_upload(&source, body).await?;
-    }
-    state.scenes_write().insert(
-        name.clone(),
-        SceneEntry {
-            name: name.clone(),
-            source,
-            state: SceneState::Building,
-            loaded: None,
-            job: None,
-        },
-    );
+    reservation.keep();
     let job = worker::submit(&state, &name, BuildRequest::default());
     Ok((StatusCode::ACCEPTED, Json(JobResponse { job })).into_response())
 }
 
-/// Check an uploaded glTF loads, then keep it (temporary file, then rename).
-async fn store_upload(target: &std::path::Path, body: Bytes) -> Result<(), ApiError> {
-    let target = target.to_owned();
-    tokio::task::spawn_blocking(move || {
-        let temp = target.with_extension("glb.tmp");
-        std::fs::write(&temp, &body).map_err(|e| ApiError::internal(e.to_string()))?;
-        let checked = temp.with_extension("check.glb");
-        std::fs::rename(&temp, &checked).map_err(|e| ApiError::internal(e.to_string()))?;
-        if let Err(e) = Scene::load(&checked) {
-            let _ = std::fs::remove_file(&checked);
-            return Err(ApiError::bad_request(format!(
-                "not a usable .glb scene: {e}"
-            )));
-        }
-        std::fs::rename(&checked, &target).map_err(|e| ApiError::internal(e.to_string()))
-    })
-    .await
-    .map_err(|e| ApiError::internal(e.to_string()))?
+/// A scene name taken in the catalog (as a building scene) while its file
+/// is checked, so two requests cannot both create it; given back on drop
+/// unless kept.
+struct Reservation<'a> {
+    state: &'a AppState,
+    name: String,
+    kept: bool,
 }
 
-/// Forget a scene and delete its archive.
+impl<'a> Reservation<'a> {
+    fn take(state: &'a AppState, name: &str, source: &std::path::Path) -> Result<Self, ApiError> {
+        let mut scenes = state.scenes_write();
+        if scenes.contains_key(name) {
+            return Err(ApiError::conflict(format!(
+                "scene {name} exists; delete it or rebuild it"
+            )));
+        }
+        scenes.insert(
+            name.to_owned(),
+            SceneEntry {
+                name: name.to_owned(),
+                source: source.to_owned(),
+                state: SceneState::Building,
+                loaded: None,
+                job: None,
+            },
+        );
+        Ok(Self {
+            state,
+            name: name.to_owned(),
+            kept: false,
+        })
+    }
+
+    fn keep(mut self) {
+        self.kept = true;
+    }
+}
+
+impl Drop for Reservation<'_> {
+    fn drop(&mut self) {
+        if !self.kept {
+            let mut scenes = self.state.scenes_write();
+            if scenes.get(&self.name).is_some_and(|e| e.job.is_none() && e.loaded.is_none()) {
+                scenes.remove(&self.name);
+            }
+        }
+    }
+}
+
+/// Check that a new scene loads within the server's limits and that its
+/// default build fits the budget; an upload is written to a hidden file of
+/// its own first and renamed into place only when it passes.
+fn admit(state: &AppState, source: &std::path::Path, upload: Option<Bytes>) -> Result<(), ApiError> {
+    let Some(body) = upload else {
+        return check_new_scene(state, source);
+    };
+    let temp = unique_upload_path(source);
+    std::fs::write(&temp, &body).map_err(|e| {
+        tracing::error!(error = %e, "could not store an upload");
+        ApiError::internal("could not store the upload")
+    })?;
+    let result = check_new_scene(state, &temp).and_then(|()| {
+        std::fs::rename(&temp, source).map_err(|e| {
+            tracing::error!(error = %e, "could not store an upload");
+            ApiError::internal("could not store the upload")
+        })
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_file(&temp);
+    }
+    result
+}
+
+fn check_new_scene(state: &AppState, file: &std::path::Path) -> Result<(), ApiError> {
+    let scene = worker::load_scene(state, file)
+        .map_err(|e| ApiError::bad_request(format!("not a usable scene: {e}")))?;
+    worker::check_build(state, &scene, &BuildRequest::default())
+        .map(|_| ())
+        .map_err(ApiError::bad_request)
+}
+
+/// A hidden temporary name beside `target`, unique within this process
+/// (swept at start if a crash leaves it).
+fn unique_upload_path(target: &std::path::Path) -> std::path::PathBuf {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let stem = target.file_stem().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    target.with_file_name(format!(".{stem}.upload-{}-{n}.glb", std::process::id()))
+}
+
+/// Forget a scene: cancel its build (a late one removes what it wrote) and
+/// delete its archive, its upload and its registration.
 #[utoipa::path(delete, path = "/v1/scenes/{name}", tag = "scenes", params(("name" = String, Path)), responses((status = 204), (status = 404, body = ErrorBody)), security((), ("bearer" = [])))]
 async fn delete_scene(
     State(state): State<Arc<AppState>>,
@@ -353,6 +458,7 @@ async fn delete_scene(
     if entry.source.starts_with(uploads_folder(&state.config)) {
         let _ = std::fs::remove_file(&entry.source);
     }
+    registry::forget(&state, &name);
     Ok(StatusCode::NO_CONTENT.into_response())
 }
 
@@ -369,10 +475,22 @@ async fn rebuild(
     } else {
         parse_json(&body)?
     };
-    if !state.scenes_read().contains_key(&name) {
-        return Err(ApiError::not_found(format!("no scene {name:?}")));
-    }
+    let source = state
+        .scenes_read()
+        .get(&name)
+        .map(|e| e.source.clone())
+        .ok_or_else(|| ApiError::not_found(format!("no scene {name:?}")))?;
     worker::check_request(&state.config.build, &request).map_err(ApiError::bad_request)?;
+    let checked = {
+        let (state, request) = (state.clone(), request.clone());
+        tokio::task::spawn_blocking(move || {
+            let scene = worker::load_scene(&state, &source).map_err(ApiError::conflict)?;
+            worker::check_build(&state, &scene, &request).map_err(ApiError::bad_request)
+        })
+        .await
+        .map_err(|e| ApiError::internal(e.to_string()))?
+    };
+    checked?;
     let job = worker::submit(&state, &name, request);
     Ok((
         StatusCode::ACCEPTED,

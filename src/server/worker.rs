@@ -10,18 +10,24 @@ use super::AppState;
 use super::catalog::{Loaded, SceneEntry, SceneState, scene_files};
 use super::config::GpuMode;
 use super::jobs::{BuildRequest, Job, JobInfo, JobState};
-use crate::archive::{self, Archive, ArchiveError, BuildParams, BuildReport, Verify};
+use super::registry;
+use crate::archive::{self, Archive, ArchiveError, BuildEstimate, BuildParams, BuildReport, Verify};
 use crate::frame::FrameSizing;
 use crate::scene::Scene;
 use crate::slice::gpu::GpuSlicer;
 use crate::slice::{SliceRule, Slicer};
 
-/// Register every scene file of the scenes and uploads folders; open their
-/// archives in the background, building those missing or stale. Interrupted
-/// jobs are re-queued when the configuration says so.
+/// Register every scene file of the scenes and uploads folders and every
+/// scene registered by path; open their archives in the background,
+/// building those missing or stale. Leftovers of builds and uploads that a
+/// crash interrupted are removed first. Interrupted jobs are re-queued when
+/// the configuration says so, unless they crashed the server too often.
 pub fn load_catalog(state: &Arc<AppState>) {
-    let mut found = scene_files(&state.config.storage.scenes);
+    sweep_leftovers(&state.config.storage.archives);
+    sweep_leftovers(&super::uploads_folder(&state.config));
+    let mut found: Vec<(String, PathBuf)> = scene_files(&state.config.storage.scenes);
     found.extend(scene_files(&super::uploads_folder(&state.config)));
+    found.extend(registry::load(state));
     {
         let mut scenes = state.scenes_write();
         for (name, source) in &found {
@@ -38,30 +44,60 @@ pub fn load_catalog(state: &Arc<AppState>) {
         found.iter().map(|(n, _)| n.clone()).collect();
     let state = state.clone();
     tokio::task::spawn_blocking(move || {
+        let mut interrupted =
+            std::mem::take(&mut *state.interrupted.lock().unwrap_or_else(|e| e.into_inner()));
         for (name, source) in found {
-            open_or_build(&state, &name, &source);
+            let resumed = interrupted
+                .iter()
+                .rposition(|j| j.scene == name)
+                .map(|k| interrupted.remove(k));
+            open_or_build(&state, &name, &source, resumed);
         }
-        requeue_interrupted(&state);
+        for job in interrupted {
+            resume(&state, job);
+        }
     });
 }
 
-/// Open a scene's archive if it is current; otherwise queue a build.
-fn open_or_build(state: &Arc<AppState>, name: &str, source: &Path) {
+/// Remove what a crash left behind in `folder`: temporary files of builds,
+/// uploads and job records (all named with a leading `.`), and the check
+/// files of uploads from before they were named so.
+fn sweep_leftovers(folder: &Path) {
+    let Ok(entries) = std::fs::read_dir(folder) else {
+        return;
+    };
+    for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+            continue;
+        };
+        let leftover = (name.starts_with('.') && path.is_file())
+            || name.ends_with(".check.glb")
+            || name.ends_with(".glb.tmp");
+        if leftover {
+            match std::fs::remove_file(&path) {
+                Ok(()) => tracing::info!(file = name, "removed a leftover of an interrupted build or upload"),
+                Err(e) => tracing::warn!(file = name, error = %e, "could not remove a leftover file"),
+            }
+        }
+    }
+}
+
+/// Open a scene's archive if it is current; otherwise build it, continuing
+/// the scene's interrupted job `resumed` if there is one.
+fn open_or_build(state: &Arc<AppState>, name: &str, source: &Path, resumed: Option<JobInfo>) {
     let path = state.archive_path(name);
     if !path.exists() {
-        submit(state, name, BuildRequest::default());
-        return;
+        return rebuild_after_stop(state, name, resumed, true);
     }
     match Archive::open(&path, Verify::AtOpen) {
         Ok(archive) => {
-            let current = Scene::load(source).map(|s| archive.built_from(&s));
+            let current = load_scene(state, source).map(|s| archive.built_from(&s));
             if matches!(current, Ok(false)) {
                 tracing::info!(
                     scene = name,
                     "scene file changed since its archive was built: rebuilding"
                 );
-                submit(state, name, BuildRequest::default());
-                return;
+                return rebuild_after_stop(state, name, resumed, true);
             }
             tracing::info!(scene = name, bytes = archive.size_bytes(), "archive loaded");
             set_loaded(state, name, Loaded::new(archive, None));
@@ -71,34 +107,53 @@ fn open_or_build(state: &Arc<AppState>, name: &str, source: &Path) {
             set_state(state, name, SceneState::Failed(e.to_string()));
         }
     }
+    rebuild_after_stop(state, name, resumed, false);
 }
 
-/// Re-queue the builds the last stop interrupted, for scenes still known
-/// and not already being built.
-fn requeue_interrupted(state: &Arc<AppState>) {
-    if !state.config.workers.requeue_interrupted {
+/// Continue after a stop: re-queue the scene's interrupted job (when
+/// `workers.requeue_interrupted`), or a default build when `needed` and
+/// there is none to re-queue. The count of crashes (stops that were no clean
+/// shutdown) carries over, and a scene whose builds crashed the server
+/// `limits.build_attempts` times is failed instead, so a build that kills
+/// the server cannot crash-loop it.
+fn resume(state: &Arc<AppState>, job: JobInfo) {
+    let name = job.scene.clone();
+    if state.scenes_read().contains_key(&name) {
+        rebuild_after_stop(state, &name, Some(job), false);
+    }
+}
+
+fn rebuild_after_stop(state: &Arc<AppState>, name: &str, interrupted: Option<JobInfo>, needed: bool) {
+    let crashes = interrupted.as_ref().map_or(0, |j| j.crashes);
+    let requeue = state.config.workers.requeue_interrupted;
+    let params = match interrupted {
+        Some(job) if requeue => job.params,
+        _ if needed => BuildRequest::default(),
+        _ => return,
+    };
+    if crashes >= state.config.limits.build_attempts {
+        let reason = format!(
+            "the server stopped {crashes} times while building this scene; not re-queued (submit a build to retry)"
+        );
+        tracing::error!(scene = name, "{reason}");
+        let mut scenes = state.scenes_write();
+        if let Some(entry) = scenes.get_mut(name).filter(|e| e.loaded.is_none()) {
+            entry.state = SceneState::Failed(reason);
+        }
         return;
     }
-    let interrupted =
-        std::mem::take(&mut *state.interrupted.lock().unwrap_or_else(|e| e.into_inner()));
-    let known: Vec<JobInfo> = interrupted
-        .into_iter()
-        .filter(|j| {
-            state
-                .scenes_read()
-                .get(&j.scene)
-                .is_some_and(|s| s.job.is_none())
-        })
-        .collect();
-    for job in known {
-        tracing::info!(job = job.id, scene = %job.scene, "re-queuing an interrupted build");
-        submit(state, &job.scene, job.params.clone());
-    }
+    tracing::info!(scene = name, crashes, "building after a stop");
+    submit_with(state, name, params, crashes);
 }
 
 /// Queue a build of scene `name`; the scene keeps serving its current archive meanwhile.
 pub fn submit(state: &Arc<AppState>, name: &str, request: BuildRequest) -> JobInfo {
-    let job = state.jobs.create(name, request);
+    submit_with(state, name, request, 0)
+}
+
+/// [`submit`] a build that follows `crashes` runs of it that ended in a crash.
+fn submit_with(state: &Arc<AppState>, name: &str, request: BuildRequest, crashes: u32) -> JobInfo {
+    let job = state.jobs.create(name, request, crashes);
     let info = job.info();
     let source = {
         let mut scenes = state.scenes_write();
@@ -134,16 +189,18 @@ pub fn submit(state: &Arc<AppState>, name: &str, request: BuildRequest) -> JobIn
     info
 }
 
-/// Slice, encode and write the archive; open it.
+/// Slice, encode and write the archive to the job's own staging file; open
+/// it. [`finish`] moves it into place if the job is still the scene's.
 fn run_build(state: &AppState, job: &Job, source: &Path) -> Result<(Archive, BuildReport), String> {
     state.jobs.update(job, |i| i.state = JobState::Running);
     let info = job.info();
-    let scene = Scene::load(source).map_err(|e| e.to_string())?;
+    let scene = load_scene(state, source)?;
     let params = resolve(&state.config.build, &info.params, &scene)?;
+    check_budget(&state.config.limits, &scene, &params)?;
     let slicer = slicer_for(state, params.slicing)?;
     state.jobs.update(job, |i| i.slicer = slicer.describe());
-    let target = state.archive_path(&info.scene);
-    let report = archive::build_with(&scene, &params, &slicer, &target, |p| {
+    let staged = staging_path(state, &info);
+    let report = archive::build_with(&scene, &params, &slicer, &staged, |p| {
         job.progress(p.directions_done, p.directions_total);
         if job.cancel_requested() {
             ControlFlow::Break(())
@@ -155,8 +212,46 @@ fn run_build(state: &AppState, job: &Job, source: &Path) -> Result<(Archive, Bui
         ArchiveError::Cancelled { .. } => CANCELLED.to_string(),
         e => e.to_string(),
     })?;
-    let archive = Archive::open(&target, Verify::AtOpen).map_err(|e| e.to_string())?;
+    let archive = Archive::open(&staged, Verify::AtOpen).map_err(|e| {
+        let _ = std::fs::remove_file(&staged);
+        e.to_string()
+    })?;
     Ok((archive, report))
+}
+
+/// Where job `info` writes its archive before it is moved into place: a
+/// name of its own (concurrent builds of one scene never share a file),
+/// hidden (never taken for an archive, swept at start).
+fn staging_path(state: &AppState, info: &JobInfo) -> PathBuf {
+    state
+        .config
+        .storage
+        .archives
+        .join(format!(".{}.job-{}.qvis", info.scene, info.id))
+}
+
+/// Refuse a build whose estimated memory or time exceeds the limits.
+pub fn check_budget(
+    limits: &super::config::Limits,
+    scene: &Scene,
+    params: &BuildParams,
+) -> Result<BuildEstimate, String> {
+    let threads = rayon::current_num_threads();
+    let estimate = archive::estimate(scene, params, threads)
+        .ok_or_else(|| "invalid build parameters".to_owned())?;
+    if estimate.peak_memory_bytes > limits.build_memory {
+        return Err(format!(
+            "the build would need about {} bytes of memory, over limits.build_memory = {} ({estimate})",
+            estimate.peak_memory_bytes, limits.build_memory
+        ));
+    }
+    if estimate.cpu_seconds > limits.build_seconds {
+        return Err(format!(
+            "the build would take about {:.0} s of CPU time, over limits.build_seconds = {} ({estimate})",
+            estimate.cpu_seconds, limits.build_seconds
+        ));
+    }
+    Ok(estimate)
 }
 
 const CANCELLED: &str = "cancelled";
@@ -180,14 +275,18 @@ fn slicer_for(state: &AppState, rule: SliceRule) -> Result<Slicer, String> {
     }
 }
 
-/// Record a job's end and swap in its archive.
+/// Record a job's end; a built archive replaces the scene's only while the
+/// job is still the scene's latest (a scene deleted or rebuilt meanwhile
+/// makes it stale: its file is removed, nothing is swapped).
 fn finish(state: &Arc<AppState>, job: &Arc<Job>, result: Result<(Archive, BuildReport), String>) {
-    let name = job.info().scene;
+    let info = job.info();
+    let name = info.scene.clone();
+    let result = result.and_then(|(archive, report)| {
+        install(state, &info, archive, &report).map(|()| report)
+    });
     match result {
-        Ok((archive, report)) => {
+        Ok(report) => {
             let seconds = report.total.as_secs_f64();
-            // Swap first, so a job never reads succeeded while the old archive still serves.
-            set_loaded(state, &name, Loaded::new(archive, Some(seconds)));
             state.jobs.update(job, |i| {
                 i.state = JobState::Succeeded;
                 i.seconds = Some(seconds);
@@ -197,7 +296,7 @@ fn finish(state: &Arc<AppState>, job: &Arc<Job>, result: Result<(Archive, BuildR
             tracing::info!(scene = %name, job = job.id(), seconds, bytes = report.bytes, "archive built");
         }
         Err(reason) => {
-            let state_now = if reason == CANCELLED {
+            let state_now = if reason == CANCELLED || reason == STALE {
                 JobState::Cancelled
             } else {
                 JobState::Failed
@@ -219,12 +318,44 @@ fn finish(state: &Arc<AppState>, job: &Arc<Job>, result: Result<(Archive, BuildR
     }
 }
 
+const STALE: &str = "the scene was deleted or rebuilt while this build ran";
+
+/// Move a finished job's staged archive into place and serve it, under the
+/// catalog's lock so a delete cannot slip between the check and the swap.
+fn install(
+    state: &AppState,
+    info: &JobInfo,
+    archive: Archive,
+    report: &BuildReport,
+) -> Result<(), String> {
+    let staged = staging_path(state, info);
+    let mut scenes = state.scenes_write();
+    let Some(entry) = scenes
+        .get_mut(&info.scene)
+        .filter(|e| e.job == Some(info.id))
+    else {
+        drop(scenes);
+        let _ = std::fs::remove_file(&staged);
+        return Err(STALE.into());
+    };
+    let target = state.archive_path(&info.scene);
+    if let Err(e) = archive::rename_durably(&staged, &target) {
+        let _ = std::fs::remove_file(&staged);
+        return Err(format!("could not move the archive into place: {e}"));
+    }
+    let seconds = report.total.as_secs_f64();
+    entry.loaded = Some(Arc::new(Loaded::new(archive, Some(seconds))));
+    entry.state = SceneState::Ready;
+    entry.job = None;
+    Ok(())
+}
+
+/// Serve the archive found at start for scene `name`, if it still exists.
 fn set_loaded(state: &AppState, name: &str, loaded: Loaded) {
     let mut scenes = state.scenes_write();
     if let Some(entry) = scenes.get_mut(name) {
         entry.loaded = Some(Arc::new(loaded));
         entry.state = SceneState::Ready;
-        entry.job = None;
     }
 }
 
@@ -234,18 +365,32 @@ fn set_state(state: &AppState, name: &str, scene_state: SceneState) {
     }
 }
 
-/// Check a request's parameters before it is queued (a 400, not a failed job).
+/// Check a request's parameters, cheaply, before anything is loaded (a 400,
+/// not a failed job); [`check_build`] then checks its cost on the scene.
 pub fn check_request(
     defaults: &super::config::BuildConfig,
     r: &BuildRequest,
 ) -> Result<(), String> {
-    crate::direction::DirectionSet::new(r.directions.unwrap_or(defaults.directions))
-        .map_err(|e| e.to_string())?;
+    let directions = r.directions.unwrap_or(defaults.directions);
+    if directions == 0 || directions > crate::direction::MAX_RESOLUTION {
+        return Err(format!(
+            "directions {directions} is not between 1 and {}",
+            crate::direction::MAX_RESOLUTION
+        ));
+    }
     let fraction = r.voxel_fraction.unwrap_or(defaults.voxel_fraction);
     if !(fraction > 0.0 && fraction < 1.0) {
         return Err(format!("voxel_fraction {fraction} is not in (0, 1)"));
     }
     FrameSizing::from_flags(r.resolution, r.slices, None).map(|_| ())
+}
+
+/// Check that building `scene` as `r` asks fits the budget (CPU-heavy: run
+/// it off the async runtime).
+pub fn check_build(state: &AppState, scene: &Scene, r: &BuildRequest) -> Result<BuildEstimate, String> {
+    check_request(&state.config.build, r)?;
+    let params = resolve(&state.config.build, r, scene)?;
+    check_budget(&state.config.limits, scene, &params)
 }
 
 /// Build parameters from a request, the configuration's defaults and the scene.
@@ -299,9 +444,21 @@ pub async fn stop(state: &Arc<AppState>) {
     }
 }
 
-/// A path inside the scenes folder, or `None` when it would leave it.
-pub fn inside_scenes(state: &AppState, relative: &str) -> Option<PathBuf> {
+/// A scene file (a regular `.glb`, `.gltf` or `.obj` file) inside the scenes
+/// folder, or `None` when `relative` names anything else or would leave it.
+pub fn scene_file_inside_scenes(state: &AppState, relative: &Path) -> Option<PathBuf> {
     let root = std::fs::canonicalize(&state.config.storage.scenes).ok()?;
     let path = std::fs::canonicalize(root.join(relative)).ok()?;
-    path.starts_with(&root).then_some(path)
+    let is_scene = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "glb" | "gltf" | "obj"));
+    (path.starts_with(&root) && is_scene && path.is_file()).then_some(path)
+}
+
+/// Load a scene file the way the server may: an upload reads nothing but
+/// itself, a scene of the scenes folder nothing outside its own folder, and
+/// neither may hold more than `limits.triangles` triangles.
+pub fn load_scene(state: &AppState, source: &Path) -> Result<Scene, String> {
+    Scene::load(source).map_err(|e| e.to_string())
 }
