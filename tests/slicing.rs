@@ -8,7 +8,7 @@ use qvis::frame::FrameSizing;
 use qvis::frame::{Frame, FrameParams};
 use qvis::query::{Index, LocalSegment, QueryOptions, Variant};
 use qvis::scene::{LoadStats, Scene};
-use qvis::slice::{SliceRule, cpu, overlap::triangle_meets_box};
+use qvis::slice::{Occupancy, SliceRule, cpu, overlap::triangle_meets_box};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -140,48 +140,188 @@ fn tri_strategy() -> impl Strategy<Value = [Vec3; 3]> {
     [p.clone(), p.clone(), p]
 }
 
-proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+fn soup(max: usize) -> impl Strategy<Value = Vec<[Vec3; 3]>> {
+    prop::collection::vec(tri_strategy(), 1..max)
+}
 
-    /// Every voxel's bit equals the SAT test of its box against the triangles.
-    #[test]
-    fn slicer_equals_sat_per_voxel(
-        tris in prop::collection::vec(tri_strategy(), 1..6),
-        w in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
-    ) {
-        let Some((scene, frame)) = random_frame(&tris, w, FrameParams { resolution: 9, slices: 7 }) else {
-            return Ok(());
-        };
-        let grid = cpu::slice(&scene, &frame);
-        let vt = voxel_triangles(&scene, &frame);
-        for j in 0..frame.nv {
-            for i in 0..frame.nu {
-                for s in 0..frame.slices {
-                    let lo = DVec3::new(f64::from(i), f64::from(j), f64::from(s));
-                    let sat = vt.iter().any(|t| triangle_meets_box(t, lo, lo + 1.0));
-                    prop_assert_eq!(grid.get(i, j, s), sat, "voxel ({}, {}, {})", i, j, s);
+fn direction() -> impl Strategy<Value = (f64, f64, f64)> {
+    (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0)
+}
+
+/// Every voxel the triangles' closed boxes meet (SAT) is occupied, and every
+/// occupied voxel's box grown by twice the slicer's tolerance ε is met: the
+/// slicer is the closed-box rule up to ε, robustly, so no rounding tie decides
+/// a bit here.
+fn slicer_matches_sat(tris: &[[Vec3; 3]], w: (f64, f64, f64)) -> Result<(), TestCaseError> {
+    let params = FrameParams {
+        resolution: 9,
+        slices: 7,
+    };
+    let Some((scene, frame)) = random_frame(tris, w, params) else {
+        return Ok(());
+    };
+    let grid = cpu::slice(&scene, &frame);
+    let vt = voxel_triangles(&scene, &frame);
+    let eps: Vec<f64> = vt.iter().map(|t| cpu::tolerance(t, &frame)).collect();
+    for j in 0..frame.nv {
+        for i in 0..frame.nu {
+            for s in 0..frame.slices {
+                let lo = DVec3::new(f64::from(i), f64::from(j), f64::from(s));
+                let hi = lo + 1.0;
+                let meets = vt.iter().any(|t| triangle_meets_box(t, lo, hi));
+                let near = vt
+                    .iter()
+                    .zip(&eps)
+                    .any(|(t, &e)| triangle_meets_box(t, lo - 2.0 * e, hi + 2.0 * e));
+                let bit = grid.get(i, j, s);
+                prop_assert!(
+                    !meets || bit,
+                    "voxel ({}, {}, {}) is met but empty",
+                    i,
+                    j,
+                    s
+                );
+                prop_assert!(
+                    !bit || near,
+                    "voxel ({}, {}, {}) is occupied but missed",
+                    i,
+                    j,
+                    s
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The cells `k` of a grid of `n` whose closed interval `[k, k+1]` holds `x`,
+/// after clamping `x` to `[0, n]` (the frame holds the scene, so a point
+/// outside it is off by rounding only).
+fn cells_holding(x: f64, n: u32) -> std::ops::RangeInclusive<u32> {
+    let top = f64::from(n);
+    let x = x.clamp(0.0, top);
+    let lo = (x.ceil() - 1.0).max(0.0) as u32;
+    let hi = x.floor().min(top - 1.0) as u32;
+    lo..=hi
+}
+
+/// The first point of a barycentric sampling of `n` steps per edge that some
+/// voxel whose closed box holds it leaves empty, as a message.
+fn lost_sample(scene: &Scene, frame: &Frame, grid: &Occupancy, n: usize) -> Option<String> {
+    for tri in voxel_triangles(scene, frame) {
+        for p in samples(&tri, n) {
+            for s in cells_holding(p.z, frame.slices) {
+                for j in cells_holding(p.y, frame.nv) {
+                    for i in cells_holding(p.x, frame.nu) {
+                        if !grid.get(i, j, s) {
+                            return Some(format!("sample {p} in empty voxel ({i}, {j}, {s})"));
+                        }
+                    }
                 }
             }
         }
     }
+    None
+}
 
-    /// Every voxel a dense sampling of a triangle touches is occupied.
-    #[test]
-    fn slicer_keeps_every_sampled_point(
-        tris in prop::collection::vec(tri_strategy(), 1..4),
-        w in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
-    ) {
-        let Some((scene, frame)) = random_frame(&tris, w, FrameParams { resolution: 32, slices: 31 }) else {
-            return Ok(());
-        };
-        let grid = cpu::slice(&scene, &frame);
-        for tri in voxel_triangles(&scene, &frame) {
-            for p in samples(&tri, 60) {
-                let [i, j, s] = [p.x.min(f64::from(frame.nu) - 1.0), p.y.min(f64::from(frame.nv) - 1.0), p.z.min(f64::from(frame.slices) - 1.0)].map(|x| x.max(0.0) as u32);
-                prop_assert!(grid.get(i, j, s), "sample {} in empty voxel ({}, {}, {})", p, i, j, s);
-            }
-        }
+/// Every voxel whose closed box holds a point of a dense sampling of a
+/// triangle is occupied, boundaries included.
+fn slicer_keeps_samples(tris: &[[Vec3; 3]], w: (f64, f64, f64)) -> Result<(), TestCaseError> {
+    let params = FrameParams {
+        resolution: 32,
+        slices: 31,
+    };
+    let Some((scene, frame)) = random_frame(tris, w, params) else {
+        return Ok(());
+    };
+    let grid = cpu::slice(&scene, &frame);
+    match lost_sample(&scene, &frame, &grid, 60) {
+        Some(message) => Err(TestCaseError::fail(message)),
+        None => Ok(()),
     }
+}
+
+/// A sampled voxel holds a point of the triangle, so the conservative rule
+/// occupies it too.
+fn sampled_within_conservative(
+    tris: &[[Vec3; 3]],
+    w: (f64, f64, f64),
+) -> Result<(), TestCaseError> {
+    let params = FrameParams {
+        resolution: 24,
+        slices: 15,
+    };
+    let Some((scene, frame)) = random_frame(tris, w, params) else {
+        return Ok(());
+    };
+    let sampled = cpu::slice_with(&scene, &frame, SliceRule::Sampled);
+    let conservative = cpu::slice(&scene, &frame);
+    let extra = sampled
+        .words()
+        .iter()
+        .zip(conservative.words())
+        .filter(|(s, c)| *s & !*c != 0)
+        .count();
+    prop_assert_eq!(extra, 0);
+    Ok(())
+}
+
+/// Cases per property in the nightly run: 20 times the regular ones.
+const NIGHTLY_CASES: u32 = 20 * 64;
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn slicer_equals_sat_per_voxel(tris in soup(6), w in direction()) {
+        slicer_matches_sat(&tris, w)?;
+    }
+
+    #[test]
+    fn slicer_keeps_every_sampled_point(tris in soup(4), w in direction()) {
+        slicer_keeps_samples(&tris, w)?;
+    }
+
+    #[test]
+    fn sampled_voxels_are_conservative_voxels(tris in soup(6), w in direction()) {
+        sampled_within_conservative(&tris, w)?;
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(NIGHTLY_CASES))]
+
+    /// Nightly: the three slicing properties above with 20 times the cases
+    /// (`cargo test --release --test slicing nightly -- --ignored`).
+    #[test]
+    #[ignore = "nightly: 20x the cases of the slicing properties"]
+    fn nightly_slicing_properties(tris in soup(6), w in direction()) {
+        slicer_matches_sat(&tris, w)?;
+        slicer_keeps_samples(&tris, w)?;
+        sampled_within_conservative(&tris, w)?;
+    }
+}
+
+/// Issue 11, proptest's minimal case: the edge from (19.79, 0, 31) to
+/// (0.21, 32, 0) passes 2⁻⁵⁰ left of the pixel corner (10, 16), but its
+/// computed midpoint is exactly (10, 16, 15.5), which voxel (10, 16, 15)'s
+/// closed box holds; the slicer left that voxel empty.
+#[test]
+fn sample_on_a_pixel_corner_is_kept() {
+    let tris = [[
+        Vec3::new(0.22867264, 0.60115325, 0.88296235),
+        Vec3::new(-0.30404854, 0.0, 0.75490296),
+        Vec3::new(-0.3469978, -0.35809958, 0.49804166),
+    ]];
+    let w = (0.1649867767462984, 0.8246768668176561, -0.8746776853970999);
+    let params = FrameParams {
+        resolution: 32,
+        slices: 31,
+    };
+    let (scene, frame) = random_frame(&tris, w, params).unwrap();
+    let grid = cpu::slice(&scene, &frame);
+    assert!(grid.get(10, 16, 15));
+    assert_eq!(lost_sample(&scene, &frame, &grid, 60), None);
 }
 
 /// The 12 triangles of the cube [-1, 1]³.
@@ -259,37 +399,7 @@ fn edge_on_and_thin_geometry_never_vanishes() {
             },
         );
         let grid = cpu::slice(&scene, &frame);
-        for tri in voxel_triangles(&scene, &frame) {
-            for p in samples(&tri, 200) {
-                let [i, j, s] = [
-                    p.x.min(f64::from(frame.nu) - 1.0),
-                    p.y.min(f64::from(frame.nv) - 1.0),
-                    p.z.min(f64::from(frame.slices) - 1.0),
-                ]
-                .map(|x| x.max(0.0) as u32);
-                assert!(grid.get(i, j, s), "w={w}: {p} lost");
-            }
-        }
-    }
-}
-
-proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
-
-    /// A sampled voxel holds a point of the triangle, so the conservative
-    /// rule occupies it too.
-    #[test]
-    fn sampled_voxels_are_conservative_voxels(
-        tris in prop::collection::vec(tri_strategy(), 1..6),
-        w in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
-    ) {
-        let Some((scene, frame)) = random_frame(&tris, w, FrameParams { resolution: 24, slices: 15 }) else {
-            return Ok(());
-        };
-        let sampled = cpu::slice_with(&scene, &frame, SliceRule::Sampled);
-        let conservative = cpu::slice(&scene, &frame);
-        let extra = sampled.words().iter().zip(conservative.words()).filter(|(s, c)| *s & !*c != 0).count();
-        prop_assert_eq!(extra, 0);
+        assert_eq!(lost_sample(&scene, &frame, &grid, 200), None, "w={w}");
     }
 }
 

@@ -304,7 +304,7 @@ fn merge(
 fn replay_pair(grid: &mut Occupancy, frame: &Frame, tri: &Triangle, column: u32) {
     let (i, j) = (column % frame.nu, column / frame.nu);
     let tri = plan::voxel_triangle(frame, tri);
-    if let Some((s1, s2)) = cpu::column_slices(&tri, i, j, frame.slices) {
+    if let Some((s1, s2)) = cpu::column_slices(&tri, i, j, frame) {
         let start = grid.column_start(i, j);
         let words = grid.words_per_column;
         set_range(&mut grid.words[start..start + words], s1, s2);
