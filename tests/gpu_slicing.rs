@@ -2,8 +2,9 @@
 //! every sample scene and on random triangle soups (edge-on, tiny, huge,
 //! near-degenerate and grid-aligned triangles), many directions per call.
 //!
-//! Without a GPU adapter each test prints a line and passes; CI installs
-//! Mesa's lavapipe (a Vulkan CPU device) so they run there.
+//! Without a GPU adapter each test prints a line and passes, unless
+//! `QVIS_REQUIRE_GPU=1` or `CI=true` is set, when each fails; CI installs
+//! Mesa's lavapipe (a Vulkan CPU device) and sets it, so they run there.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -18,31 +19,22 @@ use qvis::slice::{Occupancy, cpu};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
-const SKIP: &str = "skipping: no GPU adapter (install mesa-vulkan-drivers)";
-
-/// The shared slicer, or `None` (after printing why) when there is no adapter.
+/// The shared slicer, or `None` when there is no adapter and none is required.
 fn slicer() -> Option<&'static GpuSlicer> {
     static SLICER: OnceLock<Option<GpuSlicer>> = OnceLock::new();
-    let slicer = SLICER.get_or_init(|| open(GpuConfig::default()));
-    if slicer.is_none() {
-        println!("{SKIP}");
-    }
-    slicer.as_ref()
+    SLICER.get_or_init(|| open(GpuConfig::default())).as_ref()
 }
 
+/// A slicer of `config`: `None` when there is no adapter and none is
+/// required; any other failure fails the test.
 fn open(config: GpuConfig) -> Option<GpuSlicer> {
-    match GpuSlicer::with_config(config) {
-        Ok(slicer) => {
-            let info = slicer.adapter_info();
-            println!(
-                "adapter: {} ({:?}, {:?}, driver {} {})",
-                info.name, info.backend, info.device_type, info.driver, info.driver_info
-            );
-            Some(slicer)
-        }
-        Err(GpuError::NoAdapter(_)) => None,
-        Err(e) => panic!("GPU slicer: {e}"),
-    }
+    let slicer = GpuSlicer::open_or_skip(config).unwrap_or_else(|e| panic!("GPU slicer: {e}"))?;
+    let info = slicer.adapter_info();
+    println!(
+        "adapter: {} ({:?}, {:?}, driver {} {})",
+        info.name, info.backend, info.device_type, info.driver, info.driver_info
+    );
+    Some(slicer)
 }
 
 fn frames(scene: &Scene, set: &DirectionSet, params: FrameParams) -> Vec<Frame> {
@@ -388,4 +380,28 @@ fn five_trees_timings() {
         println!("5trees {resolution}/{slices}: {comparison}");
         assert!(comparison.identical);
     }
+}
+
+/// Issue 11's case (an edge through a pixel corner, to rounding): the GPU,
+/// like the CPU, keeps the voxel whose closed box holds the edge's midpoint.
+#[test]
+fn pixel_corner_case_matches_cpu() {
+    let Some(slicer) = slicer() else { return };
+    // The f32 vertices of tests/slicing.rs's case, exactly.
+    let tri = [
+        glam::Vec3::new(0.22867264, 0.60115325, 0.88296235),
+        glam::Vec3::new(-0.30404854, 0.0, 0.75490296),
+        glam::Vec3::new(-0.3469978, -0.35809958, 0.49804166),
+    ]
+    .map(glam::Vec3::as_dvec3);
+    let scene = Scene::from_world("corner", &[tri], LoadStats::default());
+    let w = DVec3::new(0.1649867767462984, 0.8246768668176561, -0.8746776853970999);
+    let params = FrameParams {
+        resolution: 32,
+        slices: 31,
+    };
+    let frame = Frame::new(&scene, w.normalize(), params);
+    let grid = slicer.slice(&scene, &frame).expect("slicing");
+    assert!(grid.get(10, 16, 15));
+    assert_matches_cpu(slicer, &scene, &[frame], "issue 11");
 }

@@ -29,7 +29,11 @@
 //! moved by at most E. So each pair is clipped twice, to the prism grown by
 //! d = 2⁻¹⁷·M = 128·u·M (> 2E) and to the prism shrunk by d, and the depth
 //! ranges are grown and shrunk by d: the grown one contains the slices the
-//! CPU marks for the pair and the shrunk one is contained in them. When the
+//! CPU marks for the pair and the shrunk one is contained in them. (The CPU
+//! grows every voxel box by its rounding allowance ε, [`cpu::tolerance`]; for
+//! a triangle that reaches the grid ε ≤ 2⁻⁴⁴·(n + 2 + extent), n the grid's
+//! largest side, which stays below d − 2E ≥ 2⁻¹⁹·(extent + 4) for any grid
+//! under 2²⁶ voxels a side, so the containments hold with it.) When the
 //! two agree they *are* the CPU's slices and the GPU sets them; when they do
 //! not (the triangle is within about d of a boundary, or clipping overflowed
 //! its 8 points) the pair is listed as *uncertain*, and the CPU replays it in
@@ -67,11 +71,20 @@ use super::{Occupancy, cpu, set_range};
 use crate::frame::Frame;
 use crate::scene::{Scene, Triangle};
 
+/// The environment variable that makes a missing adapter an error where a
+/// check would otherwise be skipped (see [`gpu_required`]).
+pub const REQUIRE_GPU_VAR: &str = "QVIS_REQUIRE_GPU";
+
 /// Errors of the GPU slicer.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
     #[error("no GPU adapter on the Vulkan backend (install mesa-vulkan-drivers): {0}")]
     NoAdapter(#[source] wgpu::RequestAdapterError),
+    #[error(
+        "no GPU adapter on the Vulkan backend (install mesa-vulkan-drivers), and one is \
+         required ({REQUIRE_GPU_VAR}=1 or CI=true): {0}"
+    )]
+    Required(#[source] wgpu::RequestAdapterError),
     #[error("{adapter}: cannot open the device: {source}")]
     Device {
         adapter: String,
@@ -167,6 +180,25 @@ impl GpuSlicer {
             max_uncertain,
             buffers: Mutex::new(buffers),
         })
+    }
+
+    /// Open the Vulkan adapter for a check that needs one (the GPU tests):
+    /// `Ok(None)` when there is none and none is required ([`gpu_required`]),
+    /// after saying on stderr that the check is skipped; a missing adapter
+    /// when one is required is [`GpuError::Required`], so CI cannot pass by
+    /// skipping.
+    pub fn open_or_skip(config: GpuConfig) -> Result<Option<Self>, GpuError> {
+        match Self::with_config(config) {
+            Ok(slicer) => Ok(Some(slicer)),
+            Err(GpuError::NoAdapter(e)) if gpu_required() => Err(GpuError::Required(e)),
+            Err(GpuError::NoAdapter(e)) => {
+                eprintln!(
+                    "skipping: {e} (install mesa-vulkan-drivers; {REQUIRE_GPU_VAR}=1 fails instead)"
+                );
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
     }
 
     /// The adapter: its name, backend and device type.
@@ -267,6 +299,16 @@ impl GpuSlicer {
             buffers.uncertain_capacity = found.next_power_of_two().min(self.max_uncertain);
             flight = buffers.submit(&self.gpu, &batch, set);
         }
+    }
+}
+
+/// Must a check that needs a GPU have one? [`REQUIRE_GPU_VAR`] decides when
+/// set (`1` or `true`: yes), else `CI=true` (as CI services set it) does.
+pub fn gpu_required() -> bool {
+    let yes = |value: String| matches!(value.trim().to_ascii_lowercase().as_str(), "1" | "true");
+    match std::env::var(REQUIRE_GPU_VAR) {
+        Ok(value) => yes(value),
+        Err(_) => std::env::var("CI").is_ok_and(yes),
     }
 }
 
