@@ -1287,8 +1287,8 @@ fn the_token_guards_mutations_only() {
 /// slicer lacks, `require` fails the build with a message that says why.
 #[test]
 fn gpu_builds_equal_cpu_builds() {
-    if qvis::slice::gpu::GpuSlicer::new().is_err() {
-        println!("skipping: no GPU adapter (install mesa-vulkan-drivers)");
+    let gpu = qvis::slice::gpu::GpuSlicer::open_or_skip(Default::default());
+    if gpu.unwrap_or_else(|e| panic!("GPU slicer: {e}")).is_none() {
         return;
     }
     let folders = Folders::with(&["ground_box"]);
