@@ -2,8 +2,10 @@
 //!
 //! The reference rule is conservative: a voxel is occupied when a triangle
 //! meets its closed box, so thin and edge-on geometry is never lost.
-//! [`cpu`] computes it exactly per pixel column (see there); [`overlap`] is an
-//! independent separating-axis triangle–box test that the tests hold it to.
+//! [`cpu`] computes it per pixel column, every box grown by a rounding
+//! allowance so a point computed on a boundary keeps every voxel around it
+//! (see there); [`overlap`] is an independent separating-axis triangle–box
+//! test that the tests hold it to.
 
 pub mod cpu;
 pub mod gpu;

@@ -1,7 +1,7 @@
 //! Separating-axis triangle–box overlap (Akenine-Möller, 2001), in f64.
 //!
 //! The slicer does not call this per voxel (it clips per column instead,
-//! which is exact and far cheaper for large triangles); it is the independent
+//! which is far cheaper for large triangles); it is the independent
 //! definition that the slicer's output is tested against.
 
 use glam::DVec3;
