@@ -180,7 +180,7 @@ impl Config {
         if let Some((key, _)) = limits.iter().find(|(_, v)| *v == 0) {
             return invalid(key, "must be positive".into());
         }
-        if !(self.limits.build_seconds > 0.0) {
+        if self.limits.build_seconds.is_nan() || self.limits.build_seconds <= 0.0 {
             return invalid("limits.build_seconds", "must be positive".into());
         }
         if self.limits.request_timeout_seconds == 0 {
