@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use glam::DVec3;
-use qvis::scene::{Scene, SceneError};
+use qvis::scene::{BufferProblem, ExternalFiles, LoadLimits, Scene, SceneProblem};
 
 /// The real models and their triangle counts, from `scenes-real/README.md`.
 const REAL_MODELS: [(&str, usize); 6] = [
@@ -70,7 +70,8 @@ fn node_transforms_compose_down_the_hierarchy() {
         nodes: Some(
             r#""nodes":[{"translation":[10,0,0],"scale":[2,2,2],"children":[1]},
                         {"translation":[0,1,0],"scale":[1,1,3],"mesh":0}],
-               "scenes":[{"nodes":[0]}],"scene":0"#,
+               "scenes":[{"nodes":[0]}],"scene":0"#
+                .into(),
         ),
         ..Doc::default()
     }
@@ -170,7 +171,7 @@ fn degenerate_and_non_finite_triangles_are_dropped_and_counted() {
 }
 
 #[test]
-fn glb_and_external_buffers_load_and_a_missing_buffer_is_an_io_error() {
+fn glb_and_external_buffers_load_and_a_missing_buffer_is_named_by_its_uri() {
     let doc = Doc::default().prim(TRIANGLES, &[[0., 0., 0.], [1., 0., 0.], [0., 1., 0.]], None);
     let dir = TempDir::new("buffers");
     std::fs::write(dir.0.join("t.glb"), doc.glb()).unwrap();
@@ -178,8 +179,12 @@ fn glb_and_external_buffers_load_and_a_missing_buffer_is_an_io_error() {
 
     let (json, bin) = doc.gltf_with_bin("my%20geometry.bin");
     std::fs::write(dir.0.join("t.gltf"), &json).unwrap();
-    let error = Scene::load(&dir.0.join("t.gltf")).unwrap_err();
-    assert!(matches!(error, SceneError::Io { ref path, .. } if path.ends_with("my geometry.bin")));
+    let error = Scene::load(&dir.0.join("t.gltf")).unwrap_err().problem;
+    assert!(
+        matches!(error, SceneProblem::Buffer { index: 0, ref uri, problem: BufferProblem::Unreadable(_) }
+            if uri == "my%20geometry.bin"),
+        "{error}"
+    );
     std::fs::write(dir.0.join("my geometry.bin"), bin).unwrap();
     assert_eq!(load(&dir.0.join("t.gltf")).stats.triangles_read, 1);
 }
@@ -190,7 +195,7 @@ fn malformed_files_are_errors_not_panics() {
     let error_for = |name: &str, bytes: &[u8]| {
         let path = dir.0.join(name);
         std::fs::write(&path, bytes).unwrap();
-        Scene::load(&path).err()
+        Scene::load(&path).err().map(|e| e.problem)
     };
     let mut short_glb = b"glTF\x02\0\0\0\x04\0\0\0".to_vec();
     short_glb.extend_from_slice(&[0; 8]);
@@ -204,19 +209,19 @@ fn malformed_files_are_errors_not_panics() {
         .replace(r#""count":3"#, r#""count":3000000000"#);
     assert!(matches!(
         error_for("garbage.gltf", b"{ not json"),
-        Some(SceneError::Gltf { .. })
+        Some(SceneProblem::Gltf(_))
     ));
     assert!(matches!(
         error_for("short.glb", &short_glb),
-        Some(SceneError::Gltf { .. })
+        Some(SceneProblem::Gltf(_))
     ));
     assert!(matches!(
         error_for("accessor.gltf", missing_accessor.as_bytes()),
-        Some(SceneError::Gltf { .. })
+        Some(SceneProblem::Gltf(_))
     ));
     assert!(matches!(
         error_for("count.gltf", too_many_vertices.as_bytes()),
-        Some(SceneError::Empty { .. })
+        Some(SceneProblem::Empty { .. })
     ));
 }
 
@@ -224,7 +229,8 @@ fn malformed_files_are_errors_not_panics() {
 fn a_node_cycle_is_cut_with_a_warning() {
     let doc = Doc {
         nodes: Some(
-            r#""nodes":[{"mesh":0,"children":[1]},{"children":[0]}],"scenes":[{"nodes":[0]}]"#,
+            r#""nodes":[{"mesh":0,"children":[1]},{"children":[0]}],"scenes":[{"nodes":[0]}]"#
+                .into(),
         ),
         ..Doc::default()
     }
@@ -239,7 +245,7 @@ fn a_node_cycle_is_cut_with_a_warning() {
 }
 
 #[test]
-fn obj_faces_are_triangulated_and_a_missing_mtl_only_warns() {
+fn obj_faces_are_triangulated() {
     let dir = TempDir::new("obj");
     let path = dir.0.join("quad-and-triangle.obj");
     let obj = "mtllib missing.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\n\
@@ -249,11 +255,433 @@ fn obj_faces_are_triangulated_and_a_missing_mtl_only_warns() {
     assert_eq!(stats.triangles_read, 3);
     assert_eq!(stats.kept(), 3);
     assert_eq!(stats.mesh_instances, 1);
+}
+
+/// Issue 11, finding 1: an uploaded `.glb` whose buffer is `/etc/passwd`
+/// was accepted and its bounds built from the file's bytes.
+#[test]
+fn finding1_an_upload_cannot_read_a_host_file_by_absolute_uri() {
+    refused_naming_the_uri("/etc/passwd");
+    refused_alike_whether_it_exists("absolute", |outside| {
+        [outside.join("secret.bin"), outside.join("missing.bin")].map(|p| p.display().to_string())
+    });
+}
+
+/// Issue 11, finding 1: the same through `../../../../etc/passwd`.
+#[test]
+fn finding1_an_upload_cannot_read_a_host_file_by_relative_uri() {
+    refused_naming_the_uri("../../../../etc/passwd");
+    refused_alike_whether_it_exists("relative", |_| {
+        ["../secret.bin".into(), "../missing.bin".into()]
+    });
+}
+
+/// Issue 11, finding 2: `"uri": "/dev/zero"` was read without bound.
+#[test]
+fn finding2_dev_zero_and_other_non_regular_files_are_refused() {
+    let dir = TempDir::new("dev-zero");
+    let doc = triangle();
+    let zero = doc.glb_with_buffer(r#"{"byteLength":36,"uri":"/dev/zero"}"#);
+    let problem = |rule| {
+        load_limited(&dir, "zero.glb", &zero, rule)
+            .unwrap_err()
+            .problem
+    };
+    assert!(matches!(
+        problem(ExternalFiles::Embedded),
+        SceneProblem::Buffer {
+            problem: BufferProblem::NotEmbedded,
+            ..
+        }
+    ));
+    assert!(matches!(
+        problem(ExternalFiles::SameFolder),
+        SceneProblem::Buffer {
+            problem: BufferProblem::NotInFolder,
+            ..
+        }
+    ));
+    // Even the CLI reads only regular files.
+    assert!(matches!(
+        problem(ExternalFiles::Any),
+        SceneProblem::Buffer {
+            problem: BufferProblem::NotAFile,
+            ..
+        }
+    ));
+    // A symlink in the scene's folder to /dev/zero is no way in either.
+    std::os::unix::fs::symlink("/dev/zero", dir.0.join("zero.bin")).unwrap();
+    let (linked, _) = doc.gltf_with_bin("zero.bin");
+    let problem = load_limited(
+        &dir,
+        "linked.gltf",
+        linked.as_bytes(),
+        ExternalFiles::SameFolder,
+    )
+    .unwrap_err()
+    .problem;
     assert!(
-        has_warning(&stats.warnings, "missing.mtl"),
-        "{:?}",
-        stats.warnings
+        matches!(
+            problem,
+            SceneProblem::Buffer {
+                problem: BufferProblem::NotInFolder,
+                ..
+            }
+        ),
+        "{problem}"
     );
+    // A FIFO is refused before it is opened (opening one waits for a writer).
+    let fifo = dir.0.join("fifo.bin");
+    if std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success())
+    {
+        let (piped, _) = doc.gltf_with_bin("fifo.bin");
+        for rule in [ExternalFiles::SameFolder, ExternalFiles::Any] {
+            let problem = load_limited(&dir, "piped.gltf", piped.as_bytes(), rule)
+                .unwrap_err()
+                .problem;
+            assert!(matches!(problem, SceneProblem::Buffer { .. }), "{problem}");
+        }
+    } else {
+        eprintln!("mkfifo unavailable: the FIFO case is not run");
+    }
+}
+
+/// Issue 11, finding 2: every read is bounded: a buffer file by its
+/// byteLength, all reads together by `max_read_bytes`.
+#[test]
+fn finding2_reads_are_bounded_by_byte_length_and_the_read_limit() {
+    let dir = TempDir::new("bounded");
+    let doc = triangle();
+    // A 64 GiB sparse file whose first 36 bytes are the buffer.
+    let (json, bin) = doc.gltf_with_bin("huge.bin");
+    let huge = std::fs::File::create(dir.0.join("huge.bin")).unwrap();
+    std::io::Write::write_all(&mut &huge, &bin).unwrap();
+    huge.set_len(64 << 30).unwrap();
+    let scene = load_limited(
+        &dir,
+        "huge.gltf",
+        json.as_bytes(),
+        ExternalFiles::SameFolder,
+    )
+    .unwrap();
+    assert_eq!(scene.stats.triangles_read, 1);
+
+    // A byteLength beyond what is left of the limit is refused unread.
+    let json = json.replace(r#""byteLength":36"#, r#""byteLength":68719476736"#);
+    let problem = load_limited(
+        &dir,
+        "long.gltf",
+        json.as_bytes(),
+        ExternalFiles::SameFolder,
+    )
+    .unwrap_err()
+    .problem;
+    assert!(
+        matches!(
+            problem,
+            SceneProblem::Buffer {
+                problem: BufferProblem::OverLimit { .. },
+                ..
+            }
+        ),
+        "{problem}"
+    );
+
+    // The scene file itself is bounded too.
+    let path = dir.0.join("big.gltf");
+    std::fs::write(&path, doc.gltf()).unwrap();
+    let limits = LoadLimits {
+        max_read_bytes: 100,
+        ..LoadLimits::default()
+    };
+    let problem = Scene::load_with(&path, &limits).unwrap_err().problem;
+    assert!(
+        matches!(problem, SceneProblem::TooLarge { limit: 100 }),
+        "{problem}"
+    );
+}
+
+/// A data URI must hold its buffer's byteLength (and at most its padding more).
+#[test]
+fn a_data_uri_must_match_its_byte_length() {
+    let dir = TempDir::new("data-uri");
+    let doc = triangle();
+    let (bin, members) = doc.encode();
+    let load_data = |data: &[u8], byte_length: usize| {
+        let gltf = doc.document(&members, &data_uri_buffer(data, byte_length));
+        load_limited(&dir, "data.gltf", gltf.as_bytes(), ExternalFiles::Embedded)
+    };
+    let padded = [&bin[..], &[0; 3]].concat();
+    assert_eq!(load_data(&padded, 36).unwrap().stats.triangles_read, 1);
+    let long = [&bin[..], &[0; 4]].concat();
+    for (data, byte_length) in [(&long, 36), (&bin, 40)] {
+        let problem = load_data(data, byte_length).unwrap_err().problem;
+        let decoded = data.len();
+        assert!(
+            matches!(problem, SceneProblem::Buffer { problem: BufferProblem::WrongLength { decoded: d, .. }, .. } if d == decoded),
+            "{problem}"
+        );
+    }
+}
+
+/// Issue 11, finding 3: a small `.glb` with 100,000 nodes instancing one
+/// 10,000-triangle mesh aborted the process allocating 5.9 GB.
+#[test]
+fn finding3_an_instancing_bomb_is_refused_before_anything_is_gathered() {
+    let corners: Vec<u32> = [0, 1, 2].repeat(10_000);
+    let nodes = vec![r#"{"mesh":0}"#; 100_000].join(",");
+    // No scenes: every root node is placed.
+    let bomb = Doc {
+        nodes: Some(format!(r#""nodes":[{nodes}]"#)),
+        ..Doc::default()
+    }
+    .prim(
+        TRIANGLES,
+        &[[0., 0., 0.], [1., 0., 0.], [0., 1., 0.]],
+        Some((U8, &corners)),
+    )
+    .glb();
+    assert!(bomb.len() < 2 << 20, "{} bytes", bomb.len());
+    let dir = TempDir::new("bomb");
+    let path = dir.0.join("bomb.glb");
+    std::fs::write(&path, &bomb).unwrap();
+    let limits = LoadLimits {
+        max_triangles: 20_000_000,
+        ..LoadLimits::default()
+    };
+    for error in [Scene::load_with(&path, &limits), Scene::load(&path)].map(Result::unwrap_err) {
+        assert!(
+            matches!(
+                error.problem,
+                SceneProblem::TooManyTriangles {
+                    triangles: 1_000_000_000,
+                    ..
+                }
+            ),
+            "{error}"
+        );
+    }
+    // Gathering would take 72 GB; refusing takes a few MB.
+    if let Some(peak) = peak_memory_bytes() {
+        assert!(peak < 1 << 30, "peak memory {peak} bytes");
+    }
+}
+
+/// Declared counts large enough to overflow a product saturate, and are refused.
+#[test]
+fn triangle_counts_that_overflow_are_refused() {
+    let nodes = vec![r#"{"mesh":0}"#; 16].join(",");
+    let gltf = Doc {
+        nodes: Some(format!(r#""nodes":[{nodes}]"#)),
+        ..Doc::default()
+    }
+    .prim(
+        TRIANGLES,
+        &[[0., 0., 0.], [1., 0., 0.], [0., 1., 0.]],
+        Some((U8, &[0, 1, 2])),
+    )
+    .gltf();
+    // Index view and accessor claim 2^62 one-byte indices.
+    let huge = 1u64 << 62;
+    let gltf = gltf
+        .replace(
+            r#""byteLength":39"#,
+            &format!(r#""byteLength":{}"#, huge + 40),
+        )
+        .replace(
+            r#""byteOffset":36,"byteLength":3"#,
+            &format!(r#""byteOffset":36,"byteLength":{huge}"#),
+        )
+        .replace(
+            r#""count":3,"type":"SCALAR""#,
+            &format!(r#""count":{huge},"type":"SCALAR""#),
+        );
+    let dir = TempDir::new("overflow");
+    let error = load_limited(
+        &dir,
+        "overflow.gltf",
+        gltf.as_bytes(),
+        ExternalFiles::Embedded,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(
+            error.problem,
+            SceneProblem::TooManyTriangles {
+                triangles: u64::MAX,
+                ..
+            }
+        ),
+        "{error}"
+    );
+}
+
+/// Scenes registered by path may read their own folder, and nothing else.
+#[test]
+fn same_folder_allows_a_sibling_bin_and_refuses_escapes() {
+    let dir = TempDir::new("same-folder");
+    let scene_dir = dir.0.join("scene");
+    std::fs::create_dir(&scene_dir).unwrap();
+    let (_, bin) = triangle().gltf_with_bin("");
+    std::fs::write(scene_dir.join("sibling.bin"), &bin).unwrap();
+    std::fs::write(dir.0.join("outside.bin"), &bin).unwrap();
+    std::os::unix::fs::symlink(dir.0.join("outside.bin"), scene_dir.join("link.bin")).unwrap();
+    std::os::unix::fs::symlink(&dir.0, scene_dir.join("up")).unwrap();
+    let confined = |uri: &str| {
+        let (json, _) = triangle().gltf_with_bin(uri);
+        let path = scene_dir.join("t.gltf");
+        std::fs::write(&path, json).unwrap();
+        let limits = LoadLimits {
+            external_files: ExternalFiles::SameFolder,
+            ..LoadLimits::default()
+        };
+        Scene::load_with(&path, &limits)
+    };
+    assert_eq!(confined("sibling.bin").unwrap().stats.triangles_read, 1);
+    assert_eq!(confined("./sibling.bin").unwrap().stats.triangles_read, 1);
+    let outside = dir.0.join("outside.bin").display().to_string();
+    for uri in ["../outside.bin", "link.bin", "up/outside.bin", &outside] {
+        let problem = confined(uri).unwrap_err().problem;
+        assert!(
+            matches!(
+                problem,
+                SceneProblem::Buffer {
+                    problem: BufferProblem::NotInFolder,
+                    ..
+                }
+            ),
+            "{uri}: {problem}"
+        );
+    }
+    // The CLI reads the user's own files wherever they are.
+    let (json, _) = triangle().gltf_with_bin("../outside.bin");
+    std::fs::write(scene_dir.join("cli.gltf"), json).unwrap();
+    assert_eq!(load(&scene_dir.join("cli.gltf")).stats.triangles_read, 1);
+}
+
+/// OBJ material libraries are never opened: loading tells nothing about
+/// whether the paths they name exist.
+#[test]
+fn obj_material_libraries_are_never_read() {
+    let dir = TempDir::new("mtllib");
+    std::fs::write(dir.0.join("present.mtl"), "this is not a material library").unwrap();
+    let stats: Vec<_> = ["/etc/passwd", "present.mtl", "missing.mtl", "/dev/zero"]
+        .map(|library| {
+            let obj = format!("mtllib {library}\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl x\nf 1 2 3\n");
+            load_limited(&dir, "m.obj", obj.as_bytes(), ExternalFiles::Embedded)
+                .unwrap()
+                .stats
+        })
+        .into();
+    assert!(
+        stats
+            .iter()
+            .all(|s| s == &stats[0] && s.warnings.is_empty()),
+        "{stats:?}"
+    );
+}
+
+/// OBJ faces count against the triangle limit too.
+#[test]
+fn obj_triangles_are_limited() {
+    let dir = TempDir::new("obj-limit");
+    let path = dir.0.join("quads.obj");
+    std::fs::write(
+        &path,
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\nf 1 2 3 4\n",
+    )
+    .unwrap();
+    let limits = LoadLimits {
+        max_triangles: 3,
+        ..LoadLimits::default()
+    };
+    let problem = Scene::load_with(&path, &limits).unwrap_err().problem;
+    assert!(
+        matches!(
+            problem,
+            SceneProblem::TooManyTriangles {
+                triangles: 4,
+                limit: 3
+            }
+        ),
+        "{problem}"
+    );
+}
+
+/// An upload whose buffer is `uri` is refused, naming the uri as written.
+fn refused_naming_the_uri(uri: &str) {
+    let dir = TempDir::new(&format!("named-{}", uri.len()));
+    let glb = triangle().glb_with_buffer(&format!(r#"{{"byteLength":36,"uri":"{uri}"}}"#));
+    let error = load_limited(&dir, "upload.glb", &glb, ExternalFiles::Embedded).unwrap_err();
+    assert_eq!(
+        error.public_message(),
+        format!(r#"buffer 0: uri "{uri}" is not an embedded data: buffer"#)
+    );
+}
+
+/// A scene in `scene/` of a fresh folder, whose buffer is one of the two
+/// uris that `uris` gives, is refused under `Embedded` and `SameFolder` with
+/// the same message but for the uri, though the first names an existing
+/// file: `secret.bin` in the folder that `uris` is given, outside `scene/`.
+fn refused_alike_whether_it_exists(name: &str, uris: impl FnOnce(&Path) -> [String; 2]) {
+    let dir = TempDir::new(&format!("alike-{name}"));
+    let scene_dir = dir.0.join("scene");
+    std::fs::create_dir(&scene_dir).unwrap();
+    let (_, bin) = triangle().gltf_with_bin("");
+    std::fs::write(dir.0.join("secret.bin"), bin).unwrap();
+    let uris = uris(&dir.0);
+    for rule in [ExternalFiles::Embedded, ExternalFiles::SameFolder] {
+        let messages = uris.clone().map(|uri| {
+            let glb = triangle().glb_with_buffer(&format!(r#"{{"byteLength":36,"uri":"{uri}"}}"#));
+            let path = scene_dir.join("upload.glb");
+            std::fs::write(&path, glb).unwrap();
+            let limits = LoadLimits {
+                external_files: rule,
+                ..LoadLimits::default()
+            };
+            let error = Scene::load_with(&path, &limits).unwrap_err();
+            assert!(
+                matches!(error.problem, SceneProblem::Buffer { .. }),
+                "{error}"
+            );
+            let message = error.public_message();
+            assert!(!message.contains("upload.glb"), "{message}");
+            message.replace(&uri, "URI")
+        });
+        assert_eq!(messages[0], messages[1], "{rule:?}");
+    }
+}
+
+/// One triangle, its 36-byte buffer in a data URI by default.
+fn triangle() -> Doc {
+    Doc::default().prim(TRIANGLES, &[[0., 0., 0.], [1., 0., 0.], [0., 1., 0.]], None)
+}
+
+/// Write `bytes` as `name` in `dir` and load it with `external_files` and default sizes.
+fn load_limited(
+    dir: &TempDir,
+    name: &str,
+    bytes: &[u8],
+    external_files: ExternalFiles,
+) -> Result<Scene, qvis::scene::SceneError> {
+    let path = dir.0.join(name);
+    std::fs::write(&path, bytes).unwrap();
+    let limits = LoadLimits {
+        external_files,
+        ..LoadLimits::default()
+    };
+    Scene::load_with(&path, &limits)
+}
+
+/// The process's peak resident memory, where the system tells it.
+fn peak_memory_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|line| line.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 fn load(path: &Path) -> Scene {
@@ -302,7 +730,7 @@ struct Prim {
 struct Doc {
     prims: Vec<Prim>,
     /// `nodes`, `scenes` and `scene` members; default: one root node per mesh.
-    nodes: Option<&'static str>,
+    nodes: Option<String>,
     /// Further top-level members.
     extra: &'static str,
     /// Whether every primitive uses material 0.
@@ -322,14 +750,7 @@ impl Doc {
     /// The document with its buffer in a base64 data URI.
     fn gltf(&self) -> String {
         let (bin, members) = self.encode();
-        let uri = format!(
-            "data:application/octet-stream;base64,{}",
-            BASE64.encode(&bin)
-        );
-        self.document(
-            &members,
-            &format!(r#"{{"byteLength":{},"uri":"{uri}"}}"#, bin.len()),
-        )
+        self.document(&members, &data_uri_buffer(&bin, bin.len()))
     }
 
     /// The document referring to its buffer as the file `uri`, and the buffer.
@@ -342,21 +763,14 @@ impl Doc {
     /// The document as GLB, its buffer in the binary chunk.
     fn glb(&self) -> Vec<u8> {
         let (bin, members) = self.encode();
-        let mut json = self.document(&members, &format!(r#"{{"byteLength":{}}}"#, bin.len()));
-        while !json.len().is_multiple_of(4) {
-            json.push(' ');
-        }
-        let length = 12 + 8 + json.len() + 8 + bin.len();
-        let mut glb = b"glTF".to_vec();
-        for word in [2, length, json.len()] {
-            glb.extend_from_slice(&(word as u32).to_le_bytes());
-        }
-        glb.extend_from_slice(b"JSON");
-        glb.extend_from_slice(json.as_bytes());
-        glb.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-        glb.extend_from_slice(b"BIN\0");
-        glb.extend_from_slice(&bin);
-        glb
+        let json = self.document(&members, &format!(r#"{{"byteLength":{}}}"#, bin.len()));
+        glb(json, Some(&bin))
+    }
+
+    /// The document as GLB without a binary chunk, its buffer given as JSON.
+    fn glb_with_buffer(&self, buffer: &str) -> Vec<u8> {
+        let (_, members) = self.encode();
+        glb(self.document(&members, buffer), None)
     }
 
     fn document(&self, members: &str, buffer: &str) -> String {
@@ -373,7 +787,7 @@ impl Doc {
             r#""asset":{"version":"2.0"}"#.to_string(),
             members.to_string(),
             format!(r#""buffers":[{buffer}]"#),
-            self.nodes.map_or(default_nodes, str::to_string),
+            self.nodes.clone().unwrap_or(default_nodes),
         ];
         parts.extend((!self.extra.is_empty()).then(|| self.extra.to_string()));
         format!("{{{}}}", parts.join(","))
@@ -440,6 +854,36 @@ impl Layout {
         ));
         self.accessors.len() - 1
     }
+}
+
+/// A buffer holding `data` in a base64 data URI, declaring `byte_length` bytes.
+fn data_uri_buffer(data: &[u8], byte_length: usize) -> String {
+    let uri = format!(
+        "data:application/octet-stream;base64,{}",
+        BASE64.encode(data)
+    );
+    format!(r#"{{"byteLength":{byte_length},"uri":"{uri}"}}"#)
+}
+
+/// A GLB file: the JSON chunk, then the binary chunk if any.
+fn glb(mut json: String, bin: Option<&[u8]>) -> Vec<u8> {
+    while !json.len().is_multiple_of(4) {
+        json.push(' ');
+    }
+    let bin_chunk = bin.map_or(0, |bin| 8 + bin.len());
+    let length = 12 + 8 + json.len() + bin_chunk;
+    let mut glb = b"glTF".to_vec();
+    for word in [2, length, json.len()] {
+        glb.extend_from_slice(&(word as u32).to_le_bytes());
+    }
+    glb.extend_from_slice(b"JSON");
+    glb.extend_from_slice(json.as_bytes());
+    if let Some(bin) = bin {
+        glb.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+        glb.extend_from_slice(b"BIN\0");
+        glb.extend_from_slice(bin);
+    }
+    glb
 }
 
 fn index_bytes(kind: u32, indices: &[u32]) -> Vec<u8> {

@@ -17,11 +17,16 @@
 //! Every check that keeps the crate from panicking on a malformed file is
 //! made here before the crate is asked to read, and notes which crate
 //! assumption it covers.
+//!
+//! Nothing is gathered before it is known to fit [`LoadLimits`]: the
+//! triangles of every instance are counted from the accessors' declared
+//! sizes (each checked to lie inside its bufferView), and only then are
+//! buffers read, each no further than its `byteLength`, from where
+//! [`LoadLimits::external_files`] allows.
 
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
-use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use base64::Engine as _;
 use base64::engine::{DecodePaddingMode, GeneralPurpose, GeneralPurposeConfig};
@@ -33,7 +38,8 @@ use gltf::mesh::Mode;
 use gltf::scene::Transform;
 use gltf::{Accessor, Buffer, Document, Gltf, Mesh, Node, Primitive, Semantic};
 
-use super::{LoadStats, SceneError};
+use super::files::{BufferFiles, ReadBudget};
+use super::{BufferProblem, LoadLimits, LoadStats, SceneProblem};
 
 /// Top-level members that geometry reading goes through.
 const GEOMETRY_MEMBERS: [&str; 7] = [
@@ -49,6 +55,13 @@ const GEOMETRY_MEMBERS: [&str; 7] = [
 /// Validation errors quoted in a fatal error message; the rest are counted.
 const QUOTED_ERRORS: usize = 5;
 
+/// Characters of a buffer uri quoted in an error (a data URI holds the whole buffer).
+const QUOTED_URI_CHARS: usize = 64;
+
+/// Bytes a decoded data URI may hold past its buffer's byteLength: writers
+/// pad buffers to 4 bytes, as the GLB binary chunk is.
+const DATA_URI_PADDING: usize = 3;
+
 /// Base64 as in data URIs; some writers drop the padding.
 const BASE64: GeneralPurpose = GeneralPurpose::new(
     &base64::alphabet::STANDARD,
@@ -61,18 +74,34 @@ type Buffers<'a> = Vec<Option<Cow<'a, [u8]>>>;
 /// A mesh placed in the world by a node.
 type Instance<'a> = (Mesh<'a>, DMat4);
 
-/// Read every triangle of every mesh instance reachable from the default scene, in world space.
-pub fn read(path: &Path) -> Result<(Vec<[DVec3; 3]>, LoadStats), SceneError> {
-    let bytes = fs::read(path).map_err(|source| io_error(path, source))?;
-    let gltf = parse(&bytes).map_err(|message| gltf_error(path, message))?;
+/// Read every triangle of every mesh instance reachable from the default
+/// scene, in world space.
+///
+/// The triangles that the instances expand to are counted from the
+/// document's declared accessor sizes before any buffer is read or any
+/// triangle gathered, and refused beyond `limits.max_triangles`.
+pub fn read(
+    path: &Path,
+    limits: &LoadLimits,
+) -> Result<(Vec<[DVec3; 3]>, LoadStats), SceneProblem> {
+    let mut budget = ReadBudget::new(limits);
+    let bytes = budget.read_scene_file(path)?;
+    let gltf = parse(&bytes).map_err(SceneProblem::Gltf)?;
     let mut log = Log {
         path,
         stats: LoadStats::default(),
     };
-    validate(gltf.document.as_json(), &mut log).map_err(|message| gltf_error(path, message))?;
+    validate(gltf.document.as_json(), &mut log).map_err(SceneProblem::Gltf)?;
     let instances = instances(&gltf.document, &mut log);
-    let buffers = load_buffers(path, &gltf, &instances, &mut log)?;
-    let world = place(&instances, &buffers, &mut log);
+    let plans = plan_meshes(&instances, &mut log);
+    let triangles = instances
+        .iter()
+        .map(|(mesh, _)| plans[&mesh.index()].triangles)
+        .fold(0, u64::saturating_add);
+    SceneProblem::check_triangles(triangles, limits)?;
+    let files = BufferFiles::new(path, limits.external_files);
+    let buffers = load_buffers(&gltf, &plans, &files, &mut budget, &mut log)?;
+    let world = place(&instances, &plans, &buffers, &mut log);
     Ok((world, log.stats))
 }
 
@@ -86,20 +115,6 @@ impl Log<'_> {
     fn warn(&mut self, message: String) {
         tracing::warn!("{}: {message}", self.path.display());
         self.stats.warnings.push(message);
-    }
-}
-
-fn io_error(path: &Path, source: std::io::Error) -> SceneError {
-    SceneError::Io {
-        path: path.display().to_string(),
-        source,
-    }
-}
-
-fn gltf_error(path: &Path, message: impl ToString) -> SceneError {
-    SceneError::Gltf {
-        path: path.display().to_string(),
-        message: message.to_string(),
     }
 }
 
@@ -262,17 +277,96 @@ fn is_triangles(mode: Mode) -> bool {
     )
 }
 
-/// Load the buffers that the triangle primitives of `instances` read, and no
-/// others: the rest may hold images or animations that were not shipped.
+/// The triangle primitives of one mesh that pass the checks made on the
+/// document alone, and the triangles they declare.
+#[derive(Default)]
+struct MeshPlan<'a> {
+    primitives: Vec<Primitive<'a>>,
+    /// Triangles that `primitives` declare (saturating).
+    triangles: u64,
+    /// Point and line primitives skipped.
+    skipped: usize,
+}
+
+/// Plans of the meshes that `instances` place, by mesh index: a mesh is
+/// checked, and its problems told, once however often it is placed.
+fn plan_meshes<'a>(instances: &[Instance<'a>], log: &mut Log) -> HashMap<usize, MeshPlan<'a>> {
+    let mut plans = HashMap::new();
+    for (mesh, _) in instances {
+        plans
+            .entry(mesh.index())
+            .or_insert_with(|| plan_mesh(mesh, log));
+    }
+    plans
+}
+
+fn plan_mesh<'a>(mesh: &Mesh<'a>, log: &mut Log) -> MeshPlan<'a> {
+    let mut plan = MeshPlan::default();
+    for primitive in mesh.primitives() {
+        if !is_triangles(primitive.mode()) {
+            plan.skipped += 1;
+            continue;
+        }
+        match declared_triangles(&primitive) {
+            Ok(triangles) => {
+                plan.triangles = plan.triangles.saturating_add(triangles);
+                plan.primitives.push(primitive);
+            }
+            Err(why) => log.warn(format!(
+                "mesh {} primitive {}: {why}; skipped",
+                mesh.index(),
+                primitive.index()
+            )),
+        }
+    }
+    plan
+}
+
+/// The triangles a primitive declares: its index count, or else its vertex
+/// count, as a list, strip or fan. Its accessors are checked first, so the
+/// count is one that its bufferViews can hold.
+fn declared_triangles(primitive: &Primitive) -> Result<u64, String> {
+    let positions = position_accessor(primitive)?;
+    let corners = match index_accessor(primitive)? {
+        Some(indices) => indices.count(),
+        None => positions.count(),
+    };
+    let triangles = match primitive.mode() {
+        Mode::Triangles => corners / 3,
+        Mode::TriangleStrip | Mode::TriangleFan => corners.saturating_sub(2),
+        Mode::Points | Mode::Lines | Mode::LineLoop | Mode::LineStrip => 0,
+    };
+    Ok(triangles as u64)
+}
+
+/// Load the buffers that the planned primitives read, and no others: the
+/// rest may hold images or animations that were not shipped.
 fn load_buffers<'a>(
-    path: &Path,
     gltf: &'a Gltf,
-    instances: &[Instance],
+    plans: &HashMap<usize, MeshPlan>,
+    files: &BufferFiles,
+    budget: &mut ReadBudget,
     log: &mut Log,
-) -> Result<Buffers<'a>, SceneError> {
+) -> Result<Buffers<'a>, SceneProblem> {
     let mut buffers: Buffers = vec![None; gltf.buffers().len()];
-    for (index, buffer) in used_buffers(instances) {
-        buffers[index] = buffer_data(path, &buffer, gltf.blob.as_deref())?;
+    for (index, buffer) in used_buffers(plans) {
+        buffers[index] = match buffer.source() {
+            Source::Bin => gltf
+                .blob
+                .as_deref()
+                .filter(|_| index == 0)
+                .map(Cow::Borrowed),
+            Source::Uri(uri) => {
+                let data = uri_data(uri, buffer.length(), files, budget).map_err(|problem| {
+                    SceneProblem::Buffer {
+                        index,
+                        uri: shortened(uri),
+                        problem,
+                    }
+                })?;
+                Some(Cow::Owned(data))
+            }
+        };
         if buffers[index].is_none() {
             log.warn(format!(
                 "buffer {index} has no uri and is not the GLB binary chunk; \
@@ -283,120 +377,99 @@ fn load_buffers<'a>(
     Ok(buffers)
 }
 
-/// Buffers read by the POSITION and index accessors of triangle primitives, by index.
-fn used_buffers<'a>(instances: &[Instance<'a>]) -> BTreeMap<usize, Buffer<'a>> {
-    let primitives = instances
-        .iter()
-        .flat_map(|(mesh, _)| mesh.primitives())
-        .filter(|primitive| is_triangles(primitive.mode()));
-    let mut used = BTreeMap::new();
-    for primitive in primitives {
-        let accessors = primitive
-            .get(&Semantic::Positions)
-            .into_iter()
-            .chain(primitive.indices());
-        for accessor in accessors {
-            let sparse = accessor
-                .sparse()
-                .map(|s| [s.indices().view(), s.values().view()]);
-            for view in accessor
-                .view()
+/// Buffers read by the accessors of the planned primitives, by index.
+fn used_buffers<'a>(plans: &HashMap<usize, MeshPlan<'a>>) -> BTreeMap<usize, Buffer<'a>> {
+    plans
+        .values()
+        .flat_map(|plan| &plan.primitives)
+        .flat_map(|primitive| {
+            primitive
+                .get(&Semantic::Positions)
                 .into_iter()
-                .chain(sparse.into_iter().flatten())
-            {
-                used.insert(view.buffer().index(), view.buffer());
-            }
-        }
+                .chain(primitive.indices())
+        })
+        .flat_map(|accessor| views(&accessor))
+        .map(|view| (view.buffer().index(), view.buffer()))
+        .collect()
+}
+
+/// The bufferViews an accessor reads: its own and those of its sparse part.
+fn views<'a>(accessor: &Accessor<'a>) -> impl Iterator<Item = View<'a>> + use<'a> {
+    let sparse = accessor
+        .sparse()
+        .map(|s| [s.indices().view(), s.values().view()]);
+    accessor
+        .view()
+        .into_iter()
+        .chain(sparse.into_iter().flatten())
+}
+
+/// A buffer's bytes from its uri: a data URI, or a file as `files` allows,
+/// never read past `byte_length`.
+fn uri_data(
+    uri: &str,
+    byte_length: usize,
+    files: &BufferFiles,
+    budget: &mut ReadBudget,
+) -> Result<Vec<u8>, BufferProblem> {
+    match uri.strip_prefix("data:") {
+        Some(data_uri) => decode_data_uri(data_uri, byte_length),
+        None => files.read(uri, byte_length as u64, budget),
     }
-    used
 }
 
-/// A buffer's bytes: the GLB binary chunk, a data URI, or a file beside the
-/// document. `None` for a buffer without a uri that is not the GLB chunk.
-fn buffer_data<'a>(
-    path: &Path,
-    buffer: &Buffer,
-    blob: Option<&'a [u8]>,
-) -> Result<Option<Cow<'a, [u8]>>, SceneError> {
-    let uri = match buffer.source() {
-        Source::Bin => return Ok(blob.filter(|_| buffer.index() == 0).map(Cow::Borrowed)),
-        Source::Uri(uri) => uri,
-    };
-    let data = match uri.strip_prefix("data:") {
-        Some(data_uri) => decode_data_uri(data_uri)
-            .map_err(|message| gltf_error(path, format!("buffer {}: {message}", buffer.index())))?,
-        None => {
-            let file = path
-                .parent()
-                .unwrap_or(Path::new(""))
-                .join(percent_decode(uri));
-            fs::read(&file).map_err(|source| io_error(&file, source))?
-        }
-    };
-    Ok(Some(Cow::Owned(data)))
-}
-
-/// Decode what follows `data:` in a base64 data URI.
-fn decode_data_uri(data_uri: &str) -> Result<Vec<u8>, String> {
-    let (header, payload) = data_uri.split_once(',').ok_or("data URI without a comma")?;
+/// Decode what follows `data:` in a base64 data URI, which must hold the
+/// buffer's `byte_length` bytes (and at most its padding more, dropped).
+fn decode_data_uri(data_uri: &str, byte_length: usize) -> Result<Vec<u8>, BufferProblem> {
+    let bad = |message: String| BufferProblem::BadDataUri(message);
+    let (header, payload) = data_uri
+        .split_once(',')
+        .ok_or_else(|| bad("no comma".into()))?;
     if !header.ends_with(";base64") {
-        return Err(format!("data URI `data:{header},...` is not base64"));
+        return Err(bad(format!("`data:{header},...` is not base64")));
     }
-    BASE64
+    let mut decoded = BASE64
         .decode(payload)
-        .map_err(|e| format!("data URI holds bad base64: {e}"))
-}
-
-/// glTF URIs are percent-encoded (`my%20model.bin` for `my model.bin`).
-fn percent_decode(uri: &str) -> PathBuf {
-    let mut decoded = Vec::with_capacity(uri.len());
-    let mut rest = uri.as_bytes();
-    while let Some((&byte, tail)) = rest.split_first() {
-        if byte == b'%'
-            && let Some(value) = tail.get(..2).and_then(hex_byte)
-        {
-            decoded.push(value);
-            rest = &tail[2..];
-        } else {
-            decoded.push(byte);
-            rest = tail;
-        }
+        .map_err(|e| bad(format!("bad base64: {e}")))?;
+    let padding = decoded.len().checked_sub(byte_length);
+    if padding.is_none_or(|padding| padding > DATA_URI_PADDING) {
+        return Err(BufferProblem::WrongLength {
+            decoded: decoded.len(),
+            byte_length,
+        });
     }
-    PathBuf::from(String::from_utf8(decoded).unwrap_or_else(|_| uri.to_owned()))
+    decoded.truncate(byte_length);
+    Ok(decoded)
 }
 
-/// The byte that two hex digits spell.
-fn hex_byte(digits: &[u8]) -> Option<u8> {
-    // `from_str_radix` alone would also take a sign (`%+f`).
-    if !digits.iter().all(u8::is_ascii_hexdigit) {
-        return None;
+/// The first characters of a uri, for error messages.
+fn shortened(uri: &str) -> String {
+    match uri.char_indices().nth(QUOTED_URI_CHARS) {
+        Some((end, _)) => format!("{}...", &uri[..end]),
+        None => uri.to_owned(),
     }
-    u8::from_str_radix(std::str::from_utf8(digits).ok()?, 16).ok()
-}
-
-/// What one mesh contributes to each of its instances.
-#[derive(Default)]
-struct MeshGeometry {
-    /// Triangles in mesh coordinates.
-    triangles: Vec<[DVec3; 3]>,
-    /// Point and line primitives skipped.
-    skipped: usize,
 }
 
 /// World triangles of all instances; each mesh is read once however often it is placed.
-fn place(instances: &[Instance], buffers: &Buffers, log: &mut Log) -> Vec<[DVec3; 3]> {
-    let mut meshes: HashMap<usize, MeshGeometry> = HashMap::new();
+fn place(
+    instances: &[Instance],
+    plans: &HashMap<usize, MeshPlan>,
+    buffers: &Buffers,
+    log: &mut Log,
+) -> Vec<[DVec3; 3]> {
+    let mut meshes: HashMap<usize, Vec<[DVec3; 3]>> = HashMap::new();
     let mut world = Vec::new();
     for (mesh, matrix) in instances {
-        let geometry = meshes
+        // Every placed mesh was planned.
+        let plan = &plans[&mesh.index()];
+        let triangles = meshes
             .entry(mesh.index())
-            .or_insert_with(|| read_mesh(mesh, buffers, log));
-        log.stats.skipped_point_line_primitives += geometry.skipped;
-        if !geometry.triangles.is_empty() {
+            .or_insert_with(|| read_mesh(mesh.index(), plan, buffers, log));
+        log.stats.skipped_point_line_primitives += plan.skipped;
+        if !triangles.is_empty() {
             log.stats.mesh_instances += 1;
         }
-        let placed = geometry
-            .triangles
+        let placed = triangles
             .iter()
             .map(|tri| tri.map(|p| matrix.transform_point3(p)));
         world.extend(placed);
@@ -404,27 +477,24 @@ fn place(instances: &[Instance], buffers: &Buffers, log: &mut Log) -> Vec<[DVec3
     world
 }
 
-fn read_mesh(mesh: &Mesh, buffers: &Buffers, log: &mut Log) -> MeshGeometry {
-    let mut geometry = MeshGeometry::default();
-    for primitive in mesh.primitives() {
-        if !is_triangles(primitive.mode()) {
-            geometry.skipped += 1;
-            continue;
-        }
-        let label = format!("mesh {} primitive {}", mesh.index(), primitive.index());
-        match read_primitive(&primitive, buffers) {
-            Ok((triangles, out_of_range)) => {
+/// The triangles of a mesh's planned primitives, in mesh coordinates.
+fn read_mesh(mesh: usize, plan: &MeshPlan, buffers: &Buffers, log: &mut Log) -> Vec<[DVec3; 3]> {
+    let mut triangles = Vec::new();
+    for primitive in &plan.primitives {
+        let label = format!("mesh {mesh} primitive {}", primitive.index());
+        match read_primitive(primitive, buffers) {
+            Ok((read, out_of_range)) => {
                 if out_of_range > 0 {
                     log.warn(format!(
                         "{label}: {out_of_range} triangles with out-of-range indices skipped"
                     ));
                 }
-                geometry.triangles.extend(triangles);
+                triangles.extend(read);
             }
             Err(why) => log.warn(format!("{label}: {why}; skipped")),
         }
     }
-    geometry
+    triangles
 }
 
 /// The primitive's triangles in mesh coordinates, and how many were skipped
@@ -477,6 +547,27 @@ fn corners(mode: Mode, indices: &[usize]) -> Vec<[usize; 3]> {
 }
 
 fn read_positions(primitive: &Primitive, buffers: &Buffers) -> Result<Vec<DVec3>, String> {
+    let accessor = position_accessor(primitive)?;
+    check_loaded(&accessor, buffers)?;
+    let reader = primitive.reader(|buffer| buffers.get(buffer.index())?.as_deref());
+    let positions = reader.read_positions().ok_or("POSITION data is missing")?;
+    Ok(positions
+        .map(|p| DVec3::from_array(p.map(f64::from)))
+        .collect())
+}
+
+fn read_indices(primitive: &Primitive, buffers: &Buffers) -> Result<Option<Vec<usize>>, String> {
+    let Some(accessor) = index_accessor(primitive)? else {
+        return Ok(None);
+    };
+    check_loaded(&accessor, buffers)?;
+    let reader = primitive.reader(|buffer| buffers.get(buffer.index())?.as_deref());
+    let indices = reader.read_indices().ok_or("index data is missing")?;
+    Ok(Some(indices.into_u32().map(|i| i as usize).collect()))
+}
+
+/// The POSITION accessor, if the crate can read it and its shape is sound.
+fn position_accessor<'a>(primitive: &Primitive<'a>) -> Result<Accessor<'a>, String> {
     let accessor = primitive
         .get(&Semantic::Positions)
         .ok_or("no POSITION attribute")?;
@@ -488,15 +579,13 @@ fn read_positions(primitive: &Primitive, buffers: &Buffers) -> Result<Vec<DVec3>
             kind.0, kind.1
         ));
     }
-    check_accessor(&accessor, buffers)?;
-    let reader = primitive.reader(|buffer| buffers.get(buffer.index())?.as_deref());
-    let positions = reader.read_positions().ok_or("POSITION data is missing")?;
-    Ok(positions
-        .map(|p| DVec3::from_array(p.map(f64::from)))
-        .collect())
+    check_shape(&accessor)?;
+    Ok(accessor)
 }
 
-fn read_indices(primitive: &Primitive, buffers: &Buffers) -> Result<Option<Vec<usize>>, String> {
+/// The index accessor if there is one, if the crate can read it and its
+/// shape is sound.
+fn index_accessor<'a>(primitive: &Primitive<'a>) -> Result<Option<Accessor<'a>>, String> {
     let Some(accessor) = primitive.indices() else {
         return Ok(None);
     };
@@ -515,86 +604,92 @@ fn read_indices(primitive: &Primitive, buffers: &Buffers) -> Result<Option<Vec<u
             kind.0, kind.1
         ));
     }
-    check_accessor(&accessor, buffers)?;
-    let reader = primitive.reader(|buffer| buffers.get(buffer.index())?.as_deref());
-    let indices = reader.read_indices().ok_or("index data is missing")?;
-    Ok(Some(indices.into_u32().map(|i| i as usize).collect()))
+    check_shape(&accessor)?;
+    Ok(Some(accessor))
 }
 
-/// Check what the crate's accessor iterator assumes: at least one element
-/// (it computes `count - 1`), offsets and sizes that fit in the loaded
-/// buffer (it adds them unchecked), and a stride no shorter than an element
-/// (it asserts that).
-fn check_accessor(accessor: &Accessor, buffers: &Buffers) -> Result<(), String> {
+/// Check, on the document alone, what the crate's accessor iterator
+/// assumes: at least one element (it computes `count - 1`), a stride no
+/// shorter than an element (it asserts that), and elements that lie inside
+/// their bufferView (it computes their end unchecked). Every element then
+/// takes bytes of the file, so no count is larger than the file can back;
+/// an accessor without a bufferView is refused for that reason too (the
+/// crate would yield `count` zeros for a sparse one, and compressed
+/// geometry has none).
+fn check_shape(accessor: &Accessor) -> Result<(), String> {
     let (index, element) = (accessor.index(), accessor.size());
     if accessor.count() == 0 {
         return Err(format!("accessor {index} has no elements"));
     }
-    let sparse = accessor.sparse();
-    if accessor.view().is_none() && sparse.is_none() {
+    let Some(view) = accessor.view() else {
         return Err(format!(
             "accessor {index} has no bufferView (compressed geometry such as \
-             KHR_draco_mesh_compression is not supported)"
+             KHR_draco_mesh_compression, and sparse-only accessors, are not supported)"
         ));
-    }
-    if let Some(view) = accessor.view() {
-        check_view(&view, accessor.offset(), element, accessor.count(), buffers)?;
-    }
-    if let Some(sparse) = sparse {
+    };
+    check_fits(&view, accessor.offset(), element, accessor.count())?;
+    if let Some(sparse) = accessor.sparse() {
         if sparse.count() == 0 {
             return Err(format!("accessor {index} has an empty sparse part"));
         }
         let (indices, values) = (sparse.indices(), sparse.values());
         let index_size = indices.index_type().size();
-        check_view(
+        check_fits(
             &indices.view(),
             indices.offset(),
             index_size,
             sparse.count(),
-            buffers,
         )?;
-        check_view(
-            &values.view(),
-            values.offset(),
-            element,
-            sparse.count(),
-            buffers,
-        )?;
+        check_fits(&values.view(), values.offset(), element, sparse.count())?;
     }
     Ok(())
 }
 
-/// Check that a view lies inside its loaded buffer and can hold `count`
-/// elements from `offset` at all (the crate then slices safely), and that its
-/// stride is no shorter than an element.
-fn check_view(
-    view: &View,
-    offset: usize,
-    element: usize,
-    count: usize,
-    buffers: &Buffers,
-) -> Result<(), String> {
-    let buffer = view.buffer().index();
-    let available = buffers
-        .get(buffer)
-        .and_then(Option::as_deref)
-        .map_or(0, <[u8]>::len);
-    let inside = view
-        .offset()
-        .checked_add(view.length())
-        .is_some_and(|end| end <= available);
-    if !inside || offset > view.length() || count > view.length() {
-        return Err(format!(
-            "bufferView {} does not fit its data in buffer {buffer} ({available} bytes loaded)",
-            view.index()
-        ));
-    }
+/// Check that `count` elements of `element` bytes from `offset`, a stride
+/// apart, lie inside the view, and that the stride is no shorter than an element.
+fn check_fits(view: &View, offset: usize, element: usize, count: usize) -> Result<(), String> {
     let stride = view.stride().unwrap_or(element);
     if stride < element {
         return Err(format!(
             "bufferView {} has byteStride {stride}, shorter than an element ({element} bytes)",
             view.index()
         ));
+    }
+    let end = count
+        .checked_sub(1)
+        .and_then(|last| last.checked_mul(stride))
+        .and_then(|start| start.checked_add(offset))
+        .and_then(|start| start.checked_add(element));
+    if end.is_none_or(|end| end > view.length()) {
+        return Err(format!(
+            "{count} elements of {element} bytes from offset {offset} do not fit \
+             bufferView {} ({} bytes)",
+            view.index(),
+            view.length()
+        ));
+    }
+    Ok(())
+}
+
+/// Check that every view the accessor reads lies inside its loaded buffer
+/// (the crate adds offset and length unchecked).
+fn check_loaded(accessor: &Accessor, buffers: &Buffers) -> Result<(), String> {
+    for view in views(accessor) {
+        let buffer = view.buffer().index();
+        let available = buffers
+            .get(buffer)
+            .and_then(Option::as_deref)
+            .map_or(0, <[u8]>::len);
+        let inside = view
+            .offset()
+            .checked_add(view.length())
+            .is_some_and(|end| end <= available);
+        if !inside {
+            return Err(format!(
+                "bufferView {} does not fit in buffer {buffer} ({available} bytes loaded)",
+                view.index()
+            ));
+        }
     }
     Ok(())
 }

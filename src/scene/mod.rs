@@ -11,6 +11,7 @@
 //! it, and translating a scene whose coordinates f32 holds exactly changes no
 //! local coordinate at all.
 
+mod files;
 pub mod gltf;
 pub mod obj;
 pub mod samples;
@@ -22,23 +23,134 @@ use glam::{DVec3, Vec3};
 /// One triangle in local (scene-centred) coordinates.
 pub type Triangle = [Vec3; 3];
 
-/// Errors of scene loading.
+/// What a scene file may make the loader read and gather. A scene file is
+/// input like any other: it names the files it wants read and how many
+/// triangles it expands to, and a server must not let an upload choose.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LoadLimits {
+    /// Which files a glTF document's buffers may name.
+    pub external_files: ExternalFiles,
+    /// Triangles once every mesh instance is placed, counted from the
+    /// document's declared sizes before any triangle is gathered (a small
+    /// file can instance one mesh a million times).
+    pub max_triangles: usize,
+    /// Bytes read from disk in all: the scene file and its external buffers.
+    pub max_read_bytes: u64,
+}
+
+impl LoadLimits {
+    /// Triangles of [`LoadLimits::default`]: about 7 GB once gathered, far
+    /// beyond any scene the crate builds in reasonable time.
+    pub const DEFAULT_MAX_TRIANGLES: usize = 100_000_000;
+    /// Bytes of [`LoadLimits::default`].
+    pub const DEFAULT_MAX_READ_BYTES: u64 = 4 << 30;
+}
+
+/// The safe policy: embedded buffers only, with generous size limits.
+impl Default for LoadLimits {
+    fn default() -> Self {
+        Self {
+            external_files: ExternalFiles::Embedded,
+            max_triangles: Self::DEFAULT_MAX_TRIANGLES,
+            max_read_bytes: Self::DEFAULT_MAX_READ_BYTES,
+        }
+    }
+}
+
+/// Which files a glTF document's buffers may name. Images are never read,
+/// whatever the rule, nor are OBJ material libraries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExternalFiles {
+    /// `data:` URIs and the GLB binary chunk only: for uploads, whose
+    /// sender may not read the host's files.
+    Embedded,
+    /// Regular files inside the scene file's own folder, after resolving
+    /// `..` and symlinks: for scenes registered by path, whose folder was
+    /// chosen by the operator but whose contents may not be.
+    SameFolder,
+    /// Any path, relative to the scene file's folder: for the CLI, where the
+    /// files are the user's own.
+    Any,
+}
+
+/// A scene that could not be loaded: the file as given, and what went wrong.
+///
+/// The path is the caller's own; [`SceneError::public_message`] leaves it
+/// out for answers to a remote client. No problem names any other host path:
+/// buffer problems quote the uri as the file wrote it.
 #[derive(Debug, thiserror::Error)]
-pub enum SceneError {
-    #[error("{path}: {source}")]
-    Io {
-        path: String,
-        #[source]
-        source: std::io::Error,
+#[error("{path}: {problem}")]
+pub struct SceneError {
+    pub path: String,
+    pub problem: SceneProblem,
+}
+
+impl SceneError {
+    /// The message without the scene file's path.
+    pub fn public_message(&self) -> String {
+        self.problem.to_string()
+    }
+}
+
+/// What went wrong loading a scene file.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneProblem {
+    /// The scene file itself could not be read.
+    #[error("{0}")]
+    Io(#[source] std::io::Error),
+    #[error("not a regular file")]
+    NotAFile,
+    #[error("larger than the read limit of {limit} bytes")]
+    TooLarge { limit: u64 },
+    #[error("not a readable glTF file: {0}")]
+    Gltf(String),
+    #[error("not a readable OBJ file: {0}")]
+    Obj(String),
+    #[error("unknown scene format (expected .gltf, .glb or .obj)")]
+    UnknownFormat,
+    #[error("buffer {index}: uri {uri:?} {problem}")]
+    Buffer {
+        index: usize,
+        /// The uri as written, shortened (a data URI holds the whole buffer).
+        uri: String,
+        problem: BufferProblem,
     },
-    #[error("{path}: not a readable glTF file: {message}")]
-    Gltf { path: String, message: String },
-    #[error("{path}: not a readable OBJ file: {message}")]
-    Obj { path: String, message: String },
-    #[error("{path}: unknown scene format (expected .gltf, .glb or .obj)")]
-    UnknownFormat { path: String },
-    #[error("{path}: the scene has no triangles left after dropping {dropped} bad ones")]
-    Empty { path: String, dropped: usize },
+    #[error("{triangles} triangles once every instance is placed, more than the limit of {limit}")]
+    TooManyTriangles { triangles: u64, limit: usize },
+    #[error("the scene has no triangles left after dropping {dropped} bad ones")]
+    Empty { dropped: usize },
+}
+
+/// Why a glTF buffer was not loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum BufferProblem {
+    #[error("is not an embedded data: buffer")]
+    NotEmbedded,
+    #[error("does not name a regular file inside the scene's folder")]
+    NotInFolder,
+    #[error("does not name a regular file")]
+    NotAFile,
+    #[error("cannot be read: {0}")]
+    Unreadable(#[source] std::io::Error),
+    #[error("declares {byte_length} bytes, more than the {left} left of the read limit")]
+    OverLimit { byte_length: u64, left: u64 },
+    #[error("holds {decoded} bytes, which its byteLength {byte_length} does not match")]
+    WrongLength { decoded: usize, byte_length: usize },
+    #[error("is a bad data URI: {0}")]
+    BadDataUri(String),
+}
+
+impl SceneProblem {
+    /// Refuse `triangles` (saturated on overflow) beyond the limit.
+    fn check_triangles(triangles: u64, limits: &LoadLimits) -> Result<(), Self> {
+        if triangles > limits.max_triangles as u64 {
+            return Err(Self::TooManyTriangles {
+                triangles,
+                limit: limits.max_triangles,
+            });
+        }
+        Ok(())
+    }
 }
 
 /// What a loader read and what it left out.
@@ -132,31 +244,41 @@ pub struct Scene {
 }
 
 impl Scene {
-    /// Load a `.gltf`, `.glb` or `.obj` file.
+    /// Load a `.gltf`, `.glb` or `.obj` file of the user's own: external
+    /// buffers may be anywhere, within the default size limits.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
+        let limits = LoadLimits {
+            external_files: ExternalFiles::Any,
+            ..LoadLimits::default()
+        };
+        Self::load_with(path, &limits)
+    }
+
+    /// Load a `.gltf`, `.glb` or `.obj` file within `limits`.
+    pub fn load_with(path: &Path, limits: &LoadLimits) -> Result<Self, SceneError> {
+        let error = |problem| SceneError {
+            path: path.display().to_string(),
+            problem,
+        };
         let ext = path
             .extension()
             .and_then(|e| e.to_str())
             .map(str::to_ascii_lowercase);
         let (world, stats) = match ext.as_deref() {
-            Some("gltf" | "glb") => gltf::read(path)?,
-            Some("obj") => obj::read(path)?,
-            _ => {
-                return Err(SceneError::UnknownFormat {
-                    path: path.display().to_string(),
-                });
-            }
-        };
+            Some("gltf" | "glb") => gltf::read(path, limits),
+            Some("obj") => obj::read(path, limits),
+            _ => Err(SceneProblem::UnknownFormat),
+        }
+        .map_err(error)?;
         let name = path
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
         let scene = Self::from_world(name, &world, stats);
         if scene.triangles.is_empty() {
-            return Err(SceneError::Empty {
-                path: path.display().to_string(),
+            return Err(error(SceneProblem::Empty {
                 dropped: scene.stats.dropped_degenerate + scene.stats.dropped_non_finite,
-            });
+            }));
         }
         Ok(scene)
     }

@@ -3,34 +3,43 @@
 //! Faces with more than three vertices are triangulated by `tobj`; points and
 //! lines are dropped by it uncounted, so `skipped_point_line_primitives`
 //! stays zero. OBJ has no transforms: file coordinates are world coordinates.
-//! Materials are never parsed (only geometry matters); a material library the
-//! file names but that is missing is a warning.
+//! Material libraries (`mtllib`) are never opened, not even to see whether
+//! they exist: only geometry matters, and a library may name any host path.
 
-use std::cell::RefCell;
-use std::fs::File;
-use std::io::BufReader;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use glam::DVec3;
 
-use super::{LoadStats, SceneError};
+use super::files::ReadBudget;
+use super::{LoadLimits, LoadStats, SceneProblem};
 
-/// Read every face of the file as triangles, in world space.
-pub fn read(path: &Path) -> Result<(Vec<[DVec3; 3]>, LoadStats), SceneError> {
-    let (models, missing_libraries) = load_models(path)?;
+/// Read every face of the file as triangles, in world space. The file is
+/// read whole within `limits.max_read_bytes`; its triangles are counted
+/// against `limits.max_triangles` before they are gathered.
+pub fn read(
+    path: &Path,
+    limits: &LoadLimits,
+) -> Result<(Vec<[DVec3; 3]>, LoadStats), SceneProblem> {
+    let bytes = ReadBudget::new(limits).read_scene_file(path)?;
+    let options = tobj::LoadOptions {
+        triangulate: true,
+        single_index: false,
+        ignore_points: true,
+        ignore_lines: true,
+    };
+    let ignore_materials = |_: &Path| Ok(Default::default());
+    let (models, _) = tobj::load_obj_buf(&mut bytes.as_slice(), &options, ignore_materials)
+        .map_err(|e| SceneProblem::Obj(e.to_string()))?;
+    let triangles = models
+        .iter()
+        .map(|model| model.mesh.indices.len() as u64 / 3)
+        .fold(0, u64::saturating_add);
+    SceneProblem::check_triangles(triangles, limits)?;
     let mut stats = LoadStats::default();
-    for library in missing_libraries {
-        let message = format!(
-            "material library {} not found (materials are not read anyway)",
-            library.display()
-        );
-        tracing::warn!("{}: {message}", path.display());
-        stats.warnings.push(message);
-    }
     let mut world = Vec::new();
     for model in &models {
         let before = world.len();
-        world.extend(triangles(&model.mesh));
+        world.extend(model_triangles(&model.mesh));
         if world.len() > before {
             stats.mesh_instances += 1;
         }
@@ -38,39 +47,9 @@ pub fn read(path: &Path) -> Result<(Vec<[DVec3; 3]>, LoadStats), SceneError> {
     Ok((world, stats))
 }
 
-/// The file's models, and the material libraries it names that do not exist.
-fn load_models(path: &Path) -> Result<(Vec<tobj::Model>, Vec<PathBuf>), SceneError> {
-    let file = File::open(path).map_err(|source| SceneError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
-    let options = tobj::LoadOptions {
-        triangulate: true,
-        single_index: false,
-        ignore_points: true,
-        ignore_lines: true,
-    };
-    let dir = path.parent().unwrap_or(Path::new(""));
-    let missing = RefCell::new(Vec::new());
-    // Only note whether each material library exists; none is parsed.
-    let material_loader = |library: &Path| {
-        let full = dir.join(library);
-        if !full.is_file() {
-            missing.borrow_mut().push(full);
-        }
-        Ok(Default::default())
-    };
-    let (models, _) = tobj::load_obj_buf(&mut BufReader::new(file), &options, material_loader)
-        .map_err(|e| SceneError::Obj {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
-    Ok((models, missing.into_inner()))
-}
-
 /// The mesh's triangles. `tobj` rejects indices past the positions; one that
 /// got through would drop its triangle rather than panic.
-fn triangles(mesh: &tobj::Mesh) -> impl Iterator<Item = [DVec3; 3]> + '_ {
+fn model_triangles(mesh: &tobj::Mesh) -> impl Iterator<Item = [DVec3; 3]> + '_ {
     let vertex = |i: u32| {
         let at = i as usize * 3;
         mesh.positions
