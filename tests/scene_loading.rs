@@ -470,6 +470,29 @@ fn finding3_an_instancing_bomb_is_refused_before_anything_is_gathered() {
     }
 }
 
+/// Parsing a glTF document's JSON costs memory per value, so its values
+/// count against the triangle limit before it is parsed.
+#[test]
+fn json_values_count_against_the_triangle_limit() {
+    let nodes = vec!["{}"; 1000].join(",");
+    let doc = Doc {
+        nodes: Some(format!(r#""nodes":[{nodes}]"#)),
+        ..Doc::default()
+    };
+    let dir = TempDir::new("json-values");
+    let path = dir.0.join("nodes.glb");
+    std::fs::write(&path, doc.glb()).unwrap();
+    let limits = LoadLimits {
+        max_triangles: 100,
+        ..LoadLimits::default()
+    };
+    let problem = Scene::load_with(&path, &limits).unwrap_err().problem;
+    assert!(
+        matches!(problem, SceneProblem::JsonTooLarge { values, limit: 100 } if values >= 1000),
+        "{problem}"
+    );
+}
+
 /// Declared counts large enough to overflow a product saturate, and are refused.
 #[test]
 fn triangle_counts_that_overflow_are_refused() {

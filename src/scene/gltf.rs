@@ -32,6 +32,7 @@ use base64::Engine as _;
 use base64::engine::{DecodePaddingMode, GeneralPurpose, GeneralPurposeConfig};
 use glam::{DMat4, DQuat, DVec3};
 use gltf::accessor::{DataType, Dimensions};
+use gltf::binary::Glb;
 use gltf::buffer::{Source, View};
 use gltf::json::validation::{Checked, Error as ValidationError, Validate};
 use gltf::mesh::Mode;
@@ -86,7 +87,7 @@ pub fn read(
 ) -> Result<(Vec<[DVec3; 3]>, LoadStats), SceneProblem> {
     let mut budget = ReadBudget::new(limits);
     let bytes = budget.read_scene_file(path)?;
-    let gltf = parse(&bytes).map_err(SceneProblem::Gltf)?;
+    let gltf = parse(&bytes, limits)?;
     let mut log = Log {
         path,
         stats: LoadStats::default(),
@@ -118,14 +119,36 @@ impl Log<'_> {
     }
 }
 
-/// Parse JSON or GLB without validation.
-fn parse(bytes: &[u8]) -> Result<Gltf, String> {
+/// Parse JSON or GLB without validation, once the JSON is known to hold
+/// no more values than `limits.max_triangles`: a parsed value can take
+/// 250 bytes (a node or an accessor) for the 3 that `{},` takes in the file.
+fn parse(bytes: &[u8], limits: &LoadLimits) -> Result<Gltf, SceneProblem> {
+    let invalid = |message: String| SceneProblem::Gltf(message);
+    let is_glb = bytes.starts_with(b"glTF");
     // The crate subtracts the 12-byte header from the GLB length unchecked.
     let glb_length = bytes.get(8..12).and_then(|b| <[u8; 4]>::try_from(b).ok());
-    if bytes.starts_with(b"glTF") && glb_length.is_some_and(|l| u32::from_le_bytes(l) < 12) {
-        return Err("GLB header gives a length shorter than the header".into());
+    if is_glb && glb_length.is_some_and(|l| u32::from_le_bytes(l) < 12) {
+        return Err(invalid(
+            "GLB header gives a length shorter than the header".into(),
+        ));
     }
-    Gltf::from_slice_without_validation(bytes).map_err(|e| e.to_string())
+    let glb = match is_glb {
+        true => Some(Glb::from_slice(bytes).map_err(|e| invalid(e.to_string()))?),
+        false => None,
+    };
+    let json = glb.as_ref().map_or(bytes, |glb| &glb.json);
+    // Every value but the first of an array or object follows a comma.
+    let values = json
+        .iter()
+        .filter(|&&byte| matches!(byte, b',' | b'{' | b'['))
+        .count() as u64;
+    if values > limits.max_triangles as u64 {
+        return Err(SceneProblem::JsonTooLarge {
+            values,
+            limit: limits.max_triangles,
+        });
+    }
+    Gltf::from_slice_without_validation(bytes).map_err(|e| invalid(e.to_string()))
 }
 
 /// Run the crate's validation. Errors that could make geometry reading

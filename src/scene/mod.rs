@@ -32,7 +32,10 @@ pub struct LoadLimits {
     pub external_files: ExternalFiles,
     /// Triangles once every mesh instance is placed, counted from the
     /// document's declared sizes before any triangle is gathered (a small
-    /// file can instance one mesh a million times).
+    /// file can instance one mesh a million times). Also the most values
+    /// (objects and array elements) a glTF document's JSON may hold, since
+    /// parsing one costs up to some 250 bytes, as gathering a triangle
+    /// costs about 100: a limit on one memory scale serves both.
     pub max_triangles: usize,
     /// Bytes read from disk in all: the scene file and its external buffers.
     pub max_read_bytes: u64,
@@ -115,6 +118,8 @@ pub enum SceneProblem {
         uri: String,
         problem: BufferProblem,
     },
+    #[error("the glTF JSON holds up to {values} values, more than the limit of {limit}")]
+    JsonTooLarge { values: u64, limit: usize },
     #[error("{triangles} triangles once every instance is placed, more than the limit of {limit}")]
     TooManyTriangles { triangles: u64, limit: usize },
     #[error("the scene has no triangles left after dropping {dropped} bad ones")]
