@@ -99,7 +99,7 @@ pub fn read(
         .iter()
         .map(|(mesh, _)| plans[&mesh.index()].triangles)
         .fold(0, u64::saturating_add);
-    SceneProblem::check_triangles(triangles, limits)?;
+    limits.check_triangles(triangles)?;
     let files = BufferFiles::new(path, limits.external_files);
     let buffers = load_buffers(&gltf, &plans, &files, &mut budget, &mut log)?;
     let world = place(&instances, &plans, &buffers, &mut log);

@@ -5,6 +5,12 @@
 //! non-finite triangles are dropped, bounds are computed and the content hash
 //! is taken, so every format obeys the same rules.
 //!
+//! What a file may make the loader read and gather is the caller's
+//! [`LoadLimits`]: which external files a glTF document may name, how many
+//! triangles its instances may expand to, how many bytes may be read. An
+//! upload gets [`ExternalFiles::Embedded`], a scene registered by path
+//! [`ExternalFiles::SameFolder`], the CLI [`ExternalFiles::Any`].
+//!
 //! Triangles are kept in *local* coordinates: world minus [`Scene::origin`]
 //! (the centre of the world bounds), computed in f64 and rounded to f32 once.
 //! A scene far from the world origin therefore keeps the precision of one near
@@ -42,11 +48,22 @@ pub struct LoadLimits {
 }
 
 impl LoadLimits {
-    /// Triangles of [`LoadLimits::default`]: about 7 GB once gathered, far
+    /// Triangles of [`LoadLimits::default`]: some 10 GB once gathered, far
     /// beyond any scene the crate builds in reasonable time.
     pub const DEFAULT_MAX_TRIANGLES: usize = 100_000_000;
     /// Bytes of [`LoadLimits::default`].
     pub const DEFAULT_MAX_READ_BYTES: u64 = 4 << 30;
+
+    /// Refuse `triangles` (saturated on overflow) beyond the limit.
+    fn check_triangles(&self, triangles: u64) -> Result<(), SceneProblem> {
+        if triangles > self.max_triangles as u64 {
+            return Err(SceneProblem::TooManyTriangles {
+                triangles,
+                limit: self.max_triangles,
+            });
+        }
+        Ok(())
+    }
 }
 
 /// The safe policy: embedded buffers only, with generous size limits.
@@ -143,19 +160,6 @@ pub enum BufferProblem {
     WrongLength { decoded: usize, byte_length: usize },
     #[error("is a bad data URI: {0}")]
     BadDataUri(String),
-}
-
-impl SceneProblem {
-    /// Refuse `triangles` (saturated on overflow) beyond the limit.
-    fn check_triangles(triangles: u64, limits: &LoadLimits) -> Result<(), Self> {
-        if triangles > limits.max_triangles as u64 {
-            return Err(Self::TooManyTriangles {
-                triangles,
-                limit: limits.max_triangles,
-            });
-        }
-        Ok(())
-    }
 }
 
 /// What a loader read and what it left out.

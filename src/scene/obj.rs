@@ -34,7 +34,7 @@ pub fn read(
         .iter()
         .map(|model| model.mesh.indices.len() as u64 / 3)
         .fold(0, u64::saturating_add);
-    SceneProblem::check_triangles(triangles, limits)?;
+    limits.check_triangles(triangles)?;
     let mut stats = LoadStats::default();
     let mut world = Vec::new();
     for model in &models {
