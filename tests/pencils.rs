@@ -2,6 +2,7 @@
 //! exact reference, determinism.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use glam::{DVec3, Vec3};
 use qvis::direction::DirectionSet;
@@ -9,8 +10,10 @@ use qvis::encoding::{EncodingKind, FrameColumns};
 use qvis::frame::FrameSizing;
 use qvis::query::pencil::form_factor::{kernel, point_to_polygon};
 use qvis::query::pencil::shape::Shape;
-use qvis::query::pencil::{self, PencilAnswer, PencilQuery, Stop};
-use qvis::query::{DEFAULT_ENDPOINT_TOLERANCE, Index};
+use qvis::query::pencil::{
+    self, Pencil, PencilAnswer, PencilError, PencilQuery, SegmentAnswer, Stop,
+};
+use qvis::query::{Cancel, Cancelled, DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment};
 use qvis::reference::Reference;
 use qvis::scene::{LoadStats, Scene};
 use qvis::slice::SliceRule;
@@ -350,4 +353,160 @@ fn real_scenes_point_to_light_accuracy() {
         assert!(mae < 0.08, "{model}: mean absolute error {mae}");
         assert!(widened > 0.6, "{model}: widened coverage {widened}");
     }
+}
+
+/// Every segment free, counting the calls and cancelling at the `at`-th.
+fn free_until_cancelled<'a>(
+    calls: &'a AtomicUsize,
+    cancel: &'a Cancel,
+    at: usize,
+) -> impl Fn(&LocalSegment) -> SegmentAnswer + 'a {
+    move |_| {
+        if calls.fetch_add(1, Ordering::Relaxed) + 1 == at {
+            cancel.cancel();
+        }
+        SegmentAnswer {
+            visibility: 1.0,
+            alternative: 1.0,
+        }
+    }
+}
+
+/// A cancelled batch stops within one checkpoint interval, even inside one
+/// pencil of the largest sample count; an uncancelled one answers as
+/// `answer_all` does, and a batch cancelled before it starts draws nothing.
+#[test]
+fn a_cancelled_pencil_batch_stops_within_a_checkpoint() {
+    let big = query(below(), light(), pencil::MAX_SAMPLES);
+    let (calls, cancel) = (AtomicUsize::new(0), Cancel::new());
+    let run = |queries: &[PencilQuery], at| {
+        pencil::answer_all_until(
+            queries,
+            DVec3::ZERO,
+            |_| free_until_cancelled(&calls, &cancel, at),
+            &cancel,
+        )
+    };
+    assert_eq!(run(std::slice::from_ref(&big), 100), Err(Cancelled));
+    let drawn = calls.load(Ordering::Relaxed);
+    assert!(
+        (100..=100 + pencil::CHECK_EVERY as usize).contains(&drawn),
+        "{drawn} segments drawn"
+    );
+    // The token stays cancelled: a batch handed it draws nothing.
+    calls.store(0, Ordering::Relaxed);
+    assert_eq!(run(&[big.clone(), big.clone()], 0), Err(Cancelled));
+    assert_eq!(
+        calls.load(Ordering::Relaxed),
+        0,
+        "cancelled before it began"
+    );
+
+    let small = [query(below(), light(), 64), big];
+    let (calls, fresh) = (AtomicUsize::new(0), Cancel::new());
+    let answered = pencil::answer_all_until(
+        &small,
+        DVec3::ZERO,
+        |_| free_until_cancelled(&calls, &fresh, 0),
+        &fresh,
+    );
+    let expected = pencil::answer_all(&small, DVec3::ZERO, |_| {
+        free_until_cancelled(&calls, &fresh, 0)
+    });
+    assert_eq!(answered, Ok(expected));
+}
+
+/// A pencil draws at most `max_segments`, known before it starts: its count,
+/// or a tolerance budget's maximum, rounded up to whole replicates; 0 for a
+/// pencil refused for its budget.
+#[test]
+fn max_segments_bounds_the_segments_drawn() {
+    // Half the light visible: the interval never shrinks to the tolerance.
+    let half = |s: &LocalSegment| {
+        let visibility = f64::from(u8::from(s.p1.x > 0.0));
+        SegmentAnswer {
+            visibility,
+            alternative: visibility,
+        }
+    };
+    let tight = PencilQuery {
+        samples: None,
+        tolerance: Some(1e-9),
+        max_samples: Some(1001),
+        ..query(below(), light(), 1)
+    };
+    for (q, bound) in [
+        (query(below(), light(), 1), 8),
+        (query(below(), light(), 500), 504),
+        (
+            query(below(), light(), pencil::MAX_SAMPLES),
+            pencil::MAX_SAMPLES,
+        ),
+        (tight, 1008),
+    ] {
+        assert_eq!(q.max_segments(), bound, "{q:?}");
+        let answer = q.validate(DVec3::ZERO).unwrap().estimate(half);
+        assert_eq!(answer.segments, bound, "{q:?}");
+    }
+    let refused = query(below(), light(), pencil::MAX_SAMPLES + 1);
+    assert_eq!(refused.max_segments(), 0);
+}
+
+/// Form factors never come back NaN or infinite (JSON would say `null`):
+/// shapes so small and close that the kernel overflows are refused, like
+/// disks larger than any coordinate; ordinary ones are answered.
+#[test]
+fn form_factors_are_finite_or_the_pencil_is_refused() {
+    let free = |_: &Pencil| {
+        |_: &LocalSegment| SegmentAnswer {
+            visibility: 1.0,
+            alternative: 1.0,
+        }
+    };
+    let squares = |s: f64| {
+        query(
+            quad([0.0, 0.0, 0.0], [s, 0.0, 0.0], [0.0, s, 0.0]),
+            quad([0.0, 0.0, s], [0.0, s, 0.0], [s, 0.0, 0.0]),
+            64,
+        )
+    };
+    let disk = |radius: f64| Shape::Disk {
+        centre: [0.0, 0.0, 1.0],
+        normal: [0.0, 0.0, -1.0],
+        radius,
+    };
+    // Points 10^-160 apart: r⁴ in the kernel underflows to 0.
+    let facing = |z: f64| Shape::Point {
+        position: [0.0, 0.0, z],
+        normal: Some([0.0, 0.0, if z > 0.0 { -1.0 } else { 1.0 }]),
+    };
+    let queries = [
+        squares(1.0),
+        query(facing(0.0), facing(1e-160), 64),
+        squares(1e-100),
+        query(below(), disk(1e17), 64),
+        query(below(), disk(1e300), 64),
+        query(disk(1e300), light(), 64),
+    ];
+    let answers = pencil::answer_all(&queries, DVec3::ZERO, free);
+    for (q, a) in queries.iter().zip(&answers) {
+        match a {
+            Ok(a) => {
+                let f = a.form_factors.unwrap();
+                let all = [
+                    f.unoccluded,
+                    f.unoccluded_std_error,
+                    f.weighted,
+                    f.weighted_std_error,
+                ];
+                assert!(all.iter().all(|v| v.is_finite()), "{q:?}: {f:?}");
+            }
+            Err(PencilError::NotFinite | PencilError::Shape(_)) => {}
+            Err(e) => panic!("{q:?}: {e}"),
+        }
+    }
+    assert!(answers[0].is_ok() && answers[3].is_ok(), "{answers:?}");
+    assert_eq!(answers[1], Err(PencilError::NotFinite));
+    assert!(matches!(&answers[4], Err(PencilError::Shape(e)) if e.contains("radius")));
+    assert!(matches!(&answers[5], Err(PencilError::Shape(e)) if e.contains("radius")));
 }

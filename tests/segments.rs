@@ -1,10 +1,15 @@
 //! Segment queries: symmetry, surfaces, walls, precision under translation
 //! and scaling, and bad input.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+
 use glam::{DVec3, Vec3};
 use qvis::direction::DirectionSet;
 use qvis::frame::FrameParams;
-use qvis::query::{Index, LocalSegment, QueryError, QueryOptions, Segment, Variant};
+use qvis::query::{
+    BLOCK, Cancel, Cancelled, DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment, QueryError,
+    QueryOptions, Segment, Variant, answer_each, check_tolerance,
+};
 use qvis::reference::Reference;
 use qvis::scene::{LoadStats, Scene};
 use qvis::slice::Occupancy;
@@ -357,5 +362,60 @@ fn tolerance_sweep() {
                 .collect();
             println!("{variant:?}  {tolerance:4.1}  {}", row.join(" "));
         }
+    }
+}
+
+/// A cancelled segment batch stops within a block per thread; an uncancelled
+/// one answers as `visibilities` does; one cancelled before it starts answers
+/// nothing.
+#[test]
+fn a_cancelled_segment_batch_stops_within_a_block() {
+    let scene = scene(&ground_box(), 0.0, 1.0);
+    let index = index(&scene);
+    let segments: Vec<LocalSegment> = random_segments(4 * BLOCK, 21)
+        .into_iter()
+        .map(|(p0, p1)| local(&scene, p0, p1))
+        .collect();
+    let o = options(Variant::Traced);
+    let fresh = Cancel::new();
+    for interpolate in [false, true] {
+        assert_eq!(
+            index.visibilities_until(&segments, &o, interpolate, &fresh),
+            Ok(index.visibilities(&segments, &o, interpolate))
+        );
+    }
+    let threads = 2;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let many: Vec<LocalSegment> = segments.iter().cycle().take(64 * BLOCK).copied().collect();
+    let (calls, cancel) = (AtomicUsize::new(0), Cancel::new());
+    let answered = pool.install(|| {
+        answer_each(&many, &cancel, |s| {
+            calls.fetch_add(1, Ordering::Relaxed);
+            cancel.cancel();
+            f32::from(u8::from(!index.occluded(s, &o)))
+        })
+    });
+    assert_eq!(answered, Err(Cancelled));
+    let drawn = calls.load(Ordering::Relaxed);
+    assert!(drawn <= threads * BLOCK, "{drawn} segments answered");
+    let before = index.visibilities_until(&segments, &o, false, &cancel);
+    assert_eq!(before, Err(Cancelled));
+}
+
+/// Endpoint tolerances are finite and ≥ 0: a negative one would extend
+/// segments past their ends, an infinite one answer every segment free.
+#[test]
+fn tolerances_that_are_not_finite_or_negative_are_errors() {
+    for good in [0.0, DEFAULT_ENDPOINT_TOLERANCE, 1e6] {
+        assert_eq!(check_tolerance(good), Ok(good));
+    }
+    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -1.0, -1e-300] {
+        assert!(
+            matches!(check_tolerance(bad), Err(QueryError::Tolerance(_))),
+            "{bad}"
+        );
     }
 }

@@ -33,9 +33,16 @@
 //! ±[`MAX_COORDINATE`] are only promised not to fail.
 //!
 //! Zero-length segments and segments that miss the frame are free; non-finite
-//! input is rejected by [`Segment::to_local`] before any of this runs.
+//! input is rejected by [`Segment::to_local`], and a tolerance that is not a
+//! finite number ≥ 0 by [`check_tolerance`], before any of this runs.
+//!
+//! Batches run in blocks of [`BLOCK`] segments, each after a [`Checkpoint`]
+//! (see [`cancel`]), so that a cancelled batch stops within a block.
 
+pub mod cancel;
 pub mod pencil;
+
+pub use cancel::{Cancel, Cancelled, Checkpoint, Never};
 
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
@@ -51,6 +58,10 @@ pub const DEFAULT_ENDPOINT_TOLERANCE: f64 = 3.0;
 
 /// Largest absolute coordinate a query accepts (keeps every product finite in f64 and f32).
 pub const MAX_COORDINATE: f32 = 1e18;
+
+/// Segments answered between two checkpoints of a batch (and the smallest
+/// piece of parallel work): milliseconds of work.
+pub const BLOCK: usize = 4096;
 
 /// A segment in world space, as clients send it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -75,6 +86,37 @@ pub enum QueryError {
     OutOfRange(Vec3),
     #[error("{0} bytes of segments: not a whole number of {SEGMENT_BYTES}-byte records")]
     WireLength(usize),
+    #[error("endpoint tolerance {0} is not a finite number ≥ 0")]
+    Tolerance(f64),
+}
+
+/// An endpoint tolerance, if usable: a negative one would extend segments
+/// past their ends, and an infinite one would answer every segment free.
+pub fn check_tolerance(tolerance: f64) -> Result<f64, QueryError> {
+    match tolerance.is_finite() && tolerance >= 0.0 {
+        true => Ok(tolerance),
+        false => Err(QueryError::Tolerance(tolerance)),
+    }
+}
+
+/// Answer every segment with `answer`, in parallel on the current rayon
+/// pool, in blocks of [`BLOCK`] that each pass `checkpoint` first.
+pub fn answer_each<C: Checkpoint>(
+    segments: &[LocalSegment],
+    checkpoint: &C,
+    answer: impl Fn(&LocalSegment) -> f32 + Sync,
+) -> Result<Vec<f32>, C::Stopped> {
+    let mut out = vec![0.0; segments.len()];
+    out.par_chunks_mut(BLOCK)
+        .zip(segments.par_chunks(BLOCK))
+        .try_for_each(|(out, block)| {
+            checkpoint.check()?;
+            for (o, s) in out.iter_mut().zip(block) {
+                *o = answer(s);
+            }
+            Ok(())
+        })?;
+    Ok(out)
 }
 
 /// Bytes per segment in the binary wire format: `p0.x p0.y p0.z p1.x p1.y
@@ -258,14 +300,22 @@ impl<C: Columns> Index<C> {
         options: &QueryOptions,
         interpolate: bool,
     ) -> Vec<f32> {
-        segments
-            .par_iter()
-            .with_min_len(4096)
-            .map(|s| match interpolate {
-                true => self.visibility(s, options) as f32,
-                false => f32::from(u8::from(!self.occluded(s, options))),
-            })
-            .collect()
+        let Ok(visibility) = self.visibilities_until(segments, options, interpolate, &Never);
+        visibility
+    }
+
+    /// [`visibilities`](Self::visibilities), stopping early when `checkpoint` says so.
+    pub fn visibilities_until<K: Checkpoint>(
+        &self,
+        segments: &[LocalSegment],
+        options: &QueryOptions,
+        interpolate: bool,
+        checkpoint: &K,
+    ) -> Result<Vec<f32>, K::Stopped> {
+        answer_each(segments, checkpoint, |s| match interpolate {
+            true => self.visibility(s, options) as f32,
+            false => f32::from(u8::from(!self.occluded(s, options))),
+        })
     }
 
     /// Answer many segments in parallel; `out[i]` is segment i's answer.

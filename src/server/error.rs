@@ -64,6 +64,20 @@ impl ApiError {
         }
     }
 
+    /// The request ran past `limits.request_timeout_seconds`; its query work
+    /// is cancelled and frees the pool within milliseconds, so retrying soon
+    /// is fine (and a smaller batch more likely to fit).
+    pub fn timed_out() -> Self {
+        Self {
+            retry_after: Some(1),
+            ..Self::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "unavailable",
+                "the request ran past limits.request_timeout_seconds; its work was stopped",
+            )
+        }
+    }
+
     pub fn internal(message: impl Into<String>) -> Self {
         Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", message)
     }
@@ -84,6 +98,14 @@ impl IntoResponse for ApiError {
                 .insert(header::RETRY_AFTER, HeaderValue::from(seconds));
         }
         response
+    }
+}
+
+/// Query work stops early only when its request is gone (timed out, client
+/// left), so this answer normally reaches nobody.
+impl From<crate::query::Cancelled> for ApiError {
+    fn from(_: crate::query::Cancelled) -> Self {
+        Self::timed_out()
     }
 }
 

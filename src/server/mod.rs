@@ -29,6 +29,7 @@ pub use config::Config;
 pub use jobs::{BuildRequest, JobInfo, JobState};
 pub use queries::{PencilsRequest, SegmentsRequest};
 
+use crate::query::Cancel;
 use catalog::SceneEntry;
 use error::ApiError;
 use jobs::Jobs;
@@ -99,18 +100,24 @@ impl AppState {
     }
 
     /// Run `f` on the query pool, refusing with 503 when too many batches wait.
+    /// `f` gets a [`Cancel`] that fires when this future is dropped (the
+    /// request timed out, or its client left): work that checks it stops
+    /// and frees the pool instead of finishing for nobody.
     async fn on_pool<T: Send + 'static>(
         &self,
-        f: impl FnOnce() -> T + Send + 'static,
+        f: impl FnOnce(&Cancel) -> T + Send + 'static,
     ) -> Result<T, ApiError> {
         let permit = self
             .pending
             .clone()
             .try_acquire_owned()
             .map_err(|_| ApiError::busy())?;
+        let cancel = Cancel::new();
+        let _on_drop = CancelOnDrop(cancel.clone());
         let (tx, rx) = tokio::sync::oneshot::channel();
         self.pool.spawn(move || {
-            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+            let run = || f(&cancel);
+            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(run));
             drop(permit);
             let _ = tx.send(result);
         });
@@ -131,6 +138,16 @@ impl AppState {
 
     fn archive_path(&self, name: &str) -> PathBuf {
         self.config.storage.archives.join(format!("{name}.qvis"))
+    }
+}
+
+/// Cancels the work of [`AppState::on_pool`] when its future is dropped
+/// (after the work finished this changes nothing).
+struct CancelOnDrop(Cancel);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.cancel();
     }
 }
 

@@ -8,7 +8,6 @@ use axum::extract::{Path, Query, State};
 use axum::http::{HeaderMap, header};
 use axum::response::{IntoResponse, Response};
 use glam::Vec3;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::AppState;
@@ -16,8 +15,8 @@ use super::catalog::{Loaded, SceneState};
 use super::error::{ApiError, ErrorBody, content_type_is, parse_json};
 use crate::query::pencil::{self, PencilAnswer, PencilQuery};
 use crate::query::{
-    DEFAULT_ENDPOINT_TOLERANCE, LocalSegment, QueryError, QueryOptions, Segment, Variant,
-    decode_segments,
+    Cancel, DEFAULT_ENDPOINT_TOLERANCE, LocalSegment, QueryError, QueryOptions, Segment, Variant,
+    answer_each, check_tolerance, decode_segments,
 };
 
 /// Bytes per Embree-style ray record: origin xyz, tnear, direction xyz, tfar (f32 LE).
@@ -37,7 +36,7 @@ pub struct SegmentsRequest {
     pub options: SegmentOptions,
 }
 
-/// An Embree-style ray; an infinite `tfar` ends at the scene's bounds.
+/// An Embree-style ray; an infinite `tfar` ends beyond the scene's bounds (and needs a non-zero direction).
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Ray {
     pub origin: [f32; 3],
@@ -51,6 +50,7 @@ pub struct Ray {
 #[derive(
     Clone, Copy, Debug, Default, Serialize, Deserialize, utoipa::ToSchema, utoipa::IntoParams,
 )]
+#[into_params(parameter_in = Query)]
 pub struct SegmentOptions {
     /// Answer with visibilities over the interpolated directions.
     #[serde(default)]
@@ -60,7 +60,7 @@ pub struct SegmentOptions {
     pub exact: bool,
     #[serde(default)]
     pub variant: Option<Variant>,
-    /// Endpoint tolerance in voxel edges.
+    /// Endpoint tolerance in voxel edges, a finite number ≥ 0 (default 3).
     #[serde(default)]
     pub tolerance: Option<f64>,
     /// Binary bodies: `segments` (24-byte records, the default) or `rays` (32-byte records).
@@ -83,7 +83,7 @@ pub struct PencilsRequest {
     /// Answer with the exact reference (same samples) instead.
     #[serde(default)]
     pub exact: bool,
-    /// Endpoint tolerance in voxel edges.
+    /// Endpoint tolerance in voxel edges, a finite number ≥ 0 (default 3).
     #[serde(default)]
     pub tolerance: Option<f64>,
 }
@@ -113,7 +113,7 @@ enum PencilOutcome {
         (status = 400, description = "Bad input", body = ErrorBody),
         (status = 404, description = "Unknown scene", body = ErrorBody),
         (status = 413, description = "Too large", body = ErrorBody),
-        (status = 503, description = "Busy or still building; see Retry-After", body = ErrorBody),
+        (status = 503, description = "Busy, still building, or past the request timeout; see Retry-After", body = ErrorBody),
     ))]
 pub async fn segments(
     State(state): State<Arc<AppState>>,
@@ -138,6 +138,7 @@ pub async fn segments(
         world.extend(request.rays.iter().map(|r| Item::Ray(*r)));
         (world, request.options)
     };
+    let tolerance = endpoint_tolerance(options.tolerance)?;
     let limit = state.config.limits.segments_per_request;
     if world.len() > limit {
         return Err(ApiError::too_large(format!(
@@ -151,30 +152,47 @@ pub async fn segments(
     let count = segments.len() as u64;
     let worker_loaded = loaded.clone();
     let answers = state
-        .on_pool(move || answer_segments(&worker_loaded, &source, &segments, options))
+        .on_pool(move |cancel| {
+            answer_segments(
+                &worker_loaded,
+                &source,
+                &segments,
+                options,
+                tolerance,
+                cancel,
+            )
+        })
         .await??;
     state.metrics.segments.inc_by(count);
     Ok(respond(answers, binary, options.interpolate))
 }
 
-/// Visibilities in [0, 1] (0 = occluded) for every segment.
+/// Visibilities in [0, 1] (0 = occluded) for every segment, unless cancelled.
 fn answer_segments(
     loaded: &Loaded,
     source: &std::path::Path,
     segments: &[LocalSegment],
     options: SegmentOptions,
+    tolerance: f64,
+    cancel: &Cancel,
 ) -> Result<Vec<f32>, ApiError> {
     let index = loaded.archive.index();
     if options.exact {
         let reference = loaded.reference(source).map_err(ApiError::conflict)?;
         let free = |s: &LocalSegment| f32::from(u8::from(!reference.occluded(s.p0, s.p1)));
-        return Ok(segments.par_iter().with_min_len(4096).map(free).collect());
+        return Ok(answer_each(segments, cancel, free)?);
     }
     let query = QueryOptions {
         variant: options.variant.unwrap_or(Variant::Traced),
-        endpoint_tolerance: options.tolerance.unwrap_or(DEFAULT_ENDPOINT_TOLERANCE),
+        endpoint_tolerance: tolerance,
     };
-    Ok(index.visibilities(segments, &query, options.interpolate))
+    Ok(index.visibilities_until(segments, &query, options.interpolate, cancel)?)
+}
+
+/// The endpoint tolerance asked for, or the default; 400 when unusable.
+fn endpoint_tolerance(given: Option<f64>) -> Result<f64, ApiError> {
+    check_tolerance(given.unwrap_or(DEFAULT_ENDPOINT_TOLERANCE))
+        .map_err(|e| ApiError::bad_request(e.to_string()))
 }
 
 fn respond(visibility: Vec<f32>, binary: bool, interpolate: bool) -> Response {
@@ -208,8 +226,8 @@ fn respond(visibility: Vec<f32>, binary: bool, interpolate: bool) -> Response {
         (status = 200, description = "`{\"answers\": [PencilAnswer | {\"error\": string}]}`", body = PencilsResponse),
         (status = 400, description = "Bad input", body = ErrorBody),
         (status = 404, description = "Unknown scene", body = ErrorBody),
-        (status = 413, description = "Too many pencils", body = ErrorBody),
-        (status = 503, description = "Busy or still building", body = ErrorBody),
+        (status = 413, description = "Too many pencils, or samples in all (`limits.pencil_samples`)", body = ErrorBody),
+        (status = 503, description = "Busy, still building, or past the request timeout; see Retry-After", body = ErrorBody),
     ))]
 pub async fn pencils(
     State(state): State<Arc<AppState>>,
@@ -224,22 +242,42 @@ pub async fn pencils(
             request.pencils.len()
         )));
     }
+    let tolerance = endpoint_tolerance(request.tolerance)?;
+    // Checked before any work: the time a batch takes grows with its samples.
+    let samples: u64 = request
+        .pencils
+        .iter()
+        .map(|q| u64::from(q.max_segments()))
+        .sum();
+    let limit = state.config.limits.pencil_samples;
+    if samples > limit as u64 {
+        return Err(ApiError::too_large(format!(
+            "{samples} pencil samples in all (samples, or max_samples with a tolerance, \
+             rounded up to multiples of {}); at most {limit} per request",
+            pencil::REPLICATES
+        )));
+    }
     let loaded = ready(&state, &name)?;
     let source = scene_source(&state, &name)?;
     let count = request.pencils.len() as u64;
     let answers = state
-        .on_pool(move || -> Result<_, ApiError> {
+        .on_pool(move |cancel| -> Result<_, ApiError> {
             let index = loaded.archive.index();
-            let tolerance = request.tolerance.unwrap_or(DEFAULT_ENDPOINT_TOLERANCE);
             Ok(if request.exact {
                 let reference = loaded.reference(&source).map_err(ApiError::conflict)?;
-                pencil::answer_all(&request.pencils, index.origin, |_| {
-                    pencil::exact(&reference)
-                })
+                pencil::answer_all_until(
+                    &request.pencils,
+                    index.origin,
+                    |_| pencil::exact(&reference),
+                    cancel,
+                )?
             } else {
-                pencil::answer_all(&request.pencils, index.origin, |p| {
-                    pencil::approximate(index, p, tolerance)
-                })
+                pencil::answer_all_until(
+                    &request.pencils,
+                    index.origin,
+                    |p| pencil::approximate(index, p, tolerance),
+                    cancel,
+                )?
             })
         })
         .await??;
@@ -298,7 +336,8 @@ enum Item {
 
 /// Validate and move to local coordinates. A ray ends at origin +
 /// tfar·direction; an infinite `tfar` ends beyond the scene, farther than the
-/// query's own cut (see `query`), so the cut and not an endpoint trim decides.
+/// query's own cut (see `query`), so the cut and not an endpoint trim decides,
+/// along its normalized direction (so it needs one: a zero direction is refused).
 fn to_local(world: &[Item], loaded: &Loaded) -> Result<Vec<LocalSegment>, ApiError> {
     let index = loaded.archive.index();
     let reach = 2.0 * index.local_bounds.diagonal();
@@ -320,6 +359,11 @@ fn to_local(world: &[Item], loaded: &Loaded) -> Result<Vec<LocalSegment>, ApiErr
                         .to_local(index.origin)
                         .map_err(bad)?;
                     let direction = d.as_dvec3().normalize_or_zero();
+                    if direction == glam::DVec3::ZERO {
+                        return Err(ApiError::bad_request(format!(
+                            "segment {n}: an infinite ray needs a direction; {d} has none"
+                        )));
+                    }
                     let far = start.p0 + direction * (start.p0.length() + reach);
                     Ok(LocalSegment {
                         p0: start.p0,

@@ -106,7 +106,8 @@ async fn observe(State(state): State<Arc<AppState>>, request: Request, next: Nex
 }
 
 /// Error answers that no handler shaped (body limits, timeouts, panics,
-/// unknown methods) get the same JSON body as the handlers' own.
+/// unknown methods) get the same JSON body as the handlers' own; the
+/// timeout's 503 also gets `Retry-After`.
 async fn json_errors(response: Response) -> Response {
     let status = response.status();
     let is_json = content_type_is(response.headers(), "application/json");
@@ -123,8 +124,14 @@ async fn json_errors(response: Response) -> Response {
     } else {
         text.trim().to_owned()
     };
-    let mut error = ApiError::new(status, code_for(status), message);
-    error.retry_after = retry_after.and_then(|v| v.to_str().ok()?.parse().ok());
+    // The handlers shape their own 503s: an unshaped one is the timeout's.
+    let mut error = match status {
+        StatusCode::SERVICE_UNAVAILABLE => ApiError::timed_out(),
+        _ => ApiError::new(status, code_for(status), message),
+    };
+    if let Some(seconds) = retry_after.and_then(|v| v.to_str().ok()?.parse().ok()) {
+        error.retry_after = Some(seconds);
+    }
     error.into_response()
 }
 

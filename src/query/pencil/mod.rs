@@ -25,7 +25,11 @@
 //!
 //! **Budgets.** A fixed sample count, or a tolerance on the interval's
 //! half-width with a maximum count: the replicates then double their samples
-//! in rounds until the tolerance or the maximum is reached.
+//! in rounds until the tolerance or the maximum is reached. Either way a
+//! pencil draws at most [`Budget::max_segments`] segments, known before any
+//! is drawn (servers cap their sum per request), and passes a
+//! [`Checkpoint`] every [`CHECK_EVERY`] samples, so that a cancelled batch
+//! stops within milliseconds even inside one large pencil.
 //!
 //! **Form factors** ([`form_factor`]): from a point with a normal, the
 //! closed-form unoccluded factor, and the visibility-weighted one as that
@@ -41,7 +45,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::encoding::Columns;
-use crate::query::{Index, LocalSegment, QueryOptions, Variant};
+use crate::query::{Checkpoint, Index, LocalSegment, Never, QueryOptions, Variant};
 use crate::reference::Reference;
 use shape::{Region, Shape};
 
@@ -55,6 +59,8 @@ pub const DEFAULT_SAMPLES: u32 = 64;
 pub const DEFAULT_MAX_SAMPLES: u32 = 4096;
 /// Largest sample count (the Sobol sequence holds 2^16 points per replicate).
 pub const MAX_SAMPLES: u32 = REPLICATES * 65_536;
+/// Samples of one replicate drawn between two checkpoints.
+pub const CHECK_EVERY: u32 = 1024;
 
 /// Errors of pencil queries.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -63,6 +69,9 @@ pub enum PencilError {
     Shape(String),
     #[error("bad budget: {0}")]
     Budget(String),
+    /// The shapes are so large or so close that a form factor overflows.
+    #[error("the form factors of these shapes are not finite")]
+    NotFinite,
 }
 
 /// How each segment picks its direction(s).
@@ -104,6 +113,15 @@ pub struct PencilQuery {
 pub enum Budget {
     Samples(u32),
     Tolerance { half_width: f64, max_samples: u32 },
+}
+
+impl Budget {
+    /// The most segments the budget may draw: its count or maximum, rounded
+    /// up to whole replicates.
+    pub fn max_segments(&self) -> u32 {
+        let (Budget::Samples(n) | Budget::Tolerance { max_samples: n, .. }) = *self;
+        n.div_ceil(REPLICATES) * REPLICATES
+    }
 }
 
 /// Why sampling stopped.
@@ -180,6 +198,12 @@ impl PencilQuery {
         })
     }
 
+    /// The most segments answering this query may draw; 0 when it is refused
+    /// for its budget (and so draws none).
+    pub fn max_segments(&self) -> u32 {
+        self.budget().map_or(0, |b| b.max_segments())
+    }
+
     fn budget(&self) -> Result<Budget, PencilError> {
         fn bad<T>(what: String) -> Result<T, PencilError> {
             Err(PencilError::Budget(what))
@@ -215,6 +239,16 @@ struct Sums {
 impl Pencil {
     /// Estimate the pencil, answering each segment with `answer`.
     pub fn estimate(&self, answer: impl Fn(&LocalSegment) -> SegmentAnswer) -> PencilAnswer {
+        let Ok(estimate) = self.estimate_until(answer, &Never);
+        estimate
+    }
+
+    /// [`estimate`](Self::estimate), stopping early when `checkpoint` says so.
+    pub fn estimate_until<K: Checkpoint>(
+        &self,
+        answer: impl Fn(&LocalSegment) -> SegmentAnswer,
+        checkpoint: &K,
+    ) -> Result<PencilAnswer, K::Stopped> {
         let mut sums = [Sums::default(); REPLICATES as usize];
         let (mut per_replicate, stop) = match self.budget {
             Budget::Samples(n) => (n.div_ceil(REPLICATES), Stop::Samples),
@@ -224,52 +258,58 @@ impl Pencil {
         };
         loop {
             for (r, s) in sums.iter_mut().enumerate() {
-                self.draw(r as u32, s, per_replicate, &answer);
+                self.draw(r as u32, s, per_replicate, &answer, checkpoint)?;
             }
             let Budget::Tolerance {
                 half_width,
                 max_samples,
             } = self.budget
             else {
-                return self.answer(&sums, stop);
+                return Ok(self.answer(&sums, stop));
             };
             let (_, se) = mean_and_error(sums.map(|s| s.visibility / f64::from(s.n)));
             if T_975 * se <= half_width {
-                return self.answer(&sums, Stop::ToleranceMet);
+                return Ok(self.answer(&sums, Stop::ToleranceMet));
             }
             if per_replicate * REPLICATES >= max_samples {
-                return self.answer(&sums, Stop::MaxSamples);
+                return Ok(self.answer(&sums, Stop::MaxSamples));
             }
             per_replicate = (2 * per_replicate).min(max_samples.div_ceil(REPLICATES));
         }
     }
 
-    /// Draw replicate `r`'s samples up to `until`.
-    fn draw(
+    /// Draw replicate `r`'s samples up to `until`, passing `checkpoint`
+    /// every [`CHECK_EVERY`] samples.
+    fn draw<K: Checkpoint>(
         &self,
         r: u32,
         s: &mut Sums,
         until: u32,
         answer: &impl Fn(&LocalSegment) -> SegmentAnswer,
-    ) {
+        checkpoint: &K,
+    ) -> Result<(), K::Stopped> {
         let scramble = scramble_seed(self.seed, r);
         let normals = (self.from.normal(), self.to.normal());
-        for i in s.n..until {
-            let [a, b, c, d] = sobol_burley::sample_4d(i, 0, scramble).map(f64::from);
-            let seg = LocalSegment {
-                p0: self.from.sample([a, b]),
-                p1: self.to.sample([c, d]),
-            };
-            let reply = answer(&seg);
-            s.visibility += reply.visibility;
-            s.changed += (reply.visibility - reply.alternative).abs();
-            if let (Some(nx), Some(ny)) = normals {
-                let k = form_factor::kernel(seg.p0, nx, seg.p1, ny);
-                s.kernel += k;
-                s.weighted_kernel += k * reply.visibility;
+        for block in (s.n..until).step_by(CHECK_EVERY as usize) {
+            checkpoint.check()?;
+            for i in block..until.min(block + CHECK_EVERY) {
+                let [a, b, c, d] = sobol_burley::sample_4d(i, 0, scramble).map(f64::from);
+                let seg = LocalSegment {
+                    p0: self.from.sample([a, b]),
+                    p1: self.to.sample([c, d]),
+                };
+                let reply = answer(&seg);
+                s.visibility += reply.visibility;
+                s.changed += (reply.visibility - reply.alternative).abs();
+                if let (Some(nx), Some(ny)) = normals {
+                    let k = form_factor::kernel(seg.p0, nx, seg.p1, ny);
+                    s.kernel += k;
+                    s.weighted_kernel += k * reply.visibility;
+                }
             }
         }
         s.n = s.n.max(until);
+        Ok(())
     }
 
     fn answer(&self, sums: &[Sums; REPLICATES as usize], stop: Stop) -> PencilAnswer {
@@ -330,6 +370,7 @@ impl Pencil {
 
 /// Answer many queries in parallel (each one sequentially, so answers do not
 /// depend on the thread count); `answers_for` makes a pencil's segment oracle.
+/// A query is refused for bad input, or for form factors that overflow.
 pub fn answer_all<F>(
     queries: &[PencilQuery],
     origin: DVec3,
@@ -338,13 +379,51 @@ pub fn answer_all<F>(
 where
     F: Fn(&LocalSegment) -> SegmentAnswer,
 {
+    let Ok(answers) = answer_all_until(queries, origin, answers_for, &Never);
+    answers
+}
+
+/// [`answer_all`], stopping early when `checkpoint` says so.
+pub fn answer_all_until<F, K: Checkpoint>(
+    queries: &[PencilQuery],
+    origin: DVec3,
+    answers_for: impl Fn(&Pencil) -> F + Sync,
+    checkpoint: &K,
+) -> Result<Vec<Result<PencilAnswer, PencilError>>, K::Stopped>
+where
+    F: Fn(&LocalSegment) -> SegmentAnswer,
+{
     queries
         .par_iter()
         .map(|q| {
-            let pencil = q.validate(origin)?;
-            Ok(pencil.estimate(answers_for(&pencil)))
+            let pencil = match q.validate(origin) {
+                Ok(pencil) => pencil,
+                Err(e) => return Ok(Err(e)),
+            };
+            let answer = pencil.estimate_until(answers_for(&pencil), checkpoint)?;
+            Ok(answer.check_finite())
         })
         .collect()
+}
+
+impl PencilAnswer {
+    /// The answer, if every number in it is finite (JSON has no NaN or ∞).
+    fn check_finite(self) -> Result<Self, PencilError> {
+        let finite = self.form_factors.is_none_or(|f| {
+            [
+                f.unoccluded,
+                f.unoccluded_std_error,
+                f.weighted,
+                f.weighted_std_error,
+            ]
+            .iter()
+            .all(|v| v.is_finite())
+        });
+        match finite {
+            true => Ok(self),
+            false => Err(PencilError::NotFinite),
+        }
+    }
 }
 
 /// Mean and standard error of the mean of replicate values.

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::PencilError;
 use crate::frame::orthonormal_basis;
+use crate::query::MAX_COORDINATE;
 
 /// Most vertices of a polygon.
 pub const MAX_VERTICES: usize = 16;
@@ -93,9 +94,10 @@ impl Shape {
                 normal,
                 radius,
             } => {
-                if !(radius.is_finite() && *radius > 0.0) {
+                // Bounded like coordinates, so that its area and samples stay finite.
+                if !(*radius > 0.0 && *radius <= f64::from(MAX_COORDINATE)) {
                     return Err(PencilError::Shape(format!(
-                        "disk radius {radius} is not positive"
+                        "disk radius {radius:?} is not in (0, {MAX_COORDINATE:e}]"
                     )));
                 }
                 let normal = unit(normal)?;
@@ -112,7 +114,7 @@ impl Shape {
 
 fn finite(p: &[f64; 3]) -> Result<DVec3, PencilError> {
     let v = DVec3::from_array(*p);
-    if v.is_finite() && v.abs().max_element() <= f64::from(crate::query::MAX_COORDINATE) {
+    if v.is_finite() && v.abs().max_element() <= f64::from(MAX_COORDINATE) {
         Ok(v)
     } else {
         Err(PencilError::Shape(format!(
