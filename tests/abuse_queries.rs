@@ -84,7 +84,7 @@ fn pencil_samples_over_the_cap_get_413_before_work() {
         max_samples: Some(1001),
         ..pine_pencil(None)
     };
-    let (status, message) = status_of(client.pencils(name, &[budgeted.clone()], false));
+    let (status, message) = status_of(client.pencils(name, std::slice::from_ref(&budgeted), false));
     assert_eq!(status, 413, "{message}");
     // Pencils refused for their own budget draw nothing and count nothing.
     let refused = pine_pencil(Some(0));

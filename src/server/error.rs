@@ -73,7 +73,7 @@ impl ApiError {
             ..Self::new(
                 StatusCode::SERVICE_UNAVAILABLE,
                 "unavailable",
-                "the request ran past limits.request_timeout_seconds; its work was stopped",
+                "the request ran past limits.request_timeout_seconds; query work stops with it",
             )
         }
     }
