@@ -116,7 +116,9 @@ fn largest_grid_words(scene: &Scene, sizing: FrameSizing) -> f64 {
     let params = match sizing {
         FrameSizing::Fixed(params) => params,
         FrameSizing::VoxelSize(size) => {
-            let cells = (scene.local_bounds.diagonal() / size).ceil().clamp(1.0, 1e9) as u32;
+            let cells = (scene.local_bounds.diagonal() / size)
+                .ceil()
+                .clamp(1.0, 1e9) as u32;
             FrameParams {
                 resolution: cells.min(MAX_RESOLUTION),
                 slices: (cells.min(MAX_SLICES) + 1).next_power_of_two() - 1,

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::archive::Archive;
 use crate::reference::Reference;
+use crate::scene::{LoadLimits, Scene};
 
 /// Where a scene stands.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -26,14 +27,17 @@ pub struct Loaded {
     pub archive: Archive,
     reference: OnceLock<Result<Arc<Reference>, String>>,
     pub build_seconds: Option<f64>,
+    /// How the scene file may be read again for the reference.
+    scene_limits: LoadLimits,
 }
 
 impl Loaded {
-    pub fn new(archive: Archive, build_seconds: Option<f64>) -> Self {
+    pub fn new(archive: Archive, build_seconds: Option<f64>, scene_limits: LoadLimits) -> Self {
         Self {
             archive,
             reference: OnceLock::new(),
             build_seconds,
+            scene_limits,
         }
     }
 
@@ -42,7 +46,11 @@ impl Loaded {
     pub fn reference(&self, source: &Path) -> Result<Arc<Reference>, String> {
         self.reference
             .get_or_init(|| {
-                let scene = self.archive.load_scene(source)?;
+                let scene =
+                    Scene::load_with(source, &self.scene_limits).map_err(|e| e.public_message())?;
+                if !self.archive.built_from(&scene) {
+                    return Err("the scene file changed since its archive was built".into());
+                }
                 Ok(Arc::new(Reference::new(&scene)))
             })
             .clone()
@@ -149,7 +157,10 @@ pub fn scene_files(folder: &Path) -> Vec<(String, PathBuf)> {
     };
     let mut files: Vec<(String, PathBuf)> = entries
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.file_name().is_some_and(|n| !n.to_string_lossy().starts_with('.')))
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| !n.to_string_lossy().starts_with('.'))
+        })
         .filter(|p| {
             p.extension()
                 .and_then(|e| e.to_str())

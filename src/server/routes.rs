@@ -111,7 +111,10 @@ const MAX_URI_BYTES: usize = 8 * 1024;
 /// Refuse long request targets with the API's JSON error (hyper itself
 /// refuses targets over 64 KiB before the router sees them, without a body).
 async fn refuse_long_uris(request: Request, next: Next) -> Response {
-    let length = request.uri().path_and_query().map_or(0, |p| p.as_str().len());
+    let length = request
+        .uri()
+        .path_and_query()
+        .map_or(0, |p| p.as_str().len());
     if length > MAX_URI_BYTES {
         return ApiError::new(
             StatusCode::URI_TOO_LONG,
@@ -313,14 +316,18 @@ async fn create_scene(
     };
     let (name, source) = match &from_path {
         Some(request) => {
-            let source = worker::scene_file_inside_scenes(&state, std::path::Path::new(&request.path))
-                .ok_or_else(|| {
-                    ApiError::bad_request(format!(
-                        "{:?} is not a scene file (.glb, .gltf, .obj) inside the scenes folder",
-                        request.path
-                    ))
-                })?;
-            let stem = source.file_stem().and_then(|s| s.to_str()).map(str::to_owned);
+            let source =
+                worker::scene_file_inside_scenes(&state, std::path::Path::new(&request.path))
+                    .ok_or_else(|| {
+                        ApiError::bad_request(format!(
+                            "{:?} is not a scene file (.glb, .gltf, .obj) inside the scenes folder",
+                            request.path
+                        ))
+                    })?;
+            let stem = source
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .map(str::to_owned);
             (request.name.clone().or(stem).unwrap_or_default(), source)
         }
         None => {
@@ -399,7 +406,10 @@ impl Drop for Reservation<'_> {
     fn drop(&mut self) {
         if !self.kept {
             let mut scenes = self.state.scenes_write();
-            if scenes.get(&self.name).is_some_and(|e| e.job.is_none() && e.loaded.is_none()) {
+            if scenes
+                .get(&self.name)
+                .is_some_and(|e| e.job.is_none() && e.loaded.is_none())
+            {
                 scenes.remove(&self.name);
             }
         }
@@ -409,7 +419,11 @@ impl Drop for Reservation<'_> {
 /// Check that a new scene loads within the server's limits and that its
 /// default build fits the budget; an upload is written to a hidden file of
 /// its own first and renamed into place only when it passes.
-fn admit(state: &AppState, source: &std::path::Path, upload: Option<Bytes>) -> Result<(), ApiError> {
+fn admit(
+    state: &AppState,
+    source: &std::path::Path,
+    upload: Option<Bytes>,
+) -> Result<(), ApiError> {
     let Some(body) = upload else {
         return check_new_scene(state, source);
     };
@@ -443,7 +457,9 @@ fn check_new_scene(state: &AppState, file: &std::path::Path) -> Result<(), ApiEr
 fn unique_upload_path(target: &std::path::Path) -> std::path::PathBuf {
     static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let stem = target.file_stem().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let stem = target
+        .file_stem()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
     target.with_file_name(format!(".{stem}.upload-{}-{n}.glb", std::process::id()))
 }
 

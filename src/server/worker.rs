@@ -11,9 +11,11 @@ use super::catalog::{Loaded, SceneEntry, SceneState, scene_files};
 use super::config::GpuMode;
 use super::jobs::{BuildRequest, Job, JobInfo, JobState};
 use super::registry;
-use crate::archive::{self, Archive, ArchiveError, BuildEstimate, BuildParams, BuildReport, Verify};
+use crate::archive::{
+    self, Archive, ArchiveError, BuildEstimate, BuildParams, BuildReport, Verify,
+};
 use crate::frame::FrameSizing;
-use crate::scene::Scene;
+use crate::scene::{ExternalFiles, LoadLimits, Scene};
 use crate::slice::gpu::GpuSlicer;
 use crate::slice::{SliceRule, Slicer};
 
@@ -75,8 +77,13 @@ fn sweep_leftovers(folder: &Path) {
             || name.ends_with(".glb.tmp");
         if leftover {
             match std::fs::remove_file(&path) {
-                Ok(()) => tracing::info!(file = name, "removed a leftover of an interrupted build or upload"),
-                Err(e) => tracing::warn!(file = name, error = %e, "could not remove a leftover file"),
+                Ok(()) => tracing::info!(
+                    file = name,
+                    "removed a leftover of an interrupted build or upload"
+                ),
+                Err(e) => {
+                    tracing::warn!(file = name, error = %e, "could not remove a leftover file")
+                }
             }
         }
     }
@@ -100,7 +107,11 @@ fn open_or_build(state: &Arc<AppState>, name: &str, source: &Path, resumed: Opti
                 return rebuild_after_stop(state, name, resumed, true);
             }
             tracing::info!(scene = name, bytes = archive.size_bytes(), "archive loaded");
-            set_loaded(state, name, Loaded::new(archive, None));
+            set_loaded(
+                state,
+                name,
+                Loaded::new(archive, None, load_limits(state, source)),
+            );
         }
         Err(e) => {
             tracing::error!(scene = name, error = %e, "archive unusable; the scene is failed until rebuilt");
@@ -123,7 +134,12 @@ fn resume(state: &Arc<AppState>, job: JobInfo) {
     }
 }
 
-fn rebuild_after_stop(state: &Arc<AppState>, name: &str, interrupted: Option<JobInfo>, needed: bool) {
+fn rebuild_after_stop(
+    state: &Arc<AppState>,
+    name: &str,
+    interrupted: Option<JobInfo>,
+    needed: bool,
+) {
     let crashes = interrupted.as_ref().map_or(0, |j| j.crashes);
     let requeue = state.config.workers.requeue_interrupted;
     let params = match interrupted {
@@ -281,9 +297,8 @@ fn slicer_for(state: &AppState, rule: SliceRule) -> Result<Slicer, String> {
 fn finish(state: &Arc<AppState>, job: &Arc<Job>, result: Result<(Archive, BuildReport), String>) {
     let info = job.info();
     let name = info.scene.clone();
-    let result = result.and_then(|(archive, report)| {
-        install(state, &info, archive, &report).map(|()| report)
-    });
+    let result = result
+        .and_then(|(archive, report)| install(state, &info, archive, &report).map(|()| report));
     match result {
         Ok(report) => {
             let seconds = report.total.as_secs_f64();
@@ -344,7 +359,11 @@ fn install(
         return Err(format!("could not move the archive into place: {e}"));
     }
     let seconds = report.total.as_secs_f64();
-    entry.loaded = Some(Arc::new(Loaded::new(archive, Some(seconds))));
+    entry.loaded = Some(Arc::new(Loaded::new(
+        archive,
+        Some(seconds),
+        load_limits(state, &entry.source),
+    )));
     entry.state = SceneState::Ready;
     entry.job = None;
     Ok(())
@@ -387,7 +406,11 @@ pub fn check_request(
 
 /// Check that building `scene` as `r` asks fits the budget (CPU-heavy: run
 /// it off the async runtime).
-pub fn check_build(state: &AppState, scene: &Scene, r: &BuildRequest) -> Result<BuildEstimate, String> {
+pub fn check_build(
+    state: &AppState,
+    scene: &Scene,
+    r: &BuildRequest,
+) -> Result<BuildEstimate, String> {
     check_request(&state.config.build, r)?;
     let params = resolve(&state.config.build, r, scene)?;
     check_budget(&state.config.limits, scene, &params)
@@ -456,9 +479,25 @@ pub fn scene_file_inside_scenes(state: &AppState, relative: &Path) -> Option<Pat
     (path.starts_with(&root) && is_scene && path.is_file()).then_some(path)
 }
 
-/// Load a scene file the way the server may: an upload reads nothing but
-/// itself, a scene of the scenes folder nothing outside its own folder, and
-/// neither may hold more than `limits.triangles` triangles.
+/// Load a scene file the way the server may (see [`load_limits`]); the error
+/// names no host path.
 pub fn load_scene(state: &AppState, source: &Path) -> Result<Scene, String> {
-    Scene::load(source).map_err(|e| e.to_string())
+    Scene::load_with(source, &load_limits(state, source)).map_err(|e| e.public_message())
+}
+
+/// What loading `source` may read: an upload (a file of the uploads folder,
+/// or a hidden upload being checked there) nothing but itself, any other
+/// scene nothing outside its own folder; neither more than
+/// `limits.triangles` triangles.
+pub fn load_limits(state: &AppState, source: &Path) -> LoadLimits {
+    let uploaded = source.parent() == Some(super::uploads_folder(&state.config).as_path());
+    LoadLimits {
+        external_files: if uploaded {
+            ExternalFiles::Embedded
+        } else {
+            ExternalFiles::SameFolder
+        },
+        max_triangles: state.config.limits.triangles,
+        ..LoadLimits::default()
+    }
 }

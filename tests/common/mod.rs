@@ -1,4 +1,5 @@
 //! Helpers shared by the integration tests; each test binary takes what it
 //! needs with `mod common;`.
 
+pub mod gltf;
 pub mod server;

@@ -155,4 +155,3 @@ pub fn status_of<T: std::fmt::Debug>(result: Result<T, ClientError>) -> (u16, St
         other => panic!("expected an API error, got {other:?}"),
     }
 }
-
