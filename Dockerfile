@@ -1,8 +1,10 @@
 # qvis serve in a container.
 #
 #   docker build -t qvis .
-#   docker run -p 8080:8080 -v qvis-data:/data qvis
+#   docker run -p 8080:8080 -v qvis-data:/data -e QVIS__SERVER__TOKEN=... qvis
 #
+# The server listens on 0.0.0.0 here, so it refuses to start without a token
+# (uploads, builds and deletes need `Authorization: Bearer TOKEN`).
 # The sample scenes of `scenes/` are served from the image; archives and job
 # records live on the /data volume, so a restarted container loads its
 # archives instead of rebuilding them. Mount a scenes folder over

@@ -138,10 +138,20 @@ impl Config {
                 message,
             })
         };
-        if self.server.bind.parse::<std::net::SocketAddr>().is_err() {
+        let Ok(bind) = self.server.bind.parse::<std::net::SocketAddr>() else {
             return invalid(
                 "server.bind",
                 format!("{:?} is not an address:port", self.server.bind),
+            );
+        };
+        // Uploads and builds spend the host's disk, memory and CPU: nobody
+        // beyond this machine may ask for them without a token.
+        if !bind.ip().is_loopback() && self.server.token.is_empty() {
+            return invalid(
+                "server.token",
+                format!(
+                    "must be set when server.bind ({bind}) listens beyond loopback (QVIS__SERVER__TOKEN)"
+                ),
             );
         }
         if self.workers.build_concurrency == 0 {
@@ -288,5 +298,16 @@ mod tests {
         assert!(bad("QVIS__LIMITS__PENDING_BATCHES", "many").contains("limits.pending_batches"));
         assert!(bad("QVIS__LIMITS__PENDING_BATCHES", "0").contains("limits.pending_batches"));
         assert!(bad("QVIS__NOPE__X", "1").contains("nope.x"));
+        assert!(bad("QVIS__SERVER__BIND", "0.0.0.0:8080").contains("server.token"));
+    }
+
+    #[test]
+    fn an_open_bind_with_a_token_loads() {
+        let env = [
+            ("QVIS__SERVER__BIND", "0.0.0.0:8080"),
+            ("QVIS__SERVER__TOKEN", "secret"),
+        ]
+        .map(|(k, v)| (k.to_string(), v.to_string()));
+        assert_eq!(Config::load(None, env).unwrap().server.token, "secret");
     }
 }
