@@ -598,7 +598,7 @@ fn bad_input_is_refused_with_json_errors() {
     }
     let (status, message) = status_of(client.upload_glb("garbage", b"not a glb"));
     assert_eq!(status, 400);
-    assert!(message.contains("glb"), "{message}");
+    assert!(message.contains("not a readable glTF file"), "{message}");
     let (status, _) =
         status_of(client.upload_glb(".hidden", &std::fs::read(repo_scene("thin_walls")).unwrap()));
     assert_eq!(status, 400, "an invalid name");

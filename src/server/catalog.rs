@@ -1,12 +1,15 @@
 //! The scenes a server knows: where each comes from, its state, and its
-//! current archive.
+//! current archive. [`Catalog`] owns every change of them, each under its
+//! one lock, so a check and the change it guards are one step.
 //!
 //! A ready scene's archive sits behind an `Arc`: a query batch clones it once
 //! and reads it to the end, while a rebuild swaps in a new one — batches in
-//! flight finish on the old archive, new batches see the new one.
+//! flight finish on the old archive, new batches see the new one. A build
+//! swaps in only while it is still its scene's latest job.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, OnceLock, RwLock, RwLockReadGuard, RwLockWriteGuard};
 
 use serde::{Deserialize, Serialize};
 
@@ -54,6 +57,216 @@ impl Loaded {
                 Ok(Arc::new(Reference::new(&scene)))
             })
             .clone()
+    }
+}
+
+/// Every scene, by name, and the scenes found at start.
+#[derive(Default)]
+pub struct Catalog {
+    scenes: RwLock<BTreeMap<String, SceneEntry>>,
+    /// Scenes found at start: `/readyz` waits until none of them is building.
+    initial: RwLock<Vec<String>>,
+}
+
+/// Why a scene cannot answer queries now.
+#[derive(Debug, thiserror::Error)]
+pub enum Unavailable {
+    #[error("no scene {0:?}")]
+    NoScene(String),
+    #[error("scene {name} failed: {reason}")]
+    Failed { name: String, reason: String },
+    #[error("scene {0} is building")]
+    Building(String),
+}
+
+/// Why a finished build was not installed.
+#[derive(Debug, thiserror::Error)]
+pub enum InstallError {
+    #[error("the scene was deleted or rebuilt while this build ran")]
+    Stale,
+    #[error("could not move the archive into place: {0}")]
+    Rename(#[from] crate::archive::ArchiveError),
+}
+
+impl Catalog {
+    fn read(&self) -> RwLockReadGuard<'_, BTreeMap<String, SceneEntry>> {
+        self.scenes.read().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn write(&self) -> RwLockWriteGuard<'_, BTreeMap<String, SceneEntry>> {
+        self.scenes.write().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Register the scenes found at start (building until opened or built).
+    pub fn register_initial(&self, found: &[(String, PathBuf)]) {
+        let mut scenes = self.write();
+        for (name, source) in found {
+            scenes
+                .entry(name.clone())
+                .or_insert_with(|| SceneEntry::building(name, source));
+        }
+        *self.initial.write().unwrap_or_else(|e| e.into_inner()) =
+            found.iter().map(|(n, _)| n.clone()).collect();
+    }
+
+    /// Take `name` for a new scene from `source`, or `false` if it is taken.
+    pub fn insert_new(&self, name: &str, source: &Path) -> bool {
+        let mut scenes = self.write();
+        if scenes.contains_key(name) {
+            return false;
+        }
+        scenes.insert(name.to_owned(), SceneEntry::building(name, source));
+        true
+    }
+
+    /// Give back a name taken by [`Self::insert_new`] whose scene was refused.
+    pub fn withdraw_new(&self, name: &str) {
+        let mut scenes = self.write();
+        if scenes
+            .get(name)
+            .is_some_and(|e| e.job.is_none() && e.loaded.is_none())
+        {
+            scenes.remove(name);
+        }
+    }
+
+    /// Forget a scene; its entry as it was.
+    pub fn remove(&self, name: &str) -> Option<SceneEntry> {
+        self.write().remove(name)
+    }
+
+    pub fn contains(&self, name: &str) -> bool {
+        self.read().contains_key(name)
+    }
+
+    /// The scene file of `name`.
+    pub fn source(&self, name: &str) -> Option<PathBuf> {
+        self.read().get(name).map(|e| e.source.clone())
+    }
+
+    /// What the API reports of every scene, or of one.
+    pub fn infos(&self) -> Vec<SceneInfo> {
+        self.read().values().map(SceneEntry::info).collect()
+    }
+
+    pub fn info(&self, name: &str) -> Option<SceneInfo> {
+        self.read().get(name).map(SceneEntry::info)
+    }
+
+    /// The archive queries of `name` read now, or why there is none.
+    pub fn ready(&self, name: &str) -> Result<Arc<Loaded>, Unavailable> {
+        let scenes = self.read();
+        let entry = scenes
+            .get(name)
+            .ok_or_else(|| Unavailable::NoScene(name.to_owned()))?;
+        match (&entry.loaded, &entry.state) {
+            (Some(loaded), _) => Ok(loaded.clone()),
+            (None, SceneState::Failed(reason)) => Err(Unavailable::Failed {
+                name: name.to_owned(),
+                reason: reason.clone(),
+            }),
+            (None, _) => Err(Unavailable::Building(name.to_owned())),
+        }
+    }
+
+    /// Scenes found at start that are still building.
+    pub fn initial_building(&self) -> Vec<String> {
+        let initial = self.initial.read().unwrap_or_else(|e| e.into_inner());
+        let scenes = self.read();
+        initial
+            .iter()
+            .filter(|n| {
+                scenes
+                    .get(*n)
+                    .is_some_and(|e| e.state == SceneState::Building)
+            })
+            .cloned()
+            .collect()
+    }
+
+    /// Bytes of every archive served.
+    pub fn mapped_bytes(&self) -> usize {
+        self.read()
+            .values()
+            .filter_map(|e| e.loaded.as_ref())
+            .map(|l| l.archive.size_bytes())
+            .sum()
+    }
+
+    /// Job `job` now builds `name` (the scene's latest); its scene file, or
+    /// `None` when the scene is gone.
+    pub fn begin_build(&self, name: &str, job: u64) -> Option<PathBuf> {
+        let mut scenes = self.write();
+        let entry = scenes.get_mut(name)?;
+        entry.job = Some(job);
+        if entry.loaded.is_none() {
+            entry.state = SceneState::Building;
+        }
+        Some(entry.source.clone())
+    }
+
+    /// Install job `job`'s archive, staged at `staged`, as scene `name`'s at
+    /// `target`: only while the job is still the scene's latest (checked and
+    /// swapped under one lock, so a delete cannot slip between); a stale
+    /// build's file is removed.
+    pub fn install(
+        &self,
+        name: &str,
+        job: u64,
+        staged: &Path,
+        target: &Path,
+        loaded: impl FnOnce(&SceneEntry) -> Loaded,
+    ) -> Result<(), InstallError> {
+        let mut scenes = self.write();
+        let result = match scenes.get_mut(name).filter(|e| e.job == Some(job)) {
+            None => Err(InstallError::Stale),
+            Some(entry) => crate::archive::rename_durably(staged, target)
+                .map(|()| {
+                    entry.loaded = Some(Arc::new(loaded(entry)));
+                    entry.state = SceneState::Ready;
+                    entry.job = None;
+                })
+                .map_err(InstallError::from),
+        };
+        drop(scenes);
+        if result.is_err() {
+            let _ = std::fs::remove_file(staged);
+        }
+        result
+    }
+
+    /// Job `job` of `name` ended without an archive: a scene with none to
+    /// serve is failed with `reason`, if the job was still its latest.
+    pub fn build_ended(&self, name: &str, job: u64, reason: impl FnOnce() -> String) {
+        let mut scenes = self.write();
+        if let Some(entry) = scenes.get_mut(name).filter(|e| e.job == Some(job)) {
+            entry.job = None;
+            if entry.loaded.is_none() {
+                entry.state = SceneState::Failed(reason());
+            }
+        }
+    }
+
+    /// Serve the archive found at start for `name`.
+    pub fn open(&self, name: &str, loaded: impl FnOnce(&SceneEntry) -> Loaded) {
+        if let Some(entry) = self.write().get_mut(name) {
+            entry.loaded = Some(Arc::new(loaded(entry)));
+            entry.state = SceneState::Ready;
+        }
+    }
+
+    /// Fail `name` with `reason` unless it has an archive to serve.
+    pub fn fail_unless_served(&self, name: &str, reason: String) {
+        if let Some(entry) = self.write().get_mut(name).filter(|e| e.loaded.is_none()) {
+            entry.state = SceneState::Failed(reason);
+        }
+    }
+
+    /// Fail `name` with `reason` (its archive cannot be opened).
+    pub fn fail(&self, name: &str, reason: String) {
+        if let Some(entry) = self.write().get_mut(name) {
+            entry.state = SceneState::Failed(reason);
+        }
     }
 }
 
@@ -111,6 +324,16 @@ pub struct ArchiveInfo {
 }
 
 impl SceneEntry {
+    fn building(name: &str, source: &Path) -> Self {
+        Self {
+            name: name.to_owned(),
+            source: source.to_owned(),
+            state: SceneState::Building,
+            loaded: None,
+            job: None,
+        }
+    }
+
     pub fn info(&self) -> SceneInfo {
         let (state, error) = match &self.state {
             SceneState::Building => (SceneStatus::Building, None),

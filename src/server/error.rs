@@ -1,4 +1,8 @@
 //! API errors: a status code and `{"error": {"code", "message"}}`.
+//!
+//! Handlers fail with a [`ServiceError`], which says what went wrong; the
+//! one exhaustive mapping from it to a status, a code and `Retry-After` is
+//! [`ApiError::from`], so every route answers the same cause the same way.
 
 use axum::Json;
 use axum::http::{HeaderValue, StatusCode, header};
@@ -41,45 +45,103 @@ impl ApiError {
         Self::new(StatusCode::BAD_REQUEST, "bad_request", message)
     }
 
-    pub fn not_found(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::NOT_FOUND, "not_found", message)
-    }
-
-    pub fn conflict(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::CONFLICT, "conflict", message)
-    }
-
     pub fn too_large(message: impl Into<String>) -> Self {
         Self::new(StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", message)
     }
+}
 
-    pub fn busy() -> Self {
+/// What went wrong with a request, before it becomes an HTTP answer.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The request is malformed or names something invalid.
+    #[error("{0}")]
+    BadRequest(String),
+    #[error(transparent)]
+    Query(#[from] crate::query::QueryError),
+    #[error(transparent)]
+    Build(#[from] super::worker::BuildError),
+    #[error(transparent)]
+    Unavailable(#[from] super::catalog::Unavailable),
+    #[error("no job {0:?}")]
+    NoJob(String),
+    #[error("no such route")]
+    NoRoute,
+    #[error("scene {0} exists; delete it or rebuild it")]
+    SceneExists(String),
+    /// A count or size over a per-request limit.
+    #[error("{0}")]
+    TooLarge(String),
+    #[error("the request target is {length} bytes; at most {limit}")]
+    UriTooLong { length: usize, limit: usize },
+    #[error("a valid bearer token is required")]
+    Unauthorized,
+    #[error("too many query batches pending; retry shortly")]
+    Busy,
+    #[error("the request ran past limits.request_timeout_seconds; query work stops with it")]
+    TimedOut,
+    #[error("building: {}", .0.join(", "))]
+    NotReady(Vec<String>),
+    /// The exact reference of a served scene cannot be built: its file is
+    /// gone, unreadable or no longer the archive's scene.
+    #[error("the exact reference is unavailable: {0}")]
+    Reference(String),
+    /// Our fault; the message is logged and kept short.
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl From<ServiceError> for ApiError {
+    fn from(error: ServiceError) -> Self {
+        use super::catalog::Unavailable;
+        use super::worker::BuildError;
+        let (status, code, retry_after) = match &error {
+            ServiceError::BadRequest(_) | ServiceError::Query(_) => {
+                (StatusCode::BAD_REQUEST, "bad_request", None)
+            }
+            ServiceError::Build(build) => match build {
+                BuildError::Scene(_) => (StatusCode::BAD_REQUEST, "bad_scene", None),
+                BuildError::Params(_) => (StatusCode::BAD_REQUEST, "bad_request", None),
+                BuildError::OverMemory { .. } | BuildError::OverTime { .. } => {
+                    (StatusCode::BAD_REQUEST, "over_budget", None)
+                }
+                BuildError::GpuRule
+                | BuildError::NoGpu(_)
+                | BuildError::Cancelled
+                | BuildError::Install(_)
+                | BuildError::Archive(_)
+                | BuildError::Panicked(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal", None),
+            },
+            ServiceError::Unavailable(Unavailable::NoScene(_))
+            | ServiceError::NoJob(_)
+            | ServiceError::NoRoute => (StatusCode::NOT_FOUND, "not_found", None),
+            ServiceError::Unavailable(Unavailable::Failed { .. }) => {
+                (StatusCode::CONFLICT, "scene_failed", None)
+            }
+            ServiceError::Unavailable(Unavailable::Building(_)) | ServiceError::NotReady(_) => {
+                (StatusCode::SERVICE_UNAVAILABLE, "not_ready", Some(5))
+            }
+            ServiceError::SceneExists(_) => (StatusCode::CONFLICT, "conflict", None),
+            ServiceError::Reference(_) => (StatusCode::CONFLICT, "reference_unavailable", None),
+            ServiceError::TooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", None),
+            ServiceError::UriTooLong { .. } => (StatusCode::URI_TOO_LONG, "uri_too_long", None),
+            ServiceError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized", None),
+            ServiceError::Busy => (StatusCode::SERVICE_UNAVAILABLE, "busy", Some(1)),
+            ServiceError::TimedOut => (StatusCode::SERVICE_UNAVAILABLE, "unavailable", Some(1)),
+            ServiceError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal", None),
+        };
+        if status.is_server_error() && retry_after.is_none() {
+            tracing::error!(error = %error, "internal error");
+        }
         Self {
-            retry_after: Some(1),
-            ..Self::new(
-                StatusCode::SERVICE_UNAVAILABLE,
-                "busy",
-                "too many query batches pending; retry shortly",
-            )
+            retry_after,
+            ..Self::new(status, code, error.to_string())
         }
     }
+}
 
-    /// The request ran past `limits.request_timeout_seconds`; its query work
-    /// is cancelled and frees the pool within milliseconds, so retrying soon
-    /// is fine (and a smaller batch more likely to fit).
-    pub fn timed_out() -> Self {
-        Self {
-            retry_after: Some(1),
-            ..Self::new(
-                StatusCode::SERVICE_UNAVAILABLE,
-                "unavailable",
-                "the request ran past limits.request_timeout_seconds; query work stops with it",
-            )
-        }
-    }
-
-    pub fn internal(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", message)
+impl IntoResponse for ServiceError {
+    fn into_response(self) -> Response {
+        ApiError::from(self).into_response()
     }
 }
 
@@ -105,13 +167,14 @@ impl IntoResponse for ApiError {
 /// left), so this answer normally reaches nobody.
 impl From<crate::query::Cancelled> for ApiError {
     fn from(_: crate::query::Cancelled) -> Self {
-        Self::timed_out()
+        ServiceError::TimedOut.into()
     }
 }
 
 /// Parse a JSON body, or answer 400 saying why not.
-pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
-    serde_json::from_slice(body).map_err(|e| ApiError::bad_request(format!("malformed JSON: {e}")))
+pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ServiceError> {
+    serde_json::from_slice(body)
+        .map_err(|e| ServiceError::BadRequest(format!("malformed JSON: {e}")))
 }
 
 /// Does the content type (of a request or a response) start with `prefix`?

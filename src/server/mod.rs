@@ -18,10 +18,9 @@ mod registry;
 mod routes;
 mod worker;
 
-use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::{Arc, RwLock};
+use std::sync::Arc;
 
 use tokio::sync::Semaphore;
 
@@ -31,8 +30,8 @@ pub use jobs::{BuildRequest, JobInfo, JobState};
 pub use queries::{PencilsRequest, SegmentsRequest};
 
 use crate::query::Cancel;
-use catalog::SceneEntry;
-use error::ApiError;
+use catalog::Catalog;
+use error::{ApiError, ServiceError};
 use jobs::Jobs;
 use metrics::Metrics;
 
@@ -54,14 +53,12 @@ pub enum ServerError {
 /// Everything the handlers and the worker share.
 pub struct AppState {
     pub config: Config,
-    scenes: RwLock<BTreeMap<String, SceneEntry>>,
+    catalog: Catalog,
     jobs: Jobs,
     pool: rayon::ThreadPool,
     pending: Arc<Semaphore>,
     builds: Arc<Semaphore>,
     metrics: Metrics,
-    /// Scenes found at start: `/readyz` waits until none of them is building.
-    initial: RwLock<Vec<String>>,
     /// Jobs the last stop interrupted, re-queued once the catalog is loaded.
     interrupted: std::sync::Mutex<Vec<JobInfo>>,
     /// The GPU slicer, looked for on the first build that may use it.
@@ -89,11 +86,10 @@ impl AppState {
         Ok(Self {
             pending: Arc::new(Semaphore::new(config.limits.pending_batches)),
             builds: Arc::new(Semaphore::new(config.workers.build_concurrency)),
-            scenes: RwLock::new(BTreeMap::new()),
+            catalog: Catalog::default(),
             jobs,
             pool,
             metrics: Metrics::new(),
-            initial: RwLock::new(Vec::new()),
             interrupted: std::sync::Mutex::new(interrupted),
             gpu: std::sync::OnceLock::new(),
             config,
@@ -112,7 +108,7 @@ impl AppState {
             .pending
             .clone()
             .try_acquire_owned()
-            .map_err(|_| ApiError::busy())?;
+            .map_err(|_| ServiceError::Busy)?;
         let cancel = Cancel::new();
         let _on_drop = CancelOnDrop(cancel.clone());
         let (tx, rx) = tokio::sync::oneshot::channel();
@@ -124,17 +120,11 @@ impl AppState {
         });
         match rx.await {
             Ok(Ok(value)) => Ok(value),
-            Ok(Err(_)) => Err(ApiError::internal("the query panicked; it was logged")),
-            Err(_) => Err(ApiError::internal("the query pool dropped the batch")),
+            Ok(Err(_)) => {
+                Err(ServiceError::Internal("the query panicked; it was logged".into()).into())
+            }
+            Err(_) => Err(ServiceError::Internal("the query pool dropped the batch".into()).into()),
         }
-    }
-
-    fn scenes_read(&self) -> std::sync::RwLockReadGuard<'_, BTreeMap<String, SceneEntry>> {
-        self.scenes.read().unwrap_or_else(|e| e.into_inner())
-    }
-
-    fn scenes_write(&self) -> std::sync::RwLockWriteGuard<'_, BTreeMap<String, SceneEntry>> {
-        self.scenes.write().unwrap_or_else(|e| e.into_inner())
     }
 
     fn archive_path(&self, name: &str) -> PathBuf {

@@ -11,8 +11,8 @@ use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 use super::AppState;
-use super::catalog::{Loaded, SceneState};
-use super::error::{ApiError, ErrorBody, content_type_is, parse_json};
+use super::catalog::{Loaded, Unavailable};
+use super::error::{ApiError, ErrorBody, ServiceError, content_type_is, parse_json};
 use crate::query::pencil::{self, PencilAnswer, PencilQuery};
 use crate::query::{
     Cancel, DEFAULT_ENDPOINT_TOLERANCE, LocalSegment, QueryError, QueryOptions, Segment, Variant,
@@ -178,7 +178,7 @@ fn answer_segments(
 ) -> Result<Vec<f32>, ApiError> {
     let index = loaded.archive.index();
     if options.exact {
-        let reference = loaded.reference(source).map_err(ApiError::conflict)?;
+        let reference = loaded.reference(source).map_err(ServiceError::Reference)?;
         let free = |s: &LocalSegment| f32::from(u8::from(!reference.occluded(s.p0, s.p1)));
         return Ok(answer_each(segments, cancel, free)?);
     }
@@ -264,7 +264,7 @@ pub async fn pencils(
         .on_pool(move |cancel| -> Result<_, ApiError> {
             let index = loaded.archive.index();
             Ok(if request.exact {
-                let reference = loaded.reference(&source).map_err(ApiError::conflict)?;
+                let reference = loaded.reference(&source).map_err(ServiceError::Reference)?;
                 pencil::answer_all_until(
                     &request.pencils,
                     index.origin,
@@ -296,32 +296,14 @@ pub async fn pencils(
 
 /// The scene's current archive, or why there is none.
 fn ready(state: &AppState, name: &str) -> Result<Arc<Loaded>, ApiError> {
-    let scenes = state.scenes_read();
-    let entry = scenes
-        .get(name)
-        .ok_or_else(|| ApiError::not_found(format!("no scene {name:?}")))?;
-    match (&entry.loaded, &entry.state) {
-        (Some(loaded), _) => Ok(loaded.clone()),
-        (None, SceneState::Failed(reason)) => {
-            Err(ApiError::conflict(format!("scene {name} failed: {reason}")))
-        }
-        (None, _) => Err(ApiError {
-            retry_after: Some(5),
-            ..ApiError::new(
-                axum::http::StatusCode::SERVICE_UNAVAILABLE,
-                "not_ready",
-                format!("scene {name} is building"),
-            )
-        }),
-    }
+    Ok(state.catalog.ready(name).map_err(ServiceError::from)?)
 }
 
 fn scene_source(state: &AppState, name: &str) -> Result<std::path::PathBuf, ApiError> {
     state
-        .scenes_read()
-        .get(name)
-        .map(|e| e.source.clone())
-        .ok_or_else(|| ApiError::not_found(format!("no scene {name:?}")))
+        .catalog
+        .source(name)
+        .ok_or_else(|| ServiceError::from(Unavailable::NoScene(name.to_owned())).into())
 }
 
 fn segment_of(s: [f32; 6]) -> Segment {

@@ -17,8 +17,8 @@ use tower_http::timeout::TimeoutLayer;
 use tracing::Instrument;
 
 use super::catalog::SceneInfo;
-use super::catalog::{SceneEntry, SceneState, valid_name};
-use super::error::{ApiError, ErrorBody, code_for, content_type_is, parse_json};
+use super::catalog::{Unavailable, valid_name};
+use super::error::{ApiError, ErrorBody, ServiceError, code_for, content_type_is, parse_json};
 use super::jobs::{BuildRequest, JobInfo, JobState};
 use super::{AppState, queries, registry, uploads_folder, worker};
 
@@ -56,7 +56,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/jobs/{id}", get(get_job))
         .merge(queries)
         .merge(mutating)
-        .fallback(|| async { ApiError::not_found("no such route") })
+        .fallback(|| async { ServiceError::NoRoute })
         .layer(CatchPanicLayer::new())
         .layer(TimeoutLayer::with_status_code(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -116,12 +116,8 @@ async fn refuse_long_uris(request: Request, next: Next) -> Response {
         .path_and_query()
         .map_or(0, |p| p.as_str().len());
     if length > MAX_URI_BYTES {
-        return ApiError::new(
-            StatusCode::URI_TOO_LONG,
-            "uri_too_long",
-            format!("the request target is {length} bytes; at most {MAX_URI_BYTES}"),
-        )
-        .into_response();
+        let limit = MAX_URI_BYTES;
+        return ServiceError::UriTooLong { length, limit }.into_response();
     }
     next.run(request).await
 }
@@ -145,9 +141,11 @@ async fn json_errors(response: Response) -> Response {
     } else {
         text.trim().to_owned()
     };
-    // The handlers shape their own 503s: an unshaped one is the timeout's.
+    // The handlers shape their own 503s and 413s: an unshaped 503 is the
+    // timeout's, an unshaped 413 a body limit's.
     let mut error = match status {
-        StatusCode::SERVICE_UNAVAILABLE => ApiError::timed_out(),
+        StatusCode::SERVICE_UNAVAILABLE => ServiceError::TimedOut.into(),
+        StatusCode::PAYLOAD_TOO_LARGE => ServiceError::TooLarge(message).into(),
         _ => ApiError::new(status, code_for(status), message),
     };
     if let Some(seconds) = retry_after.and_then(|v| v.to_str().ok()?.parse().ok()) {
@@ -172,12 +170,7 @@ async fn require_token(
         .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
         .map(|(_, credentials)| credentials.trim());
     if !token.is_empty() && !given.is_some_and(|g| same_secret(g, token)) {
-        return ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "unauthorized",
-            "a valid bearer token is required",
-        )
-        .into_response();
+        return ServiceError::Unauthorized.into_response();
     }
     next.run(request).await
 }
@@ -195,30 +188,11 @@ fn same_secret(given: &str, token: &str) -> bool {
 /// Ready when every scene found at start is loaded or failed.
 #[utoipa::path(get, path = "/readyz", tag = "health", responses((status = 200, description = "ready"), (status = 503, description = "Scenes still building", body = ErrorBody)))]
 async fn readyz(State(state): State<Arc<AppState>>) -> Response {
-    let initial = state
-        .initial
-        .read()
-        .unwrap_or_else(|e| e.into_inner())
-        .clone();
-    let scenes = state.scenes_read();
-    let waiting: Vec<&str> = initial
-        .iter()
-        .filter(|n| {
-            scenes
-                .get(*n)
-                .is_some_and(|e| e.state == SceneState::Building)
-        })
-        .map(String::as_str)
-        .collect();
+    let waiting = state.catalog.initial_building();
     if waiting.is_empty() {
         "ready".into_response()
     } else {
-        ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "not_ready",
-            format!("building: {}", waiting.join(", ")),
-        )
-        .into_response()
+        ServiceError::NotReady(waiting).into_response()
     }
 }
 
@@ -234,12 +208,7 @@ async fn metrics(State(state): State<Arc<AppState>>) -> Response {
             .with_label_values(&[s.name()])
             .set(n as i64);
     }
-    let mapped: usize = state
-        .scenes_read()
-        .values()
-        .filter_map(|e| e.loaded.as_ref())
-        .map(|l| l.archive.size_bytes())
-        .sum();
+    let mapped = state.catalog.mapped_bytes();
     state.metrics.archive_bytes.set(mapped as i64);
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
@@ -251,8 +220,9 @@ async fn metrics(State(state): State<Arc<AppState>>) -> Response {
 /// Every scene and its state.
 #[utoipa::path(get, path = "/v1/scenes", tag = "scenes", responses((status = 200, description = "`{\"scenes\": [SceneInfo]}`", body = ScenesResponse)))]
 async fn list_scenes(State(state): State<Arc<AppState>>) -> Json<ScenesResponse> {
-    let scenes = state.scenes_read().values().map(SceneEntry::info).collect();
-    Json(ScenesResponse { scenes })
+    Json(ScenesResponse {
+        scenes: state.catalog.infos(),
+    })
 }
 
 #[derive(serde::Serialize, utoipa::ToSchema)]
@@ -275,12 +245,12 @@ pub struct JobResponse {
 async fn get_scene(
     State(state): State<Arc<AppState>>,
     Path(name): Path<String>,
-) -> Result<Response, ApiError> {
-    let scenes = state.scenes_read();
-    let entry = scenes
-        .get(&name)
-        .ok_or_else(|| ApiError::not_found(format!("no scene {name:?}")))?;
-    Ok(Json(entry.info()).into_response())
+) -> Result<Response, ServiceError> {
+    let info = state
+        .catalog
+        .info(&name)
+        .ok_or(Unavailable::NoScene(name))?;
+    Ok(Json(info).into_response())
 }
 
 #[derive(Deserialize)]
@@ -308,7 +278,7 @@ async fn create_scene(
     Query(query): Query<CreateQuery>,
     headers: HeaderMap,
     body: Bytes,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let from_path = if content_type_is(&headers, "application/json") {
         Some(parse_json::<CreateFromPath>(&body)?)
     } else {
@@ -319,7 +289,7 @@ async fn create_scene(
             let source =
                 worker::scene_file_inside_scenes(&state, std::path::Path::new(&request.path))
                     .ok_or_else(|| {
-                        ApiError::bad_request(format!(
+                        ServiceError::BadRequest(format!(
                             "{:?} is not a scene file (.glb, .gltf, .obj) inside the scenes folder",
                             request.path
                         ))
@@ -331,31 +301,29 @@ async fn create_scene(
             (request.name.clone().or(stem).unwrap_or_default(), source)
         }
         None => {
-            let name = query
-                .name
-                .ok_or_else(|| ApiError::bad_request("give the scene's name as ?name="))?;
+            let name = query.name.ok_or_else(|| {
+                ServiceError::BadRequest("give the scene's name as ?name=".into())
+            })?;
             let source = uploads_folder(&state.config).join(format!("{name}.glb"));
             (name, source)
         }
     };
     if !valid_name(&name) {
-        return Err(ApiError::bad_request(format!(
+        return Err(ServiceError::BadRequest(format!(
             "{name:?} is not a valid scene name (letters, digits, - _ .)"
         )));
     }
     let reservation = Reservation::take(&state, &name, &source)?;
-    let checked = {
+    let upload = from_path.is_none().then_some(body);
+    on_blocking({
         let (state, source) = (state.clone(), source.clone());
-        let upload = from_path.is_none().then_some(body);
-        tokio::task::spawn_blocking(move || admit(&state, &source, upload))
-            .await
-            .map_err(|e| ApiError::internal(e.to_string()))?
-    };
-    checked?;
+        move || admit(&state, &source, upload)
+    })
+    .await?;
     if from_path.is_some() {
         registry::remember(&state, &name, &source).map_err(|e| {
             tracing::error!(scene = name, error = %e, "could not record a registered scene");
-            ApiError::internal("could not record the scene")
+            ServiceError::Internal("could not record the scene".into())
         })?;
     }
     reservation.keep();
@@ -363,36 +331,37 @@ async fn create_scene(
     Ok((StatusCode::ACCEPTED, Json(JobResponse { job })).into_response())
 }
 
+/// Run CPU-heavy request work (loading a scene, estimating a build) off the
+/// async runtime.
+async fn on_blocking<T: Send + 'static>(
+    work: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
+) -> Result<T, ServiceError> {
+    tokio::task::spawn_blocking(work)
+        .await
+        .map_err(|e| ServiceError::Internal(format!("a request's work panicked: {e}")))?
+}
+
 /// A scene name taken in the catalog (as a building scene) while its file
 /// is checked, so two requests cannot both create it; given back on drop
 /// unless kept.
 struct Reservation<'a> {
     state: &'a AppState,
-    name: String,
+    name: &'a str,
     kept: bool,
 }
 
 impl<'a> Reservation<'a> {
-    fn take(state: &'a AppState, name: &str, source: &std::path::Path) -> Result<Self, ApiError> {
-        let mut scenes = state.scenes_write();
-        if scenes.contains_key(name) {
-            return Err(ApiError::conflict(format!(
-                "scene {name} exists; delete it or rebuild it"
-            )));
+    fn take(
+        state: &'a AppState,
+        name: &'a str,
+        source: &std::path::Path,
+    ) -> Result<Self, ServiceError> {
+        if !state.catalog.insert_new(name, source) {
+            return Err(ServiceError::SceneExists(name.to_owned()));
         }
-        scenes.insert(
-            name.to_owned(),
-            SceneEntry {
-                name: name.to_owned(),
-                source: source.to_owned(),
-                state: SceneState::Building,
-                loaded: None,
-                job: None,
-            },
-        );
         Ok(Self {
             state,
-            name: name.to_owned(),
+            name,
             kept: false,
         })
     }
@@ -405,13 +374,7 @@ impl<'a> Reservation<'a> {
 impl Drop for Reservation<'_> {
     fn drop(&mut self) {
         if !self.kept {
-            let mut scenes = self.state.scenes_write();
-            if scenes
-                .get(&self.name)
-                .is_some_and(|e| e.job.is_none() && e.loaded.is_none())
-            {
-                scenes.remove(&self.name);
-            }
+            self.state.catalog.withdraw_new(self.name);
         }
     }
 }
@@ -423,33 +386,28 @@ fn admit(
     state: &AppState,
     source: &std::path::Path,
     upload: Option<Bytes>,
-) -> Result<(), ApiError> {
+) -> Result<(), ServiceError> {
     let Some(body) = upload else {
         return check_new_scene(state, source);
     };
-    let temp = unique_upload_path(source);
-    std::fs::write(&temp, &body).map_err(|e| {
+    let stored = |e: std::io::Error| {
         tracing::error!(error = %e, "could not store an upload");
-        ApiError::internal("could not store the upload")
-    })?;
-    let result = check_new_scene(state, &temp).and_then(|()| {
-        std::fs::rename(&temp, source).map_err(|e| {
-            tracing::error!(error = %e, "could not store an upload");
-            ApiError::internal("could not store the upload")
-        })
-    });
+        ServiceError::Internal("could not store the upload".into())
+    };
+    let temp = unique_upload_path(source);
+    std::fs::write(&temp, &body).map_err(stored)?;
+    let result =
+        check_new_scene(state, &temp).and_then(|()| std::fs::rename(&temp, source).map_err(stored));
     if result.is_err() {
         let _ = std::fs::remove_file(&temp);
     }
     result
 }
 
-fn check_new_scene(state: &AppState, file: &std::path::Path) -> Result<(), ApiError> {
-    let scene = worker::load_scene(state, file)
-        .map_err(|e| ApiError::bad_request(format!("not a usable scene: {e}")))?;
-    worker::check_build(state, &scene, &BuildRequest::default())
-        .map(|_| ())
-        .map_err(ApiError::bad_request)
+fn check_new_scene(state: &AppState, file: &std::path::Path) -> Result<(), ServiceError> {
+    let scene = worker::load_scene(state, file).map_err(worker::BuildError::from)?;
+    worker::check_build(state, &scene, &BuildRequest::default())?;
+    Ok(())
 }
 
 /// A hidden temporary name beside `target`, unique within this process
@@ -469,11 +427,11 @@ fn unique_upload_path(target: &std::path::Path) -> std::path::PathBuf {
 async fn delete_scene(
     State(state): State<Arc<AppState>>,
     Path(name): Path<String>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let entry = state
-        .scenes_write()
+        .catalog
         .remove(&name)
-        .ok_or_else(|| ApiError::not_found(format!("no scene {name:?}")))?;
+        .ok_or_else(|| Unavailable::NoScene(name.clone()))?;
     if let Some(job) = entry.job.and_then(|id| state.jobs.get(id)) {
         state.jobs.cancel(&job);
     }
@@ -492,34 +450,28 @@ async fn rebuild(
     State(state): State<Arc<AppState>>,
     Path(name): Path<String>,
     body: Bytes,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let request: BuildRequest = if body.is_empty() {
         BuildRequest::default()
     } else {
         parse_json(&body)?
     };
     let source = state
-        .scenes_read()
-        .get(&name)
-        .map(|e| e.source.clone())
-        .ok_or_else(|| ApiError::not_found(format!("no scene {name:?}")))?;
-    worker::check_request(&state.config.build, &request).map_err(ApiError::bad_request)?;
-    let checked = {
+        .catalog
+        .source(&name)
+        .ok_or_else(|| Unavailable::NoScene(name.clone()))?;
+    worker::check_request(&state.config.build, &request)?;
+    on_blocking({
         let (state, request) = (state.clone(), request.clone());
-        tokio::task::spawn_blocking(move || {
-            let scene = worker::load_scene(&state, &source).map_err(ApiError::conflict)?;
-            worker::check_build(&state, &scene, &request).map_err(ApiError::bad_request)
-        })
-        .await
-        .map_err(|e| ApiError::internal(e.to_string()))?
-    };
-    checked?;
+        move || {
+            let scene = worker::load_scene(&state, &source).map_err(worker::BuildError::from)?;
+            worker::check_build(&state, &scene, &request)?;
+            Ok(())
+        }
+    })
+    .await?;
     let job = worker::submit(&state, &name, request);
-    Ok((
-        StatusCode::ACCEPTED,
-        Json(serde_json::json!({ "job": job })),
-    )
-        .into_response())
+    Ok((StatusCode::ACCEPTED, Json(JobResponse { job })).into_response())
 }
 
 /// Every build job.
@@ -530,11 +482,11 @@ async fn list_jobs(State(state): State<Arc<AppState>>) -> Json<JobsResponse> {
     })
 }
 
-fn job_of(state: &AppState, id: &str) -> Result<Arc<super::jobs::Job>, ApiError> {
+fn job_of(state: &AppState, id: &str) -> Result<Arc<super::jobs::Job>, ServiceError> {
     id.parse::<u64>()
         .ok()
         .and_then(|id| state.jobs.get(id))
-        .ok_or_else(|| ApiError::not_found(format!("no job {id:?}")))
+        .ok_or_else(|| ServiceError::NoJob(id.to_owned()))
 }
 
 /// One job: state, progress, timings, slicer, error.
@@ -542,7 +494,7 @@ fn job_of(state: &AppState, id: &str) -> Result<Arc<super::jobs::Job>, ApiError>
 async fn get_job(
     State(state): State<Arc<AppState>>,
     Path(id): Path<String>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     Ok(Json(job_of(&state, &id)?.info()).into_response())
 }
 
@@ -551,7 +503,7 @@ async fn get_job(
 async fn cancel_job(
     State(state): State<Arc<AppState>>,
     Path(id): Path<String>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let job = job_of(&state, &id)?;
     Ok((StatusCode::ACCEPTED, Json(state.jobs.cancel(&job))).into_response())
 }

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use super::AppState;
-use super::catalog::{Loaded, SceneEntry, SceneState, scene_files};
+use super::catalog::{InstallError, Loaded, scene_files};
 use super::config::GpuMode;
 use super::jobs::{BuildRequest, Job, JobInfo, JobState};
 use super::registry;
@@ -15,7 +15,7 @@ use crate::archive::{
     self, Archive, ArchiveError, BuildEstimate, BuildParams, BuildReport, Verify,
 };
 use crate::frame::FrameSizing;
-use crate::scene::{ExternalFiles, LoadLimits, Scene};
+use crate::scene::{ExternalFiles, LoadLimits, Scene, SceneError};
 use crate::slice::gpu::GpuSlicer;
 use crate::slice::{SliceRule, Slicer};
 
@@ -30,20 +30,7 @@ pub fn load_catalog(state: &Arc<AppState>) {
     let mut found: Vec<(String, PathBuf)> = scene_files(&state.config.storage.scenes);
     found.extend(scene_files(&super::uploads_folder(&state.config)));
     found.extend(registry::load(state));
-    {
-        let mut scenes = state.scenes_write();
-        for (name, source) in &found {
-            scenes.entry(name.clone()).or_insert_with(|| SceneEntry {
-                name: name.clone(),
-                source: source.clone(),
-                state: SceneState::Building,
-                loaded: None,
-                job: None,
-            });
-        }
-    }
-    *state.initial.write().unwrap_or_else(|e| e.into_inner()) =
-        found.iter().map(|(n, _)| n.clone()).collect();
+    state.catalog.register_initial(&found);
     let state = state.clone();
     tokio::task::spawn_blocking(move || {
         let mut interrupted =
@@ -107,15 +94,13 @@ fn open_or_build(state: &Arc<AppState>, name: &str, source: &Path, resumed: Opti
                 return rebuild_after_stop(state, name, resumed, true);
             }
             tracing::info!(scene = name, bytes = archive.size_bytes(), "archive loaded");
-            set_loaded(
-                state,
-                name,
-                Loaded::new(archive, None, load_limits(state, source)),
-            );
+            state.catalog.open(name, |entry| {
+                Loaded::new(archive, None, load_limits(state, &entry.source))
+            });
         }
         Err(e) => {
             tracing::error!(scene = name, error = %e, "archive unusable; the scene is failed until rebuilt");
-            set_state(state, name, SceneState::Failed(e.to_string()));
+            state.catalog.fail(name, e.to_string());
         }
     }
     rebuild_after_stop(state, name, resumed, false);
@@ -129,7 +114,7 @@ fn open_or_build(state: &Arc<AppState>, name: &str, source: &Path, resumed: Opti
 /// the server cannot crash-loop it.
 fn resume(state: &Arc<AppState>, job: JobInfo) {
     let name = job.scene.clone();
-    if state.scenes_read().contains_key(&name) {
+    if state.catalog.contains(&name) {
         rebuild_after_stop(state, &name, Some(job), false);
     }
 }
@@ -152,10 +137,7 @@ fn rebuild_after_stop(
             "the server stopped {crashes} times while building this scene; not re-queued (submit a build to retry)"
         );
         tracing::error!(scene = name, "{reason}");
-        let mut scenes = state.scenes_write();
-        if let Some(entry) = scenes.get_mut(name).filter(|e| e.loaded.is_none()) {
-            entry.state = SceneState::Failed(reason);
-        }
+        state.catalog.fail_unless_served(name, reason);
         return;
     }
     tracing::info!(scene = name, crashes, "building after a stop");
@@ -171,19 +153,11 @@ pub fn submit(state: &Arc<AppState>, name: &str, request: BuildRequest) -> JobIn
 fn submit_with(state: &Arc<AppState>, name: &str, request: BuildRequest, crashes: u32) -> JobInfo {
     let job = state.jobs.create(name, request, crashes);
     let info = job.info();
-    let source = {
-        let mut scenes = state.scenes_write();
-        let Some(entry) = scenes.get_mut(name) else {
-            return state.jobs.update(&job, |i| {
-                i.state = JobState::Failed;
-                i.error = Some(format!("no scene {name}"));
-            });
-        };
-        entry.job = Some(info.id);
-        if entry.loaded.is_none() {
-            entry.state = SceneState::Building;
-        }
-        entry.source.clone()
+    let Some(source) = state.catalog.begin_build(name, info.id) else {
+        return state.jobs.update(&job, |i| {
+            i.state = JobState::Failed;
+            i.error = Some(format!("no scene {name}"));
+        });
     };
     let state = state.clone();
     tokio::spawn(async move {
@@ -191,7 +165,7 @@ fn submit_with(state: &Arc<AppState>, name: &str, request: BuildRequest, crashes
             return;
         };
         if job.cancel_requested() {
-            finish(&state, &job, Err(CANCELLED.to_string()));
+            finish(&state, &job, Err(BuildError::Cancelled));
             return;
         }
         let worker_state = state.clone();
@@ -199,15 +173,71 @@ fn submit_with(state: &Arc<AppState>, name: &str, request: BuildRequest, crashes
         let result =
             tokio::task::spawn_blocking(move || run_build(&worker_state, &worker_job, &source))
                 .await;
-        let result = result.unwrap_or_else(|e| Err(format!("the build panicked: {e}")));
+        let result = result.unwrap_or_else(|e| Err(BuildError::Panicked(e.to_string())));
         finish(&state, &job, result);
     });
     info
 }
 
+/// Why a build was refused or ended without an archive.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    #[error("not a usable scene: {}", .0.public_message())]
+    Scene(#[from] SceneError),
+    #[error("invalid build parameters: {0}")]
+    Params(String),
+    #[error(
+        "the build would need about {} bytes of memory, over limits.build_memory = {limit} ({estimate})",
+        .estimate.peak_memory_bytes
+    )]
+    OverMemory { estimate: BuildEstimate, limit: u64 },
+    #[error(
+        "the build would take about {:.0} s of CPU time, over limits.build_seconds = {limit} ({estimate})",
+        .estimate.cpu_seconds
+    )]
+    OverTime { estimate: BuildEstimate, limit: f64 },
+    #[error(
+        "workers.gpu = require, but the GPU slicer implements the conservative rule only: build with slicing = conservative"
+    )]
+    GpuRule,
+    #[error("workers.gpu = require: {0}")]
+    NoGpu(String),
+    #[error("cancelled")]
+    Cancelled,
+    #[error(transparent)]
+    Install(#[from] InstallError),
+    #[error(transparent)]
+    Archive(ArchiveError),
+    #[error("the build panicked: {0}")]
+    Panicked(String),
+}
+
+impl From<ArchiveError> for BuildError {
+    fn from(e: ArchiveError) -> Self {
+        match e {
+            ArchiveError::Cancelled { .. } => Self::Cancelled,
+            e => Self::Archive(e),
+        }
+    }
+}
+
+impl BuildError {
+    /// The job state a build that ended so is recorded with.
+    fn job_state(&self) -> JobState {
+        match self {
+            Self::Cancelled | Self::Install(InstallError::Stale) => JobState::Cancelled,
+            _ => JobState::Failed,
+        }
+    }
+}
+
 /// Slice, encode and write the archive to the job's own staging file; open
 /// it. [`finish`] moves it into place if the job is still the scene's.
-fn run_build(state: &AppState, job: &Job, source: &Path) -> Result<(Archive, BuildReport), String> {
+fn run_build(
+    state: &AppState,
+    job: &Job,
+    source: &Path,
+) -> Result<(Archive, BuildReport), BuildError> {
     state.jobs.update(job, |i| i.state = JobState::Running);
     let info = job.info();
     let scene = load_scene(state, source)?;
@@ -223,14 +253,9 @@ fn run_build(state: &AppState, job: &Job, source: &Path) -> Result<(Archive, Bui
         } else {
             ControlFlow::Continue(())
         }
-    })
-    .map_err(|e| match e {
-        ArchiveError::Cancelled { .. } => CANCELLED.to_string(),
-        e => e.to_string(),
     })?;
-    let archive = Archive::open(&staged, Verify::AtOpen).map_err(|e| {
+    let archive = Archive::open(&staged, Verify::AtOpen).inspect_err(|_| {
         let _ = std::fs::remove_file(&staged);
-        e.to_string()
     })?;
     Ok((archive, report))
 }
@@ -251,29 +276,27 @@ pub fn check_budget(
     limits: &super::config::Limits,
     scene: &Scene,
     params: &BuildParams,
-) -> Result<BuildEstimate, String> {
+) -> Result<BuildEstimate, BuildError> {
     let threads = rayon::current_num_threads();
     let estimate = archive::estimate(scene, params, threads)
-        .ok_or_else(|| "invalid build parameters".to_owned())?;
+        .ok_or_else(|| BuildError::Params("no direction set of that resolution".into()))?;
     if estimate.peak_memory_bytes > limits.build_memory {
-        return Err(format!(
-            "the build would need about {} bytes of memory, over limits.build_memory = {} ({estimate})",
-            estimate.peak_memory_bytes, limits.build_memory
-        ));
+        return Err(BuildError::OverMemory {
+            estimate,
+            limit: limits.build_memory,
+        });
     }
     if estimate.cpu_seconds > limits.build_seconds {
-        return Err(format!(
-            "the build would take about {:.0} s of CPU time, over limits.build_seconds = {} ({estimate})",
-            estimate.cpu_seconds, limits.build_seconds
-        ));
+        return Err(BuildError::OverTime {
+            estimate,
+            limit: limits.build_seconds,
+        });
     }
     Ok(estimate)
 }
 
-const CANCELLED: &str = "cancelled";
-
 /// The slicer the configuration's `workers.gpu` picks for a build under `rule`.
-fn slicer_for(state: &AppState, rule: SliceRule) -> Result<Slicer, String> {
+fn slicer_for(state: &AppState, rule: SliceRule) -> Result<Slicer, BuildError> {
     let gpu = || {
         state
             .gpu
@@ -284,21 +307,32 @@ fn slicer_for(state: &AppState, rule: SliceRule) -> Result<Slicer, String> {
         GpuMode::Off => Ok(Slicer::Cpu),
         GpuMode::Auto if rule != SliceRule::Conservative => Ok(Slicer::Cpu),
         GpuMode::Auto => Ok(gpu().map_or(Slicer::Cpu, Slicer::Gpu)),
-        GpuMode::Require if rule != SliceRule::Conservative => {
-            Err("workers.gpu = require, but the GPU slicer implements the conservative rule only: build with slicing = conservative".into())
-        }
-        GpuMode::Require => gpu().map(Slicer::Gpu).map_err(|e| format!("workers.gpu = require: {e}")),
+        GpuMode::Require if rule != SliceRule::Conservative => Err(BuildError::GpuRule),
+        GpuMode::Require => gpu().map(Slicer::Gpu).map_err(BuildError::NoGpu),
     }
 }
 
 /// Record a job's end; a built archive replaces the scene's only while the
 /// job is still the scene's latest (a scene deleted or rebuilt meanwhile
 /// makes it stale: its file is removed, nothing is swapped).
-fn finish(state: &Arc<AppState>, job: &Arc<Job>, result: Result<(Archive, BuildReport), String>) {
+fn finish(
+    state: &Arc<AppState>,
+    job: &Arc<Job>,
+    result: Result<(Archive, BuildReport), BuildError>,
+) {
     let info = job.info();
     let name = info.scene.clone();
-    let result = result
-        .and_then(|(archive, report)| install(state, &info, archive, &report).map(|()| report));
+    let result = result.and_then(|(archive, report)| {
+        let seconds = report.total.as_secs_f64();
+        state.catalog.install(
+            &name,
+            info.id,
+            &staging_path(state, &info),
+            &state.archive_path(&name),
+            |entry| Loaded::new(archive, Some(seconds), load_limits(state, &entry.source)),
+        )?;
+        Ok(report)
+    });
     match result {
         Ok(report) => {
             let seconds = report.total.as_secs_f64();
@@ -310,77 +344,17 @@ fn finish(state: &Arc<AppState>, job: &Arc<Job>, result: Result<(Archive, BuildR
             });
             tracing::info!(scene = %name, job = job.id(), seconds, bytes = report.bytes, "archive built");
         }
-        Err(reason) => {
-            let state_now = if reason == CANCELLED || reason == STALE {
-                JobState::Cancelled
-            } else {
-                JobState::Failed
-            };
+        Err(error) => {
+            let (state_now, reason) = (error.job_state(), error.to_string());
             state.jobs.update(job, |i| {
                 i.state = state_now;
                 i.error = Some(reason.clone());
             });
             tracing::warn!(scene = %name, job = job.id(), reason, "build did not finish");
-            let mut scenes = state.scenes_write();
-            if let Some(entry) = scenes.get_mut(&name).filter(|e| e.job == Some(job.id())) {
-                entry.job = None;
-                if entry.loaded.is_none() {
-                    entry.state =
-                        SceneState::Failed(format!("build {}: {reason}", state_now.name()));
-                }
-            }
+            state.catalog.build_ended(&name, info.id, || {
+                format!("build {}: {reason}", state_now.name())
+            });
         }
-    }
-}
-
-const STALE: &str = "the scene was deleted or rebuilt while this build ran";
-
-/// Move a finished job's staged archive into place and serve it, under the
-/// catalog's lock so a delete cannot slip between the check and the swap.
-fn install(
-    state: &AppState,
-    info: &JobInfo,
-    archive: Archive,
-    report: &BuildReport,
-) -> Result<(), String> {
-    let staged = staging_path(state, info);
-    let mut scenes = state.scenes_write();
-    let Some(entry) = scenes
-        .get_mut(&info.scene)
-        .filter(|e| e.job == Some(info.id))
-    else {
-        drop(scenes);
-        let _ = std::fs::remove_file(&staged);
-        return Err(STALE.into());
-    };
-    let target = state.archive_path(&info.scene);
-    if let Err(e) = archive::rename_durably(&staged, &target) {
-        let _ = std::fs::remove_file(&staged);
-        return Err(format!("could not move the archive into place: {e}"));
-    }
-    let seconds = report.total.as_secs_f64();
-    entry.loaded = Some(Arc::new(Loaded::new(
-        archive,
-        Some(seconds),
-        load_limits(state, &entry.source),
-    )));
-    entry.state = SceneState::Ready;
-    entry.job = None;
-    Ok(())
-}
-
-/// Serve the archive found at start for scene `name`, if it still exists.
-fn set_loaded(state: &AppState, name: &str, loaded: Loaded) {
-    let mut scenes = state.scenes_write();
-    if let Some(entry) = scenes.get_mut(name) {
-        entry.loaded = Some(Arc::new(loaded));
-        entry.state = SceneState::Ready;
-    }
-}
-
-fn set_state(state: &AppState, name: &str, scene_state: SceneState) {
-    if let Some(entry) = state.scenes_write().get_mut(name) {
-        entry.state = scene_state;
     }
 }
 
@@ -389,19 +363,32 @@ fn set_state(state: &AppState, name: &str, scene_state: SceneState) {
 pub fn check_request(
     defaults: &super::config::BuildConfig,
     r: &BuildRequest,
-) -> Result<(), String> {
+) -> Result<(), BuildError> {
     let directions = r.directions.unwrap_or(defaults.directions);
     if directions == 0 || directions > crate::direction::MAX_RESOLUTION {
-        return Err(format!(
+        return Err(BuildError::Params(format!(
             "directions {directions} is not between 1 and {}",
             crate::direction::MAX_RESOLUTION
-        ));
+        )));
     }
+    voxel_fraction(defaults, r)?;
+    FrameSizing::from_flags(r.resolution, r.slices, None)
+        .map(|_| ())
+        .map_err(BuildError::Params)
+}
+
+fn voxel_fraction(
+    defaults: &super::config::BuildConfig,
+    r: &BuildRequest,
+) -> Result<f64, BuildError> {
     let fraction = r.voxel_fraction.unwrap_or(defaults.voxel_fraction);
-    if !(fraction > 0.0 && fraction < 1.0) {
-        return Err(format!("voxel_fraction {fraction} is not in (0, 1)"));
+    if fraction > 0.0 && fraction < 1.0 {
+        Ok(fraction)
+    } else {
+        Err(BuildError::Params(format!(
+            "voxel_fraction {fraction} is not in (0, 1)"
+        )))
     }
-    FrameSizing::from_flags(r.resolution, r.slices, None).map(|_| ())
 }
 
 /// Check that building `scene` as `r` asks fits the budget (CPU-heavy: run
@@ -410,7 +397,7 @@ pub fn check_build(
     state: &AppState,
     scene: &Scene,
     r: &BuildRequest,
-) -> Result<BuildEstimate, String> {
+) -> Result<BuildEstimate, BuildError> {
     check_request(&state.config.build, r)?;
     let params = resolve(&state.config.build, r, scene)?;
     check_budget(&state.config.limits, scene, &params)
@@ -421,14 +408,12 @@ fn resolve(
     defaults: &super::config::BuildConfig,
     r: &BuildRequest,
     scene: &Scene,
-) -> Result<BuildParams, String> {
-    let fraction = r.voxel_fraction.unwrap_or(defaults.voxel_fraction);
-    if !(fraction > 0.0 && fraction < 1.0) {
-        return Err(format!("voxel_fraction {fraction} is not in (0, 1)"));
-    }
+) -> Result<BuildParams, BuildError> {
+    let fraction = voxel_fraction(defaults, r)?;
     let voxel = (r.resolution.is_none() && r.slices.is_none())
         .then(|| scene.local_bounds.diagonal() * fraction);
-    let sizing = FrameSizing::from_flags(r.resolution, r.slices, voxel)?;
+    let sizing =
+        FrameSizing::from_flags(r.resolution, r.slices, voxel).map_err(BuildError::Params)?;
     Ok(BuildParams {
         direction_resolution: r.directions.unwrap_or(defaults.directions),
         sizing,
@@ -479,10 +464,9 @@ pub fn scene_file_inside_scenes(state: &AppState, relative: &Path) -> Option<Pat
     (path.starts_with(&root) && is_scene && path.is_file()).then_some(path)
 }
 
-/// Load a scene file the way the server may (see [`load_limits`]); the error
-/// names no host path.
-pub fn load_scene(state: &AppState, source: &Path) -> Result<Scene, String> {
-    Scene::load_with(source, &load_limits(state, source)).map_err(|e| e.public_message())
+/// Load a scene file the way the server may (see [`load_limits`]).
+pub fn load_scene(state: &AppState, source: &Path) -> Result<Scene, SceneError> {
+    Scene::load_with(source, &load_limits(state, source))
 }
 
 /// What loading `source` may read: an upload (a file of the uploads folder,
