@@ -13,20 +13,26 @@
 use std::time::{Duration, Instant};
 
 use serde::de::DeserializeOwned;
-use serde::{Deserialize, Serialize, Serializer};
+use serde::{Deserialize, Serialize};
 use ureq::http::{self, Method, header};
 
+use crate::query::Segment;
 use crate::query::pencil::{PencilAnswer, PencilQuery};
-use crate::query::{Segment, Variant, encode_segments};
 pub use crate::server::{ArchiveInfo, SceneInfo, SceneStatus};
 use crate::server::{BuildRequest, JobInfo};
+use crate::wire::{
+    Layout, PencilsRequest, PencilsResponse, SegmentsRequest, SegmentsResponse, decode_bitmask,
+    decode_f32s, encode_rays, encode_segments,
+};
+// The options of a batch are the wire's; whether visibilities or occlusion
+// come back, and the binary layout, are chosen by the call (`visibility_*`
+// vs `segments_*`, `rays_*`), which sets `interpolate` and `layout`.
+pub use crate::wire::{Ray, SegmentOptions, WireError};
 
 /// Largest answer body read (a million f32 visibilities is 4 MB).
 const MAX_BODY_BYTES: u64 = 1 << 30;
 /// How often the `wait_*` calls poll.
 const POLL: Duration = Duration::from_millis(50);
-/// A JSON number beyond f32's range: the server reads it as +∞ (JSON has no infinity).
-const JSON_INFINITY: f64 = 1e39;
 
 /// Why a call failed.
 #[derive(Debug, thiserror::Error)]
@@ -65,124 +71,13 @@ impl ClientError {
     }
 }
 
+impl From<WireError> for ClientError {
+    fn from(e: WireError) -> Self {
+        Self::decode(e)
+    }
+}
+
 pub type Result<T, E = ClientError> = std::result::Result<T, E>;
-
-/// Options of a segment or ray batch; whether visibilities or occlusion
-/// come back is chosen by the call (`visibility_*` vs `segments_*`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
-pub struct SegmentOptions {
-    /// Answer with the exact reference instead of the archive.
-    pub exact: bool,
-    /// The segment query (server default: traced).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub variant: Option<Variant>,
-    /// Endpoint tolerance in voxel edges (server default: 3).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub tolerance: Option<f64>,
-}
-
-/// An Embree-style ray: origin + t·direction for t in [tnear, tfar]; an
-/// infinite `tfar` ends at the scene's bounds.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Ray {
-    pub origin: [f32; 3],
-    pub direction: [f32; 3],
-    pub tnear: f32,
-    #[serde(serialize_with = "far_as_json")]
-    pub tfar: f32,
-}
-
-/// JSON cannot say ∞: an infinite `tfar` goes out as a number beyond f32's range.
-fn far_as_json<S: Serializer>(tfar: &f32, s: S) -> Result<S::Ok, S::Error> {
-    match tfar.is_finite() {
-        true => s.serialize_f32(*tfar),
-        false => s.serialize_f64(JSON_INFINITY.copysign(f64::from(*tfar))),
-    }
-}
-
-/// Items of a segment batch: how they travel in each encoding.
-trait Records: Serialize {
-    /// The JSON field holding them.
-    const FIELD: &'static str;
-    /// The binary `layout` parameter.
-    const LAYOUT: &'static str;
-    fn encode(items: &[Self]) -> Vec<u8>
-    where
-        Self: Sized;
-}
-
-/// A segment travels as `[x0, y0, z0, x1, y1, z1]` in JSON.
-#[derive(Serialize)]
-#[serde(transparent)]
-struct SegmentRecord([f32; 6]);
-
-impl Records for SegmentRecord {
-    const FIELD: &'static str = "segments";
-    const LAYOUT: &'static str = "segments";
-    fn encode(items: &[Self]) -> Vec<u8> {
-        let segments: Vec<Segment> = items.iter().map(|r| segment_of(r.0)).collect();
-        encode_segments(&segments)
-    }
-}
-
-impl Records for Ray {
-    const FIELD: &'static str = "rays";
-    const LAYOUT: &'static str = "rays";
-    fn encode(items: &[Self]) -> Vec<u8> {
-        items
-            .iter()
-            .flat_map(|r| {
-                let [ox, oy, oz] = r.origin;
-                let [dx, dy, dz] = r.direction;
-                [ox, oy, oz, r.tnear, dx, dy, dz, r.tfar]
-            })
-            .flat_map(f32::to_le_bytes)
-            .collect()
-    }
-}
-
-fn record_of(s: &Segment) -> SegmentRecord {
-    let ([a, b, c], [d, e, f]) = (s.p0.to_array(), s.p1.to_array());
-    SegmentRecord([a, b, c, d, e, f])
-}
-
-fn segment_of(r: [f32; 6]) -> Segment {
-    Segment::new(
-        glam::Vec3::new(r[0], r[1], r[2]),
-        glam::Vec3::new(r[3], r[4], r[5]),
-    )
-}
-
-/// A JSON segment batch on the wire.
-#[derive(Serialize)]
-struct JsonBatch<'a> {
-    #[serde(flatten)]
-    records: serde_json::Map<String, serde_json::Value>,
-    interpolate: bool,
-    #[serde(flatten)]
-    options: &'a SegmentOptions,
-}
-
-/// A JSON segment answer: one of the two fields is present.
-#[derive(Deserialize)]
-struct JsonAnswer {
-    occluded: Option<Vec<bool>>,
-    visibility: Option<Vec<f32>>,
-}
-
-#[derive(Serialize)]
-struct PencilsBody<'a> {
-    pencils: &'a [PencilQuery],
-    exact: bool,
-}
-
-/// One pencil's answer, or why the server refused that pencil.
-#[derive(Deserialize)]
-#[serde(untagged)]
-enum PencilOutcome {
-    Refused { error: String },
-    Answer(PencilAnswer),
-}
 
 #[derive(Serialize)]
 struct RegisterBody<'a> {
@@ -377,8 +272,11 @@ impl Client {
         segments: &[Segment],
         options: &SegmentOptions,
     ) -> Result<Vec<bool>> {
-        let records: Vec<SegmentRecord> = segments.iter().map(record_of).collect();
-        occluded_of(self.json_batch(name, &records, options, false)?)
+        let request = SegmentsRequest {
+            segments: segments.iter().map(Segment::to_array).collect(),
+            ..json_request(options, false)
+        };
+        occluded_of(self.json_batch(name, &request)?)
     }
 
     /// Visibility in [0, 1] of each segment over the interpolated directions, as JSON.
@@ -388,8 +286,11 @@ impl Client {
         segments: &[Segment],
         options: &SegmentOptions,
     ) -> Result<Vec<f32>> {
-        let records: Vec<SegmentRecord> = segments.iter().map(record_of).collect();
-        visibility_of(self.json_batch(name, &records, options, true)?)
+        let request = SegmentsRequest {
+            segments: segments.iter().map(Segment::to_array).collect(),
+            ..json_request(options, true)
+        };
+        visibility_of(self.json_batch(name, &request)?)
     }
 
     /// Occlusion of each ray, as JSON.
@@ -399,7 +300,11 @@ impl Client {
         rays: &[Ray],
         options: &SegmentOptions,
     ) -> Result<Vec<bool>> {
-        occluded_of(self.json_batch(name, rays, options, false)?)
+        let request = SegmentsRequest {
+            rays: rays.to_vec(),
+            ..json_request(options, false)
+        };
+        occluded_of(self.json_batch(name, &request)?)
     }
 
     /// Occlusion of each segment: 24-byte records in, a bitmask back.
@@ -409,9 +314,9 @@ impl Client {
         segments: &[Segment],
         options: &SegmentOptions,
     ) -> Result<Vec<bool>> {
-        let records: Vec<SegmentRecord> = segments.iter().map(record_of).collect();
-        let bytes = self.binary_batch(name, &records, options, false)?;
-        decode_bitmask(&bytes, records.len())
+        let options = binary_options(options, Layout::Segments, false);
+        let bytes = self.binary_batch(name, &options, &encode_segments(segments))?;
+        Ok(decode_bitmask(&bytes, segments.len())?)
     }
 
     /// Visibility of each segment: 24-byte records in, f32 LE back.
@@ -421,9 +326,9 @@ impl Client {
         segments: &[Segment],
         options: &SegmentOptions,
     ) -> Result<Vec<f32>> {
-        let records: Vec<SegmentRecord> = segments.iter().map(record_of).collect();
-        let bytes = self.binary_batch(name, &records, options, true)?;
-        decode_f32s(&bytes, records.len())
+        let options = binary_options(options, Layout::Segments, true);
+        let bytes = self.binary_batch(name, &options, &encode_segments(segments))?;
+        Ok(decode_f32s(&bytes, segments.len())?)
     }
 
     /// Occlusion of each ray: 32-byte records in, a bitmask back.
@@ -433,8 +338,9 @@ impl Client {
         rays: &[Ray],
         options: &SegmentOptions,
     ) -> Result<Vec<bool>> {
-        let bytes = self.binary_batch(name, rays, options, false)?;
-        decode_bitmask(&bytes, rays.len())
+        let options = binary_options(options, Layout::Rays, false);
+        let bytes = self.binary_batch(name, &options, &encode_rays(rays))?;
+        Ok(decode_bitmask(&bytes, rays.len())?)
     }
 
     /// Send raw bytes to the segments endpoint as `application/octet-stream`
@@ -462,12 +368,13 @@ impl Client {
         pencils: &[PencilQuery],
         exact: bool,
     ) -> Result<Vec<Result<PencilAnswer, String>>> {
-        #[derive(Deserialize)]
-        struct Reply {
-            answers: Vec<PencilOutcome>,
-        }
-        let body = json_bytes(&PencilsBody { pencils, exact })?;
-        let reply: Reply = self.post(&scene_path(name, "/pencils"), json(&body))?;
+        let request = PencilsRequest {
+            pencils: pencils.to_vec(),
+            exact,
+            tolerance: None,
+        };
+        let body = json_bytes(&request)?;
+        let reply: PencilsResponse = self.post(&scene_path(name, "/pencils"), json(&body))?;
         if reply.answers.len() != pencils.len() {
             return Err(ClientError::decode(format!(
                 "{} answers to {} pencils",
@@ -475,68 +382,31 @@ impl Client {
                 pencils.len()
             )));
         }
-        Ok(reply
-            .answers
-            .into_iter()
-            .map(|o| match o {
-                PencilOutcome::Answer(a) => Ok(a),
-                PencilOutcome::Refused { error } => Err(error),
-            })
-            .collect())
+        Ok(reply.answers.into_iter().map(|o| o.into_result()).collect())
     }
 
-    /// A JSON segment batch of `records`.
-    fn json_batch<R: Records>(
-        &self,
-        name: &str,
-        records: &[R],
-        options: &SegmentOptions,
-        interpolate: bool,
-    ) -> Result<JsonAnswer> {
-        let mut fields = serde_json::Map::new();
-        let items = serde_json::to_value(records).map_err(ClientError::decode)?;
-        fields.insert(R::FIELD.to_owned(), items);
-        let batch = JsonBatch {
-            records: fields,
-            interpolate,
-            options,
-        };
-        let body = json_bytes(&batch)?;
-        let answer: JsonAnswer = self.post(&scene_path(name, "/segments"), json(&body))?;
-        let n = answer
-            .occluded
-            .as_ref()
-            .map(Vec::len)
-            .or(answer.visibility.as_ref().map(Vec::len));
-        match n {
-            Some(n) if n == records.len() => Ok(answer),
-            n => Err(ClientError::decode(format!(
-                "{n:?} answers to {} queries",
-                records.len()
+    /// A JSON segment batch, its answer checked to hold one entry per query.
+    fn json_batch(&self, name: &str, request: &SegmentsRequest) -> Result<SegmentsResponse> {
+        let body = json_bytes(request)?;
+        let answer: SegmentsResponse = self.post(&scene_path(name, "/segments"), json(&body))?;
+        match answer.len() == request.len() {
+            true => Ok(answer),
+            false => Err(ClientError::decode(format!(
+                "{} answers to {} queries",
+                answer.len(),
+                request.len()
             ))),
         }
     }
 
-    /// A binary segment batch of `records`; the answer's raw bytes.
-    fn binary_batch<R: Records>(
+    /// A binary segment batch of encoded records; the answer's raw bytes.
+    fn binary_batch(
         &self,
         name: &str,
-        records: &[R],
         options: &SegmentOptions,
-        interpolate: bool,
+        records: &[u8],
     ) -> Result<Vec<u8>> {
-        let mut query = format!(
-            "interpolate={interpolate}&exact={}&layout={}",
-            options.exact,
-            R::LAYOUT
-        );
-        if let Some(variant) = options.variant {
-            query += &format!("&variant={}", variant_name(variant));
-        }
-        if let Some(tolerance) = options.tolerance {
-            query += &format!("&tolerance={tolerance}");
-        }
-        self.segments_raw(name, &query, &R::encode(records))
+        self.segments_raw(name, &options.query_string(), records)
     }
 
     fn get<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
@@ -618,41 +488,38 @@ fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T> {
     serde_json::from_slice(bytes).map_err(ClientError::decode)
 }
 
-fn occluded_of(answer: JsonAnswer) -> Result<Vec<bool>> {
-    answer
-        .occluded
-        .ok_or_else(|| ClientError::decode("no \"occluded\" field"))
-}
-
-fn visibility_of(answer: JsonAnswer) -> Result<Vec<f32>> {
-    answer
-        .visibility
-        .ok_or_else(|| ClientError::decode("no \"visibility\" field"))
-}
-
-/// One bit per query, LSB first: bit k % 8 of byte k / 8, 1 = occluded.
-pub fn decode_bitmask(bytes: &[u8], n: usize) -> Result<Vec<bool>> {
-    if bytes.len() != n.div_ceil(8) {
-        return Err(ClientError::decode(format!(
-            "a bitmask of {} bytes for {n} queries",
-            bytes.len()
-        )));
+/// A JSON batch of no records yet: `options`, answered as visibilities when `interpolate`.
+fn json_request(options: &SegmentOptions, interpolate: bool) -> SegmentsRequest {
+    SegmentsRequest {
+        options: SegmentOptions {
+            interpolate,
+            layout: None,
+            ..*options
+        },
+        ..SegmentsRequest::default()
     }
-    Ok((0..n).map(|k| bytes[k / 8] >> (k % 8) & 1 == 1).collect())
 }
 
-/// Little-endian f32s, one per query.
-pub fn decode_f32s(bytes: &[u8], n: usize) -> Result<Vec<f32>> {
-    if bytes.len() != 4 * n {
-        return Err(ClientError::decode(format!(
-            "{} bytes of visibilities for {n} queries",
-            bytes.len()
-        )));
+fn binary_options(options: &SegmentOptions, layout: Layout, interpolate: bool) -> SegmentOptions {
+    SegmentOptions {
+        interpolate,
+        layout: Some(layout),
+        ..*options
     }
-    Ok(bytes
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect())
+}
+
+fn occluded_of(answer: SegmentsResponse) -> Result<Vec<bool>> {
+    match answer {
+        SegmentsResponse::Occluded { occluded } => Ok(occluded),
+        SegmentsResponse::Visibility { .. } => Err(ClientError::decode("no \"occluded\" field")),
+    }
+}
+
+fn visibility_of(answer: SegmentsResponse) -> Result<Vec<f32>> {
+    match answer {
+        SegmentsResponse::Visibility { visibility } => Ok(visibility),
+        SegmentsResponse::Occluded { .. } => Err(ClientError::decode("no \"visibility\" field")),
+    }
 }
 
 /// `/v1/scenes/{name}{rest}`, the name escaped.
@@ -671,13 +538,6 @@ fn escape(text: &str) -> String {
             b => format!("%{b:02X}"),
         })
         .collect()
-}
-
-fn variant_name(variant: Variant) -> &'static str {
-    match variant {
-        Variant::Midpoint => "midpoint",
-        Variant::Traced => "traced",
-    }
 }
 
 /// Call `check` every [`POLL`] until it yields a value or `timeout` passes.
@@ -701,34 +561,6 @@ fn poll<T>(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn bitmasks_are_lsb_first() {
-        assert_eq!(
-            decode_bitmask(&[0b0000_0101, 0b1], 9).unwrap(),
-            [true, false, true, false, false, false, false, false, true]
-        );
-        assert!(decode_bitmask(&[0], 9).is_err());
-    }
-
-    #[test]
-    fn rays_encode_as_32_byte_records() {
-        let ray = Ray {
-            origin: [1.0, 2.0, 3.0],
-            direction: [0.0, 1.0, 0.0],
-            tnear: 0.5,
-            tfar: f32::INFINITY,
-        };
-        let bytes = Ray::encode(&[ray]);
-        assert_eq!(bytes.len(), 32);
-        assert_eq!(f32::from_le_bytes(bytes[12..16].try_into().unwrap()), 0.5);
-        assert_eq!(
-            f32::from_le_bytes(bytes[28..32].try_into().unwrap()),
-            f32::INFINITY
-        );
-        let json = serde_json::to_value(ray).unwrap();
-        assert_eq!(json["tfar"], serde_json::json!(1e39));
-    }
 
     #[test]
     fn names_are_escaped() {

@@ -44,6 +44,12 @@ pub enum FrameError {
 
 /// Largest slice count (2^16 − 1).
 pub const MAX_SLICES: u32 = 65_535;
+
+/// Voxel edges along the scene's diagonal at the default sizing: a power of
+/// two, so a scene scaled by a power of two gets the same grid. The one home
+/// of this default; the server's `build.voxel_fraction` in
+/// `config/default.toml` is its inverse (a test checks they agree).
+pub const DEFAULT_DIAGONAL_VOXELS: u32 = 256;
 /// Largest image resolution.
 pub const MAX_RESOLUTION: u32 = 8_192;
 
@@ -119,13 +125,12 @@ impl FrameSizing {
         }
     }
 
-    /// The default: voxels of 1/256 of the scene's diagonal (a power of two,
-    /// so a scene scaled by a power of two gets the same grid).
+    /// The default: voxels of 1/[`DEFAULT_DIAGONAL_VOXELS`] of the scene's diagonal.
     pub fn default_for(scene: &Scene) -> Self {
         let diagonal = scene.local_bounds.diagonal();
         // An empty scene has no diagonal; any size gives its one empty voxel.
         Self::VoxelSize(if diagonal.is_finite() && diagonal > 0.0 {
-            diagonal / 256.0
+            diagonal / f64::from(DEFAULT_DIAGONAL_VOXELS)
         } else {
             1.0
         })

@@ -20,4 +20,5 @@ pub mod scene;
 pub mod server;
 pub mod slice;
 pub mod stats;
+pub mod wire;
 pub mod workload;

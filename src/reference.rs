@@ -13,6 +13,7 @@ use glam::{DVec3, Vec3A};
 use obvhs::ray::{Ray, RayHit};
 use obvhs::{BvhBuildParams, cwbvh::CwBvh, cwbvh::builder::build_cwbvh_from_tris};
 
+use crate::query::{Answer, Answerer, LocalSegment};
 use crate::scene::Scene;
 
 /// Fraction of a segment's length trimmed from each end before intersecting.
@@ -89,5 +90,12 @@ impl Reference {
         !self
             .bvh
             .ray_traverse_miss(ray, |ray, id| self.triangles[id].intersect(ray))
+    }
+}
+
+/// The exact answers: all or nothing, never graded.
+impl Answerer for Reference {
+    fn answer(&self, segment: &LocalSegment) -> Answer {
+        Answer::all_or_nothing(self.occluded(segment.p0, segment.p1))
     }
 }

@@ -15,7 +15,7 @@ use qvis::archive::{VERSION, Verify};
 use qvis::direction::DirectionSet;
 use qvis::encoding::{Columns, EncodingKind, FrameColumns};
 use qvis::frame::{FrameParams, FrameSizing};
-use qvis::query::{Index, LocalSegment, QueryOptions, Segment, Variant};
+use qvis::query::{Answerer, DirectionMode, Index, LocalSegment, QueryOptions, Segment, Variant};
 use qvis::scene::Scene;
 use qvis::slice::{Occupancy, SliceRule};
 use qvis::workload;
@@ -100,7 +100,10 @@ fn answers<C: Columns>(index: &Index<C>, world: &[Segment]) -> Answers {
             variant,
             ..QueryOptions::default()
         };
-        let occluded = index.occluded_batch(segments, &options);
+        let occluded = index
+            .answerer(options, DirectionMode::Nearest)
+            .answer_batch(segments)
+            .occluded;
         let visibility = segments
             .par_iter()
             .map(|s| index.visibility(s, &options))

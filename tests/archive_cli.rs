@@ -5,8 +5,9 @@ use std::process::{Command, Output};
 
 use glam::Vec3;
 use qvis::archive::{Archive, Verify};
-use qvis::query::{LocalSegment, QueryOptions, Segment, encode_segments};
+use qvis::query::{LocalSegment, QueryOptions, Segment};
 use qvis::scene::samples::known_segments;
+use qvis::wire::encode_segments;
 
 fn repo(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(path)

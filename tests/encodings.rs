@@ -8,7 +8,7 @@ use qvis::encoding::depth_tree::pull;
 use qvis::encoding::quadtree::QuadForestBuilder;
 use qvis::encoding::{Columns, EncodingKind, FrameColumns};
 use qvis::frame::FrameParams;
-use qvis::query::{Index, QueryOptions, Variant};
+use qvis::query::{Answerer, DirectionMode, Index, QueryOptions, Variant};
 use qvis::scene::Scene;
 use qvis::slice::Occupancy;
 use qvis::workload;
@@ -172,10 +172,17 @@ fn encodings_answer_like_the_dense_grid_on_sample_scenes() {
                 variant,
                 ..QueryOptions::default()
             };
-            let expected = dense.occluded_batch(&segments, &options);
+            let nearest = DirectionMode::Nearest;
+            let expected = dense
+                .answerer(options, nearest)
+                .answer_batch(&segments)
+                .occluded;
             for kind in EncodingKind::ALL {
                 let encoded = dense.map_columns(|grid| FrameColumns::build(kind, grid));
-                let got = encoded.occluded_batch(&segments, &options);
+                let got = encoded
+                    .answerer(options, nearest)
+                    .answer_batch(&segments)
+                    .occluded;
                 let differ = got.iter().zip(&expected).filter(|(a, b)| a != b).count();
                 assert_eq!(
                     differ, 0,

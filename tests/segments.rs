@@ -7,8 +7,8 @@ use glam::{DVec3, Vec3};
 use qvis::direction::DirectionSet;
 use qvis::frame::FrameParams;
 use qvis::query::{
-    BLOCK, Cancel, Cancelled, DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment, QueryError,
-    QueryOptions, Segment, Variant, answer_each, check_tolerance,
+    Answer, Answerer, BLOCK, Cancel, Cancelled, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Index,
+    LocalSegment, QueryError, QueryOptions, Segment, Variant, check_tolerance,
 };
 use qvis::reference::Reference;
 use qvis::scene::{LoadStats, Scene};
@@ -365,9 +365,24 @@ fn tolerance_sweep() {
     }
 }
 
+/// An answerer that counts its answers and cancels the batch at the first.
+struct CancelsAtFirst<'a, A> {
+    inner: A,
+    calls: &'a AtomicUsize,
+    cancel: &'a Cancel,
+}
+
+impl<A: Answerer> Answerer for CancelsAtFirst<'_, A> {
+    fn answer(&self, segment: &LocalSegment) -> Answer {
+        self.calls.fetch_add(1, Ordering::Relaxed);
+        self.cancel.cancel();
+        self.inner.answer(segment)
+    }
+}
+
 /// A cancelled segment batch stops within a block per thread; an uncancelled
-/// one answers as `visibilities` does; one cancelled before it starts answers
-/// nothing.
+/// one answers as an uncancellable one does; one cancelled before it starts
+/// answers nothing.
 #[test]
 fn a_cancelled_segment_batch_stops_within_a_block() {
     let scene = scene(&ground_box(), 0.0, 1.0);
@@ -378,10 +393,11 @@ fn a_cancelled_segment_batch_stops_within_a_block() {
         .collect();
     let o = options(Variant::Traced);
     let fresh = Cancel::new();
-    for interpolate in [false, true] {
+    for directions in [DirectionMode::Nearest, DirectionMode::Interpolated] {
+        let answerer = index.answerer(o, directions);
         assert_eq!(
-            index.visibilities_until(&segments, &o, interpolate, &fresh),
-            Ok(index.visibilities(&segments, &o, interpolate))
+            answerer.answer_batch_until(&segments, &fresh),
+            Ok(answerer.answer_batch(&segments))
         );
     }
     let threads = 2;
@@ -391,18 +407,94 @@ fn a_cancelled_segment_batch_stops_within_a_block() {
         .unwrap();
     let many: Vec<LocalSegment> = segments.iter().cycle().take(64 * BLOCK).copied().collect();
     let (calls, cancel) = (AtomicUsize::new(0), Cancel::new());
-    let answered = pool.install(|| {
-        answer_each(&many, &cancel, |s| {
-            calls.fetch_add(1, Ordering::Relaxed);
-            cancel.cancel();
-            f32::from(u8::from(!index.occluded(s, &o)))
-        })
-    });
+    let counting = CancelsAtFirst {
+        inner: index.answerer(o, DirectionMode::Nearest),
+        calls: &calls,
+        cancel: &cancel,
+    };
+    let answered = pool.install(|| counting.answer_batch_until(&many, &cancel));
     assert_eq!(answered, Err(Cancelled));
     let drawn = calls.load(Ordering::Relaxed);
     assert!(drawn <= threads * BLOCK, "{drawn} segments answered");
-    let before = index.visibilities_until(&segments, &o, false, &cancel);
+    let before = index
+        .answerer(o, DirectionMode::Nearest)
+        .answer_batch_until(&segments, &cancel);
     assert_eq!(before, Err(Cancelled));
+}
+
+/// A batch answers each segment as the per-segment path does, bit for bit,
+/// for the discrete index in both direction modes and for the reference:
+/// nearest, `occluded` is the index's own answer; interpolated, the
+/// visibility is kept and a segment counts occluded when less than half of
+/// the weight sees it free.
+#[test]
+fn batches_answer_as_their_segments_do() {
+    let scene = scene(&ground_box(), 0.0, 1.0);
+    let (index, reference) = (index(&scene), Reference::new(&scene));
+    let segments: Vec<LocalSegment> = random_segments(3 * BLOCK + 17, 5)
+        .into_iter()
+        .map(|(p0, p1)| local(&scene, p0, p1))
+        .collect();
+    for variant in VARIANTS {
+        let o = options(variant);
+        let nearest = index
+            .answerer(o, DirectionMode::Nearest)
+            .answer_batch(&segments);
+        let expected: Vec<bool> = segments.iter().map(|s| index.occluded(s, &o)).collect();
+        assert_eq!(nearest.occluded, expected, "{variant:?}");
+        assert_eq!(nearest.visibility, None, "{variant:?}: all or nothing");
+        let interpolated = index
+            .answerer(o, DirectionMode::Interpolated)
+            .answer_batch(&segments);
+        let visibility: Vec<f64> = segments.iter().map(|s| index.visibility(s, &o)).collect();
+        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let graded: Vec<f32> = visibility.iter().map(|&v| v as f32).collect();
+        assert_eq!(
+            interpolated.visibility.as_deref().map(bits),
+            Some(bits(&graded)),
+            "{variant:?}"
+        );
+        let majority: Vec<bool> = visibility.iter().map(|&v| v < 0.5).collect();
+        assert_eq!(interpolated.occluded, majority, "{variant:?}");
+    }
+    let exact = reference.answer_batch(&segments);
+    let expected: Vec<bool> = segments
+        .iter()
+        .map(|s| reference.occluded(s.p0, s.p1))
+        .collect();
+    assert_eq!(exact.occluded, expected);
+    assert!(expected.iter().any(|&o| o) && expected.iter().any(|&o| !o));
+    let free: Vec<f32> = expected
+        .iter()
+        .map(|&o| if o { 0.0 } else { 1.0 })
+        .collect();
+    assert_eq!(exact.into_visibility(), free);
+}
+
+/// `occluded_in` answers on the same cut part of a segment as `occluded`:
+/// in the nearest frame the two agree however far the segment reaches.
+#[test]
+fn answers_in_one_frame_apply_the_far_end_cut() {
+    let scene = scene(&ground_box(), 0.0, 1.0);
+    let index = index(&scene);
+    let through = local(
+        &scene,
+        Vec3::new(0.1, 0.5, -1e12),
+        Vec3::new(-0.1, 0.5, 1e12),
+    );
+    let beside = local(
+        &scene,
+        Vec3::new(0.1, 9.0, -1e12),
+        Vec3::new(-0.1, 9.0, 1e12),
+    );
+    for variant in VARIANTS {
+        let o = options(variant);
+        for (seg, blocked) in [(through, true), (beside, false)] {
+            let k = index.directions.nearest(seg.p1 - seg.p0);
+            assert_eq!(index.occluded(&seg, &o), blocked, "{variant:?}");
+            assert_eq!(index.occluded_in(k, &seg, &o), blocked, "{variant:?}");
+        }
+    }
 }
 
 /// Endpoint tolerances are finite and ≥ 0: a negative one would extend

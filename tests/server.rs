@@ -12,12 +12,13 @@ use std::time::{Duration, Instant};
 use glam::Vec3;
 use qvis::archive::Archive;
 use qvis::client::{Client, ClientError, Ray, SceneStatus, SegmentOptions};
+use qvis::frame::DEFAULT_DIAGONAL_VOXELS;
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{self, PencilAnswer, PencilQuery};
-use qvis::query::{DEFAULT_ENDPOINT_TOLERANCE, QueryOptions, Segment, Variant};
+use qvis::query::{DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, QueryOptions, Segment, Variant};
 use qvis::reference::Reference;
 use qvis::scene::Scene;
-use qvis::server::{BuildRequest, JobInfo, JobState};
+use qvis::server::{BuildRequest, Config, JobInfo, JobState};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -433,7 +434,7 @@ fn pine_pencils() -> Vec<PencilQuery> {
         .collect();
     pencils[3].tolerance = Some(0.05);
     pencils[3].samples = None;
-    pencils[5].directions = pencil::DirectionMode::Interpolated;
+    pencils[5].directions = DirectionMode::Interpolated;
     let mut refused = pencils[0].clone();
     refused.samples = Some(0);
     pencils.push(refused);
@@ -1193,5 +1194,16 @@ fn gpu_builds_equal_cpu_builds() {
             .as_deref()
             .is_some_and(|e| e.contains("conservative")),
         "{jobs:?}"
+    );
+}
+
+/// The server builds at the library's default voxel size:
+/// `config/default.toml`'s `build.voxel_fraction` is 1/[`DEFAULT_DIAGONAL_VOXELS`].
+#[test]
+fn the_default_voxel_fraction_is_the_librarys() {
+    let config = Config::load(None, []).unwrap();
+    assert_eq!(
+        config.build.voxel_fraction,
+        1.0 / f64::from(DEFAULT_DIAGONAL_VOXELS)
     );
 }

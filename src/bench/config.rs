@@ -8,9 +8,9 @@
 use std::fmt;
 
 use crate::encoding::EncodingKind;
-use crate::frame::{FrameParams, FrameSizing};
+use crate::frame::{DEFAULT_DIAGONAL_VOXELS, FrameParams, FrameSizing};
+use crate::query::DirectionMode;
 use crate::query::Variant;
-use crate::query::pencil::DirectionMode;
 use crate::scene::Scene;
 use crate::slice::SliceRule;
 
@@ -60,7 +60,7 @@ impl BuildConfig {
     /// tiles, sampled slicing): the baseline every other build varies.
     pub const DEFAULT: Self = Self {
         direction_resolution: 13,
-        sizing: Sizing::Fraction(256),
+        sizing: Sizing::Fraction(DEFAULT_DIAGONAL_VOXELS),
         encoding: EncodingKind::Runs,
         slicing: SliceRule::Sampled,
     };
@@ -120,10 +120,7 @@ impl QueryMode {
     ];
 
     pub fn variant_name(&self) -> &'static str {
-        match self.variant {
-            Variant::Traced => "traced",
-            Variant::Midpoint => "midpoint",
-        }
+        self.variant.name()
     }
 
     pub fn directions_name(&self) -> &'static str {

@@ -10,10 +10,9 @@
 use std::time::Instant;
 
 use rayon::ThreadPool;
-use rayon::prelude::*;
 
-use crate::query::LocalSegment;
 use crate::query::pencil::PencilAnswer;
+use crate::query::{Answerer, LocalSegment};
 use crate::stats::Confusion;
 
 /// The two pools every throughput is measured on.
@@ -127,19 +126,6 @@ pub fn paired<A: Send, B: Send>(
     (out, s[0], s[1])
 }
 
-/// Classify every segment in parallel (in chunks large enough that rayon's
-/// overhead does not show) with `occluded`.
-pub fn classify(
-    segments: &[LocalSegment],
-    occluded: impl Fn(&LocalSegment) -> bool + Send + Sync,
-) -> Vec<bool> {
-    segments
-        .par_iter()
-        .with_min_len(4096)
-        .map(occluded)
-        .collect()
-}
-
 /// A segment classifier's speed, the exact reference's beside it, and
 /// their disagreements.
 #[derive(Clone, Copy, Debug)]
@@ -149,22 +135,22 @@ pub struct SegmentResult {
     pub confusion: Confusion,
 }
 
-/// Measure `occluded` on `segments` against the `exact` answers, timing
-/// `exact_occluded` (the reference) in the same passes.
+/// Measure `answerer` on `segments` against the `exact` answers, timing
+/// `reference` in the same passes.
 pub fn segments(
     pools: &Pools,
     passes: usize,
     segments: &[LocalSegment],
     exact: &[bool],
-    occluded: impl Fn(&LocalSegment) -> bool + Send + Sync,
-    exact_occluded: impl Fn(&LocalSegment) -> bool + Send + Sync,
+    answerer: &impl Answerer,
+    reference: &impl Answerer,
 ) -> SegmentResult {
     let (answers, speed, exact_speed) = paired(
         pools,
         passes,
         segments.len(),
-        || classify(segments, &occluded),
-        || classify(segments, &exact_occluded),
+        || answerer.answer_batch(segments).occluded,
+        || reference.answer_batch(segments).occluded,
     );
     SegmentResult {
         speed,

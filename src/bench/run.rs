@@ -16,8 +16,8 @@ use super::measure::{self, PencilError, Pools, Speed};
 use super::report::{BuildResult, Measured, Row};
 use crate::archive::{self, Archive, BuildParams, Verify};
 use crate::encoding::{Columns, FrameColumns};
-use crate::query::pencil::{self, DirectionMode, PencilAnswer, PencilQuery, shape::Shape};
-use crate::query::{DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment, QueryOptions};
+use crate::query::pencil::{self, PencilAnswer, PencilQuery, shape::Shape};
+use crate::query::{Answerer, DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment, QueryOptions};
 use crate::reference::Reference;
 use crate::scene::Scene;
 use crate::workload::{self, AreaLight};
@@ -102,7 +102,7 @@ impl<'a> Exact<'a> {
                 let segments = workload.generate(scene, sweep.segments, sweep.seed + k as u64);
                 let (occluded, speed) =
                     measure::throughput(pools, sweep.passes, segments.len(), || {
-                        measure::classify(&segments, |s| reference.occluded(s.p0, s.p1))
+                        reference.answer_batch(&segments).occluded
                     });
                 ExactSegments {
                     workload,
@@ -296,11 +296,7 @@ pub fn measure_config<C: Columns>(
         variant: config.query.variant,
         endpoint_tolerance: DEFAULT_ENDPOINT_TOLERANCE,
     };
-    let occluded = |s: &LocalSegment| match config.query.directions {
-        DirectionMode::Nearest => index.occluded(s, &options),
-        DirectionMode::Interpolated => index.visibility(s, &options) < 0.5,
-    };
-    let reference = |s: &LocalSegment| exact.reference.occluded(s.p0, s.p1);
+    let answerer = index.answerer(options, config.query.directions);
     let mut rows = Vec::new();
     for e in &exact.segments {
         let result = measure::segments(
@@ -308,8 +304,8 @@ pub fn measure_config<C: Columns>(
             sweep.passes,
             &e.segments,
             &e.occluded,
-            occluded,
-            reference,
+            &answerer,
+            &exact.reference,
         );
         rows.push(Row {
             measured: Measured::Segments {

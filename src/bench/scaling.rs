@@ -17,10 +17,11 @@ use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
 use super::BenchError;
-use super::config::{BuildConfig, Config, QueryMode, Sizing, Sweep};
+use super::config::{BuildConfig, Config, QueryMode, Sweep};
 use super::measure::{self, Pools};
 use super::report::{Measured, Row};
 use super::run::{Workload, build_archive};
+use crate::query::{Answerer, QueryOptions};
 use crate::reference::Reference;
 use crate::scene::{LoadStats, Scene, samples};
 
@@ -33,7 +34,6 @@ const SPACING: f64 = 6.0;
 /// The build every forest gets.
 pub const BUILD: BuildConfig = BuildConfig {
     direction_resolution: 8,
-    sizing: Sizing::Fraction(256),
     ..BuildConfig::DEFAULT
 };
 
@@ -109,20 +109,25 @@ pub fn run(
         progress(&format!("{}: exact reference", scene.name));
         let reference = Reference::new(&scene);
         let segments = Workload::Uniform.generate(&scene, sweep.segments, sweep.seed);
-        let exact = measure::classify(&segments, |s| reference.occluded(s.p0, s.p1));
+        let exact = reference.answer_batch(&segments).occluded;
         progress(&format!("{}: build {BUILD}", scene.name));
         let path = scratch.join(format!("{}.qvis", scene.name));
         let (archive, build) = build_archive(&scene, &BUILD, &path)?;
         progress(&format!("{}: query", scene.name));
         let index = archive.index();
-        let options = crate::query::QueryOptions::default();
+        let mode = QueryMode::TRACED;
+        let options = QueryOptions {
+            variant: mode.variant,
+            ..QueryOptions::default()
+        };
+        let answerer = index.answerer(options, mode.directions);
         let result = measure::segments(
             pools,
             sweep.passes,
             &segments,
             &exact,
-            |s| index.occluded(s, &options),
-            |s| reference.occluded(s.p0, s.p1),
+            &answerer,
+            &reference,
         );
         rows.push(Row {
             scene: scene.name.clone(),
@@ -130,7 +135,7 @@ pub fn run(
             config: Some((
                 Config {
                     build: BUILD,
-                    query: QueryMode::TRACED,
+                    query: mode,
                 },
                 build,
             )),

@@ -7,23 +7,16 @@ use anyhow::{Context, Result};
 use qvis::archive::Archive;
 use qvis::query::pencil::{self, PencilAnswer, PencilQuery};
 use qvis::reference::Reference;
+use qvis::wire::PencilOutcome;
 use serde::Serialize;
 
 /// Segments of the exact answer that coverage is judged against.
 const TRUTH_SAMPLES: u32 = 4096;
 
-/// An answer, or why the query was refused.
-#[derive(Serialize)]
-#[serde(untagged)]
-enum Outcome {
-    Answer(PencilAnswer),
-    Refused { error: String },
-}
-
 /// One output entry.
 #[derive(Serialize)]
 struct Entry {
-    answer: Outcome,
+    answer: PencilOutcome,
     /// The exact reference on the same samples.
     #[serde(skip_serializing_if = "Option::is_none")]
     exact: Option<PencilAnswer>,
@@ -53,12 +46,7 @@ pub fn run(path: &Path, archive: &Archive, tolerance: f64, exact: Option<&Path>)
     let mut entries: Vec<Entry> = answers
         .into_iter()
         .map(|a| Entry {
-            answer: match a {
-                Ok(answer) => Outcome::Answer(answer),
-                Err(e) => Outcome::Refused {
-                    error: e.to_string(),
-                },
-            },
+            answer: PencilOutcome::from(a),
             exact: None,
             error: None,
             truth: None,
@@ -106,7 +94,8 @@ fn add_exact(
     let truth = pencil::answer_all(&dense, scene.origin, |_| pencil::exact(&reference));
     let (mut covered, mut widened, mut counted) = (0, 0, 0);
     for ((entry, same), truth) in entries.iter_mut().zip(same).zip(truth) {
-        let (Outcome::Answer(answer), Ok(same), Ok(truth)) = (&entry.answer, same, truth) else {
+        let (PencilOutcome::Answer(answer), Ok(same), Ok(truth)) = (&entry.answer, same, truth)
+        else {
             continue;
         };
         let inside = |ci: [f64; 2]| ci[0] <= truth.visibility && truth.visibility <= ci[1];

@@ -5,11 +5,11 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use qvis::archive::{Archive, Verify};
-use qvis::query::{LocalSegment, QueryOptions, Variant, decode_segments};
+use qvis::query::{Answerer, Answers, DirectionMode, LocalSegment, QueryOptions, Variant};
 use qvis::reference::Reference;
 use qvis::stats::Confusion;
+use qvis::wire::{decode_segments, encode_f32s};
 use qvis::workload;
-use rayon::prelude::*;
 
 #[derive(clap::Args)]
 pub struct QueryArgs {
@@ -71,9 +71,11 @@ pub fn run(args: &QueryArgs) -> Result<()> {
         variant: args.variant,
         endpoint_tolerance: args.tolerance,
     };
-    let index = archive.index();
+    let answerer = archive
+        .index()
+        .answerer(options, DirectionMode::interpolating(args.interpolate));
     let start = Instant::now();
-    let visibility = pool.install(|| index.visibilities(&segments, &options, args.interpolate));
+    let answers = pool.install(|| answerer.answer_batch(&segments));
     let seconds = start.elapsed().as_secs_f64();
     println!(
         "{} segments in {:.3} s: {:.2} M segments/s on {} threads ({:?}{})",
@@ -89,10 +91,10 @@ pub fn run(args: &QueryArgs) -> Result<()> {
         }
     );
     if let Some(out) = &args.out {
-        write_answers(out, &visibility, args.interpolate)?;
+        write_answers(out, &answers, args.interpolate)?;
     }
     if let Some(scene) = &args.exact {
-        compare_exact(scene, &archive, &segments, &visibility, seconds, &pool)?;
+        compare_exact(scene, &archive, &segments, &answers, seconds, &pool)?;
     }
     Ok(())
 }
@@ -117,11 +119,11 @@ fn load_segments(args: &QueryArgs, archive: &Archive) -> Result<Vec<LocalSegment
         .collect()
 }
 
-fn write_answers(path: &Path, visibility: &[f32], interpolate: bool) -> Result<()> {
+fn write_answers(path: &Path, answers: &Answers, interpolate: bool) -> Result<()> {
     let bytes: Vec<u8> = if interpolate {
-        visibility.iter().flat_map(|v| v.to_le_bytes()).collect()
+        encode_f32s(&answers.visibility())
     } else {
-        visibility.iter().map(|&v| u8::from(v == 0.0)).collect()
+        answers.occluded.iter().map(|&o| u8::from(o)).collect()
     };
     std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
@@ -131,7 +133,7 @@ fn compare_exact(
     scene_path: &Path,
     archive: &Archive,
     segments: &[LocalSegment],
-    visibility: &[f32],
+    answers: &Answers,
     seconds: f64,
     pool: &rayon::ThreadPool,
 ) -> Result<()> {
@@ -139,17 +141,11 @@ fn compare_exact(
     let reference = Reference::new(&scene);
     // The archive's local frame and the scene's are the same origin (same content).
     let start = Instant::now();
-    let exact: Vec<bool> = pool.install(|| {
-        segments
-            .par_iter()
-            .with_min_len(4096)
-            .map(|s| reference.occluded(s.p0, s.p1))
-            .collect()
-    });
+    let exact = pool.install(|| reference.answer_batch(segments)).occluded;
     let exact_seconds = start.elapsed().as_secs_f64();
-    let approx: Vec<bool> = visibility.iter().map(|&v| v < 0.5).collect();
-    let c = Confusion::of(&approx, &exact);
-    let mean_error = visibility
+    let c = Confusion::of(&answers.occluded, &exact);
+    let mean_error = answers
+        .visibility()
         .iter()
         .zip(&exact)
         .map(|(&v, &e)| (f64::from(v) - if e { 0.0 } else { 1.0 }).abs())

@@ -36,12 +36,16 @@
 //! input is rejected by [`Segment::to_local`], and a tolerance that is not a
 //! finite number ≥ 0 by [`check_tolerance`], before any of this runs.
 //!
-//! Batches run in blocks of [`BLOCK`] segments, each after a [`Checkpoint`]
-//! (see [`cancel`]), so that a cancelled batch stops within a block.
+//! Batches go through an [`Answerer`] ([`answer`]): [`Index::answerer`]
+//! here, the exact reference beside it. They run in blocks of [`BLOCK`]
+//! segments, each after a [`Checkpoint`] (see [`cancel`]), so that a
+//! cancelled batch stops within a block.
 
+pub mod answer;
 pub mod cancel;
 pub mod pencil;
 
+pub use answer::{Answer, Answerer, Answers, DirectionMode, Discrete};
 pub use cancel::{Cancel, Cancelled, Checkpoint, Never};
 
 use glam::{DVec3, Vec3};
@@ -84,8 +88,9 @@ pub enum QueryError {
     NonFinite(Vec3),
     #[error("segment end point {0} lies beyond ±{MAX_COORDINATE:e}")]
     OutOfRange(Vec3),
-    #[error("{0} bytes of segments: not a whole number of {SEGMENT_BYTES}-byte records")]
-    WireLength(usize),
+    /// A ray without an end needs a direction to run along.
+    #[error("an infinite ray needs a direction; {0} has none")]
+    NoDirection(Vec3),
     #[error("endpoint tolerance {0} is not a finite number ≥ 0")]
     Tolerance(f64),
 }
@@ -99,57 +104,20 @@ pub fn check_tolerance(tolerance: f64) -> Result<f64, QueryError> {
     }
 }
 
-/// Answer every segment with `answer`, in parallel on the current rayon
-/// pool, in blocks of [`BLOCK`] that each pass `checkpoint` first.
-pub fn answer_each<C: Checkpoint>(
-    segments: &[LocalSegment],
-    checkpoint: &C,
-    answer: impl Fn(&LocalSegment) -> f32 + Sync,
-) -> Result<Vec<f32>, C::Stopped> {
-    let mut out = vec![0.0; segments.len()];
-    out.par_chunks_mut(BLOCK)
-        .zip(segments.par_chunks(BLOCK))
-        .try_for_each(|(out, block)| {
-            checkpoint.check()?;
-            for (o, s) in out.iter_mut().zip(block) {
-                *o = answer(s);
-            }
-            Ok(())
-        })?;
-    Ok(out)
-}
-
-/// Bytes per segment in the binary wire format: `p0.x p0.y p0.z p1.x p1.y
-/// p1.z` as little-endian f32, no header (files and HTTP bodies alike).
-pub const SEGMENT_BYTES: usize = 24;
-
-/// Decode the binary wire format.
-pub fn decode_segments(bytes: &[u8]) -> Result<Vec<Segment>, QueryError> {
-    if !bytes.len().is_multiple_of(SEGMENT_BYTES) {
-        return Err(QueryError::WireLength(bytes.len()));
-    }
-    let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-    Ok(bytes
-        .chunks_exact(SEGMENT_BYTES)
-        .map(|r| {
-            let v: Vec<f32> = r.chunks_exact(4).map(f).collect();
-            Segment::new(Vec3::new(v[0], v[1], v[2]), Vec3::new(v[3], v[4], v[5]))
-        })
-        .collect())
-}
-
-/// Encode segments in the binary wire format.
-pub fn encode_segments(segments: &[Segment]) -> Vec<u8> {
-    segments
-        .iter()
-        .flat_map(|s| s.p0.to_array().into_iter().chain(s.p1.to_array()))
-        .flat_map(f32::to_le_bytes)
-        .collect()
-}
-
 impl Segment {
     pub fn new(p0: Vec3, p1: Vec3) -> Self {
         Self { p0, p1 }
+    }
+
+    /// From `[x0, y0, z0, x1, y1, z1]`, the order of every wire format.
+    pub fn from_array([x0, y0, z0, x1, y1, z1]: [f32; 6]) -> Self {
+        Self::new(Vec3::new(x0, y0, z0), Vec3::new(x1, y1, z1))
+    }
+
+    /// `[x0, y0, z0, x1, y1, z1]`.
+    pub fn to_array(&self) -> [f32; 6] {
+        let ([x0, y0, z0], [x1, y1, z1]) = (self.p0.to_array(), self.p1.to_array());
+        [x0, y0, z0, x1, y1, z1]
     }
 
     /// Validate and move into local coordinates (world − `origin`, in f64).
@@ -187,6 +155,16 @@ pub enum Variant {
     Midpoint,
     /// Every column the segment's projection crosses.
     Traced,
+}
+
+impl Variant {
+    /// The name on the wire and in the CLI.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Midpoint => "midpoint",
+            Self::Traced => "traced",
+        }
+    }
 }
 
 /// How to answer segment queries.
@@ -271,64 +249,39 @@ impl<C> Index<C> {
 impl<C: Columns> Index<C> {
     /// Is the segment occluded, answered in the frame of its nearest direction?
     pub fn occluded(&self, seg: &LocalSegment, options: &QueryOptions) -> bool {
-        let Some(seg) = self.near_part(seg) else {
-            return false;
-        };
-        self.occluded_in(self.directions.nearest(seg.p1 - seg.p0), &seg, options)
+        self.near_part(seg).is_some_and(|part| {
+            let k = self.directions.nearest(part.p1 - part.p0);
+            self.occluded_part(k, &part, options)
+        })
     }
 
     /// Fraction of the segment's visibility over the interpolated directions:
     /// 1 when every weighted direction sees it free, 0 when every one blocks it.
     pub fn visibility(&self, seg: &LocalSegment, options: &QueryOptions) -> f64 {
-        let Some(seg) = self.near_part(seg) else {
+        let Some(part) = self.near_part(seg) else {
             return 1.0;
         };
         self.directions
-            .interpolate(seg.p1 - seg.p0)
+            .interpolate(part.p1 - part.p0)
             .iter()
-            .filter(|&&(k, _)| !self.occluded_in(k, &seg, options))
+            .filter(|&&(k, _)| !self.occluded_part(k, &part, options))
             .map(|&(_, weight)| weight)
             .sum()
     }
 
-    /// The visibility of each segment, in parallel on the current rayon pool:
-    /// 1 free and 0 occluded, or with `interpolate` the weighted visibility
-    /// over the interpolated directions.
-    pub fn visibilities(
-        &self,
-        segments: &[LocalSegment],
-        options: &QueryOptions,
-        interpolate: bool,
-    ) -> Vec<f32> {
-        let Ok(visibility) = self.visibilities_until(segments, options, interpolate, &Never);
-        visibility
-    }
-
-    /// [`visibilities`](Self::visibilities), stopping early when `checkpoint` says so.
-    pub fn visibilities_until<K: Checkpoint>(
-        &self,
-        segments: &[LocalSegment],
-        options: &QueryOptions,
-        interpolate: bool,
-        checkpoint: &K,
-    ) -> Result<Vec<f32>, K::Stopped> {
-        answer_each(segments, checkpoint, |s| match interpolate {
-            true => self.visibility(s, options) as f32,
-            false => f32::from(u8::from(!self.occluded(s, options))),
-        })
-    }
-
-    /// Answer many segments in parallel; `out[i]` is segment i's answer.
-    pub fn occluded_batch(&self, segments: &[LocalSegment], options: &QueryOptions) -> Vec<bool> {
-        let free = self.visibilities(segments, options, false);
-        free.into_iter().map(|v| v == 0.0).collect()
-    }
-
-    /// Is the segment occluded in the frame of member `k`?
+    /// Is the segment occluded in the frame of member `k`? Answered on the
+    /// same part of the segment as [`occluded`](Self::occluded).
     pub fn occluded_in(&self, k: usize, seg: &LocalSegment, options: &QueryOptions) -> bool {
+        self.near_part(seg)
+            .is_some_and(|part| self.occluded_part(k, &part, options))
+    }
+
+    /// The one look-up behind every answer: `part` (already cut by
+    /// [`near_part`](Self::near_part)) in the frame of member `k`.
+    fn occluded_part(&self, k: usize, part: &LocalSegment, options: &QueryOptions) -> bool {
         let frame = &self.frames[k];
-        let q0 = frame.to_voxel(seg.p0);
-        let q1 = frame.to_voxel(seg.p1);
+        let q0 = frame.to_voxel(part.p0);
+        let q1 = frame.to_voxel(part.p1);
         let columns = &self.columns[k];
         let tolerance = frame.slices_per_edge() * options.endpoint_tolerance;
         match options.variant {

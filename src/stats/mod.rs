@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use crate::direction::{DirectionError, DirectionSet};
 use crate::encoding::{Columns, EncodingKind, FrameColumns};
 use crate::frame::{FrameError, FrameParams, FrameSizing};
-use crate::query::{Index, LocalSegment, QueryOptions, Variant};
+use crate::query::{Answerer, DirectionMode, Index, LocalSegment, QueryOptions, Variant};
 use crate::reference::Reference;
 use crate::scene::Scene;
 use crate::slice::SliceRule;
@@ -55,6 +55,8 @@ pub enum StatsError {
     Direction(#[from] DirectionError),
     #[error(transparent)]
     Frame(#[from] FrameError),
+    #[error("no thread to classify on: {0}")]
+    Pool(#[from] rayon::ThreadPoolBuildError),
 }
 
 /// Disagreements of an approximate classifier with the exact reference.
@@ -154,8 +156,10 @@ pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<StatsReport, Stats
         timed(|| index.map_columns(|grid| FrameColumns::build(config.encoding, grid)));
     let (reference, reference_build) = timed(|| Reference::new(scene));
     let segments = workload::uniform_in_box(&scene.local_bounds, config.segments, config.seed);
+    // One thread, so that throughputs compare one core each.
+    let single = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
 
-    let (exact, seconds) = timed(|| classify(&segments, |s| reference.occluded(s.p0, s.p1)));
+    let (exact, seconds) = classify(&single, &reference, &segments);
     let exact_classifier = Classifier {
         name: "exact (obvhs)",
         seconds: seconds.as_secs_f64(),
@@ -168,8 +172,8 @@ pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<StatsReport, Stats
                 variant,
                 endpoint_tolerance: config.endpoint_tolerance,
             };
-            let (answers, seconds) =
-                timed(|| classify(&segments, |s| encoded.occluded(s, &options)));
+            let answerer = encoded.answerer(options, DirectionMode::Nearest);
+            let (answers, seconds) = classify(&single, &answerer, &segments);
             Classifier {
                 name,
                 seconds: seconds.as_secs_f64(),
@@ -200,9 +204,13 @@ pub fn measure(scene: &Scene, config: &StatsConfig) -> Result<StatsReport, Stats
     })
 }
 
-/// Classify on the calling thread only, so throughputs compare one core each.
-fn classify(segments: &[LocalSegment], f: impl Fn(&LocalSegment) -> bool) -> Vec<bool> {
-    segments.iter().map(f).collect()
+/// Every segment's occlusion and the time taken, on `pool`.
+fn classify(
+    pool: &rayon::ThreadPool,
+    answerer: &impl Answerer,
+    segments: &[LocalSegment],
+) -> (Vec<bool>, Duration) {
+    timed(|| pool.install(|| answerer.answer_batch(segments).occluded))
 }
 
 fn timed<T>(f: impl FnOnce() -> T) -> (T, Duration) {

@@ -45,7 +45,9 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::encoding::Columns;
-use crate::query::{Checkpoint, Index, LocalSegment, Never, QueryOptions, Variant};
+use crate::query::{
+    Answerer, Checkpoint, DirectionMode, Index, LocalSegment, Never, QueryOptions, Variant,
+};
 use crate::reference::Reference;
 use shape::{Region, Shape};
 
@@ -72,16 +74,6 @@ pub enum PencilError {
     /// The shapes are so large or so close that a form factor overflows.
     #[error("the form factors of these shapes are not finite")]
     NotFinite,
-}
-
-/// How each segment picks its direction(s).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum DirectionMode {
-    #[default]
-    Nearest,
-    /// The weighted few nearest directions.
-    Interpolated,
 }
 
 /// A pencil query, as clients send it (JSON).
@@ -454,7 +446,7 @@ pub fn approximate<'a, C: Columns>(
         variant: pencil.variant,
         endpoint_tolerance: tolerance,
     };
-    let mode = pencil.directions;
+    let answerer = index.answerer(options, pencil.directions);
     move |seg| {
         let delta = seg.p1 - seg.p0;
         if delta == DVec3::ZERO {
@@ -463,10 +455,7 @@ pub fn approximate<'a, C: Columns>(
                 alternative: 1.0,
             };
         }
-        let visibility = match mode {
-            DirectionMode::Nearest => f64::from(u8::from(!index.occluded(seg, &options))),
-            DirectionMode::Interpolated => index.visibility(seg, &options),
-        };
+        let visibility = answerer.answer(seg).visibility;
         let alternative = match runner_up(index, delta) {
             Some(k) => f64::from(u8::from(!index.occluded_in(k, seg, &options))),
             None => visibility,
@@ -493,7 +482,7 @@ fn runner_up<C>(index: &Index<C>, delta: DVec3) -> Option<usize> {
 /// Exact segment answers (the same samples, exact segment tests).
 pub fn exact(reference: &Reference) -> impl Fn(&LocalSegment) -> SegmentAnswer + '_ {
     move |seg| {
-        let visibility = f64::from(u8::from(!reference.occluded(seg.p0, seg.p1)));
+        let visibility = reference.answer(seg).visibility;
         SegmentAnswer {
             visibility,
             alternative: visibility,

@@ -1,0 +1,186 @@
+//! The batch-answer seam: a batch of local segments in, typed answers out.
+//!
+//! Every caller that answers segments in bulk — `qvis query`, the server's
+//! segment endpoint, `qvis stats`, `qvis bench`, pencils — goes through an
+//! [`Answerer`], whichever side answers: the discretization ([`Discrete`]:
+//! an [`Index`] with its [`QueryOptions`] and [`DirectionMode`]) or the exact
+//! reference ([`Reference`](crate::reference::Reference)). A batch engine
+//! replaces [`Answerer::answer_batch_until`] and keeps [`Answerer::answer`]
+//! as its per-segment oracle; three-valued answers (free / occluded / unsure)
+//! and their shares per batch join [`Answer`] and [`Answers`].
+//!
+//! Occlusion travels as bits end to end: an answer's `occluded` is decided
+//! once, by the answerer, and never read back from a visibility.
+
+use std::borrow::Cow;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::{BLOCK, Checkpoint, Index, LocalSegment, Never, QueryOptions};
+use crate::encoding::Columns;
+
+/// How each segment picks its direction(s).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum DirectionMode {
+    /// The one member of the direction set nearest to the segment: all or nothing.
+    #[default]
+    Nearest,
+    /// The weighted few nearest directions: a graded visibility.
+    Interpolated,
+}
+
+impl DirectionMode {
+    /// [`Interpolated`](Self::Interpolated) when `interpolate`, else [`Nearest`](Self::Nearest).
+    pub fn interpolating(interpolate: bool) -> Self {
+        match interpolate {
+            true => Self::Interpolated,
+            false => Self::Nearest,
+        }
+    }
+}
+
+/// One segment's answer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Answer {
+    pub occluded: bool,
+    /// Visibility in [0, 1]: 1 free, 0 occluded, between for answers
+    /// weighted over several directions.
+    pub visibility: f64,
+}
+
+impl Answer {
+    /// An all-or-nothing answer.
+    pub fn all_or_nothing(occluded: bool) -> Self {
+        Self {
+            occluded,
+            visibility: if occluded { 0.0 } else { 1.0 },
+        }
+    }
+}
+
+/// The answers to a batch, in the batch's order. Built by answerers only,
+/// so that fields (per-segment classes, class shares) can join it.
+#[derive(Clone, Debug, Default, PartialEq)]
+#[non_exhaustive]
+pub struct Answers {
+    /// Segment k is occluded.
+    pub occluded: Vec<bool>,
+    /// Graded visibilities, as f32 (what the wire carries), from an answerer
+    /// that [grades](Answerer::graded); `None` when every answer is all or nothing.
+    pub visibility: Option<Vec<f32>>,
+}
+
+impl Answers {
+    /// The visibility of each segment: the graded ones, or 1 free and 0 occluded.
+    pub fn visibility(&self) -> Cow<'_, [f32]> {
+        match &self.visibility {
+            Some(graded) => Cow::Borrowed(graded),
+            None => Cow::Owned(all_or_nothing(&self.occluded)),
+        }
+    }
+
+    /// [`visibility`](Self::visibility), owned.
+    pub fn into_visibility(self) -> Vec<f32> {
+        self.visibility
+            .unwrap_or_else(|| all_or_nothing(&self.occluded))
+    }
+}
+
+fn all_or_nothing(occluded: &[bool]) -> Vec<f32> {
+    occluded
+        .iter()
+        .map(|&o| if o { 0.0 } else { 1.0 })
+        .collect()
+}
+
+/// Answers segments, one at a time or in batches.
+pub trait Answerer: Sync {
+    /// One segment's answer: the per-segment path, and the oracle that a
+    /// batch engine's answers must equal bit for bit.
+    fn answer(&self, segment: &LocalSegment) -> Answer;
+
+    /// Whether answers are graded visibilities rather than all or nothing
+    /// (so that batches keep them).
+    fn graded(&self) -> bool {
+        false
+    }
+
+    /// Answer a batch in parallel on the current rayon pool, in blocks of
+    /// [`BLOCK`] segments that each pass `checkpoint` first, so a cancelled
+    /// batch stops within a block.
+    fn answer_batch_until<K: Checkpoint>(
+        &self,
+        segments: &[LocalSegment],
+        checkpoint: &K,
+    ) -> Result<Answers, K::Stopped> {
+        let mut occluded = vec![false; segments.len()];
+        let mut visibility = vec![0.0f32; segments.len()];
+        occluded
+            .par_chunks_mut(BLOCK)
+            .zip(visibility.par_chunks_mut(BLOCK))
+            .zip(segments.par_chunks(BLOCK))
+            .try_for_each(|((occluded, visibility), block)| {
+                checkpoint.check()?;
+                for ((o, v), s) in occluded.iter_mut().zip(visibility).zip(block) {
+                    let answer = self.answer(s);
+                    *o = answer.occluded;
+                    *v = answer.visibility as f32;
+                }
+                Ok(())
+            })?;
+        Ok(Answers {
+            occluded,
+            visibility: self.graded().then_some(visibility),
+        })
+    }
+
+    /// [`answer_batch_until`](Self::answer_batch_until) for work nobody cancels.
+    fn answer_batch(&self, segments: &[LocalSegment]) -> Answers {
+        let Ok(answers) = self.answer_batch_until(segments, &Never);
+        answers
+    }
+}
+
+/// The discretization answering with fixed options.
+pub struct Discrete<'a, C> {
+    pub index: &'a Index<C>,
+    pub options: QueryOptions,
+    pub directions: DirectionMode,
+}
+
+impl<C> Index<C> {
+    /// This index as an [`Answerer`] with `options`, in direction mode `directions`.
+    pub fn answerer(&self, options: QueryOptions, directions: DirectionMode) -> Discrete<'_, C> {
+        Discrete {
+            index: self,
+            options,
+            directions,
+        }
+    }
+}
+
+impl<C: Columns> Answerer for Discrete<'_, C> {
+    /// Interpolated, a segment counts occluded when less than half of the
+    /// directions' weight sees it free.
+    fn answer(&self, segment: &LocalSegment) -> Answer {
+        match self.directions {
+            DirectionMode::Nearest => {
+                Answer::all_or_nothing(self.index.occluded(segment, &self.options))
+            }
+            DirectionMode::Interpolated => {
+                let visibility = self.index.visibility(segment, &self.options);
+                Answer {
+                    occluded: visibility < 0.5,
+                    visibility,
+                }
+            }
+        }
+    }
+
+    fn graded(&self) -> bool {
+        self.directions == DirectionMode::Interpolated
+    }
+}
