@@ -41,13 +41,6 @@ impl ApiError {
         }
     }
 
-    pub fn bad_request(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, "bad_request", message)
-    }
-
-    pub fn too_large(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", message)
-    }
 }
 
 /// What went wrong with a request, before it becomes an HTTP answer.
@@ -58,6 +51,8 @@ pub enum ServiceError {
     BadRequest(String),
     #[error(transparent)]
     Query(#[from] crate::query::QueryError),
+    #[error(transparent)]
+    Wire(#[from] crate::wire::WireError),
     #[error(transparent)]
     Build(#[from] super::worker::BuildError),
     #[error(transparent)]
@@ -95,7 +90,7 @@ impl From<ServiceError> for ApiError {
         use super::catalog::Unavailable;
         use super::worker::BuildError;
         let (status, code, retry_after) = match &error {
-            ServiceError::BadRequest(_) | ServiceError::Query(_) => {
+            ServiceError::BadRequest(_) | ServiceError::Query(_) | ServiceError::Wire(_) => {
                 (StatusCode::BAD_REQUEST, "bad_request", None)
             }
             ServiceError::Build(build) => match build {
@@ -165,9 +160,9 @@ impl IntoResponse for ApiError {
 
 /// Query work stops early only when its request is gone (timed out, client
 /// left), so this answer normally reaches nobody.
-impl From<crate::query::Cancelled> for ApiError {
+impl From<crate::query::Cancelled> for ServiceError {
     fn from(_: crate::query::Cancelled) -> Self {
-        ServiceError::TimedOut.into()
+        Self::TimedOut
     }
 }
 

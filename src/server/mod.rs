@@ -31,7 +31,7 @@ pub use queries::{PencilsRequest, SegmentsRequest};
 
 use crate::query::Cancel;
 use catalog::Catalog;
-use error::{ApiError, ServiceError};
+use error::ServiceError;
 use jobs::Jobs;
 use metrics::Metrics;
 
@@ -103,7 +103,7 @@ impl AppState {
     async fn on_pool<T: Send + 'static>(
         &self,
         f: impl FnOnce(&Cancel) -> T + Send + 'static,
-    ) -> Result<T, ApiError> {
+    ) -> Result<T, ServiceError> {
         let permit = self
             .pending
             .clone()
