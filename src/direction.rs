@@ -285,9 +285,46 @@ fn unwarp(p: FacePoint) -> DVec3 {
     d.normalize()
 }
 
+/// A right-handed orthonormal basis (u, v) completing unit `w`.
+///
+/// Duff et al., "Building an Orthonormal Basis, Revisited" (JCGT 2017): one
+/// `copysign` instead of a branch on the largest axis, accurate for every `w`
+/// including those at or near ±z, where Frisvad's original lost precision.
+pub fn orthonormal_basis(w: DVec3) -> (DVec3, DVec3) {
+    let sign = 1f64.copysign(w.z);
+    let a = -1.0 / (sign + w.z);
+    let b = w.x * w.y * a;
+    let u = DVec3::new(1.0 + sign * w.x * w.x * a, sign * b, -sign * w.x);
+    let v = DVec3::new(b, sign + w.y * w.y * a, -w.y);
+    (u, v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn basis_is_orthonormal_near_every_axis() {
+        let ws = [
+            DVec3::X,
+            DVec3::Y,
+            DVec3::Z,
+            -DVec3::Z,
+            DVec3::new(1e-12, -1e-12, -1.0).normalize(),
+            DVec3::new(1.0, 1.0, 1.0).normalize(),
+            DVec3::new(-0.3, 0.9, -1e-9).normalize(),
+        ];
+        for w in ws {
+            let (u, v) = orthonormal_basis(w);
+            for (a, b) in [(u, v), (u, w), (v, w)] {
+                assert!(a.dot(b).abs() < 1e-14, "{w}: {a} · {b}");
+            }
+            for x in [u, v] {
+                assert!((x.length() - 1.0).abs() < 1e-14);
+            }
+            assert!((u.cross(v) - w).length() < 1e-14, "right-handed at {w}");
+        }
+    }
 
     #[test]
     fn warp_round_trips() {

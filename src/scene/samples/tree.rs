@@ -10,7 +10,7 @@ use glam::DVec3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
-use crate::frame::orthonormal_basis;
+use crate::direction::orthonormal_basis;
 
 /// A world-space triangle in f64, rounded to f32 once at the end.
 pub type Tri = [DVec3; 3];
