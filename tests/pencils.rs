@@ -22,7 +22,7 @@ fn scene_of(triangles: &[[Vec3; 3]]) -> Scene {
     Scene::from_world("test", &world, LoadStats::default())
 }
 
-fn index_of(scene: &Scene, r: u32, cells: f64) -> Index<FrameColumns<'static>> {
+fn index_of(scene: &Scene, r: u32, cells: f64) -> Index<FrameColumns> {
     let sizing = FrameSizing::VoxelSize(scene.local_bounds.diagonal() / cells);
     let dense = Index::build_with(
         scene,
@@ -53,7 +53,7 @@ fn query(from: Shape, to: Shape, samples: u32) -> PencilQuery {
     }
 }
 
-fn answer(index: &Index<FrameColumns<'_>>, q: &PencilQuery) -> PencilAnswer {
+fn answer(index: &Index<FrameColumns>, q: &PencilQuery) -> PencilAnswer {
     let p = q.validate(index.origin).unwrap();
     p.estimate(pencil::approximate(index, &p, DEFAULT_ENDPOINT_TOLERANCE))
 }
@@ -270,7 +270,7 @@ fn light_queries(scene: &Scene, n: usize, samples: u32) -> Vec<PencilQuery> {
 
 /// Mean absolute error against the exact answer with 4,096 segments, and the
 /// coverage of both intervals, for 1,000 point→light queries at S = 64.
-fn accuracy(scene: &Scene, index: &Index<FrameColumns<'_>>) -> (f64, f64, f64) {
+fn accuracy(scene: &Scene, index: &Index<FrameColumns>) -> (f64, f64, f64) {
     let reference = Reference::new(scene);
     let queries = light_queries(scene, 1000, 64);
     let approx = pencil::answer_all(&queries, index.origin, |p| {

@@ -72,6 +72,7 @@ impl Header {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
 pub struct SectionEntry {
+    /// [`crate::encoding::SectionKind::code`].
     pub kind: u32,
     /// Index of the direction the section belongs to.
     pub direction: u32,
@@ -109,7 +110,8 @@ pub struct FrameRecord {
     pub nu: u32,
     pub nv: u32,
     pub slices: u32,
-    /// Quadtree levels (depth tree) or tile side (runs); 0 for bits.
+    /// [`crate::encoding::Codec::param`]: quadtree levels (depth tree) or
+    /// tile side (runs); 0 for bits.
     pub encoding_param: u32,
 }
 
@@ -117,57 +119,6 @@ const _: () = assert!(size_of::<Header>() == 256);
 const _: () = assert!(size_of::<SectionEntry>() == 32);
 const _: () = assert!(size_of::<Footer>() == 64);
 const _: () = assert!(size_of::<FrameRecord>() == 136);
-
-/// What a section holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SectionKind {
-    /// One [`FrameRecord`].
-    Frame,
-    /// Bit columns: u64 words.
-    BitWords,
-    /// Depth tree: one u32 root per depth image.
-    QuadRoots,
-    /// Depth tree: u32 quadtree nodes.
-    QuadNodes,
-    /// Run tiles: `[u32; 2]` tile entries.
-    RunTiles,
-    /// Run tiles: u16 offsets.
-    RunOffsets,
-    /// Run tiles: `[u16; 2]` runs.
-    Runs,
-}
-
-impl SectionKind {
-    pub const ALL: [Self; 7] = [
-        Self::Frame,
-        Self::BitWords,
-        Self::QuadRoots,
-        Self::QuadNodes,
-        Self::RunTiles,
-        Self::RunOffsets,
-        Self::Runs,
-    ];
-
-    pub fn code(self) -> u32 {
-        Self::ALL.iter().position(|&k| k == self).unwrap_or(0) as u32 + 1
-    }
-
-    pub fn from_code(code: u32) -> Option<Self> {
-        Self::ALL.get(code.checked_sub(1)? as usize).copied()
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Frame => "frame",
-            Self::BitWords => "bit-words",
-            Self::QuadRoots => "quad-roots",
-            Self::QuadNodes => "quad-nodes",
-            Self::RunTiles => "run-tiles",
-            Self::RunOffsets => "run-offsets",
-            Self::Runs => "runs",
-        }
-    }
-}
 
 /// xxh3-64, the checksum of every section, table, header and footer.
 pub fn checksum(bytes: &[u8]) -> u64 {

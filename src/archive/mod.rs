@@ -6,16 +6,18 @@
 //! target, so a crash leaves the old archive or the new one, never a torn
 //! file. [`Archive::open`] maps the file and validates every offset and
 //! length before any slice is made; the encodings then read their arrays in
-//! place. All `unsafe` lives in [`view`].
+//! place. Each encoding's sections are its [`crate::encoding::Codec`]'s: the
+//! writer and reader only frame and iterate over them. The file's bytes are
+//! an [`crate::encoding::OwnedBytes`] handle that the encodings share.
 
 mod estimate;
 mod format;
 mod reader;
-mod view;
 mod writer;
 
+pub use crate::encoding::SectionKind;
 pub use estimate::{BuildEstimate, estimate};
-pub use format::{ALIGN, Header, SectionEntry, SectionKind, VERSION};
+pub use format::{ALIGN, Header, SectionEntry, VERSION};
 pub use reader::{Archive, Verify};
 pub use writer::{BuildReport, Progress, build, build_with, rename_durably};
 

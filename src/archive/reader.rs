@@ -13,7 +13,6 @@
 //! with [`Verify::Lazy`], a direction's sections are hashed the first time a
 //! batch needs that direction ([`Archive::check_directions`]).
 
-use std::borrow::Cow;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -24,13 +23,10 @@ use rayon::prelude::*;
 
 use super::ArchiveError;
 use super::format::{
-    self, ENDIAN_MARK, FOOTER_MAGIC, Footer, FrameRecord, Header, MAGIC, SectionEntry, SectionKind,
-    VERSION,
+    self, ENDIAN_MARK, FOOTER_MAGIC, Footer, FrameRecord, Header, MAGIC, SectionEntry, VERSION,
 };
-use super::view::Mapped;
 use crate::direction::DirectionSet;
-use crate::encoding::quadtree::QuadForest;
-use crate::encoding::{BitColumns, DepthTree, EncodingKind, FrameColumns, RunTiles};
+use crate::encoding::{EncodingKind, FrameColumns, FrameShape, OwnedBytes, SectionKind, Sections};
 use crate::frame::{Frame, MAX_RESOLUTION, MAX_SLICES};
 use crate::query::{Index, LocalSegment};
 use crate::scene::{Bounds, Scene};
@@ -55,9 +51,9 @@ pub struct Archive {
     by_direction: Vec<Vec<usize>>,
     /// Per direction, the lazy checksum verdict.
     checked: Vec<OnceLock<Result<(), String>>>,
-    /// Borrows `map` (see `view`): declared before it, so dropped first.
-    index: Index<FrameColumns<'static>>,
-    map: Mapped,
+    /// Its encodings share `bytes`.
+    index: Index<FrameColumns>,
+    bytes: OwnedBytes,
 }
 
 impl Archive {
@@ -70,21 +66,18 @@ impl Archive {
             let what = format!("{length} bytes, shorter than a header and a footer");
             return Err(ArchiveError::corrupt(path, what));
         }
-        let map = Mapped::open(&file).map_err(ArchiveError::io(path))?;
-        // SAFETY: the borrows end up in `index`, which `Archive` drops before
-        // `map` and lends only through `&self` (view.rs, invariant 2).
-        let bytes = unsafe { map.lend() };
-        let layout = Layout::parse(path, bytes)?;
+        let bytes = OwnedBytes::map(&file).map_err(ArchiveError::io(path))?;
+        let layout = Layout::parse(path, &bytes)?;
         if verify == Verify::AtOpen {
             let bad = layout
                 .sections
                 .par_iter()
-                .find_any(|s| !section_ok(bytes, s));
+                .find_any(|s| !section_ok(&bytes, s));
             if let Some(s) = bad {
                 return Err(ArchiveError::corrupt(path, checksum_message(s)));
             }
         }
-        let index = layout.index(path, bytes)?;
+        let index = layout.index(path, &bytes)?;
         let checked = (0..layout.by_direction.len())
             .map(|_| match verify {
                 Verify::AtOpen => OnceLock::from(Ok(())),
@@ -98,7 +91,7 @@ impl Archive {
             by_direction: layout.by_direction,
             checked,
             index,
-            map,
+            bytes,
         })
     }
 
@@ -116,7 +109,7 @@ impl Archive {
 
     /// File length in bytes.
     pub fn size_bytes(&self) -> usize {
-        self.map.bytes().len()
+        self.bytes.len()
     }
 
     /// The slicing rule (validated at open).
@@ -129,7 +122,7 @@ impl Archive {
     }
 
     /// The discretization, reading the mapped file in place.
-    pub fn index(&self) -> &Index<FrameColumns<'_>> {
+    pub fn index(&self) -> &Index<FrameColumns> {
         &self.index
     }
 
@@ -152,7 +145,7 @@ impl Archive {
                 let bad = self.by_direction[k]
                     .iter()
                     .map(|&s| &self.sections[s])
-                    .find(|s| !section_ok(self.map.bytes(), s));
+                    .find(|s| !section_ok(&self.bytes, s));
                 bad.map_or(Ok(()), |s| Err(checksum_message(s)))
             });
             if let Err(what) = verdict {
@@ -297,26 +290,38 @@ impl Layout {
         })
     }
 
-    /// Frames and encodings borrowing `bytes`, each validated.
-    fn index<'a>(
-        &self,
-        path: &Path,
-        bytes: &'a [u8],
-    ) -> Result<Index<FrameColumns<'a>>, ArchiveError> {
+    /// Frames and encodings sharing `bytes`, each validated.
+    fn index(&self, path: &Path, bytes: &OwnedBytes) -> Result<Index<FrameColumns>, ArchiveError> {
         let corrupt =
             |k: usize, what: String| ArchiveError::corrupt(path, format!("direction {k}: {what}"));
         let mut frames = Vec::with_capacity(self.by_direction.len());
         let mut columns = Vec::with_capacity(self.by_direction.len());
         for (k, ids) in self.by_direction.iter().enumerate() {
+            // In range: checked by `group_sections`.
             let part = |n: usize| {
-                let s = &self.sections[ids[n]];
-                &bytes[s.offset as usize..(s.offset + s.length) as usize]
+                let s = &self.sections[n];
+                let range = s.offset as usize..(s.offset + s.length) as usize;
+                bytes
+                    .slice(range)
+                    .ok_or_else(|| corrupt(k, format!("section {n} outside the file")))
             };
-            let record: FrameRecord = read_record(part(0)).map_err(|e| corrupt(k, e))?;
+            let (&first, arrays) = ids
+                .split_first()
+                .ok_or_else(|| corrupt(k, "no sections".into()))?;
+            let record: FrameRecord = read_record(&part(first)?).map_err(|e| corrupt(k, e))?;
             let frame =
                 frame_of(&record, self.directions.direction(k)).map_err(|e| corrupt(k, e))?;
-            let encoded = columns_of(self.encoding, &record, &part).map_err(|e| corrupt(k, e))?;
-            encoded.validate().map_err(|e| corrupt(k, e))?;
+            let parts = (self.encoding.sections().iter().zip(arrays))
+                .map(|(&kind, &n)| Ok((kind, part(n)?)))
+                .collect::<Result<Vec<_>, ArchiveError>>()?;
+            let shape = FrameShape {
+                nu: record.nu,
+                nv: record.nv,
+                slices: record.slices,
+                param: record.encoding_param,
+            };
+            let encoded = FrameColumns::read(self.encoding, shape, &Sections(&parts))
+                .map_err(|e| corrupt(k, e.to_string()))?;
             frames.push(frame);
             columns.push(encoded);
         }
@@ -373,7 +378,10 @@ fn group_sections(
     encoding: EncodingKind,
     data_end: u64,
 ) -> Result<Vec<Vec<usize>>, String> {
-    let expected = expected_sections(encoding);
+    let expected: Vec<u32> = std::iter::once(SectionKind::Frame)
+        .chain(encoding.sections().iter().copied())
+        .map(SectionKind::code)
+        .collect();
     let mut by_direction = vec![Vec::new(); directions];
     for (n, s) in sections.iter().enumerate() {
         let end = s
@@ -402,27 +410,13 @@ fn group_sections(
     }
     for (k, ids) in by_direction.iter().enumerate() {
         let kinds: Vec<u32> = ids.iter().map(|&n| sections[n].kind).collect();
-        let want: Vec<u32> = expected.iter().map(|k| k.code()).collect();
-        if kinds != want {
+        if kinds != expected {
             return Err(format!(
-                "direction {k} has sections {kinds:?}, expected {want:?}"
+                "direction {k} has sections {kinds:?}, expected {expected:?}"
             ));
         }
     }
     Ok(by_direction)
-}
-
-fn expected_sections(encoding: EncodingKind) -> Vec<SectionKind> {
-    let arrays = match encoding {
-        EncodingKind::Bits => vec![SectionKind::BitWords],
-        EncodingKind::DepthTree => vec![SectionKind::QuadRoots, SectionKind::QuadNodes],
-        EncodingKind::Runs => vec![
-            SectionKind::RunTiles,
-            SectionKind::RunOffsets,
-            SectionKind::Runs,
-        ],
-    };
-    std::iter::once(SectionKind::Frame).chain(arrays).collect()
 }
 
 fn read_record<T: Pod>(bytes: &[u8]) -> Result<T, String> {
@@ -461,34 +455,4 @@ fn frame_of(r: &FrameRecord, member: DVec3) -> Result<Frame, String> {
         voxel,
         [r.nu, r.nv, r.slices],
     ))
-}
-
-/// The encoding's arrays, cast in place (the sections are 64-byte aligned).
-fn columns_of<'a>(
-    kind: EncodingKind,
-    r: &FrameRecord,
-    part: &dyn Fn(usize) -> &'a [u8],
-) -> Result<FrameColumns<'a>, String> {
-    let (nu, nv, slices) = (r.nu, r.nv, r.slices);
-    Ok(match kind {
-        EncodingKind::Bits => {
-            FrameColumns::Bits(BitColumns::from_parts(nu, nv, slices, cast(part(1))?))
-        }
-        EncodingKind::DepthTree => {
-            let images = QuadForest::from_parts(r.encoding_param, cast(part(1))?, cast(part(2))?);
-            FrameColumns::DepthTree(DepthTree::from_parts(nu, nv, slices, images))
-        }
-        EncodingKind::Runs => FrameColumns::Runs(RunTiles::from_parts(
-            (nu, nv, slices, r.encoding_param),
-            cast(part(1))?,
-            cast(part(2))?,
-            cast(part(3))?,
-        )),
-    })
-}
-
-fn cast<T: Pod>(bytes: &[u8]) -> Result<Cow<'_, [T]>, String> {
-    bytemuck::try_cast_slice(bytes)
-        .map(Cow::Borrowed)
-        .map_err(|e| format!("array of {} bytes: {e:?}", bytes.len()))
 }

@@ -18,11 +18,11 @@ use rayon::prelude::*;
 
 use super::format::{
     self, ALIGN, ENDIAN_MARK, FOOTER_MAGIC, Footer, FrameRecord, Header, MAGIC, SIZING_FIXED,
-    SIZING_VOXEL, SectionEntry, SectionKind, VERSION,
+    SIZING_VOXEL, SectionEntry, VERSION,
 };
 use super::{ArchiveError, BuildParams};
 use crate::direction::DirectionSet;
-use crate::encoding::FrameColumns;
+use crate::encoding::{FrameColumns, SectionKind};
 use crate::frame::{Frame, FrameSizing};
 use crate::scene::Scene;
 use crate::slice::Slicer;
@@ -199,7 +199,7 @@ fn encode_batch(
 /// One direction, sliced and encoded.
 struct Encoded {
     frame: Frame,
-    columns: FrameColumns<'static>,
+    columns: FrameColumns,
     slicing: Duration,
     encoding: Duration,
 }
@@ -216,28 +216,7 @@ impl Encoded {
             nu: f.nu,
             nv: f.nv,
             slices: f.slices,
-            encoding_param: match &self.columns {
-                FrameColumns::Bits(_) => 0,
-                FrameColumns::DepthTree(t) => t.images().levels(),
-                FrameColumns::Runs(r) => r.side(),
-            },
-        }
-    }
-
-    /// The array sections of the encoding, in the order the reader expects.
-    fn arrays(&self) -> Vec<(SectionKind, &[u8])> {
-        use bytemuck::cast_slice;
-        match &self.columns {
-            FrameColumns::Bits(b) => vec![(SectionKind::BitWords, cast_slice(b.words()))],
-            FrameColumns::DepthTree(t) => vec![
-                (SectionKind::QuadRoots, cast_slice(t.images().roots())),
-                (SectionKind::QuadNodes, cast_slice(t.images().nodes())),
-            ],
-            FrameColumns::Runs(r) => vec![
-                (SectionKind::RunTiles, cast_slice(r.tiles())),
-                (SectionKind::RunOffsets, cast_slice(r.offsets())),
-                (SectionKind::Runs, cast_slice(r.runs())),
-            ],
+            encoding_param: self.columns.param(),
         }
     }
 }
@@ -293,7 +272,7 @@ impl SectionWriter {
 
     fn direction(&mut self, k: u32, encoded: &Encoded) -> Result<(), ArchiveError> {
         self.section(SectionKind::Frame, k, bytemuck::bytes_of(&encoded.record()))?;
-        for (kind, bytes) in encoded.arrays() {
+        for (kind, bytes) in encoded.columns.sections() {
             self.section(kind, k, bytes)?;
         }
         Ok(())

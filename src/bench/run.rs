@@ -384,7 +384,7 @@ pub fn bench_scene(
                 query,
             };
             progress(&format!("{}: {config}", scene.name));
-            let index: &Index<FrameColumns<'_>> = archive.index();
+            let index: &Index<FrameColumns> = archive.index();
             rows.extend(measure_config(&exact, index, config, result, sweep, pools)?);
         }
         drop(archive);

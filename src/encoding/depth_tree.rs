@@ -27,23 +27,26 @@
 //! **Classify** is Figure 5 as a loop: at most m steps, each one quadtree
 //! lookup (O(log n)).
 
+use super::codec::{Codec, DataCorruption, FrameShape, SectionKind, Sections};
 use super::quadtree::{QuadForest, QuadForestBuilder, levels_for};
 use super::{Columns, clamp_query};
 use crate::slice::Occupancy;
 
 /// A frame's columns as a depth tree of quadtree depth images.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct DepthTree<'a> {
+pub struct DepthTree {
     nu: u32,
     nv: u32,
     slices: u32,
     /// Image x − 1 is the depth image of tree node x.
-    images: QuadForest<'a>,
+    images: QuadForest,
 }
 
-impl DepthTree<'static> {
+impl Codec for DepthTree {
+    const SECTIONS: &'static [SectionKind] = &QuadForest::SECTIONS;
+
     /// Pull every column and compress the depth images.
-    pub fn build(grid: &Occupancy) -> Self {
+    fn build(grid: &Occupancy) -> Self {
         let (nu, nv, d) = (grid.nu(), grid.nv(), grid.slices());
         // Sparse pulled values, bucketed by tree node: (pixel, value).
         let mut by_node: Vec<Vec<(u32, u16)>> = vec![Vec::new(); d as usize];
@@ -75,42 +78,51 @@ impl DepthTree<'static> {
             images: builder.finish(),
         }
     }
-}
 
-impl<'a> DepthTree<'a> {
-    /// Reassemble from stored parts.
-    pub fn from_parts(nu: u32, nv: u32, slices: u32, images: QuadForest<'a>) -> Self {
-        Self {
-            nu,
-            nv,
-            slices,
-            images,
-        }
+    /// The quadtree depth, which the frame's size fixes.
+    fn param(&self) -> u32 {
+        self.images.levels()
     }
 
-    pub fn images(&self) -> &QuadForest<'a> {
-        &self.images
+    fn write(&self) -> Vec<&[u8]> {
+        self.images.write()
     }
 
-    /// Check that stored parts cannot make a lookup fail: one image per
-    /// slice, the padded side of the frame, and a sound node array.
-    pub fn validate(&self) -> Result<(), String> {
+    fn read(shape: FrameShape, sections: &Sections<'_>) -> Result<Self, DataCorruption> {
+        Ok(Self {
+            nu: shape.nu,
+            nv: shape.nv,
+            slices: shape.slices,
+            images: QuadForest::read(shape.param, sections)?,
+        })
+    }
+
+    /// One image per slice, the padded side of the frame, and a sound node array.
+    fn validate(&self) -> Result<(), DataCorruption> {
         if self.images.roots().len() != self.slices as usize {
-            return Err(format!(
+            let what = format!(
                 "{} depth images for {} slices",
                 self.images.roots().len(),
                 self.slices
-            ));
+            );
+            return Err(DataCorruption::new(SectionKind::QuadRoots, what));
         }
         if self.images.levels() != levels_for(self.nu, self.nv) {
-            return Err(format!(
+            let what = format!(
                 "quadtree depth {} for a {} × {} image",
                 self.images.levels(),
                 self.nu,
                 self.nv
-            ));
+            );
+            return Err(DataCorruption::new(SectionKind::Frame, what));
         }
         self.images.validate()
+    }
+}
+
+impl DepthTree {
+    pub fn images(&self) -> &QuadForest {
+        &self.images
     }
 
     /// C(x) of pixel (i, j): the pulled value of tree node x.
@@ -157,7 +169,7 @@ enum Step {
     Right,
 }
 
-impl Columns for DepthTree<'_> {
+impl Columns for DepthTree {
     fn occluded(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool {
         clamp_query(self.nu, self.nv, self.slices, i, j, s1, s2)
             .is_some_and(|(s1, s2)| self.classify(i, j, s1 + 1, s2 + 1).0)

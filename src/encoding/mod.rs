@@ -3,8 +3,9 @@
 //! Every encoding answers the one question a segment query asks of a column:
 //! is any voxel in slices `[s1, s2]` of pixel (i, j) occupied? Each is built
 //! from the slicer's dense [`Occupancy`] grid and stored as flat,
-//! pointer-free arrays of plain integers (`Cow` slices: owned after a build,
-//! borrowed in place from a memory-mapped archive):
+//! pointer-free arrays of plain integers ([`ArcSlice`]s: a built vector, or
+//! an archive's memory map read in place), and owns its archive layout
+//! through [`Codec`]:
 //!
 //! * [`BitColumns`] — the dense grid itself, the baseline;
 //! * [`DepthTree`] — the paper's depth tree of quadtree depth images;
@@ -15,11 +16,15 @@
 //! with `s1 > s2` or `s1 ≥ d` is free, and `s2` is clamped to the last slice.
 
 pub mod bits;
+mod bytes;
+mod codec;
 pub mod depth_tree;
 pub mod quadtree;
 pub mod runs;
 
 pub use bits::BitColumns;
+pub use bytes::{ArcSlice, OwnedBytes};
+pub use codec::{Codec, DataCorruption, FrameShape, SectionKind, Sections};
 pub use depth_tree::DepthTree;
 pub use runs::RunTiles;
 
@@ -84,6 +89,37 @@ pub enum EncodingKind {
     Runs,
 }
 
+/// `$body` with `$codec` naming the [`Codec`] of encoding `$kind`.
+macro_rules! with_codec {
+    ($kind:expr, $codec:ident => $body:expr) => {
+        match $kind {
+            EncodingKind::Bits => {
+                type $codec = BitColumns;
+                $body
+            }
+            EncodingKind::DepthTree => {
+                type $codec = DepthTree;
+                $body
+            }
+            EncodingKind::Runs => {
+                type $codec = RunTiles;
+                $body
+            }
+        }
+    };
+}
+
+/// `$body` with `$c` bound to the encoding inside `$columns`.
+macro_rules! with_columns {
+    ($columns:expr, $c:ident => $body:expr) => {
+        match $columns {
+            FrameColumns::Bits($c) => $body,
+            FrameColumns::DepthTree($c) => $body,
+            FrameColumns::Runs($c) => $body,
+        }
+    };
+}
+
 impl EncodingKind {
     pub const ALL: [Self; 3] = [Self::Bits, Self::DepthTree, Self::Runs];
 
@@ -107,35 +143,61 @@ impl EncodingKind {
             Self::Runs => "runs",
         }
     }
+
+    /// The sections its [`Codec`] writes after each frame record, in order.
+    pub fn sections(self) -> &'static [SectionKind] {
+        with_codec!(self, C => C::SECTIONS)
+    }
 }
 
 /// A frame's columns in whichever encoding was chosen.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub enum FrameColumns<'a> {
-    Bits(BitColumns<'a>),
-    DepthTree(DepthTree<'a>),
-    Runs(RunTiles<'a>),
+pub enum FrameColumns {
+    Bits(BitColumns),
+    DepthTree(DepthTree),
+    Runs(RunTiles),
 }
 
-impl FrameColumns<'static> {
-    /// Encode a sliced frame.
-    pub fn build(kind: EncodingKind, grid: &Occupancy) -> Self {
-        match kind {
-            EncodingKind::Bits => Self::Bits(BitColumns::build(grid)),
-            EncodingKind::DepthTree => Self::DepthTree(DepthTree::build(grid)),
-            EncodingKind::Runs => Self::Runs(RunTiles::build(grid)),
-        }
+impl From<BitColumns> for FrameColumns {
+    fn from(c: BitColumns) -> Self {
+        Self::Bits(c)
     }
 }
 
-impl FrameColumns<'_> {
+impl From<DepthTree> for FrameColumns {
+    fn from(c: DepthTree) -> Self {
+        Self::DepthTree(c)
+    }
+}
+
+impl From<RunTiles> for FrameColumns {
+    fn from(c: RunTiles) -> Self {
+        Self::Runs(c)
+    }
+}
+
+impl FrameColumns {
+    /// Encode a sliced frame.
+    pub fn build(kind: EncodingKind, grid: &Occupancy) -> Self {
+        with_codec!(kind, C => C::build(grid).into())
+    }
+
+    /// Read an encoding back from its stored sections and validate it.
+    pub fn read(
+        kind: EncodingKind,
+        shape: FrameShape,
+        sections: &Sections<'_>,
+    ) -> Result<Self, DataCorruption> {
+        with_codec!(kind, C => {
+            let columns = C::read(shape, sections)?;
+            columns.validate()?;
+            Ok(columns.into())
+        })
+    }
+
     /// Check that stored parts are sound enough for every query to stay in bounds.
-    pub fn validate(&self) -> Result<(), String> {
-        match self {
-            Self::Bits(c) => c.validate(),
-            Self::DepthTree(c) => c.validate(),
-            Self::Runs(c) => c.validate(),
-        }
+    pub fn validate(&self) -> Result<(), DataCorruption> {
+        with_columns!(self, c => c.validate())
     }
 
     pub fn kind(&self) -> EncodingKind {
@@ -145,23 +207,44 @@ impl FrameColumns<'_> {
             Self::Runs(_) => EncodingKind::Runs,
         }
     }
+
+    /// The frame record's `encoding_param` ([`Codec::param`]).
+    pub fn param(&self) -> u32 {
+        with_columns!(self, c => c.param())
+    }
+
+    /// The encoding's sections, in the order [`EncodingKind::sections`] lists them.
+    pub fn sections(&self) -> Vec<(SectionKind, &[u8])> {
+        fn paired<C: Codec>(c: &C) -> Vec<(SectionKind, &[u8])> {
+            C::SECTIONS.iter().copied().zip(c.write()).collect()
+        }
+        with_columns!(self, c => paired(c))
+    }
 }
 
-impl Columns for FrameColumns<'_> {
+impl Columns for FrameColumns {
     #[inline]
     fn occluded(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool {
-        match self {
-            Self::Bits(c) => c.occluded(i, j, s1, s2),
-            Self::DepthTree(c) => c.occluded(i, j, s1, s2),
-            Self::Runs(c) => c.occluded(i, j, s1, s2),
-        }
+        with_columns!(self, c => c.occluded(i, j, s1, s2))
     }
 
     fn size_bytes(&self) -> usize {
-        match self {
-            Self::Bits(c) => c.size_bytes(),
-            Self::DepthTree(c) => c.size_bytes(),
-            Self::Runs(c) => c.size_bytes(),
+        with_columns!(self, c => c.size_bytes())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_codec_writes_the_sections_it_declares() {
+        let mut grid = Occupancy::new(5, 3, 127);
+        grid.set(1, 2, 40);
+        for kind in EncodingKind::ALL {
+            let columns = FrameColumns::build(kind, &grid);
+            let written: Vec<SectionKind> = columns.sections().iter().map(|s| s.0).collect();
+            assert_eq!(written, kind.sections(), "{kind:?}");
         }
     }
 }

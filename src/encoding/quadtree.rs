@@ -9,29 +9,41 @@
 //! laid out breadth-first per image, so no pointer is stored and the array can
 //! be read in place from a memory map. A lookup reads at most k + 1 nodes.
 
-use std::borrow::Cow;
+use super::bytes::ArcSlice;
+use super::codec::{DataCorruption, SectionKind, Sections};
 
 /// Top bit of a node: set on leaves.
 const LEAF: u32 = 1 << 31;
 
 /// Many quadtree images sharing one node array.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct QuadForest<'a> {
+pub struct QuadForest {
     /// log2 of the padded side S.
     levels: u32,
     /// Root node index of each image.
-    roots: Cow<'a, [u32]>,
-    nodes: Cow<'a, [u32]>,
+    roots: ArcSlice<u32>,
+    nodes: ArcSlice<u32>,
 }
 
-impl<'a> QuadForest<'a> {
-    /// Reassemble from stored parts (checked by [`QuadForest::validate`] by the caller).
-    pub fn from_parts(levels: u32, roots: Cow<'a, [u32]>, nodes: Cow<'a, [u32]>) -> Self {
-        Self {
+impl QuadForest {
+    /// The forest's sections: roots, then nodes.
+    pub const SECTIONS: [SectionKind; 2] = [SectionKind::QuadRoots, SectionKind::QuadNodes];
+
+    /// The bytes of [`Self::SECTIONS`].
+    pub fn write(&self) -> Vec<&[u8]> {
+        vec![
+            bytemuck::cast_slice(&self.roots),
+            bytemuck::cast_slice(&self.nodes),
+        ]
+    }
+
+    /// Reassemble from stored sections (checked by [`QuadForest::validate`] by the caller).
+    pub fn read(levels: u32, sections: &Sections<'_>) -> Result<Self, DataCorruption> {
+        Ok(Self {
             levels,
-            roots,
-            nodes,
-        }
+            roots: sections.array(SectionKind::QuadRoots)?,
+            nodes: sections.array(SectionKind::QuadNodes)?,
+        })
     }
 
     pub fn levels(&self) -> u32 {
@@ -71,14 +83,15 @@ impl<'a> QuadForest<'a> {
     /// parent, and that no path is longer than `levels` steps, so that
     /// [`get`](Self::get) cannot loop, read out of bounds or shift too far.
     /// One pass in index order: parents precede their children.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), DataCorruption> {
         let n = self.nodes.len();
         let unreached = u8::MAX;
         let mut depth = vec![unreached; n];
         for (image, &root) in self.roots.iter().enumerate() {
-            let slot = depth
-                .get_mut(root as usize)
-                .ok_or(format!("image {image}: root {root} outside the {n} nodes"))?;
+            let slot = depth.get_mut(root as usize).ok_or_else(|| {
+                let what = format!("image {image}: root {root} outside the {n} nodes");
+                DataCorruption::new(SectionKind::QuadRoots, what)
+            })?;
             *slot = 0;
         }
         for index in 0..n {
@@ -88,9 +101,8 @@ impl<'a> QuadForest<'a> {
             }
             let first = node as usize;
             if u32::from(level) >= self.levels || first <= index || first + 4 > n {
-                return Err(format!(
-                    "node {index} (depth {level}) has children at {first}"
-                ));
+                let what = format!("node {index} (depth {level}) has children at {first}");
+                return Err(DataCorruption::new(SectionKind::QuadNodes, what));
             }
             for child in &mut depth[first..first + 4] {
                 *child = if *child == unreached {
@@ -144,11 +156,11 @@ impl QuadForestBuilder {
         self.emit_breadth_first();
     }
 
-    pub fn finish(self) -> QuadForest<'static> {
+    pub fn finish(self) -> QuadForest {
         QuadForest {
             levels: self.levels,
-            roots: Cow::Owned(self.roots),
-            nodes: Cow::Owned(self.nodes),
+            roots: ArcSlice::from_vec(self.roots),
+            nodes: ArcSlice::from_vec(self.nodes),
         }
     }
 

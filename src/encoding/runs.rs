@@ -22,8 +22,8 @@
 //! fit in u16 whatever the occupancy: a column holds at most ⌈d/2⌉ runs, so
 //! side² · ⌈d/2⌉ ≤ 65,535.
 
-use std::borrow::Cow;
-
+use super::bytes::ArcSlice;
+use super::codec::{Codec, DataCorruption, FrameShape, SectionKind, Sections};
 use super::{Columns, clamp_query};
 use crate::slice::Occupancy;
 
@@ -32,14 +32,14 @@ const UNIFORM: u32 = 1 << 31;
 
 /// A frame's columns as run tiles.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct RunTiles<'a> {
+pub struct RunTiles {
     nu: u32,
     nv: u32,
     slices: u32,
     side: u32,
-    tiles: Cow<'a, [[u32; 2]]>,
-    offsets: Cow<'a, [u16]>,
-    runs: Cow<'a, [[u16; 2]]>,
+    tiles: ArcSlice<[u32; 2]>,
+    offsets: ArcSlice<u16>,
+    runs: ArcSlice<[u16; 2]>,
 }
 
 /// Tile side for `slices` slices.
@@ -51,8 +51,14 @@ pub fn tile_side(slices: u32) -> u32 {
         .unwrap_or(1)
 }
 
-impl RunTiles<'static> {
-    pub fn build(grid: &Occupancy) -> Self {
+impl Codec for RunTiles {
+    const SECTIONS: &'static [SectionKind] = &[
+        SectionKind::RunTiles,
+        SectionKind::RunOffsets,
+        SectionKind::Runs,
+    ];
+
+    fn build(grid: &Occupancy) -> Self {
         let (nu, nv, d) = (grid.nu(), grid.nv(), grid.slices());
         let side = tile_side(d);
         let (mut tiles, mut offsets, mut runs) = (Vec::new(), Vec::new(), Vec::new());
@@ -67,12 +73,93 @@ impl RunTiles<'static> {
             }
         }
         tiles.push([runs.len() as u32, offsets.len() as u32]);
-        Self::from_parts(
-            (nu, nv, d, side),
-            Cow::Owned(tiles),
-            Cow::Owned(offsets),
-            Cow::Owned(runs),
-        )
+        Self {
+            nu,
+            nv,
+            slices: d,
+            side,
+            tiles: ArcSlice::from_vec(tiles),
+            offsets: ArcSlice::from_vec(offsets),
+            runs: ArcSlice::from_vec(runs),
+        }
+    }
+
+    /// The tile side, which the slice count fixes.
+    fn param(&self) -> u32 {
+        self.side
+    }
+
+    fn write(&self) -> Vec<&[u8]> {
+        use bytemuck::cast_slice;
+        vec![
+            cast_slice(&self.tiles),
+            cast_slice(&self.offsets),
+            cast_slice(&self.runs),
+        ]
+    }
+
+    fn read(shape: FrameShape, sections: &Sections<'_>) -> Result<Self, DataCorruption> {
+        Ok(Self {
+            nu: shape.nu,
+            nv: shape.nv,
+            slices: shape.slices,
+            side: shape.param,
+            tiles: sections.array(SectionKind::RunTiles)?,
+            offsets: sections.array(SectionKind::RunOffsets)?,
+            runs: sections.array(SectionKind::Runs)?,
+        })
+    }
+
+    /// Check that stored parts cannot send a lookup out of bounds: one tile
+    /// entry per tile plus the closing one, run bases rising to the run
+    /// count, and each mixed tile's offsets inside the array, rising, and
+    /// within the tile's runs; runs inside the frame's slices.
+    fn validate(&self) -> Result<(), DataCorruption> {
+        use SectionKind::{Frame, RunOffsets, RunTiles as Tiles, Runs};
+        let bad = |section, what: String| Err(DataCorruption::new(section, what));
+        if self.side != tile_side(self.slices) {
+            return bad(
+                Frame,
+                format!("tile side {} for {} slices", self.side, self.slices),
+            );
+        }
+        let count = (self.nu.div_ceil(self.side) * self.nv.div_ceil(self.side)) as usize;
+        if self.tiles.len() != count + 1 {
+            let what = format!("{} tile entries for {count} tiles", self.tiles.len());
+            return bad(Tiles, what);
+        }
+        if self.tiles[count][0] as usize != self.runs.len() {
+            return bad(
+                Tiles,
+                "the closing tile entry does not hold the run count".into(),
+            );
+        }
+        let per_tile = (self.side * self.side) as usize + 1;
+        for (t, pair) in self.tiles.windows(2).enumerate() {
+            let ([base, offset_base], [next, _]) = (pair[0], pair[1]);
+            if base > next {
+                return bad(Tiles, format!("tile {t}: run base {base} after {next}"));
+            }
+            if offset_base & UNIFORM == 0 {
+                let start = offset_base as usize;
+                let Some(offsets) = self.offsets.get(start..start + per_tile) else {
+                    return bad(RunOffsets, format!("tile {t}: offsets outside the array"));
+                };
+                let rising = offsets.windows(2).all(|o| o[0] <= o[1]);
+                if !rising || base as usize + offsets[per_tile - 1] as usize > next as usize {
+                    let what = format!("tile {t}: offsets out of order or past the tile's runs");
+                    return bad(RunOffsets, what);
+                }
+            }
+        }
+        match self
+            .runs
+            .iter()
+            .find(|r| r[0] > r[1] || u32::from(r[1]) >= self.slices)
+        {
+            Some(r) => bad(Runs, format!("run {r:?} outside {} slices", self.slices)),
+            None => Ok(()),
+        }
     }
 }
 
@@ -117,25 +204,7 @@ fn tile_pixels(
     })
 }
 
-impl<'a> RunTiles<'a> {
-    /// Reassemble from stored parts (the caller validates them).
-    pub fn from_parts(
-        (nu, nv, slices, side): (u32, u32, u32, u32),
-        tiles: Cow<'a, [[u32; 2]]>,
-        offsets: Cow<'a, [u16]>,
-        runs: Cow<'a, [[u16; 2]]>,
-    ) -> Self {
-        Self {
-            nu,
-            nv,
-            slices,
-            side,
-            tiles,
-            offsets,
-            runs,
-        }
-    }
-
+impl RunTiles {
     pub fn side(&self) -> u32 {
         self.side
     }
@@ -150,57 +219,6 @@ impl<'a> RunTiles<'a> {
 
     pub fn runs(&self) -> &[[u16; 2]] {
         &self.runs
-    }
-
-    /// Check that stored parts cannot send a lookup out of bounds: one tile
-    /// entry per tile plus the closing one, run bases rising to the run
-    /// count, and each mixed tile's offsets inside the array, rising, and
-    /// within the tile's runs; runs inside the frame's slices.
-    pub fn validate(&self) -> Result<(), String> {
-        if self.side != tile_side(self.slices) {
-            return Err(format!(
-                "tile side {} for {} slices",
-                self.side, self.slices
-            ));
-        }
-        let count = (self.nu.div_ceil(self.side) * self.nv.div_ceil(self.side)) as usize;
-        if self.tiles.len() != count + 1 {
-            return Err(format!(
-                "{} tile entries for {count} tiles",
-                self.tiles.len()
-            ));
-        }
-        if self.tiles[count][0] as usize != self.runs.len() {
-            return Err("the closing tile entry does not hold the run count".into());
-        }
-        let per_tile = (self.side * self.side) as usize + 1;
-        for (t, pair) in self.tiles.windows(2).enumerate() {
-            let ([base, offset_base], [next, _]) = (pair[0], pair[1]);
-            if base > next {
-                return Err(format!("tile {t}: run base {base} after {next}"));
-            }
-            if offset_base & UNIFORM == 0 {
-                let start = offset_base as usize;
-                let offsets = self
-                    .offsets
-                    .get(start..start + per_tile)
-                    .ok_or(format!("tile {t}: offsets outside the array"))?;
-                let rising = offsets.windows(2).all(|o| o[0] <= o[1]);
-                if !rising || base as usize + offsets[per_tile - 1] as usize > next as usize {
-                    return Err(format!(
-                        "tile {t}: offsets out of order or past the tile's runs"
-                    ));
-                }
-            }
-        }
-        match self
-            .runs
-            .iter()
-            .find(|r| r[0] > r[1] || u32::from(r[1]) >= self.slices)
-        {
-            Some(r) => Err(format!("run {r:?} outside {} slices", self.slices)),
-            None => Ok(()),
-        }
     }
 
     /// The runs of pixel (i, j), which lies inside the frame.
@@ -219,7 +237,7 @@ impl<'a> RunTiles<'a> {
     }
 }
 
-impl Columns for RunTiles<'_> {
+impl Columns for RunTiles {
     #[inline]
     fn occluded(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool {
         let Some((s1, s2)) = clamp_query(self.nu, self.nv, self.slices, i, j, s1, s2) else {

@@ -102,7 +102,7 @@ fn measure_cell(
 }
 
 /// Mean and maximum classify steps over the rays.
-fn step_counts(tree: &crate::encoding::DepthTree<'_>, rays: &[(u32, u32, u32, u32)]) -> (f64, u32) {
+fn step_counts(tree: &crate::encoding::DepthTree, rays: &[(u32, u32, u32, u32)]) -> (f64, u32) {
     let (mut total, mut max) = (0u64, 0u32);
     for &(i, j, s1, s2) in rays {
         let (_, steps) = tree.classify(i, j, s1 + 1, s2 + 1);
