@@ -237,14 +237,72 @@ impl Columns for FrameColumns {
 mod tests {
     use super::*;
 
-    #[test]
-    fn every_codec_writes_the_sections_it_declares() {
+    fn grid() -> Occupancy {
         let mut grid = Occupancy::new(5, 3, 127);
         grid.set(1, 2, 40);
+        grid.set(4, 0, 126);
+        grid
+    }
+
+    /// Stored copies of `columns`' sections, 8-byte aligned like an archive's.
+    fn stored(columns: &FrameColumns) -> Vec<(SectionKind, OwnedBytes)> {
+        let copy = |bytes: &[u8]| {
+            let mut words = vec![0u64; bytes.len().div_ceil(8)];
+            bytemuck::cast_slice_mut(&mut words)[..bytes.len()].copy_from_slice(bytes);
+            let all: OwnedBytes = ArcSlice::from_vec(words).cast().expect("u64s are bytes");
+            all.slice(0..bytes.len()).expect("inside")
+        };
+        columns
+            .sections()
+            .into_iter()
+            .map(|(kind, bytes)| (kind, copy(bytes)))
+            .collect()
+    }
+
+    fn shape_of(columns: &FrameColumns) -> FrameShape {
+        let g = grid();
+        FrameShape {
+            nu: g.nu(),
+            nv: g.nv(),
+            slices: g.slices(),
+            param: columns.param(),
+        }
+    }
+
+    #[test]
+    fn every_codec_writes_the_sections_it_declares() {
         for kind in EncodingKind::ALL {
-            let columns = FrameColumns::build(kind, &grid);
+            let columns = FrameColumns::build(kind, &grid());
             let written: Vec<SectionKind> = columns.sections().iter().map(|s| s.0).collect();
             assert_eq!(written, kind.sections(), "{kind:?}");
+        }
+    }
+
+    #[test]
+    fn codecs_read_back_what_they_write() {
+        for kind in EncodingKind::ALL {
+            let columns = FrameColumns::build(kind, &grid());
+            let sections = stored(&columns);
+            let read = FrameColumns::read(kind, shape_of(&columns), &Sections(&sections));
+            assert_eq!(read.as_ref(), Ok(&columns), "{kind:?}");
+        }
+    }
+
+    #[test]
+    fn a_section_of_partial_elements_is_corruption_of_that_section() {
+        for kind in EncodingKind::ALL {
+            let columns = FrameColumns::build(kind, &grid());
+            for n in 0..kind.sections().len() {
+                let mut sections = stored(&columns);
+                let (section, bytes) = sections[n].clone();
+                let Some(cut) = bytes.len().checked_sub(1) else {
+                    continue; // an empty array cannot be cut
+                };
+                sections[n].1 = bytes.slice(0..cut).expect("inside");
+                let read = FrameColumns::read(kind, shape_of(&columns), &Sections(&sections));
+                let error = read.expect_err("a cut section is refused");
+                assert_eq!(error.section, section, "{kind:?}: {error}");
+            }
         }
     }
 }
