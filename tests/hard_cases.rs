@@ -12,8 +12,9 @@ use std::f64::consts::{PI, TAU};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
 use glam::{DVec3, Vec3};
+use qvis::direction::orthonormal_basis;
 use qvis::direction::{DirectionSet, line_angle};
-use qvis::frame::{FrameParams, FrameSizing, orthonormal_basis};
+use qvis::frame::{FrameParams, FrameSizing};
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{self, PencilError, PencilQuery};
 use qvis::query::{

@@ -40,7 +40,6 @@ impl ApiError {
             retry_after: None,
         }
     }
-
 }
 
 /// What went wrong with a request, before it becomes an HTTP answer.

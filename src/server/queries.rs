@@ -60,8 +60,7 @@ pub async fn segments(
     let loaded = ready(&state, &name)?;
     let source = scene_source(&state, &name)?;
     let index = loaded.archive.index();
-    let segments = request
-        .to_local(index.origin, &index.local_bounds)?;
+    let segments = request.to_local(index.origin, &index.local_bounds)?;
     let count = segments.len() as u64;
     let worker_loaded = loaded.clone();
     let answers = state
@@ -104,7 +103,9 @@ fn answer_segments(
 
 /// The endpoint tolerance asked for, or the default; 400 when unusable.
 fn endpoint_tolerance(given: Option<f64>) -> Result<f64, ServiceError> {
-    Ok(check_tolerance(given.unwrap_or(DEFAULT_ENDPOINT_TOLERANCE))?)
+    Ok(check_tolerance(
+        given.unwrap_or(DEFAULT_ENDPOINT_TOLERANCE),
+    )?)
 }
 
 fn respond(answers: Answers, binary: bool, interpolate: bool) -> Response {

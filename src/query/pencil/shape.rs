@@ -6,7 +6,7 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::PencilError;
-use crate::frame::orthonormal_basis;
+use crate::direction::orthonormal_basis;
 use crate::query::MAX_COORDINATE;
 
 /// Most vertices of a polygon.
