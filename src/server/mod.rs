@@ -120,10 +120,12 @@ impl AppState {
         });
         match rx.await {
             Ok(Ok(value)) => Ok(value),
-            Ok(Err(_)) => {
-                Err(ServiceError::Internal("the query panicked; it was logged".into()).into())
-            }
-            Err(_) => Err(ServiceError::Internal("the query pool dropped the batch".into()).into()),
+            Ok(Err(_)) => Err(ServiceError::Internal(
+                "the query panicked; it was logged".into(),
+            )),
+            Err(_) => Err(ServiceError::Internal(
+                "the query pool dropped the batch".into(),
+            )),
         }
     }
 
