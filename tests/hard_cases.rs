@@ -27,26 +27,15 @@ use qvis::slice::{Occupancy, SliceRule};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
+mod common;
+use common::scenes::{local, scene_moved, scene_of};
+
 const RULES: [SliceRule; 2] = [SliceRule::Conservative, SliceRule::Sampled];
 const VARIANTS: [Variant; 2] = [Variant::Midpoint, Variant::Traced];
 
 type Tri = [Vec3; 3];
 
 // ---------------------------------------------------------------- helpers
-
-/// A scene from world triangles held in f32 (as a file holds them), each
-/// vertex scaled by `scale` and then moved by `offset`, both in f32.
-fn scene_moved(triangles: &[Tri], offset: f32, scale: f32) -> Scene {
-    let world: Vec<[DVec3; 3]> = triangles
-        .iter()
-        .map(|t| t.map(|p| (p * scale + Vec3::splat(offset)).as_dvec3()))
-        .collect();
-    Scene::from_world("hard", &world, LoadStats::default())
-}
-
-fn scene_of(triangles: &[Tri]) -> Scene {
-    scene_moved(triangles, 0.0, 1.0)
-}
 
 /// The quad a → b → c → d as two triangles sharing the diagonal a–c.
 fn quad(a: Vec3, b: Vec3, c: Vec3, d: Vec3) -> [Tri; 2] {
@@ -166,11 +155,6 @@ fn opts(variant: Variant) -> QueryOptions {
         variant,
         endpoint_tolerance: DEFAULT_ENDPOINT_TOLERANCE,
     }
-}
-
-/// A world segment through the validating path clients use.
-fn local(scene: &Scene, p0: Vec3, p1: Vec3) -> LocalSegment {
-    Segment::new(p0, p1).to_local(scene.origin).unwrap()
 }
 
 /// The longest voxel edge of any frame.

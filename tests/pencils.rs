@@ -4,6 +4,9 @@
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+mod common;
+use common::scenes::scene_of;
+
 use glam::{DVec3, Vec3};
 use qvis::direction::DirectionSet;
 use qvis::encoding::{EncodingKind, FrameColumns};
@@ -15,15 +18,10 @@ use qvis::query::pencil::{
 };
 use qvis::query::{Cancel, Cancelled, DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment};
 use qvis::reference::Reference;
-use qvis::scene::{LoadStats, Scene};
+use qvis::scene::Scene;
 use qvis::slice::SliceRule;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
-
-fn scene_of(triangles: &[[Vec3; 3]]) -> Scene {
-    let world: Vec<[DVec3; 3]> = triangles.iter().map(|t| t.map(Vec3::as_dvec3)).collect();
-    Scene::from_world("test", &world, LoadStats::default())
-}
 
 fn index_of(scene: &Scene, r: u32, cells: f64) -> Index<FrameColumns> {
     let sizing = FrameSizing::VoxelSize(scene.local_bounds.diagonal() / cells);

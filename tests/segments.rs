@@ -11,10 +11,13 @@ use qvis::query::{
     LocalSegment, QueryError, QueryOptions, Segment, Variant, check_tolerance,
 };
 use qvis::reference::Reference;
-use qvis::scene::{LoadStats, Scene};
+use qvis::scene::Scene;
 use qvis::slice::Occupancy;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
+
+mod common;
+use common::scenes::{local, scene_moved, scene_of};
 
 const VARIANTS: [Variant; 2] = [Variant::Midpoint, Variant::Traced];
 
@@ -66,14 +69,6 @@ fn ground_box() -> Vec<[Vec3; 3]> {
     tris
 }
 
-fn scene(triangles: &[[Vec3; 3]], offset: f32, scale: f32) -> Scene {
-    let world: Vec<[DVec3; 3]> = triangles
-        .iter()
-        .map(|t| t.map(|p| (p * scale + Vec3::splat(offset)).as_dvec3()))
-        .collect();
-    Scene::from_world("test", &world, LoadStats::default())
-}
-
 fn index(scene: &Scene) -> Index<Occupancy> {
     let params = FrameParams {
         resolution: 128,
@@ -87,10 +82,6 @@ fn options(variant: Variant) -> QueryOptions {
         variant,
         ..QueryOptions::default()
     }
-}
-
-fn local(scene: &Scene, p0: Vec3, p1: Vec3) -> LocalSegment {
-    Segment::new(p0, p1).to_local(scene.origin).unwrap()
 }
 
 /// Points on the ground away from the box, with upward directions of at
@@ -125,7 +116,7 @@ fn rays_leaving_ground(n: usize, min_elevation: f64) -> Vec<(Vec3, Vec3)> {
 #[test]
 fn rays_leaving_the_ground_are_free() {
     let triangles = ground_box();
-    let scene = scene(&triangles, 0.0, 1.0);
+    let scene = scene_of(&triangles);
     let index = index(&scene);
     let reference = Reference::new(&scene);
     // The default frees rays at 30° and more; a larger tolerance, grazing ones.
@@ -164,7 +155,7 @@ fn rays_leaving_the_ground_are_free() {
 
 #[test]
 fn a_segment_through_a_wall_is_occluded() {
-    let scene = scene(&ground_box(), 0.0, 1.0);
+    let scene = scene_of(&ground_box());
     let index = index(&scene);
     for variant in VARIANTS {
         let through = local(&scene, Vec3::new(5.0, 1.0, 0.3), Vec3::new(-5.0, 1.2, -0.2));
@@ -190,7 +181,7 @@ fn random_segments(n: usize, seed: u64) -> Vec<(Vec3, Vec3)> {
 
 #[test]
 fn answers_are_symmetric_in_the_ends() {
-    let scene = scene(&ground_box(), 0.0, 1.0);
+    let scene = scene_of(&ground_box());
     let index = index(&scene);
     for variant in VARIANTS {
         for (p0, p1) in random_segments(20_000, 9) {
@@ -229,7 +220,7 @@ fn answers(
     offset: f32,
     scale: f32,
 ) -> Vec<(bool, bool, f64)> {
-    let scene = scene(triangles, offset, scale);
+    let scene = scene_moved(triangles, offset, scale);
     let index = index(&scene);
     let reference = Reference::new(&scene);
     segments
@@ -279,7 +270,7 @@ fn degenerate_and_non_finite_triangles_are_dropped() {
     triangles.push([Vec3::ZERO, Vec3::X, Vec3::X * 2.0]);
     triangles.push([Vec3::ZERO, Vec3::new(f32::NAN, 0.0, 0.0), Vec3::Y]);
     triangles.push([Vec3::ZERO, Vec3::new(0.0, f32::INFINITY, 0.0), Vec3::Y]);
-    let scene = scene(&triangles, 0.0, 1.0);
+    let scene = scene_of(&triangles);
     assert_eq!(scene.stats.triangles_read, 18);
     assert_eq!(scene.stats.dropped_degenerate, 2);
     assert_eq!(scene.stats.dropped_non_finite, 2);
@@ -289,7 +280,7 @@ fn degenerate_and_non_finite_triangles_are_dropped() {
 
 #[test]
 fn bad_segments_are_errors_and_trivial_ones_free() {
-    let scene = scene(&ground_box(), 0.0, 1.0);
+    let scene = scene_of(&ground_box());
     let nan = Vec3::new(f32::NAN, 0.0, 0.0);
     assert!(matches!(
         Segment::new(nan, Vec3::ONE).to_local(scene.origin),
@@ -328,7 +319,7 @@ fn bad_segments_are_errors_and_trivial_ones_free() {
 #[test]
 #[ignore]
 fn tolerance_sweep() {
-    let scene = scene(&ground_box(), 0.0, 1.0);
+    let scene = scene_of(&ground_box());
     let index = index(&scene);
     let bands = [
         (5.0, 10.0),
@@ -385,7 +376,7 @@ impl<A: Answerer> Answerer for CancelsAtFirst<'_, A> {
 /// answers nothing.
 #[test]
 fn a_cancelled_segment_batch_stops_within_a_block() {
-    let scene = scene(&ground_box(), 0.0, 1.0);
+    let scene = scene_of(&ground_box());
     let index = index(&scene);
     let segments: Vec<LocalSegment> = random_segments(4 * BLOCK, 21)
         .into_iter()
@@ -429,7 +420,7 @@ fn a_cancelled_segment_batch_stops_within_a_block() {
 /// the weight sees it free.
 #[test]
 fn batches_answer_as_their_segments_do() {
-    let scene = scene(&ground_box(), 0.0, 1.0);
+    let scene = scene_of(&ground_box());
     let (index, reference) = (index(&scene), Reference::new(&scene));
     let segments: Vec<LocalSegment> = random_segments(3 * BLOCK + 17, 5)
         .into_iter()
@@ -475,7 +466,7 @@ fn batches_answer_as_their_segments_do() {
 /// in the nearest frame the two agree however far the segment reaches.
 #[test]
 fn answers_in_one_frame_apply_the_far_end_cut() {
-    let scene = scene(&ground_box(), 0.0, 1.0);
+    let scene = scene_of(&ground_box());
     let index = index(&scene);
     let through = local(
         &scene,

@@ -7,10 +7,13 @@ use qvis::direction::DirectionSet;
 use qvis::frame::FrameSizing;
 use qvis::frame::{Frame, FrameParams};
 use qvis::query::{Index, LocalSegment, QueryOptions, Variant};
-use qvis::scene::{LoadStats, Scene};
+use qvis::scene::Scene;
 use qvis::slice::{Occupancy, SliceRule, cpu, overlap::triangle_meets_box};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
+
+mod common;
+use common::scenes::scene_of;
 
 /// Points on a triangle on a barycentric grid of `n` steps per edge.
 fn samples(tri: &[DVec3; 3], n: usize) -> impl Iterator<Item = DVec3> + '_ {
@@ -24,11 +27,6 @@ fn samples(tri: &[DVec3; 3], n: usize) -> impl Iterator<Item = DVec3> + '_ {
 
 fn inside(p: DVec3, lo: DVec3, hi: DVec3) -> bool {
     p.cmpge(lo).all() && p.cmple(hi).all()
-}
-
-fn scene_of(triangles: &[[Vec3; 3]]) -> Scene {
-    let world: Vec<[DVec3; 3]> = triangles.iter().map(|t| t.map(Vec3::as_dvec3)).collect();
-    Scene::from_world("test", &world, LoadStats::default())
 }
 
 fn coord() -> impl Strategy<Value = f64> {

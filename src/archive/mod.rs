@@ -46,6 +46,12 @@ pub enum ArchiveError {
     },
     #[error("{path}: invalid build parameters: {what}")]
     InvalidParams { path: PathBuf, what: String },
+    #[error("{path}: slicing failed: {source}")]
+    Slicing {
+        path: PathBuf,
+        #[source]
+        source: Box<crate::slice::SliceError>,
+    },
     #[error("{path}: build cancelled")]
     Cancelled { path: PathBuf },
 }

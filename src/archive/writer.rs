@@ -90,9 +90,9 @@ pub fn build_with(
     for first in (0..directions.len()).step_by(batch) {
         let last = (first + batch).min(directions.len());
         let encoded = encode_batch(scene, &directions, first..last, sizing, params, slicer)
-            .map_err(|what| ArchiveError::InvalidParams {
+            .map_err(|source| ArchiveError::Slicing {
                 path: target.to_owned(),
-                what,
+                source: Box::new(source),
             })?;
         for (k, e) in (first..).zip(&encoded) {
             out.direction(k as u32, e)?;
@@ -172,7 +172,7 @@ fn encode_batch(
     sizing: FrameSizing,
     params: &BuildParams,
     slicer: &Slicer,
-) -> Result<Vec<Encoded>, String> {
+) -> Result<Vec<Encoded>, crate::slice::SliceError> {
     let start = Instant::now();
     let frames: Vec<Frame> = range
         .map(|k| Frame::sized(scene, directions.direction(k), sizing))

@@ -28,17 +28,15 @@ impl Slicer {
         scene: &crate::scene::Scene,
         frames: &[crate::frame::Frame],
         rule: SliceRule,
-    ) -> Result<Vec<Occupancy>, String> {
+    ) -> Result<Vec<Occupancy>, SliceError> {
         use rayon::prelude::*;
         match self {
             Self::Cpu => Ok(frames
                 .par_iter()
                 .map(|f| cpu::slice_with(scene, f, rule))
                 .collect()),
-            Self::Gpu(_) if rule != SliceRule::Conservative => {
-                Err("the GPU slicer implements the conservative rule only".into())
-            }
-            Self::Gpu(gpu) => gpu.slice_frames(scene, frames).map_err(|e| e.to_string()),
+            Self::Gpu(_) if rule != SliceRule::Conservative => Err(SliceError::GpuRule(rule)),
+            Self::Gpu(gpu) => Ok(gpu.slice_frames(scene, frames)?),
         }
     }
 
@@ -55,6 +53,15 @@ impl Slicer {
             }
         }
     }
+}
+
+/// Why frames could not be sliced.
+#[derive(Debug, thiserror::Error)]
+pub enum SliceError {
+    #[error("the GPU slicer implements the conservative rule only, not {0:?}")]
+    GpuRule(SliceRule),
+    #[error(transparent)]
+    Gpu(#[from] gpu::GpuError),
 }
 
 /// Which voxels a triangle occupies.

@@ -2,4 +2,5 @@
 //! needs with `mod common;`.
 
 pub mod gltf;
+pub mod scenes;
 pub mod server;
