@@ -10,7 +10,7 @@ use qvis::client::SceneStatus;
 use qvis::server::{BuildRequest, JobState};
 
 mod common;
-use common::gltf::{Doc, TRIANGLES, U8, U32};
+use common::gltf::{Doc, TRIANGLES, U32, instancing_bomb};
 use common::server::{Folders, TestServer, WAIT, status_of};
 
 /// A one-triangle GLB whose buffer is the file `uri` instead of its own bytes.
@@ -84,18 +84,7 @@ fn finding2_an_upload_naming_dev_zero_is_refused_at_once() {
 #[test]
 fn finding3_an_instancing_bomb_is_refused_and_leaves_nothing() {
     let folders = Folders::with(&["ground_box"]);
-    let corners: Vec<u32> = [0, 1, 2].repeat(10_000);
-    let nodes = vec![r#"{"mesh":0}"#; 100_000].join(",");
-    let bomb = Doc {
-        nodes: Some(format!(r#""nodes":[{nodes}]"#)),
-        ..Doc::default()
-    }
-    .prim(
-        TRIANGLES,
-        &[[0., 0., 0.], [1., 0., 0.], [0., 1., 0.]],
-        Some((U8, &corners)),
-    )
-    .glb();
+    let bomb = instancing_bomb(100_000, 10_000);
     let server = TestServer::ready(&folders, &[]);
     let (status, message) = status_of(server.client.upload_glb("bomb", &bomb));
     assert_eq!(status, 400, "{message}");
@@ -106,14 +95,7 @@ fn finding3_an_instancing_bomb_is_refused_and_leaves_nothing() {
         .count();
     assert_eq!(uploads, 0, "nothing kept of the refused upload");
     let server = TestServer::ready(&folders, &[]);
-    let names: Vec<String> = server
-        .client
-        .scenes()
-        .unwrap()
-        .into_iter()
-        .map(|s| s.name)
-        .collect();
-    assert_eq!(names, ["ground_box"]);
+    assert_eq!(server.scene_names(), ["ground_box"]);
     server.stop();
 }
 
@@ -329,14 +311,7 @@ fn finding8_leftovers_of_a_crash_are_swept_at_start() {
     for file in &leftovers {
         assert!(!file.exists(), "{} was kept", file.display());
     }
-    let names: Vec<String> = server
-        .client
-        .scenes()
-        .unwrap()
-        .into_iter()
-        .map(|s| s.name)
-        .collect();
-    assert_eq!(names, ["ground_box"]);
+    assert_eq!(server.scene_names(), ["ground_box"]);
     server.stop();
 }
 

@@ -9,6 +9,7 @@ use qvis::scene::{BufferProblem, ExternalFiles, LoadLimits, Scene, SceneProblem}
 mod common;
 use common::gltf::{
     Doc, LINES, POINTS, TRIANGLE_FAN, TRIANGLE_STRIP, TRIANGLES, U8, U16, U32, data_uri_buffer,
+    instancing_bomb,
 };
 
 /// The real models and their triangle counts, from `scenes-real/README.md`.
@@ -422,19 +423,7 @@ fn a_data_uri_must_match_its_byte_length() {
 /// 10,000-triangle mesh aborted the process allocating 5.9 GB.
 #[test]
 fn finding3_an_instancing_bomb_is_refused_before_anything_is_gathered() {
-    let corners: Vec<u32> = [0, 1, 2].repeat(10_000);
-    let nodes = vec![r#"{"mesh":0}"#; 100_000].join(",");
-    // No scenes: every root node is placed.
-    let bomb = Doc {
-        nodes: Some(format!(r#""nodes":[{nodes}]"#)),
-        ..Doc::default()
-    }
-    .prim(
-        TRIANGLES,
-        &[[0., 0., 0.], [1., 0., 0.], [0., 1., 0.]],
-        Some((U8, &corners)),
-    )
-    .glb();
+    let bomb = instancing_bomb(100_000, 10_000);
     assert!(bomb.len() < 2 << 20, "{} bytes", bomb.len());
     let dir = TempDir::new("bomb");
     let path = dir.0.join("bomb.glb");

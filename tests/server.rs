@@ -756,13 +756,7 @@ fn scenes_are_uploaded_registered_rebuilt_cancelled_and_deleted() {
         404
     );
     client.delete_scene("ground2").unwrap();
-    let names: Vec<String> = client
-        .scenes()
-        .unwrap()
-        .into_iter()
-        .map(|s| s.name)
-        .collect();
-    assert_eq!(names, ["ground_box"]);
+    assert_eq!(server.scene_names(), ["ground_box"]);
     server.stop();
 }
 

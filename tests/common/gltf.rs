@@ -135,6 +135,24 @@ impl Doc {
     }
 }
 
+/// A small GLB of `nodes` root nodes each placing one mesh of `triangles`
+/// triangles (all on the same three vertices): an instancing bomb.
+pub fn instancing_bomb(nodes: usize, triangles: usize) -> Vec<u8> {
+    let corners: Vec<u32> = [0, 1, 2].repeat(triangles);
+    let nodes = vec![r#"{"mesh":0}"#; nodes].join(",");
+    // No scenes: every root node is placed.
+    Doc {
+        nodes: Some(format!(r#""nodes":[{nodes}]"#)),
+        ..Doc::default()
+    }
+    .prim(
+        TRIANGLES,
+        &[[0., 0., 0.], [1., 0., 0.], [0., 1., 0.]],
+        Some((U8, &corners)),
+    )
+    .glb()
+}
+
 /// A buffer being filled, with its views and accessors as JSON.
 #[derive(Default)]
 struct Layout {

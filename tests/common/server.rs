@@ -109,6 +109,12 @@ impl TestServer {
         }
     }
 
+    /// The names of the scenes the server knows, sorted.
+    pub fn scene_names(&self) -> Vec<String> {
+        let scenes = self.client.scenes().expect("the scene list");
+        scenes.into_iter().map(|s| s.name).collect()
+    }
+
     /// Start and wait for `/readyz`.
     pub fn ready(folders: &Folders, env: &[(&str, &str)]) -> Self {
         let server = Self::start(folders, env);
