@@ -11,7 +11,7 @@ use qvis::server::{BuildRequest, JobState};
 
 mod common;
 use common::gltf::{Doc, TRIANGLES, U32, instancing_bomb};
-use common::server::{Folders, TestServer, WAIT, status_of};
+use common::server::{Folders, TestServer, WAIT, status_of, wait_for};
 
 /// A one-triangle GLB whose buffer is the file `uri` instead of its own bytes.
 fn glb_reading(uri: &str) -> Vec<u8> {
@@ -30,14 +30,6 @@ fn hidden_files(folder: &Path) -> Vec<String> {
                 .collect()
         })
         .unwrap_or_default()
-}
-
-fn wait_until(what: &str, mut done: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !done() {
-        assert!(start.elapsed() < WAIT, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 /// Finding 1: an upload naming a host file as its buffer was read; the
@@ -208,9 +200,7 @@ fn finding7_a_late_delete_cancels_the_build_and_leaves_no_archive() {
         ..BuildRequest::default()
     };
     let job = client.rebuild("5trees", &slow).unwrap();
-    wait_until("the build to start", || {
-        client.job(job.id).unwrap().directions_done > 0
-    });
+    wait_for(|| client.job(job.id).unwrap().directions_done > 0);
     client.delete_scene("5trees").unwrap();
     let ended = client.wait_job(job.id, WAIT).unwrap();
     assert_eq!(ended.state, JobState::Cancelled, "{ended:?}");
@@ -235,9 +225,7 @@ fn a_stale_build_never_replaces_the_archive_of_a_recreated_scene() {
             },
         )
         .unwrap();
-    wait_until("the build to start", || {
-        client.job(stale.id).unwrap().directions_done > 0
-    });
+    wait_for(|| client.job(stale.id).unwrap().directions_done > 0);
     client.delete_scene("5trees").unwrap();
     let fresh = client.register_path("5trees.glb", None).unwrap();
     assert_eq!(

@@ -23,7 +23,7 @@ use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
 mod common;
-use common::server::{Folders, TestServer, WAIT, path_text, repo_scene, status_of};
+use common::server::{Folders, TestServer, WAIT, path_text, repo_scene, status_of, wait_for};
 
 // ---------------------------------------------------------------- queries
 
@@ -1019,15 +1019,6 @@ fn wait_for_archive(client: &Client, name: &str, directions: u32) {
         let scene = client.scene(name).unwrap();
         scene.archive.is_some_and(|a| a.directions == directions)
     });
-}
-
-/// Poll `done` every 20 ms for at most [`WAIT`].
-fn wait_for(mut done: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !done() {
-        assert!(start.elapsed() < WAIT, "gave up waiting");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 #[test]

@@ -148,6 +148,15 @@ impl Drop for TestServer {
     }
 }
 
+/// Poll `done` every 20 ms for at most [`WAIT`].
+pub fn wait_for(mut done: impl FnMut() -> bool) {
+    let start = std::time::Instant::now();
+    while !done() {
+        assert!(start.elapsed() < WAIT, "gave up waiting");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 pub fn path_text(path: &Path) -> String {
     path.to_str().expect("a UTF-8 temporary path").to_owned()
 }
