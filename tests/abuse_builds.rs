@@ -408,3 +408,65 @@ fn ureq_status(server: &TestServer, path: &str) -> (u16, String) {
         reply.body_mut().read_to_string().unwrap_or_default(),
     )
 }
+
+/// Two builds of one scene at once wrote the same temporary file; now each
+/// stages its own, and only the latest job's archive is served.
+#[test]
+fn concurrent_builds_of_one_scene_never_share_a_file() {
+    let folders = Folders::with(&["5trees"]);
+    let server = TestServer::ready(&folders, &[("QVIS__WORKERS__BUILD_CONCURRENCY", "2")]);
+    let client = &server.client;
+    let build = |directions| BuildRequest {
+        directions: Some(directions),
+        ..BuildRequest::default()
+    };
+    // With two build slots both run at once, each in its own staging file.
+    let older = client.rebuild("5trees", &build(9)).unwrap();
+    let newer = client.rebuild("5trees", &build(8)).unwrap();
+    assert_eq!(
+        client.wait_job(newer.id, WAIT).unwrap().state,
+        JobState::Succeeded
+    );
+    let older = client.wait_job(older.id, WAIT).unwrap();
+    assert_eq!(older.state, JobState::Cancelled, "superseded: {older:?}");
+    assert_eq!(folders.archive("5trees").header().directions, 3 * 8 * 8);
+    folders
+        .archive("5trees")
+        .verify_all()
+        .expect("an intact archive");
+    assert_eq!(hidden_files(&folders.archives), Vec::<String>::new());
+    server.stop();
+}
+
+/// Two uploads of one name at once: one is taken, the other refused, and
+/// neither leaves a temporary file.
+#[test]
+fn concurrent_uploads_of_one_name_take_it_once() {
+    let folders = Folders::with(&["ground_box"]);
+    let server = TestServer::ready(&folders, &[]);
+    let walls = std::fs::read(common::server::repo_scene("thin_walls")).unwrap();
+    let uploads: Vec<_> = (0..4)
+        .map(|_| {
+            let (client, walls) = (server.client.clone(), walls.clone());
+            std::thread::spawn(move || client.upload_glb("walls", &walls).map(|_| ()))
+        })
+        .collect();
+    let results: Vec<_> = uploads.into_iter().map(|u| u.join().unwrap()).collect();
+    assert_eq!(
+        results.iter().filter(|r| r.is_ok()).count(),
+        1,
+        "{results:?}"
+    );
+    for refused in results.into_iter().filter(Result::is_err) {
+        assert_eq!(status_of(refused).0, 409);
+    }
+    assert_eq!(
+        server.client.wait_scene("walls", WAIT).unwrap().state,
+        SceneStatus::Ready
+    );
+    assert_eq!(
+        hidden_files(&folders.archives.join("scenes")),
+        Vec::<String>::new()
+    );
+    server.stop();
+}
