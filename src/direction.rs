@@ -49,8 +49,14 @@ pub struct DirectionSet {
 /// Errors of direction-set construction.
 #[derive(Debug, thiserror::Error)]
 pub enum DirectionError {
+    /// A resolution of 0 or beyond [`MAX_RESOLUTION`].
     #[error("direction-set resolution must be between 1 and {max}, got {got}")]
-    Resolution { got: u32, max: u32 },
+    Resolution {
+        /// The resolution asked for.
+        got: u32,
+        /// [`MAX_RESOLUTION`].
+        max: u32,
+    },
 }
 
 /// The largest face resolution: K = 3 · 256² = 196,608 directions.

@@ -39,8 +39,10 @@ impl Default for FrameParams {
 /// Errors of frame construction.
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
+    /// A slice count that is not 2^m − 1 in range.
     #[error("slice count must be 2^m − 1 between 1 and {MAX_SLICES}, got {0}")]
     Slices(u32),
+    /// A resolution out of range.
     #[error("image resolution must be between 1 and {MAX_RESOLUTION}, got {0}")]
     Resolution(u32),
 }
@@ -74,14 +76,19 @@ impl FrameParams {
 pub struct Frame {
     /// Unit direction w (the slicing axis).
     pub w: DVec3,
+    /// Unit image axis u, orthogonal to w.
     pub u: DVec3,
+    /// Unit image axis v, orthogonal to w and u.
     pub v: DVec3,
     /// Lowest (u, v, w) projection of the grid, in local scene coordinates.
     pub min: DVec3,
     /// Pixel edge length and slice thickness: the voxel's size along u, v, w.
     pub voxel: DVec3,
+    /// Pixels along u.
     pub nu: u32,
+    /// Pixels along v.
     pub nv: u32,
+    /// Slices along w (2^m − 1).
     pub slices: u32,
     /// Local scene coordinates → voxel coordinates, precomposed for the hot path.
     voxel_from_local: DAffine3,

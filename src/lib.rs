@@ -7,9 +7,70 @@
 //! crosses) instead of the triangles, so its cost does not grow with the
 //! triangle count. [`reference`] is the exact BVH ray caster every accuracy
 //! figure is measured against. See `ARCHITECTURE.md` for the walk-through.
+//!
+//! The everyday path is re-exported here: load a [`Scene`], [`build`] its
+//! [`Archive`], open it, and ask an [`Answerer`] — the archive's
+//! [`Index`] or the exact [`Reference`] — about a batch of [`Segment`]s:
+//!
+//! ```
+//! use qvis::{
+//!     Answerer, Archive, BuildParams, DirectionMode, FrameParams, FrameSizing, QueryOptions,
+//!     Reference, Scene, Segment, Verify,
+//! };
+//!
+//! // A unit quad in the plane z = 0 and a segment straight through it.
+//! let quad = [
+//!     [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0]],
+//!     [[-1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]],
+//! ]
+//! .map(|tri| tri.map(glam::DVec3::from_array));
+//! let scene = Scene::from_world("quad", &quad, Default::default());
+//!
+//! let dir = tempfile::tempdir()?;
+//! let path = dir.path().join("quad.qvis");
+//! // K = 3 · 3² = 27 directions of 64 × 64 × 64 voxels (the defaults: 507
+//! // directions, voxels of 1/256 of the scene's diagonal).
+//! let frames = FrameParams { resolution: 64, slices: 64 };
+//! let params = BuildParams {
+//!     direction_resolution: 3,
+//!     sizing: Some(FrameSizing::Fixed(frames)),
+//!     ..Default::default()
+//! };
+//! qvis::build(&scene, &params, &path, |_| std::ops::ControlFlow::Continue(()))?;
+//! let archive = Archive::open(&path, Verify::AtOpen)?;
+//!
+//! let through = Segment::new([0.0, 0.0, -1.0].into(), [0.0, 0.0, 1.0].into());
+//! let beside = Segment::new([3.0, 0.0, -1.0].into(), [3.0, 0.0, 1.0].into());
+//! let batch = [through, beside].map(|s| s.to_local(scene.origin).unwrap());
+//!
+//! let approximate = archive
+//!     .index()
+//!     .answerer(QueryOptions::default(), DirectionMode::Nearest);
+//! assert_eq!(approximate.answer_batch(&batch).occluded, [true, false]);
+//! let exact = Reference::new(&scene);
+//! assert_eq!(exact.answer_batch(&batch).occluded, [true, false]);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! # Features
+//!
+//! The core (everything above) needs none; all are on by default.
+//!
+//! * `gpu` — the wgpu slicer ([`slice::gpu`], `Slicer::Gpu`); without it
+//!   every build slices on the CPU.
+//! * `server` — the HTTP service ([`server`]: axum, tokio) and the OpenAPI
+//!   schemas (`utoipa`) of the wire types.
+//! * `client` — the blocking HTTP client ([`client`]; implies `server`,
+//!   whose JSON types it speaks).
+//! * `cli` — what the `qvis` binary adds: `clap` derives on the core enums
+//!   and the benchmark harness ([`bench`]). The binary needs `cli` and `server`.
+
+#![warn(missing_docs)]
 
 pub mod archive;
+#[cfg(feature = "cli")]
 pub mod bench;
+#[cfg(feature = "client")]
 pub mod client;
 pub mod direction;
 pub mod encoding;
@@ -17,8 +78,22 @@ pub mod frame;
 pub mod query;
 pub mod reference;
 pub mod scene;
+#[cfg(feature = "server")]
 pub mod server;
 pub mod slice;
 pub mod stats;
 pub mod wire;
 pub mod workload;
+
+pub use archive::{Archive, ArchiveError, BuildParams, Verify, build};
+pub use direction::DirectionSet;
+pub use encoding::EncodingKind;
+pub use frame::{FrameParams, FrameSizing};
+pub use query::pencil::{PencilAnswer, PencilQuery};
+pub use query::{
+    Answer, Answerer, Answers, Cancel, DirectionMode, Index, LocalSegment, QueryError,
+    QueryOptions, Segment, Variant,
+};
+pub use reference::Reference;
+pub use scene::{LoadLimits, Scene, SceneError};
+pub use slice::SliceRule;

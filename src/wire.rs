@@ -27,22 +27,48 @@ const JSON_INFINITY: f64 = 1e39;
 /// Bytes that are not what the wire promises.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum WireError {
+    /// A body that is not whole records.
     #[error("{bytes} bytes of {}: not a whole number of {}-byte records", layout.name(), layout.record_bytes())]
-    Length { bytes: usize, layout: Layout },
+    Length {
+        /// Its length.
+        bytes: usize,
+        /// The record type expected.
+        layout: Layout,
+    },
     /// Record `index` (counted from 0 over the whole batch) is not a usable query.
     #[error("segment {index}: {error}")]
-    Record { index: usize, error: QueryError },
+    Record {
+        /// Its position in the batch.
+        index: usize,
+        /// Why it is refused.
+        error: QueryError,
+    },
+    /// A bitmask reply of the wrong length.
     #[error("a bitmask of {bytes} bytes for {n} queries")]
-    Bitmask { bytes: usize, n: usize },
+    Bitmask {
+        /// Its length.
+        bytes: usize,
+        /// Queries in the batch.
+        n: usize,
+    },
+    /// A visibility reply of the wrong length.
     #[error("{bytes} bytes of visibilities for {n} queries")]
-    Visibilities { bytes: usize, n: usize },
+    Visibilities {
+        /// Its length.
+        bytes: usize,
+        /// Queries in the batch.
+        n: usize,
+    },
 }
 
 /// The record type of a binary body.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Layout {
+    /// 24-byte segment records ([`SEGMENT_BYTES`]).
     Segments,
+    /// 32-byte ray records ([`RAY_BYTES`]).
     Rays,
 }
 
@@ -55,6 +81,7 @@ impl Layout {
         }
     }
 
+    /// Bytes per record.
     pub fn record_bytes(self) -> usize {
         match self {
             Self::Segments => SEGMENT_BYTES,
@@ -64,12 +91,17 @@ impl Layout {
 }
 
 /// An Embree-style ray; an infinite `tfar` ends beyond the scene's bounds (and needs a non-zero direction).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct Ray {
+    /// World-space origin.
     pub origin: [f32; 3],
+    /// Direction; its length scales `tnear` and `tfar`.
     pub direction: [f32; 3],
+    /// Start parameter along the direction (default 0).
     #[serde(default)]
     pub tnear: f32,
+    /// End parameter; +∞ runs past the scene.
     #[serde(serialize_with = "far_as_json")]
     pub tfar: f32,
 }
@@ -124,18 +156,9 @@ impl Ray {
 }
 
 /// Options of a segment batch (JSON fields or binary query parameters).
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Serialize,
-    Deserialize,
-    utoipa::ToSchema,
-    utoipa::IntoParams,
-)]
-#[into_params(parameter_in = Query)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema, utoipa::IntoParams))]
+#[cfg_attr(feature = "server", into_params(parameter_in = Query))]
 pub struct SegmentOptions {
     /// Answer with visibilities over the interpolated directions.
     #[serde(default)]
@@ -143,6 +166,7 @@ pub struct SegmentOptions {
     /// Answer with the exact reference instead.
     #[serde(default)]
     pub exact: bool,
+    /// The query variant (default: traced).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub variant: Option<Variant>,
     /// Endpoint tolerance in voxel edges, a finite number ≥ 0 (default 3).
@@ -171,7 +195,8 @@ impl SegmentOptions {
 }
 
 /// A JSON segment batch.
-#[derive(Debug, Default, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SegmentsRequest {
     /// `[x0, y0, z0, x1, y1, z1]` per segment.
@@ -180,6 +205,7 @@ pub struct SegmentsRequest {
     /// Embree-style rays, answered like segments from origin + tnear·direction to origin + tfar·direction.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rays: Vec<Ray>,
+    /// How to answer.
     #[serde(flatten)]
     pub options: SegmentOptions,
 }
@@ -207,6 +233,7 @@ impl SegmentsRequest {
         self.segments.len() + self.rays.len()
     }
 
+    /// No query in the batch.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -231,8 +258,16 @@ impl SegmentsRequest {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum SegmentsResponse {
-    Occluded { occluded: Vec<bool> },
-    Visibility { visibility: Vec<f32> },
+    /// All-or-nothing answers.
+    Occluded {
+        /// Segment k is occluded.
+        occluded: Vec<bool>,
+    },
+    /// Graded answers (`interpolate`).
+    Visibility {
+        /// Visibility of segment k, in [0, 1].
+        visibility: Vec<f32>,
+    },
 }
 
 impl SegmentsResponse {
@@ -256,6 +291,7 @@ impl SegmentsResponse {
         }
     }
 
+    /// No answer in the batch.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -353,9 +389,11 @@ pub fn decode_f32s(bytes: &[u8], n: usize) -> Result<Vec<f32>, WireError> {
 }
 
 /// A JSON pencil batch.
-#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PencilsRequest {
+    /// The pencils, answered in order.
     pub pencils: Vec<PencilQuery>,
     /// Answer with the exact reference (same samples) instead.
     #[serde(default)]
@@ -366,17 +404,25 @@ pub struct PencilsRequest {
 }
 
 /// The answers of a pencil batch, in order.
-#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct PencilsResponse {
+    /// Per pencil, its answer or why it was refused.
     pub answers: Vec<PencilOutcome>,
 }
 
 /// One pencil's answer, or why it was refused.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(untagged)]
 pub enum PencilOutcome {
+    /// The pencil's answer.
     Answer(PencilAnswer),
-    Refused { error: String },
+    /// The pencil was refused; the others are still answered.
+    Refused {
+        /// Why.
+        error: String,
+    },
 }
 
 impl From<Result<PencilAnswer, PencilError>> for PencilOutcome {

@@ -27,7 +27,9 @@ pub fn uniform_in_box(bounds: &Bounds, n: usize, seed: u64) -> Vec<LocalSegment>
 /// in the scene's local coordinates.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AreaLight {
+    /// One corner.
     pub corner: DVec3,
+    /// The two edges from it.
     pub edges: [DVec3; 2],
 }
 
@@ -54,6 +56,7 @@ impl AreaLight {
         self.corner + self.edges[0] * u[0] + self.edges[1] * u[1]
     }
 
+    /// The light's centre.
     pub fn centre(&self) -> DVec3 {
         self.point([0.5, 0.5])
     }

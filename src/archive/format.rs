@@ -26,9 +26,13 @@ pub const SIZING_VOXEL: u32 = 2;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct Header {
+    /// [`MAGIC`].
     pub magic: [u8; 8],
+    /// [`VERSION`] of the writer.
     pub version: u32,
+    /// [`ENDIAN_MARK`], so a byte-swapped file is refused.
     pub endian: u32,
+    /// `size_of::<Header>()`, so a reader can tell a header from another version.
     pub header_size: u32,
     /// [`crate::encoding::EncodingKind::code`].
     pub encoding: u32,
@@ -36,23 +40,29 @@ pub struct Header {
     pub direction_resolution: u32,
     /// K = 3r², the number of directions.
     pub directions: u32,
+    /// Triangles the scene kept.
     pub triangle_count: u64,
     /// World position of local zero.
     pub origin: [f64; 3],
     /// Local bounds of the scene's triangles.
     pub bounds_min: [f64; 3],
+    /// The upper corner of those bounds.
     pub bounds_max: [f64; 3],
     /// [`SIZING_FIXED`] or [`SIZING_VOXEL`].
     pub sizing: u32,
+    /// With [`SIZING_FIXED`]: pixels per side of every frame; else 0.
     pub fixed_resolution: u32,
+    /// With [`SIZING_FIXED`]: slices of every frame; else 0.
     pub fixed_slices: u32,
     /// [`crate::slice::SliceRule::code`].
     pub slicing: u32,
+    /// With [`SIZING_VOXEL`]: the voxel edge asked for, in local units; else 0.
     pub voxel_size: f64,
     /// BLAKE3 of the scene's kept world-space triangles.
     pub content_hash: [u8; 32],
     /// `CARGO_PKG_VERSION` of the writer, NUL padded.
     pub tool_version: [u8; 16],
+    /// Zero; room for fields a later version adds.
     pub reserved: [u8; 64],
     /// xxh3-64 of every byte above.
     pub checksum: u64,
@@ -76,7 +86,9 @@ pub struct SectionEntry {
     pub kind: u32,
     /// Index of the direction the section belongs to.
     pub direction: u32,
+    /// Byte offset from the start of the file, a multiple of [`ALIGN`].
     pub offset: u64,
+    /// Length in bytes.
     pub length: u64,
     /// xxh3-64 of the section's bytes.
     pub checksum: u64,

@@ -30,24 +30,47 @@ use crate::slice::SliceRule;
 /// Errors of archive building and reading; each names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum ArchiveError {
+    /// An I/O error on the file.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
+    /// The file is not a valid archive, or a checksum does not match.
     #[error("{path}: corrupt archive: {what}")]
-    DataCorruption { path: PathBuf, what: String },
+    DataCorruption {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, and where.
+        what: String,
+    },
+    /// A format version this build does not read.
     #[error("{path}: archive format version {found}, this build reads version {supported}")]
     IncompatibleVersion {
+        /// The file.
         path: PathBuf,
+        /// The version the file holds.
         found: u32,
+        /// The version this build reads ([`VERSION`]).
         supported: u32,
     },
+    /// The build parameters cannot make an archive; the target is left alone.
     #[error("{path}: invalid build parameters: {what}")]
-    InvalidParams { path: PathBuf, what: String },
+    InvalidParams {
+        /// The target.
+        path: PathBuf,
+        /// Which parameter, and why.
+        what: String,
+    },
+    /// The progress callback stopped the build; the target is left alone.
     #[error("{path}: build cancelled")]
-    Cancelled { path: PathBuf },
+    Cancelled {
+        /// The target.
+        path: PathBuf,
+    },
 }
 
 impl ArchiveError {
@@ -75,7 +98,9 @@ pub struct BuildParams {
     pub direction_resolution: u32,
     /// How frames are sized; `None` picks [`FrameSizing::default_for`] the scene.
     pub sizing: Option<FrameSizing>,
+    /// How each frame's columns are encoded.
     pub encoding: EncodingKind,
+    /// Which voxels a triangle occupies.
     pub slicing: SliceRule,
 }
 

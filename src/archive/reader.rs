@@ -95,14 +95,17 @@ impl Archive {
         })
     }
 
+    /// The file it was opened from.
     pub fn path(&self) -> &Path {
         &self.path
     }
 
+    /// The header, as validated at open.
     pub fn header(&self) -> &Header {
         &self.header
     }
 
+    /// The section table, in file order.
     pub fn sections(&self) -> &[SectionEntry] {
         &self.sections
     }
@@ -117,6 +120,7 @@ impl Archive {
         SliceRule::from_code(self.header.slicing).unwrap_or_default()
     }
 
+    /// The encoding of every frame's columns.
     pub fn encoding(&self) -> EncodingKind {
         EncodingKind::from_code(self.header.encoding).unwrap_or(EncodingKind::Runs)
     }

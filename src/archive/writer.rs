@@ -30,19 +30,26 @@ use crate::slice::Slicer;
 /// Progress of a build, reported after each direction is written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Progress {
+    /// Directions written so far.
     pub directions_done: usize,
+    /// Directions of the whole build.
     pub directions_total: usize,
 }
 
 /// What a build did.
 #[derive(Clone, Debug)]
 pub struct BuildReport {
+    /// The archive written.
     pub path: PathBuf,
+    /// Its size in bytes.
     pub bytes: u64,
+    /// Directions written (K).
     pub directions: usize,
+    /// Wall time of the whole build.
     pub total: Duration,
     /// Wall time of the slicing passes, and CPU time of encoding summed over threads.
     pub slicing: Duration,
+    /// CPU time of encoding summed over threads.
     pub encoding: Duration,
 }
 

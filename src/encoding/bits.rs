@@ -16,6 +16,7 @@ pub struct BitColumns {
 }
 
 impl BitColumns {
+    /// The packed words: [`Occupancy`](crate::slice::Occupancy)'s layout.
     pub fn words(&self) -> &[u64] {
         &self.words
     }

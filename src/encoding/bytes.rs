@@ -64,6 +64,7 @@ impl<T: Pod> ArcSlice<T> {
         }
     }
 
+    /// The elements, read in place.
     pub fn as_slice(&self) -> &[T] {
         // SAFETY: invariant 1 — the owner, held by `self`, keeps `ptr..ptr +
         // len` alive, aligned, initialized and unwritten for the borrow.

@@ -41,14 +41,17 @@ impl SectionKind {
         Self::Runs,
     ];
 
+    /// The section's code in an archive's section table (from 1).
     pub fn code(self) -> u32 {
         Self::ALL.iter().position(|&k| k == self).unwrap_or(0) as u32 + 1
     }
 
+    /// The section kind of an archive code, if any.
     pub fn from_code(code: u32) -> Option<Self> {
         Self::ALL.get(code.checked_sub(1)? as usize).copied()
     }
 
+    /// The section's name in reports and errors.
     pub fn name(self) -> &'static str {
         match self {
             Self::Frame => "frame",
@@ -67,11 +70,14 @@ impl SectionKind {
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("{} section: {what}", .section.name())]
 pub struct DataCorruption {
+    /// The section found corrupt.
     pub section: SectionKind,
+    /// What was wrong with it.
     pub what: String,
 }
 
 impl DataCorruption {
+    /// A corruption of `section`, described by `what`.
     pub fn new(section: SectionKind, what: impl Into<String>) -> Self {
         Self {
             section,
@@ -84,8 +90,11 @@ impl DataCorruption {
 /// encoding's parameter.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FrameShape {
+    /// Pixels along u.
     pub nu: u32,
+    /// Pixels along v.
     pub nv: u32,
+    /// Slices along w.
     pub slices: u32,
     /// [`Codec::param`] as written.
     pub param: u32,

@@ -121,6 +121,7 @@ impl Codec for DepthTree {
 }
 
 impl DepthTree {
+    /// The quadtree depth images.
     pub fn images(&self) -> &QuadForest {
         &self.images
     }

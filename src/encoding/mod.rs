@@ -15,12 +15,12 @@
 //! Out-of-range queries never panic: a pixel outside the frame or a range
 //! with `s1 > s2` or `s1 ≥ d` is free, and `s2` is clamped to the last slice.
 
-pub mod bits;
+mod bits;
 mod bytes;
 mod codec;
 pub mod depth_tree;
 pub mod quadtree;
-pub mod runs;
+mod runs;
 
 pub use bits::BitColumns;
 pub use bytes::{ArcSlice, OwnedBytes};
@@ -68,17 +68,9 @@ pub(crate) fn clamp_query(
 }
 
 /// Which encoding to build.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    clap::ValueEnum,
-    serde::Serialize,
-    serde::Deserialize,
-    utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "kebab-case")]
 pub enum EncodingKind {
     /// Dense bit columns.
@@ -121,6 +113,7 @@ macro_rules! with_columns {
 }
 
 impl EncodingKind {
+    /// Every encoding, in code order.
     pub const ALL: [Self; 3] = [Self::Bits, Self::DepthTree, Self::Runs];
 
     /// The code stored in archives.
@@ -132,10 +125,12 @@ impl EncodingKind {
         }
     }
 
+    /// The encoding with archive code `code`, if any.
     pub fn from_code(code: u32) -> Option<Self> {
         Self::ALL.into_iter().find(|k| k.code() == code)
     }
 
+    /// The name on the wire and in the CLI.
     pub fn name(self) -> &'static str {
         match self {
             Self::Bits => "bits",
@@ -153,8 +148,11 @@ impl EncodingKind {
 /// A frame's columns in whichever encoding was chosen.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum FrameColumns {
+    /// The dense grid.
     Bits(BitColumns),
+    /// The paper's depth tree.
     DepthTree(DepthTree),
+    /// Run tiles.
     Runs(RunTiles),
 }
 
@@ -200,6 +198,7 @@ impl FrameColumns {
         with_columns!(self, c => c.validate())
     }
 
+    /// Which encoding these columns are.
     pub fn kind(&self) -> EncodingKind {
         match self {
             Self::Bits(_) => EncodingKind::Bits,

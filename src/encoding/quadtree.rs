@@ -46,14 +46,17 @@ impl QuadForest {
         })
     }
 
+    /// Levels of every image's tree.
     pub fn levels(&self) -> u32 {
         self.levels
     }
 
+    /// Root node index of each image.
     pub fn roots(&self) -> &[u32] {
         &self.roots
     }
 
+    /// The nodes of every image, shared.
     pub fn nodes(&self) -> &[u32] {
         &self.nodes
     }
@@ -136,6 +139,7 @@ pub struct QuadForestBuilder {
 const MIXED: u32 = u32::MAX;
 
 impl QuadForestBuilder {
+    /// An empty builder for an `nu` × `nv` image.
     pub fn new(nu: u32, nv: u32) -> Self {
         let levels = levels_for(nu, nv);
         Self {
@@ -156,6 +160,7 @@ impl QuadForestBuilder {
         self.emit_breadth_first();
     }
 
+    /// The forest of every image pushed.
     pub fn finish(self) -> QuadForest {
         QuadForest {
             levels: self.levels,

@@ -205,18 +205,22 @@ fn tile_pixels(
 }
 
 impl RunTiles {
+    /// Pixels per side of a tile.
     pub fn side(&self) -> u32 {
         self.side
     }
 
+    /// Per tile `[run base, offset base]`, the top bit of the offset base marking a uniform tile, then a closing entry.
     pub fn tiles(&self) -> &[[u32; 2]] {
         &self.tiles
     }
 
+    /// For each mixed tile, side² + 1 run offsets relative to its run base.
     pub fn offsets(&self) -> &[u16] {
         &self.offsets
     }
 
+    /// Occupied `[first, last]` slice runs, sorted and disjoint per column.
     pub fn runs(&self) -> &[[u16; 2]] {
         &self.runs
     }

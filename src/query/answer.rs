@@ -16,13 +16,13 @@ use std::borrow::Cow;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use super::{BLOCK, Checkpoint, Index, LocalSegment, Never, QueryOptions};
 use crate::encoding::Columns;
 
 /// How each segment picks its direction(s).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum DirectionMode {
     /// The one member of the direction set nearest to the segment: all or nothing.
@@ -45,6 +45,7 @@ impl DirectionMode {
 /// One segment's answer.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Answer {
+    /// The segment is blocked (all or nothing, whatever the grading).
     pub occluded: bool,
     /// Visibility in [0, 1]: 1 free, 0 occluded, between for answers
     /// weighted over several directions.
@@ -146,8 +147,11 @@ pub trait Answerer: Sync {
 
 /// The discretization answering with fixed options.
 pub struct Discrete<'a, C> {
+    /// The index asked.
     pub index: &'a Index<C>,
+    /// The query variant and endpoint tolerance.
     pub options: QueryOptions,
+    /// Nearest direction or interpolated.
     pub directions: DirectionMode,
 }
 

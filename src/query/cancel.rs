@@ -15,6 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 pub trait Checkpoint: Sync {
     /// Why the work stopped.
     type Stopped: Send;
+    /// `Err` once the work should stop.
     fn check(&self) -> Result<(), Self::Stopped>;
 }
 
@@ -29,6 +30,7 @@ pub struct Cancel(Arc<AtomicBool>);
 pub struct Cancelled;
 
 impl Cancel {
+    /// A flag nobody has raised yet.
     pub fn new() -> Self {
         Self::default()
     }
@@ -38,6 +40,7 @@ impl Cancel {
         self.0.store(true, Ordering::Relaxed);
     }
 
+    /// Has any clone been cancelled?
     pub fn is_cancelled(&self) -> bool {
         self.0.load(Ordering::Relaxed)
     }

@@ -36,13 +36,13 @@
 //! input is rejected by [`Segment::to_local`], and a tolerance that is not a
 //! finite number ≥ 0 by [`check_tolerance`], before any of this runs.
 //!
-//! Batches go through an [`Answerer`] ([`answer`]): [`Index::answerer`]
+//! Batches go through an [`Answerer`]: [`Index::answerer`]
 //! here, the exact reference beside it. They run in blocks of [`BLOCK`]
-//! segments, each after a [`Checkpoint`] (see [`cancel`]), so that a
+//! segments, each after a [`Checkpoint`] (see [`Cancel`]), so that a
 //! cancelled batch stops within a block.
 
-pub mod answer;
-pub mod cancel;
+mod answer;
+mod cancel;
 pub mod pencil;
 
 pub use answer::{Answer, Answerer, Answers, DirectionMode, Discrete};
@@ -70,27 +70,34 @@ pub const BLOCK: usize = 4096;
 /// A segment in world space, as clients send it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Segment {
+    /// One end.
     pub p0: Vec3,
+    /// The other end.
     pub p1: Vec3,
 }
 
 /// A validated segment in the scene's local coordinates.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LocalSegment {
+    /// One end, world − origin.
     pub p0: DVec3,
+    /// The other end, world − origin.
     pub p1: DVec3,
 }
 
 /// Errors of query input.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum QueryError {
+    /// NaN or infinite coordinates.
     #[error("segment end point {0} is not finite")]
     NonFinite(Vec3),
+    /// A coordinate beyond ±[`MAX_COORDINATE`].
     #[error("segment end point {0} lies beyond ±{MAX_COORDINATE:e}")]
     OutOfRange(Vec3),
     /// A ray without an end needs a direction to run along.
     #[error("an infinite ray needs a direction; {0} has none")]
     NoDirection(Vec3),
+    /// A tolerance that is negative, NaN or infinite.
     #[error("endpoint tolerance {0} is not a finite number ≥ 0")]
     Tolerance(f64),
 }
@@ -105,6 +112,7 @@ pub fn check_tolerance(tolerance: f64) -> Result<f64, QueryError> {
 }
 
 impl Segment {
+    /// The segment from `p0` to `p1`.
     pub fn new(p0: Vec3, p1: Vec3) -> Self {
         Self { p0, p1 }
     }
@@ -138,17 +146,9 @@ impl Segment {
 }
 
 /// Which segment query to run.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    clap::ValueEnum,
-    serde::Serialize,
-    serde::Deserialize,
-    utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Variant {
     /// The paper's: the column under the segment's midpoint.
@@ -170,6 +170,7 @@ impl Variant {
 /// How to answer segment queries.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct QueryOptions {
+    /// Which columns a segment reads.
     pub variant: Variant,
     /// Voxel edges trimmed off each end of a segment.
     pub endpoint_tolerance: f64,
@@ -187,10 +188,15 @@ impl Default for QueryOptions {
 /// The discretization of a scene: a direction set and, per member, a frame
 /// and the encoded columns of that frame.
 pub struct Index<C> {
+    /// World position of local zero (the scene's origin).
     pub origin: DVec3,
+    /// The scene's local bounds, where far segment ends are cut.
     pub local_bounds: Bounds,
+    /// The direction set; member k owns `frames[k]` and `columns[k]`.
     pub directions: DirectionSet,
+    /// Member k's voxel grid.
     pub frames: Vec<Frame>,
+    /// Member k's encoded columns.
     pub columns: Vec<C>,
 }
 

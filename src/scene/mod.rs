@@ -1,6 +1,6 @@
 //! Scenes: a triangle soup in world space, stored relative to its own centre.
 //!
-//! Loaders ([`gltf`], [`obj`]) only gather raw world-space triangles and count
+//! Loaders (glTF, OBJ) only gather raw world-space triangles and count
 //! what they skip; [`Scene::from_world`] is the one place where degenerate and
 //! non-finite triangles are dropped, bounds are computed and the content hash
 //! is taken, so every format obeys the same rules.
@@ -18,8 +18,8 @@
 //! local coordinate at all.
 
 mod files;
-pub mod gltf;
-pub mod obj;
+mod gltf;
+mod obj;
 pub mod samples;
 
 use std::path::Path;
@@ -101,7 +101,9 @@ pub enum ExternalFiles {
 #[derive(Debug, thiserror::Error)]
 #[error("{path}: {problem}")]
 pub struct SceneError {
+    /// The file, as given.
     pub path: String,
+    /// What is wrong with it.
     pub problem: SceneProblem,
 }
 
@@ -118,46 +120,90 @@ pub enum SceneProblem {
     /// The scene file itself could not be read.
     #[error("{0}")]
     Io(#[source] std::io::Error),
+    /// Not a regular file (a folder, a device, ...).
     #[error("not a regular file")]
     NotAFile,
+    /// The file is larger than the read limit.
     #[error("larger than the read limit of {limit} bytes")]
-    TooLarge { limit: u64 },
+    TooLarge {
+        /// [`LoadLimits::max_read_bytes`].
+        limit: u64,
+    },
+    /// The glTF parser's complaint.
     #[error("not a readable glTF file: {0}")]
     Gltf(String),
+    /// The OBJ parser's complaint.
     #[error("not a readable OBJ file: {0}")]
     Obj(String),
+    /// An extension other than `.gltf`, `.glb` or `.obj`.
     #[error("unknown scene format (expected .gltf, .glb or .obj)")]
     UnknownFormat,
+    /// A glTF buffer that may not or cannot be read.
     #[error("buffer {index}: uri {uri:?} {problem}")]
     Buffer {
+        /// The buffer's index in the document.
         index: usize,
         /// The uri as written, shortened (a data URI holds the whole buffer).
         uri: String,
+        /// Why it is refused.
         problem: BufferProblem,
     },
+    /// The JSON could hold more values than the triangle limit: refused before parsing.
     #[error("the glTF JSON holds up to {values} values, more than the limit of {limit}")]
-    JsonTooLarge { values: u64, limit: usize },
+    JsonTooLarge {
+        /// Values it may hold, counted from its commas and brackets.
+        values: u64,
+        /// [`LoadLimits::max_triangles`], which bounds them too.
+        limit: usize,
+    },
+    /// The instances expand to too many triangles.
     #[error("{triangles} triangles once every instance is placed, more than the limit of {limit}")]
-    TooManyTriangles { triangles: u64, limit: usize },
+    TooManyTriangles {
+        /// Triangles once every instance is placed.
+        triangles: u64,
+        /// [`LoadLimits::max_triangles`].
+        limit: usize,
+    },
+    /// Nothing to slice.
     #[error("the scene has no triangles left after dropping {dropped} bad ones")]
-    Empty { dropped: usize },
+    Empty {
+        /// Degenerate and non-finite triangles dropped.
+        dropped: usize,
+    },
 }
 
 /// Why a glTF buffer was not loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum BufferProblem {
+    /// Uploads may only embed their buffers.
     #[error("is not an embedded data: buffer")]
     NotEmbedded,
+    /// A registered scene's buffers stay in its folder.
     #[error("does not name a regular file inside the scene's folder")]
     NotInFolder,
+    /// Not a regular file.
     #[error("does not name a regular file")]
     NotAFile,
+    /// The file could not be read.
     #[error("cannot be read: {0}")]
     Unreadable(#[source] std::io::Error),
+    /// The buffer would cross the read limit.
     #[error("declares {byte_length} bytes, more than the {left} left of the read limit")]
-    OverLimit { byte_length: u64, left: u64 },
+    OverLimit {
+        /// Bytes it declares.
+        byte_length: u64,
+        /// Bytes left of the limit.
+        left: u64,
+    },
+    /// The decoded data does not match the declared length.
     #[error("holds {decoded} bytes, which its byteLength {byte_length} does not match")]
-    WrongLength { decoded: usize, byte_length: usize },
+    WrongLength {
+        /// Bytes decoded.
+        decoded: usize,
+        /// Bytes declared.
+        byte_length: usize,
+    },
+    /// The base64 or the media type of a data URI is wrong.
     #[error("is a bad data URI: {0}")]
     BadDataUri(String),
 }
@@ -189,7 +235,9 @@ impl LoadStats {
 /// Axis-aligned bounds in f64.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Bounds {
+    /// Lower corner.
     pub min: DVec3,
+    /// Upper corner.
     pub max: DVec3,
 }
 
@@ -200,15 +248,18 @@ impl Bounds {
         max: DVec3::splat(f64::NEG_INFINITY),
     };
 
+    /// Grow to include `p`.
     pub fn grow(&mut self, p: DVec3) {
         self.min = self.min.min(p);
         self.max = self.max.max(p);
     }
 
+    /// The centre, (min + max) / 2.
     pub fn centre(&self) -> DVec3 {
         (self.min + self.max) * 0.5
     }
 
+    /// Extent along each axis.
     pub fn size(&self) -> DVec3 {
         self.max - self.min
     }
@@ -227,6 +278,7 @@ impl Bounds {
         }
     }
 
+    /// The same bounds moved by `offset`.
     pub fn translated(&self, offset: DVec3) -> Self {
         Self {
             min: self.min + offset,

@@ -43,7 +43,9 @@ use tree::{Blade, Crown, Foliage, TreeShape, Tri};
 /// A segment from `from` to `to` whose answer is known by construction.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct KnownSegment {
+    /// One end, world space.
     pub from: [f32; 3],
+    /// The other end, world space.
     pub to: [f32; 3],
     /// True when scene triangles block the segment.
     pub blocked: bool,

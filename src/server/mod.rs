@@ -62,6 +62,7 @@ pub struct AppState {
     /// Jobs the last stop interrupted, re-queued once the catalog is loaded.
     interrupted: std::sync::Mutex<Vec<JobInfo>>,
     /// The GPU slicer, looked for on the first build that may use it.
+    #[cfg(feature = "gpu")]
     gpu: std::sync::OnceLock<Result<Arc<crate::slice::gpu::GpuSlicer>, String>>,
 }
 
@@ -91,6 +92,7 @@ impl AppState {
             pool,
             metrics: Metrics::new(),
             interrupted: std::sync::Mutex::new(interrupted),
+            #[cfg(feature = "gpu")]
             gpu: std::sync::OnceLock::new(),
             config,
         })

@@ -16,6 +16,7 @@ use crate::archive::{
 };
 use crate::frame::FrameSizing;
 use crate::scene::{ExternalFiles, LoadLimits, Scene, SceneError};
+#[cfg(feature = "gpu")]
 use crate::slice::gpu::GpuSlicer;
 use crate::slice::{SliceRule, Slicer};
 
@@ -297,18 +298,22 @@ pub fn check_budget(
 
 /// The slicer the configuration's `workers.gpu` picks for a build under `rule`.
 fn slicer_for(state: &AppState, rule: SliceRule) -> Result<Slicer, BuildError> {
+    #[cfg(feature = "gpu")]
     let gpu = || {
         state
             .gpu
             .get_or_init(|| GpuSlicer::new().map(Arc::new).map_err(|e| e.to_string()))
             .clone()
+            .map(Slicer::Gpu)
     };
+    #[cfg(not(feature = "gpu"))]
+    let gpu = || Err("qvis was built without its `gpu` feature".to_owned());
     match state.config.workers.gpu {
         GpuMode::Off => Ok(Slicer::Cpu),
         GpuMode::Auto if rule != SliceRule::Conservative => Ok(Slicer::Cpu),
-        GpuMode::Auto => Ok(gpu().map_or(Slicer::Cpu, Slicer::Gpu)),
+        GpuMode::Auto => Ok(gpu().unwrap_or(Slicer::Cpu)),
         GpuMode::Require if rule != SliceRule::Conservative => Err(BuildError::GpuRule),
-        GpuMode::Require => gpu().map(Slicer::Gpu).map_err(BuildError::NoGpu),
+        GpuMode::Require => gpu().map_err(BuildError::NoGpu),
     }
 }
 

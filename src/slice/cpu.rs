@@ -208,6 +208,7 @@ fn centre_range(values: [f64; 3], lo: u32, hi: u32) -> (u32, u32) {
 /// (voxel coordinates), or `None` when it marks none: the same clips in the
 /// same order as the row-then-column pass, so the GPU slicer can replay here,
 /// bit for bit, the pairs it cannot decide in f32.
+#[cfg(feature = "gpu")]
 pub(super) fn column_slices(tri: &[DVec3; 3], i: u32, j: u32, frame: &Frame) -> Option<(u32, u32)> {
     let eps = tolerance(tri, frame);
     let cell = Polygon::from_triangle(tri)

@@ -8,6 +8,7 @@
 //! test that the tests hold it to.
 
 pub mod cpu;
+#[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod overlap;
 
@@ -18,6 +19,7 @@ pub enum Slicer {
     #[default]
     Cpu,
     /// The wgpu slicer, conservative rule only (bit-exact with the CPU's).
+    #[cfg(feature = "gpu")]
     Gpu(std::sync::Arc<gpu::GpuSlicer>),
 }
 
@@ -35,9 +37,11 @@ impl Slicer {
                 .par_iter()
                 .map(|f| cpu::slice_with(scene, f, rule))
                 .collect()),
+            #[cfg(feature = "gpu")]
             Self::Gpu(_) if rule != SliceRule::Conservative => {
                 Err("the GPU slicer implements the conservative rule only".into())
             }
+            #[cfg(feature = "gpu")]
             Self::Gpu(gpu) => gpu.slice_frames(scene, frames).map_err(|e| e.to_string()),
         }
     }
@@ -46,6 +50,7 @@ impl Slicer {
     pub fn describe(&self) -> String {
         match self {
             Self::Cpu => "cpu (rayon)".into(),
+            #[cfg(feature = "gpu")]
             Self::Gpu(gpu) => {
                 let info = gpu.adapter_info();
                 format!(
@@ -58,18 +63,9 @@ impl Slicer {
 }
 
 /// Which voxels a triangle occupies.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    clap::ValueEnum,
-    serde::Serialize,
-    serde::Deserialize,
-    utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum SliceRule {
     /// Every voxel the triangle meets (the reference): thin and edge-on
@@ -87,6 +83,7 @@ pub enum SliceRule {
 }
 
 impl SliceRule {
+    /// The rule's code in an archive header.
     pub fn code(self) -> u32 {
         match self {
             Self::Conservative => 0,
@@ -94,6 +91,7 @@ impl SliceRule {
         }
     }
 
+    /// The rule with archive code `code`, if any.
     pub fn from_code(code: u32) -> Option<Self> {
         [Self::Conservative, Self::Sampled]
             .into_iter()
@@ -142,14 +140,17 @@ impl Occupancy {
         set_range(&mut self.words[start..start + self.words_per_column], s, s);
     }
 
+    /// Pixels along u.
     pub fn nu(&self) -> u32 {
         self.nu
     }
 
+    /// Pixels along v.
     pub fn nv(&self) -> u32 {
         self.nv
     }
 
+    /// Slices per column.
     pub fn slices(&self) -> u32 {
         self.slices
     }

@@ -24,13 +24,17 @@ pub mod table;
 pub struct StatsConfig {
     /// Cells per cube face of the direction set (K = 3r²).
     pub direction_resolution: u32,
+    /// Pixels per side and slices of every frame.
     pub frame: FrameParams,
     /// Random segments to classify.
     pub segments: usize,
+    /// Seed of the random segments.
     pub seed: u64,
+    /// Voxel edges trimmed off each end of a segment.
     pub endpoint_tolerance: f64,
     /// The encoding the segment queries read.
     pub encoding: EncodingKind,
+    /// Which voxels a triangle occupies.
     pub slicing: SliceRule,
 }
 
@@ -51,10 +55,13 @@ impl Default for StatsConfig {
 /// Errors of `qvis stats` parameters.
 #[derive(Debug, thiserror::Error)]
 pub enum StatsError {
+    /// A bad direction-set resolution.
     #[error(transparent)]
     Direction(#[from] DirectionError),
+    /// Bad frame parameters.
     #[error(transparent)]
     Frame(#[from] FrameError),
+    /// The classifying thread pool could not start.
     #[error("no thread to classify on: {0}")]
     Pool(#[from] rayon::ThreadPoolBuildError),
 }
@@ -62,6 +69,7 @@ pub enum StatsError {
 /// Disagreements of an approximate classifier with the exact reference.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Confusion {
+    /// Segments compared.
     pub segments: usize,
     /// Approximate says occluded, exact says free.
     pub false_occluded: usize,
@@ -88,10 +96,12 @@ impl Confusion {
         self.fraction(self.false_occluded + self.false_free)
     }
 
+    /// Fraction of segments wrongly said occluded.
     pub fn false_occluded_rate(&self) -> f64 {
         self.fraction(self.false_occluded)
     }
 
+    /// Fraction of segments wrongly said free.
     pub fn false_free_rate(&self) -> f64 {
         self.fraction(self.false_free)
     }
@@ -104,28 +114,44 @@ impl Confusion {
 /// One classifier's measurement.
 #[derive(Clone, Debug)]
 pub struct Classifier {
+    /// "exact", "midpoint" or "traced".
     pub name: &'static str,
+    /// Wall time of the batch.
     pub seconds: f64,
+    /// Its disagreements with the reference.
     pub confusion: Confusion,
 }
 
 /// Everything `qvis stats` prints.
 #[derive(Clone, Debug)]
 pub struct StatsReport {
+    /// What was measured.
     pub config: StatsConfig,
+    /// K, the directions.
     pub directions: usize,
+    /// The largest angle from a line to its nearest member, in degrees.
     pub worst_angle_degrees: f64,
+    /// Pixels (n_u, n_v) of the first frame.
     pub frame_pixels: (u32, u32),
+    /// Occupied voxels over all frames.
     pub occupied_voxels: u64,
+    /// Voxels over all frames.
     pub total_voxels: u64,
+    /// Bytes of all frames as dense grids.
     pub grid_bytes: usize,
     /// Bytes of all frames in the chosen encoding, and the time to encode them.
     pub encoded_bytes: usize,
+    /// Wall time of encoding.
     pub encoding: Duration,
+    /// Wall time of slicing.
     pub slicing: Duration,
+    /// Wall time of building the reference's BVH.
     pub reference_build: Duration,
+    /// Segments the reference finds occluded.
     pub exact_occluded: usize,
+    /// The reference's own timing (no disagreements).
     pub exact: Classifier,
+    /// Each approximate variant's measurement.
     pub approximate: Vec<Classifier>,
 }
 

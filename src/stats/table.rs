@@ -17,15 +17,21 @@ use crate::frame::{Frame, FrameParams};
 use crate::scene::Scene;
 use crate::slice::cpu;
 
+/// The image resolutions of the table's rows.
 pub const RESOLUTIONS: [u32; 3] = [128, 256, 512];
+/// The slice counts of the table's columns.
 pub const SLICES: [u32; 3] = [127, 255, 511];
 
 /// One encoding at one (n, d) cell.
 #[derive(Clone, Debug)]
 pub struct Cell {
+    /// The encoding.
     pub kind: EncodingKind,
+    /// Its bytes.
     pub bytes: usize,
+    /// Seconds to encode the frame.
     pub build_seconds: f64,
+    /// Column queries per second.
     pub queries_per_second: f64,
     /// Depth-tree classify steps per query (mean, max); `None` for other encodings.
     pub steps: Option<(f64, u32)>,
@@ -34,8 +40,11 @@ pub struct Cell {
 /// All cells of the table, for one direction.
 #[derive(Clone, Debug)]
 pub struct EncodingTable {
+    /// The scene's name.
     pub scene: String,
+    /// The frame's direction.
     pub direction: DVec3,
+    /// Column queries timed per cell.
     pub queries: usize,
     /// `cells[row][column]` holds one entry per encoding, in [`EncodingKind::ALL`] order.
     pub cells: Vec<Vec<Vec<Cell>>>,

@@ -42,7 +42,6 @@ pub mod shape;
 use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use crate::encoding::Columns;
 use crate::query::{
@@ -67,8 +66,10 @@ pub const CHECK_EVERY: u32 = 1024;
 /// Errors of pencil queries.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PencilError {
+    /// A shape that is not usable (degenerate, non-finite, ...).
     #[error("bad shape: {0}")]
     Shape(String),
+    /// A sample budget out of range.
     #[error("bad budget: {0}")]
     Budget(String),
     /// The shapes are so large or so close that a form factor overflows.
@@ -77,10 +78,13 @@ pub enum PencilError {
 }
 
 /// A pencil query, as clients send it (JSON).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PencilQuery {
+    /// Where segments start.
     pub from: Shape,
+    /// Where segments end.
     pub to: Shape,
     /// A fixed number of segments (rounded up to a multiple of 8).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -91,8 +95,10 @@ pub struct PencilQuery {
     /// ...or this many segments are used (default 4096).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_samples: Option<u32>,
+    /// Seed of the sample sequence: equal queries give equal answers.
     #[serde(default)]
     pub seed: u32,
+    /// Nearest direction or interpolated, per segment.
     #[serde(default)]
     pub directions: DirectionMode,
     /// The segment query (default: traced).
@@ -103,8 +109,15 @@ pub struct PencilQuery {
 /// How many segments to draw.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Budget {
+    /// Exactly this many segments (whole replicates).
     Samples(u32),
-    Tolerance { half_width: f64, max_samples: u32 },
+    /// Until the 95% interval's half-width is at most `half_width`, within `max_samples`.
+    Tolerance {
+        /// The target half-width.
+        half_width: f64,
+        /// The most segments drawn.
+        max_samples: u32,
+    },
 }
 
 impl Budget {
@@ -117,7 +130,8 @@ impl Budget {
 }
 
 /// Why sampling stopped.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Stop {
     /// The requested sample count was drawn.
@@ -129,7 +143,8 @@ pub enum Stop {
 }
 
 /// Form factors of a pencil, beside its visibility.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct FormFactors {
     /// Without occlusion.
     pub unoccluded: f64,
@@ -137,14 +152,17 @@ pub struct FormFactors {
     pub unoccluded_std_error: f64,
     /// With the visibility of every sample weighting its kernel.
     pub weighted: f64,
+    /// Standard error of `weighted`.
     pub weighted_std_error: f64,
 }
 
 /// The answer to a pencil query.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct PencilAnswer {
     /// Average visibility in [0, 1].
     pub visibility: f64,
+    /// Segments drawn.
     pub segments: u32,
     /// Standard error over the replicates.
     pub std_error: f64,
@@ -154,7 +172,9 @@ pub struct PencilAnswer {
     pub discretization: f64,
     /// `ci95` widened by `discretization` on both sides.
     pub ci95_with_discretization: [f64; 2],
+    /// Why sampling stopped.
     pub stop: Stop,
+    /// With normals on both ends: the form factors.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub form_factors: Option<FormFactors>,
 }
@@ -162,18 +182,26 @@ pub struct PencilAnswer {
 /// One segment's answer: visibility in [0, 1], and in the runner-up grid.
 #[derive(Clone, Copy, Debug)]
 pub struct SegmentAnswer {
+    /// Visibility in the chosen grid.
     pub visibility: f64,
+    /// Visibility in the runner-up direction's grid.
     pub alternative: f64,
 }
 
 /// A validated pencil in local coordinates, with its budget.
 #[derive(Clone, Debug)]
 pub struct Pencil {
+    /// Where segments start.
     pub from: Region,
+    /// Where segments end.
     pub to: Region,
+    /// How many segments to draw.
     pub budget: Budget,
+    /// Seed of the sample sequence.
     pub seed: u32,
+    /// Nearest direction or interpolated.
     pub directions: DirectionMode,
+    /// The segment query.
     pub variant: Variant,
 }
 

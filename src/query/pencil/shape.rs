@@ -13,30 +13,42 @@ use crate::query::MAX_COORDINATE;
 pub const MAX_VERTICES: usize = 16;
 
 /// One end of a pencil, in world coordinates, as clients send it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Shape {
     /// A point; the normal (of the surface it lies on) enables form factors.
     Point {
+        /// The point, world space.
         position: [f64; 3],
+        /// Unit normal of its surface, if any.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         normal: Option<[f64; 3]>,
     },
+    /// A triangle.
     Triangle {
+        /// Its corners, world space.
         vertices: [[f64; 3]; 3],
     },
     /// `corner + s·edges[0] + t·edges[1]`, s, t ∈ [0, 1]: the usual area light.
     Parallelogram {
+        /// One corner, world space.
         corner: [f64; 3],
+        /// The two edges from it.
         edges: [[f64; 3]; 2],
     },
     /// A planar convex polygon, vertices in order (its winding gives its normal).
     Polygon {
+        /// Corners in order, world space.
         vertices: Vec<[f64; 3]>,
     },
+    /// A disk.
     Disk {
+        /// Its centre, world space.
         centre: [f64; 3],
+        /// Its normal (any length but zero).
         normal: [f64; 3],
+        /// Its radius, > 0.
         radius: f64,
     },
 }
@@ -44,22 +56,34 @@ pub enum Shape {
 /// A validated shape in the scene's local coordinates.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Region {
+    /// A point.
     Point {
+        /// Local position.
         position: DVec3,
+        /// Unit normal, if given.
         normal: Option<DVec3>,
     },
     /// Convex, planar; `cdf` holds the cumulative area share of the fan
     /// triangles (vertex 0, k, k + 1).
     Polygon {
+        /// Local corners, in order.
         vertices: Vec<DVec3>,
+        /// Unit normal, by the winding.
         normal: DVec3,
+        /// Area.
         area: f64,
+        /// Cumulative area shares of the fan triangles.
         cdf: Vec<f64>,
     },
+    /// A disk.
     Disk {
+        /// Local centre.
         centre: DVec3,
+        /// Unit normal.
         normal: DVec3,
+        /// Radius.
         radius: f64,
+        /// Unit axes spanning its plane.
         basis: (DVec3, DVec3),
     },
 }
