@@ -40,8 +40,11 @@ pub enum ClientError {
     /// The server answered with an error status and (normally) a JSON error body.
     #[error("HTTP {status} {code}: {message}")]
     Api {
+        /// The HTTP status.
         status: u16,
+        /// The error's stable code (`proto/wire.md`).
         code: String,
+        /// What went wrong, for people.
         message: String,
         /// Seconds from a `Retry-After` header (busy, or a scene still building).
         retry_after: Option<u32>,
@@ -77,6 +80,7 @@ impl From<WireError> for ClientError {
     }
 }
 
+/// The client's results: [`ClientError`] by default.
 pub type Result<T, E = ClientError> = std::result::Result<T, E>;
 
 #[derive(Serialize)]
@@ -121,7 +125,9 @@ struct Payload<'a> {
 /// A successful answer: its status (200, 202, 204) and body.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Reply {
+    /// 200, 202 or 204.
     pub status: u16,
+    /// The body as sent.
     pub body: Vec<u8>,
 }
 
@@ -158,6 +164,7 @@ impl Client {
         self
     }
 
+    /// The base URL requests go to.
     pub fn base(&self) -> &str {
         &self.base
     }

@@ -50,8 +50,11 @@ impl fmt::Display for Sizing {
 pub struct BuildConfig {
     /// Cells per cube face r (K = 3r² directions).
     pub direction_resolution: u32,
+    /// How frames are sized.
     pub sizing: Sizing,
+    /// How the columns are encoded.
     pub encoding: EncodingKind,
+    /// Which voxels a triangle occupies.
     pub slicing: SliceRule,
 }
 
@@ -91,6 +94,7 @@ impl fmt::Display for BuildConfig {
 /// How queries are answered from an archive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct QueryMode {
+    /// The segment query.
     pub variant: Variant,
     /// Nearest direction, or the weighted four of [`crate::direction::DirectionSet::interpolate`]
     /// (a segment is then occluded when its visibility is below 1/2).
@@ -98,14 +102,17 @@ pub struct QueryMode {
 }
 
 impl QueryMode {
+    /// Traced, nearest direction: the default.
     pub const TRACED: Self = Self {
         variant: Variant::Traced,
         directions: DirectionMode::Nearest,
     };
+    /// The paper's midpoint query, nearest direction.
     pub const MIDPOINT: Self = Self {
         variant: Variant::Midpoint,
         directions: DirectionMode::Nearest,
     };
+    /// Both variants, each with nearest and interpolated directions.
     pub const ALL: [Self; 4] = [
         Self::TRACED,
         Self::MIDPOINT,
@@ -119,10 +126,12 @@ impl QueryMode {
         },
     ];
 
+    /// The variant's name in reports.
     pub fn variant_name(&self) -> &'static str {
         self.variant.name()
     }
 
+    /// The direction mode's name in reports.
     pub fn directions_name(&self) -> &'static str {
         match self.directions {
             DirectionMode::Nearest => "nearest",
@@ -144,7 +153,9 @@ impl fmt::Display for QueryMode {
 /// One point of the sweep: an archive and a way of querying it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Config {
+    /// The archive built.
     pub build: BuildConfig,
+    /// How it is queried.
     pub query: QueryMode,
 }
 
@@ -157,6 +168,7 @@ impl fmt::Display for Config {
 /// The whole sweep and its workload sizes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sweep {
+    /// The sweep's name (`--sweep`).
     pub name: &'static str,
     /// Each build with the query modes run against it.
     pub builds: Vec<(BuildConfig, Vec<QueryMode>)>,
@@ -170,6 +182,7 @@ pub struct Sweep {
     pub truth_samples: u32,
     /// Timed passes per measurement; the median is reported.
     pub passes: usize,
+    /// Seed of every workload.
     pub seed: u64,
 }
 

@@ -17,7 +17,9 @@ use crate::stats::Confusion;
 
 /// The two pools every throughput is measured on.
 pub struct Pools {
+    /// One thread.
     pub single: ThreadPool,
+    /// Every core.
     pub all: ThreadPool,
 }
 
@@ -39,7 +41,9 @@ impl Pools {
 /// Items per second on one thread and on all threads (medians over passes).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Speed {
+    /// On one thread.
     pub single: f64,
+    /// On all threads.
     pub all: f64,
 }
 
@@ -130,8 +134,11 @@ pub fn paired<A: Send, B: Send>(
 /// their disagreements.
 #[derive(Clone, Copy, Debug)]
 pub struct SegmentResult {
+    /// The archive's speed.
     pub speed: Speed,
+    /// The exact reference's speed on the same segments.
     pub exact: Speed,
+    /// The archive's disagreements with the reference.
     pub confusion: Confusion,
 }
 
@@ -162,8 +169,11 @@ pub fn segments(
 /// How well pencil answers match the exact answer with many segments.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PencilError {
+    /// Pencils compared.
     pub pencils: usize,
+    /// Mean absolute visibility error.
     pub mean_absolute: f64,
+    /// Root-mean-square visibility error.
     pub rms: f64,
     /// Share of pencils whose 95% interval holds the exact answer.
     pub coverage: f64,
@@ -217,7 +227,9 @@ pub fn resident_bytes() -> u64 {
 /// The machine the figures were taken on.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Machine {
+    /// Logical cores.
     pub cores: usize,
+    /// The CPU's model name.
     pub cpu: String,
 }
 

@@ -39,18 +39,29 @@ use crate::query::pencil::PencilError;
 /// Errors of a benchmark run.
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
+    /// An archive could not be built or opened.
     #[error(transparent)]
     Archive(#[from] ArchiveError),
+    /// A pencil query was refused.
     #[error("pencil query refused: {0}")]
     Pencil(PencilError),
+    /// A file could not be written.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
+    /// A plot could not be drawn.
     #[error("{path}: plotting failed: {message}")]
-    Plot { path: PathBuf, message: String },
+    Plot {
+        /// The plot's file.
+        path: PathBuf,
+        /// The plotter's message.
+        message: String,
+    },
 }
 
 impl BenchError {

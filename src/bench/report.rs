@@ -12,16 +12,20 @@ use crate::stats::Confusion;
 /// What one build cost and produced.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BuildResult {
+    /// Directions built (K).
     pub directions: usize,
     /// Summed over threads.
     pub slicing_cpu_seconds: f64,
+    /// CPU seconds of encoding, summed over threads.
     pub encoding_cpu_seconds: f64,
     /// Slice, encode, write, fsync and rename, on all threads.
     pub wall_seconds: f64,
+    /// Bytes of the archive file.
     pub archive_bytes: u64,
 }
 
 impl BuildResult {
+    /// Archive bytes per direction.
     pub fn bytes_per_direction(&self) -> f64 {
         self.archive_bytes as f64 / self.directions.max(1) as f64
     }
@@ -32,20 +36,30 @@ impl BuildResult {
 pub enum Measured {
     /// Segment queries of one workload against the exact answers.
     Segments {
+        /// The workload's name.
         workload: &'static str,
+        /// Disagreements with the exact answers.
         confusion: Confusion,
     },
     /// Point → light pencils at S segments against the dense exact answer.
-    Pencils { samples: u32, error: PencilError },
+    Pencils {
+        /// S, segments per pencil.
+        samples: u32,
+        /// The error against the dense answer.
+        error: PencilError,
+    },
 }
 
 /// One line of `bench.csv`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Row {
+    /// The scene's name.
     pub scene: String,
+    /// Its triangles.
     pub triangles: usize,
     /// The configuration and its build, or `None` for the exact reference.
     pub config: Option<(Config, BuildResult)>,
+    /// What was measured.
     pub measured: Measured,
     /// Segments or pencils answered per pass.
     pub items: usize,
@@ -77,6 +91,7 @@ impl Row {
         }
     }
 
+    /// The segment confusion, for a segment row.
     pub fn confusion(&self) -> Option<Confusion> {
         match self.measured {
             Measured::Segments { confusion, .. } => Some(confusion),
@@ -84,6 +99,7 @@ impl Row {
         }
     }
 
+    /// The sample count and error, for a pencil row.
     pub fn pencil_error(&self) -> Option<(u32, PencilError)> {
         match self.measured {
             Measured::Pencils { samples, error } => Some((samples, error)),
@@ -271,12 +287,19 @@ fn table(out: &mut String, header: &[String], body: &[Vec<String>]) {
 
 /// What the summary says about how the figures were taken.
 pub struct Context<'a> {
+    /// When the figures were taken.
     pub date: &'a str,
+    /// Where.
     pub machine: &'a Machine,
+    /// The sweep's name.
     pub sweep: &'a str,
+    /// Segments per workload.
     pub segments: usize,
+    /// Pencils per sample count.
     pub pencils: usize,
+    /// Timed passes per measurement.
     pub passes: usize,
+    /// Segments of the exact pencil answers.
     pub truth_samples: u32,
 }
 

@@ -36,8 +36,10 @@ pub enum Workload {
 }
 
 impl Workload {
+    /// Every workload, in report order.
     pub const ALL: [Self; 4] = [Self::Uniform, Self::Shadow, Self::Ambient, Self::Long];
 
+    /// The name in reports.
     pub fn name(self) -> &'static str {
         match self {
             Self::Uniform => "uniform",
@@ -61,14 +63,19 @@ impl Workload {
 
 /// One workload with the exact answers and speed.
 pub struct ExactSegments {
+    /// The workload.
     pub workload: Workload,
+    /// Its segments, local coordinates.
     pub segments: Vec<LocalSegment>,
+    /// The exact answers.
     pub occluded: Vec<bool>,
+    /// The exact reference's speed on them.
     pub speed: Speed,
 }
 
 /// Point → light pencils at one sample count, with the exact side.
 pub struct ExactPencils {
+    /// S, segments per pencil.
     pub samples: u32,
     /// The exact reference's speed on the same samples (pencils per second).
     pub speed: Speed,
@@ -78,12 +85,17 @@ pub struct ExactPencils {
 
 /// Everything exact about one scene, shared by all its configurations.
 pub struct Exact<'a> {
+    /// The scene.
     pub scene: &'a Scene,
+    /// Its exact reference.
     pub reference: Reference,
+    /// Each workload, answered exactly.
     pub segments: Vec<ExactSegments>,
     /// Receivers (point, normal) of the pencils, local coordinates.
     pub receivers: Vec<(DVec3, DVec3)>,
+    /// The area light the pencils aim at.
     pub light: AreaLight,
+    /// Each sample count, answered exactly.
     pub pencils: Vec<ExactPencils>,
     /// The exact answer with `truth_samples` segments, per receiver.
     pub truth: Vec<PencilAnswer>,

@@ -286,21 +286,28 @@ pub struct SceneEntry {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SceneStatus {
+    /// Its archive is being built (or loaded).
     Building,
+    /// Its archive is served.
     Ready,
+    /// Its last build failed (see `error`).
     Failed,
 }
 
 /// What the API reports of a scene.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SceneInfo {
+    /// The scene's name (its file stem).
     pub name: String,
+    /// Building, ready or failed.
     pub state: SceneStatus,
+    /// Why it failed, when it did.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
     /// The job building it, while one is queued or running.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub job: Option<u64>,
+    /// The served archive, when ready.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub archive: Option<ArchiveInfo>,
 }
@@ -308,17 +315,25 @@ pub struct SceneInfo {
 /// The served archive of a scene.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ArchiveInfo {
+    /// Triangles the scene kept.
     pub triangles: u64,
     /// World-space bounds.
     pub bounds: [[f64; 3]; 2],
+    /// Size of the archive file.
     pub archive_bytes: usize,
+    /// K, the directions.
     pub directions: u32,
+    /// Cells per cube face r (K = 3r²).
     pub direction_resolution: u32,
     /// Pixels along the longer image side of the largest frame, and its slices.
     pub max_resolution: u32,
+    /// Slices of the largest frame.
     pub max_slices: u32,
+    /// The columns' encoding (`bits`, `depth-tree`, `runs`).
     pub encoding: String,
+    /// The slicing rule (`conservative`, `sampled`).
     pub slicing: String,
+    /// Seconds its build took, when this server built it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub build_seconds: Option<f64>,
 }

@@ -11,36 +11,53 @@ use crate::slice::SliceRule;
 /// The embedded defaults.
 pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
 
+/// The server's configuration: the sections of `config/default.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
+    /// `[server]`: where to listen, who may mutate.
     pub server: ServerConfig,
+    /// `[storage]`: the scene and archive folders.
     pub storage: StorageConfig,
+    /// `[workers]`: query threads, builds at once, the GPU.
     pub workers: WorkerConfig,
+    /// `[build]`: defaults of new builds.
     pub build: BuildConfig,
+    /// `[limits]`: what one request or build may spend.
     pub limits: Limits,
 }
 
+/// `[server]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServerConfig {
+    /// Listen address, `address:port`.
     pub bind: String,
+    /// Bearer token of the mutating endpoints; empty is allowed only on loopback.
     pub token: String,
 }
 
+/// `[storage]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StorageConfig {
+    /// Scene files (.glb, .gltf, .obj) served at start.
     pub scenes: PathBuf,
+    /// Archives (NAME.qvis), job records (jobs/) and uploads (scenes/).
     pub archives: PathBuf,
 }
 
+/// `[workers]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WorkerConfig {
+    /// Threads answering query batches (0: all cores).
     pub query_threads: usize,
+    /// Builds running at once.
     pub build_concurrency: usize,
+    /// Re-queue builds that a restart interrupted.
     pub requeue_interrupted: bool,
+    /// Whether builds slice on the GPU.
     pub gpu: GpuMode,
 }
 
@@ -48,29 +65,45 @@ pub struct WorkerConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum GpuMode {
+    /// When the GPU slicer is found and the rule is conservative; else the CPU.
     Auto,
+    /// Fail builds that cannot slice on the GPU (no adapter, the `sampled` rule, or no `gpu` feature).
     Require,
+    /// Always the CPU.
     Off,
 }
 
+/// `[build]`: the defaults of builds that leave a parameter out.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BuildConfig {
+    /// Cells per cube face r of the direction set (K = 3r²).
     pub directions: u32,
+    /// Voxel edge as a fraction of the scene's diagonal, in (0, 1).
     pub voxel_fraction: f64,
+    /// How the columns are encoded.
     pub encoding: EncodingKind,
+    /// Which voxels a triangle occupies.
     pub slicing: SliceRule,
 }
 
+/// `[limits]`: what one request or build may spend, so no client can exhaust the host.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Limits {
+    /// Bytes of a JSON request body.
     pub json_body_bytes: usize,
+    /// Bytes of a binary request body.
     pub binary_body_bytes: usize,
+    /// Bytes of an upload body.
     pub upload_body_bytes: usize,
+    /// Segments (or rays) per request.
     pub segments_per_request: usize,
+    /// Pencils per request.
     pub pencils_per_request: usize,
+    /// Seconds before a request is answered 503.
     pub request_timeout_seconds: u64,
+    /// Query batches waiting for the pool at once; beyond, 503 with `Retry-After`.
     pub pending_batches: usize,
     /// Pencil samples (segments) summed over one request's pencils.
     pub pencil_samples: usize,
@@ -87,16 +120,28 @@ pub struct Limits {
 /// A configuration problem, naming the key.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
+    /// A configuration text that does not parse.
     #[error("{source_name}: {message}")]
     Parse {
+        /// Where it came from (a file, or the embedded defaults).
         source_name: String,
+        /// The parser's message.
         message: String,
     },
+    /// A value out of range.
     #[error("configuration key {key}: {message}")]
-    Invalid { key: String, message: String },
+    Invalid {
+        /// The key, `section.name`.
+        key: String,
+        /// Why.
+        message: String,
+    },
+    /// The configuration file could not be read.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },

@@ -19,16 +19,22 @@ use crate::slice::SliceRule;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum JobState {
+    /// Waiting for a build slot.
     Queued,
+    /// Building.
     Running,
+    /// Built and swapped in.
     Succeeded,
+    /// Failed (see `error`).
     Failed,
+    /// Cancelled by a request.
     Cancelled,
     /// The server stopped while the job was queued or running.
     Interrupted,
 }
 
 impl JobState {
+    /// Every state, for metrics.
     pub const ALL: [Self; 6] = [
         Self::Queued,
         Self::Running,
@@ -38,10 +44,12 @@ impl JobState {
         Self::Interrupted,
     ];
 
+    /// Succeeded, failed, cancelled or interrupted: it will not run again by itself.
     pub fn is_finished(self) -> bool {
         !matches!(self, Self::Queued | Self::Running)
     }
 
+    /// The name in JSON and in metrics labels.
     pub fn name(self) -> &'static str {
         match self {
             Self::Queued => "queued",
@@ -58,18 +66,22 @@ impl JobState {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BuildRequest {
+    /// Cells per cube face r of the direction set (K = 3r²).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub directions: Option<u32>,
     /// Fixed pixels along every frame's longer side (with `slices`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub resolution: Option<u32>,
+    /// Fixed slices of every frame (with `resolution`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub slices: Option<u32>,
     /// Voxel edge as a fraction of the scene's diagonal.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub voxel_fraction: Option<f64>,
+    /// How the columns are encoded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub encoding: Option<EncodingKind>,
+    /// Which voxels a triangle occupies.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub slicing: Option<SliceRule>,
 }
@@ -77,29 +89,40 @@ pub struct BuildRequest {
 /// What the API reports of a job (and what is stored on disk).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct JobInfo {
+    /// The job's id, unique over the server's life.
     pub id: u64,
+    /// The scene it builds.
     pub scene: String,
+    /// Where it stands.
     pub state: JobState,
     /// Directions done over directions in all, 0..1.
     pub progress: f64,
+    /// Directions written so far.
     pub directions_done: usize,
+    /// Directions of the whole build.
     pub directions_total: usize,
+    /// The parameters asked for.
     pub params: BuildRequest,
     /// Which slicer ran (and on which adapter).
     pub slicer: String,
     /// Unix times in seconds.
     pub queued_at: f64,
+    /// Unix time it started running.
     #[serde(default)]
     pub started_at: Option<f64>,
+    /// Unix time it finished.
     #[serde(default)]
     pub finished_at: Option<f64>,
     /// Build seconds: total, slicing and encoding (CPU time summed over threads).
     #[serde(default)]
     pub seconds: Option<f64>,
+    /// Seconds of slicing (wall time).
     #[serde(default)]
     pub slicing_seconds: Option<f64>,
+    /// Seconds of encoding (CPU time summed over threads).
     #[serde(default)]
     pub encoding_seconds: Option<f64>,
+    /// Why it failed, when it did.
     #[serde(default)]
     pub error: Option<String>,
     /// Set when a stop interrupted the job: the next start re-queues it.

@@ -38,20 +38,26 @@ use metrics::Metrics;
 /// Errors that stop the server from starting.
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
+    /// The configuration is not valid.
     #[error(transparent)]
     Config(#[from] config::ConfigError),
+    /// A folder the server needs could not be made or read.
     #[error("{what}: {source}")]
     Io {
+        /// What was being done.
         what: String,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
+    /// The query pool's threads could not start.
     #[error("could not start the query pool: {0}")]
     Pool(String),
 }
 
 /// Everything the handlers and the worker share.
 pub struct AppState {
+    /// The configuration the server started with.
     pub config: Config,
     catalog: Catalog,
     jobs: Jobs,
@@ -153,6 +159,7 @@ fn uploads_folder(config: &Config) -> PathBuf {
 
 /// A running server.
 pub struct Server {
+    /// The address it listens on (the real port when the configured one was 0).
     pub addr: SocketAddr,
     state: Arc<AppState>,
     listener: tokio::net::TcpListener,

@@ -78,29 +78,45 @@ pub const REQUIRE_GPU_VAR: &str = "QVIS_REQUIRE_GPU";
 /// Errors of the GPU slicer.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
+    /// No adapter; the caller may fall back to the CPU.
     #[error("no GPU adapter on the Vulkan backend (install mesa-vulkan-drivers): {0}")]
     NoAdapter(#[source] wgpu::RequestAdapterError),
     #[error(
         "no GPU adapter on the Vulkan backend (install mesa-vulkan-drivers), and one is \
          required ({REQUIRE_GPU_VAR}=1 or CI=true): {0}"
     )]
+    /// No adapter, and the environment requires one.
     Required(#[source] wgpu::RequestAdapterError),
+    /// The adapter would not open a device.
     #[error("{adapter}: cannot open the device: {source}")]
     Device {
+        /// The adapter's name.
         adapter: String,
+        /// wgpu's error.
         #[source]
         source: wgpu::RequestDeviceError,
     },
+    /// A GPU operation failed.
     #[error("{adapter}: {message}")]
-    Gpu { adapter: String, message: String },
+    Gpu {
+        /// The adapter's name.
+        adapter: String,
+        /// What failed.
+        message: String,
+    },
     #[error(
         "a frame of {columns} columns × {slices} slices needs {bytes} bytes of occupancy; \
          a batch holds at most {limit}"
     )]
+    /// A frame too large for one batch's occupancy buffer.
     FrameTooLarge {
+        /// Its columns (n_u · n_v).
         columns: usize,
+        /// Its slices.
         slices: u32,
+        /// Occupancy bytes it needs.
         bytes: u64,
+        /// Bytes a batch may hold.
         limit: u64,
     },
 }
@@ -134,6 +150,7 @@ impl Default for GpuConfig {
 pub struct GpuStats {
     /// Submissions (batches), retries included.
     pub submissions: usize,
+    /// Compute dispatches.
     pub dispatches: usize,
     /// (triangle, column) pairs the GPU tested.
     pub pairs: u64,
@@ -364,11 +381,15 @@ fn slice_on_cpu(batch: &Prepared, scene: &Scene, frames: &[Frame], grids: &mut [
 /// CPU and GPU slicing of the same frames, timed.
 #[derive(Clone, Copy, Debug)]
 pub struct Comparison {
+    /// Frames sliced.
     pub frames: usize,
+    /// Wall time on the CPU.
     pub cpu: Duration,
+    /// Wall time on the GPU.
     pub gpu: Duration,
     /// Every frame's GPU occupancy equals the CPU's.
     pub identical: bool,
+    /// What the GPU did.
     pub stats: GpuStats,
 }
 
