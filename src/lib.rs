@@ -18,19 +18,16 @@
 //!     Reference, Scene, Segment, Verify,
 //! };
 //!
-//! // A unit quad in the plane z = 0 and a segment straight through it.
-//! let quad = [
-//!     [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0]],
-//!     [[-1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]],
-//! ]
-//! .map(|tri| tri.map(glam::DVec3::from_array));
-//! let scene = Scene::from_world("quad", &quad, Default::default());
+//! // The closed shell of the cube [-1, 1]³ (12 triangles), one of the samples.
+//! let triangles = qvis::scene::samples::sample_triangles("closed_box").unwrap_or_default();
+//! let world: Vec<_> = triangles.iter().map(|t| t.map(glam::Vec3::as_dvec3)).collect();
+//! let scene = Scene::from_world("closed_box", &world, Default::default());
 //!
 //! let dir = tempfile::tempdir()?;
-//! let path = dir.path().join("quad.qvis");
-//! // K = 3 · 3² = 27 directions of 64 × 64 × 64 voxels (the defaults: 507
+//! let path = dir.path().join("closed_box.qvis");
+//! // K = 3 · 3² = 27 directions of 64 × 64 × 63 voxels (the defaults: 507
 //! // directions, voxels of 1/256 of the scene's diagonal).
-//! let frames = FrameParams { resolution: 64, slices: 64 };
+//! let frames = FrameParams { resolution: 64, slices: 63 };
 //! let params = BuildParams {
 //!     direction_resolution: 3,
 //!     sizing: Some(FrameSizing::Fixed(frames)),
@@ -39,9 +36,11 @@
 //! qvis::build(&scene, &params, &path, |_| std::ops::ControlFlow::Continue(()))?;
 //! let archive = Archive::open(&path, Verify::AtOpen)?;
 //!
-//! let through = Segment::new([0.0, 0.0, -1.0].into(), [0.0, 0.0, 1.0].into());
-//! let beside = Segment::new([3.0, 0.0, -1.0].into(), [3.0, 0.0, 1.0].into());
-//! let batch = [through, beside].map(|s| s.to_local(scene.origin).unwrap());
+//! // Through two walls, and above the lid.
+//! let through = Segment::new([-2.0, 0.5, 0.5].into(), [2.0, 0.5, 0.5].into());
+//! let above = Segment::new([-2.0, 1.5, 0.0].into(), [2.0, 1.5, 0.0].into());
+//! let batch = [through, above].map(|s| s.to_local(scene.origin));
+//! let batch = batch.into_iter().collect::<Result<Vec<_>, _>>()?;
 //!
 //! let approximate = archive
 //!     .index()
