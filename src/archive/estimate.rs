@@ -30,7 +30,10 @@ const SAMPLED_TRIANGLES: usize = 50_000;
 /// Fitted CPU costs in seconds: per triangle per frame (projection and
 /// binning), per covered column (clipping), per slice word set, per grid
 /// word (zeroing and encoding). On the sample scenes, Sponza and the fern at
-/// the defaults the estimate is within 0.5–2× of the measured CPU time.
+/// the defaults the estimate is 1.5–3× the measured CPU time (an overestimate,
+/// as a guard should be): pine tree 5 s against 1.6 s, 5trees 6 against 2.6,
+/// the fern 4 against 1.6, Sponza 33 against 19, the breakfast room 28
+/// against 18 (`qvis build` prints the estimate, `/usr/bin/time` the rest).
 const SECONDS_PER_TRIANGLE_FRAME: f64 = 40e-9;
 const SECONDS_PER_COLUMN: f64 = 20e-9;
 const SECONDS_PER_SET_WORD: f64 = 5e-9;
