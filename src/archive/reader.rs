@@ -194,18 +194,6 @@ impl Archive {
         scene.content_hash == self.header.content_hash_hex()
     }
 
-    /// Load the scene file this archive was built from, refusing any other.
-    pub fn load_scene(&self, path: &Path) -> Result<Scene, String> {
-        let scene = Scene::load(path).map_err(|e| e.to_string())?;
-        if !self.built_from(&scene) {
-            return Err(format!(
-                "{} is not the scene this archive was built from (content hash differs)",
-                path.display()
-            ));
-        }
-        Ok(scene)
-    }
-
     /// Verify every section's checksum now.
     pub fn verify_all(&self) -> Result<(), ArchiveError> {
         self.check_directions(0..self.by_direction.len())

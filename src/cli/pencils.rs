@@ -74,7 +74,7 @@ fn add_exact(
     queries: &[PencilQuery],
     entries: &mut [Entry],
 ) -> Result<()> {
-    let scene = archive.load_scene(scene_path).map_err(anyhow::Error::msg)?;
+    let scene = super::scene_of_archive(archive, scene_path)?;
     let reference = Reference::new(&scene);
     let start = Instant::now();
     let same = pencil::answer_all(queries, scene.origin, |_| pencil::exact(&reference));

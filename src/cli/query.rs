@@ -137,7 +137,7 @@ fn compare_exact(
     seconds: f64,
     pool: &rayon::ThreadPool,
 ) -> Result<()> {
-    let scene = archive.load_scene(scene_path).map_err(anyhow::Error::msg)?;
+    let scene = super::scene_of_archive(archive, scene_path)?;
     let reference = Reference::new(&scene);
     // The archive's local frame and the scene's are the same origin (same content).
     let start = Instant::now();
