@@ -6,7 +6,8 @@
 //! an [`Index`] with its [`QueryOptions`] and [`DirectionMode`]) or the exact
 //! reference ([`Reference`](crate::reference::Reference)). A batch engine
 //! replaces [`Answerer::answer_batch_until`] and keeps [`Answerer::answer`]
-//! as its per-segment oracle; three-valued answers (free / occluded / unsure)
+//! as its per-segment oracle (nearest-direction batches of [`Discrete`] go
+//! through [`engine`](super::engine), in coherent order); three-valued answers (free / occluded / unsure)
 //! and their shares per batch join [`Answer`] and [`Answers`].
 //!
 //! Occlusion travels as bits end to end: an answer's `occluded` is decided
@@ -18,7 +19,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::{BLOCK, Checkpoint, Index, LocalSegment, Never, QueryOptions};
+use super::{BLOCK, Checkpoint, Index, LocalSegment, Never, QueryOptions, engine};
 use crate::encoding::Columns;
 
 /// How each segment picks its direction(s).
@@ -108,33 +109,15 @@ pub trait Answerer: Sync {
         false
     }
 
-    /// Answer a batch in parallel on the current rayon pool, in blocks of
-    /// [`BLOCK`] segments that each pass `checkpoint` first, so a cancelled
-    /// batch stops within a block.
+    /// Answer a batch in parallel on the current rayon pool, in pieces that
+    /// each pass `checkpoint` first, so a cancelled batch stops within a
+    /// piece per thread: by default [`per_segment`] in blocks of [`BLOCK`].
     fn answer_batch_until<K: Checkpoint>(
         &self,
         segments: &[LocalSegment],
         checkpoint: &K,
     ) -> Result<Answers, K::Stopped> {
-        let mut occluded = vec![false; segments.len()];
-        let mut visibility = vec![0.0f32; segments.len()];
-        occluded
-            .par_chunks_mut(BLOCK)
-            .zip(visibility.par_chunks_mut(BLOCK))
-            .zip(segments.par_chunks(BLOCK))
-            .try_for_each(|((occluded, visibility), block)| {
-                checkpoint.check()?;
-                for ((o, v), s) in occluded.iter_mut().zip(visibility).zip(block) {
-                    let answer = self.answer(s);
-                    *o = answer.occluded;
-                    *v = answer.visibility as f32;
-                }
-                Ok(())
-            })?;
-        Ok(Answers {
-            occluded,
-            visibility: self.graded().then_some(visibility),
-        })
+        per_segment(self, segments, checkpoint)
     }
 
     /// [`answer_batch_until`](Self::answer_batch_until) for work nobody cancels.
@@ -142,6 +125,34 @@ pub trait Answerer: Sync {
         let Ok(answers) = self.answer_batch_until(segments, &Never);
         answers
     }
+}
+
+/// A batch answered segment by segment with [`Answerer::answer`], in
+/// parallel blocks of [`BLOCK`] segments that each pass `checkpoint` first.
+pub fn per_segment<A: Answerer + ?Sized, K: Checkpoint>(
+    answerer: &A,
+    segments: &[LocalSegment],
+    checkpoint: &K,
+) -> Result<Answers, K::Stopped> {
+    let mut occluded = vec![false; segments.len()];
+    let mut visibility = vec![0.0f32; segments.len()];
+    occluded
+        .par_chunks_mut(BLOCK)
+        .zip(visibility.par_chunks_mut(BLOCK))
+        .zip(segments.par_chunks(BLOCK))
+        .try_for_each(|((occluded, visibility), block)| {
+            checkpoint.check()?;
+            for ((o, v), s) in occluded.iter_mut().zip(visibility).zip(block) {
+                let answer = answerer.answer(s);
+                *o = answer.occluded;
+                *v = answer.visibility as f32;
+            }
+            Ok(())
+        })?;
+    Ok(Answers {
+        occluded,
+        visibility: answerer.graded().then_some(visibility),
+    })
 }
 
 /// The discretization answering with fixed options.
@@ -182,5 +193,22 @@ impl<C: Columns> Answerer for Discrete<'_, C> {
 
     fn graded(&self) -> bool {
         self.directions == DirectionMode::Interpolated
+    }
+
+    /// Nearest-direction batches of [`engine::SMALL`] segments or more go
+    /// through the batch engine, which stops within a chunk of up to 64 Ki
+    /// segments per thread when cancelled; others segment by segment.
+    fn answer_batch_until<K: Checkpoint>(
+        &self,
+        segments: &[LocalSegment],
+        checkpoint: &K,
+    ) -> Result<Answers, K::Stopped> {
+        match self.directions {
+            DirectionMode::Nearest if segments.len() >= engine::SMALL => Ok(Answers {
+                occluded: engine::occluded_until(self.index, &self.options, segments, checkpoint)?,
+                visibility: None,
+            }),
+            _ => per_segment(self, segments, checkpoint),
+        }
     }
 }

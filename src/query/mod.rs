@@ -43,6 +43,7 @@
 
 pub mod answer;
 pub mod cancel;
+mod engine;
 pub mod pencil;
 
 pub use answer::{Answer, Answerer, Answers, DirectionMode, Discrete};
@@ -249,10 +250,19 @@ impl<C> Index<C> {
 impl<C: Columns> Index<C> {
     /// Is the segment occluded, answered in the frame of its nearest direction?
     pub fn occluded(&self, seg: &LocalSegment, options: &QueryOptions) -> bool {
-        self.near_part(seg).is_some_and(|part| {
-            let k = self.directions.nearest(part.p1 - part.p0);
-            self.occluded_part(k, &part, options)
-        })
+        self.map_nearest(seg)
+            .is_some_and(|mapped| self.occluded_mapped(&mapped, options))
+    }
+
+    /// The per-segment set-up of [`occluded`](Self::occluded): the cut part
+    /// in the frame of its nearest direction, or `None` when it is free
+    /// without looking. Split off so that a batch can sort on it and then
+    /// look up with [`occluded_mapped`](Self::occluded_mapped), computing it once.
+    #[inline]
+    pub(crate) fn map_nearest(&self, seg: &LocalSegment) -> Option<Mapped> {
+        let part = self.near_part(seg)?;
+        let k = self.directions.nearest(part.p1 - part.p0);
+        Some(self.map_in(k, &part))
     }
 
     /// Fraction of the segment's visibility over the interpolated directions:
@@ -279,9 +289,25 @@ impl<C: Columns> Index<C> {
     /// The one look-up behind every answer: `part` (already cut by
     /// [`near_part`](Self::near_part)) in the frame of member `k`.
     fn occluded_part(&self, k: usize, part: &LocalSegment, options: &QueryOptions) -> bool {
+        self.occluded_mapped(&self.map_in(k, part), options)
+    }
+
+    /// `part` in the voxel coordinates of member `k`'s frame.
+    #[inline]
+    fn map_in(&self, k: usize, part: &LocalSegment) -> Mapped {
         let frame = &self.frames[k];
-        let q0 = frame.to_voxel(part.p0);
-        let q1 = frame.to_voxel(part.p1);
+        Mapped {
+            k,
+            q0: frame.to_voxel(part.p0),
+            q1: frame.to_voxel(part.p1),
+        }
+    }
+
+    /// The column look-ups of a segment already [mapped](Self::map_nearest).
+    #[inline]
+    pub(crate) fn occluded_mapped(&self, mapped: &Mapped, options: &QueryOptions) -> bool {
+        let Mapped { k, q0, q1 } = *mapped;
+        let frame = &self.frames[k];
         let columns = &self.columns[k];
         let tolerance = frame.slices_per_edge() * options.endpoint_tolerance;
         match options.variant {
@@ -331,6 +357,15 @@ impl<C: Columns> Index<C> {
         };
         has_direction(part.p1 - part.p0).then_some(part)
     }
+}
+
+/// A segment's cut part in voxel coordinates of member `k`'s frame: all that
+/// its column look-ups need.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Mapped {
+    pub k: usize,
+    pub q0: DVec3,
+    pub q1: DVec3,
 }
 
 /// Does `delta` have a direction? Not when it is zero, so short that its
