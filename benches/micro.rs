@@ -5,6 +5,9 @@
 //!   coordinates; the fixed cost of every segment query;
 //! * `column/<encoding>` — one column question (is any of slices s1..=s2 of
 //!   pixel (i, j) occupied?) in each encoding of the same sliced frame;
+//! * `batch/<variant>/<path>` — 64 Ki random segments answered by the
+//!   batch engine (`engine`) and one by one (`per-segment`), nearest
+//!   direction, on the run-tile index at the default sizing, one thread;
 //! * `pencil/S` — the pencil estimator's own cost (Sobol sampling, region
 //!   mapping, replicate sums, interval) with a trivial segment oracle, so
 //!   what is left in a real pencil is the segment queries.
@@ -18,10 +21,12 @@ use std::time::Duration;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use glam::DVec3;
 use qvis::direction::DirectionSet;
-use qvis::encoding::{Columns, EncodingKind, FrameColumns};
+use qvis::encoding::{Codec, Columns, EncodingKind, FrameColumns, RunTiles};
 use qvis::frame::{Frame, FrameSizing};
+use qvis::query::answer::per_segment;
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{PencilQuery, SegmentAnswer};
+use qvis::query::{Answerer, DirectionMode, Index, Never, QueryOptions, Variant};
 use qvis::scene::{LoadStats, Scene, samples};
 use qvis::slice::{SliceRule, cpu};
 use qvis::workload;
@@ -88,6 +93,39 @@ fn columns(c: &mut Criterion) {
     group.finish();
 }
 
+fn batch(c: &mut Criterion) {
+    let scene = five_trees();
+    let set = DirectionSet::new(13).expect("valid resolution");
+    let index = Index::build_with(
+        &scene,
+        set,
+        FrameSizing::default_for(&scene),
+        SliceRule::Conservative,
+    )
+    .map_columns(RunTiles::build);
+    let segments = workload::uniform_in_box(&scene.local_bounds, 1 << 16, 1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a thread pool");
+    let mut group = c.benchmark_group("batch");
+    group.throughput(Throughput::Elements(segments.len() as u64));
+    for variant in [Variant::Midpoint, Variant::Traced] {
+        let options = QueryOptions {
+            variant,
+            ..QueryOptions::default()
+        };
+        let answerer = index.answerer(options, DirectionMode::Nearest);
+        group.bench_function(format!("{}/engine", variant.name()), |b| {
+            b.iter(|| pool.install(|| answerer.answer_batch(&segments)))
+        });
+        group.bench_function(format!("{}/per-segment", variant.name()), |b| {
+            b.iter(|| pool.install(|| per_segment(&answerer, &segments, &Never)))
+        });
+    }
+    group.finish();
+}
+
 fn pencil(c: &mut Criterion) {
     let mut group = c.benchmark_group("pencil");
     for samples in [16u32, 64, 256] {
@@ -126,6 +164,6 @@ criterion_group! {
     config = Criterion::default()
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
-    targets = mapping, columns, pencil
+    targets = mapping, columns, batch, pencil
 }
 criterion_main!(benches);
