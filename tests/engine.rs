@@ -5,6 +5,9 @@
 
 use std::path::{Path, PathBuf};
 
+mod common;
+use common::scenes::real_models;
+
 use glam::DVec3;
 use qvis::direction::DirectionSet;
 use qvis::encoding::{Codec, RunTiles};
@@ -122,7 +125,6 @@ fn batches_equal_segments_on_sample_scenes() {
 /// 1/128 of the diagonal) so that building stays short.
 #[test]
 fn batches_equal_segments_on_real_scenes() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes-real");
     let models = [
         "sponza/Sponza.gltf",
         "breakfast-room/BreakfastRoom.gltf",
@@ -131,12 +133,7 @@ fn batches_equal_segments_on_real_scenes() {
         "medieval-fence/fence.glb",
         "stanford-bunny/stanford-bunny.obj",
     ];
-    for model in models {
-        let path = root.join(model);
-        if !path.exists() {
-            println!("skipping: {} not found", path.display());
-            continue;
-        }
+    for (model, path) in real_models(&models) {
         let scene = Scene::load(&path).unwrap();
         let index = index_of(&scene, 4, 128.0);
         let shares = check(&index, &segments(&scene, 100_000, 11), model);

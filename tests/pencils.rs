@@ -5,7 +5,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 mod common;
-use common::scenes::scene_of;
+use common::scenes::{real_models, scene_of};
 
 use glam::{DVec3, Vec3};
 use qvis::direction::DirectionSet;
@@ -328,18 +328,12 @@ fn five_trees_point_to_light_accuracy() {
 /// 0.004 (92% / 92%); the bounds are twice the worst.
 #[test]
 fn real_scenes_point_to_light_accuracy() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes-real");
     let models = [
         "fern-02/fern_02.glb",
         "painted-wooden-stool/painted_wooden_stool_1k.gltf",
         "medieval-fence/fence.glb",
     ];
-    for model in models {
-        let path = root.join(model);
-        if !path.exists() {
-            println!("skipping: {} not found", path.display());
-            continue;
-        }
+    for (model, path) in real_models(&models) {
         let scene = Scene::load(&path).unwrap();
         let index = index_of(&scene, 8, 128.0);
         let (mae, coverage, widened) = accuracy(&scene, &index);

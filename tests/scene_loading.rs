@@ -11,6 +11,7 @@ use common::gltf::{
     Doc, LINES, POINTS, TRIANGLE_FAN, TRIANGLE_STRIP, TRIANGLES, U8, U16, U32, data_uri_buffer,
     instancing_bomb,
 };
+use common::scenes::real_models;
 
 /// The real models and their triangle counts, from `scenes-real/README.md`.
 const REAL_MODELS: [(&str, usize); 6] = [
@@ -24,13 +25,9 @@ const REAL_MODELS: [(&str, usize); 6] = [
 
 #[test]
 fn real_models_load_with_the_stated_counts() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes-real");
-    if !root.is_dir() {
-        eprintln!("skipping: {} not found", root.display());
-        return;
-    }
-    for (file, triangles) in REAL_MODELS {
-        let path = root.join(file);
+    let files: Vec<&str> = REAL_MODELS.iter().map(|(file, _)| *file).collect();
+    for (file, path) in real_models(&files) {
+        let (_, triangles) = REAL_MODELS.into_iter().find(|(f, _)| *f == file).unwrap();
         let scene = load(&path);
         let stats = &scene.stats;
         let bounds = scene.world_bounds();

@@ -1,6 +1,8 @@
 //! Scenes made from triangles in the tests, and segments in their frame.
 #![allow(dead_code)] // each test binary uses a different part
 
+use std::path::{Path, PathBuf};
+
 use glam::{DVec3, Vec3};
 use qvis::query::{LocalSegment, Segment};
 use qvis::scene::{LoadStats, Scene};
@@ -22,4 +24,25 @@ pub fn scene_moved(triangles: &[[Vec3; 3]], offset: f32, scale: f32) -> Scene {
 /// The segment p0 → p1 (world space) in the scene's local coordinates.
 pub fn local(scene: &Scene, p0: Vec3, p1: Vec3) -> LocalSegment {
     Segment::new(p0, p1).to_local(scene.origin).unwrap()
+}
+
+/// The real third-party models (`../shared/scenes-real/`, never copied
+/// here) of `models`, by their paths under that folder. A missing model is
+/// skipped with a message on a developer's machine, and fails the test in
+/// CI (`CI=true`), where `shared/` is always laid beside the clone.
+pub fn real_models<'a>(models: &[&'a str]) -> Vec<(&'a str, PathBuf)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes-real");
+    let in_ci = std::env::var("CI").is_ok_and(|v| v == "true");
+    let mut found = Vec::new();
+    for &model in models {
+        let path = root.join(model);
+        if path.exists() {
+            found.push((model, path));
+        } else if in_ci {
+            panic!("{} not found (CI has ../shared)", path.display());
+        } else {
+            println!("skipping: {} not found", path.display());
+        }
+    }
+    found
 }
