@@ -286,11 +286,13 @@ fn finding8_leftovers_of_a_crash_are_swept_at_start() {
     let folders = Folders::with(&["ground_box"]);
     let uploads = folders.archives.join("scenes");
     std::fs::create_dir_all(&uploads).unwrap();
+    std::fs::create_dir_all(folders.archives.join("jobs")).unwrap();
     let leftovers = [
         folders.archives.join(".ground_box.qvis.4242.tmp"),
         folders.archives.join(".ground_box.job-3.qvis"),
         uploads.join(".x.upload-4242-0.glb"),
         uploads.join("x.glb.check.glb"),
+        folders.archives.join("jobs/.00000009.json.tmp"),
     ];
     for file in &leftovers {
         std::fs::write(file, b"left by a crash").unwrap();

@@ -26,8 +26,16 @@ use crate::slice::{SliceRule, Slicer};
 /// crash interrupted are removed first. Interrupted jobs are re-queued when
 /// the configuration says so, unless they crashed the server too often.
 pub fn load_catalog(state: &Arc<AppState>) {
-    sweep_leftovers(&state.config.storage.archives);
-    sweep_leftovers(&super::uploads_folder(&state.config));
+    let archives = &state.config.storage.archives;
+    let uploads = super::uploads_folder(&state.config);
+    for folder in [
+        archives,
+        &uploads,
+        &archives.join("jobs"),
+        &archives.join("registered"),
+    ] {
+        sweep_leftovers(folder);
+    }
     let mut found: Vec<(String, PathBuf)> = scene_files(&state.config.storage.scenes);
     found.extend(scene_files(&super::uploads_folder(&state.config)));
     found.extend(registry::load(state));
