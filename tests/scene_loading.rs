@@ -271,54 +271,30 @@ fn finding2_dev_zero_and_other_non_regular_files_are_refused() {
     let dir = TempDir::new("dev-zero");
     let doc = triangle();
     let zero = doc.glb_with_buffer(r#"{"byteLength":36,"uri":"/dev/zero"}"#);
-    let problem = |rule| {
-        load_limited(&dir, "zero.glb", &zero, rule)
-            .unwrap_err()
-            .problem
-    };
+    let problem = |rule| refused_buffer(&dir, "zero.glb", &zero, rule);
     assert!(matches!(
         problem(ExternalFiles::Embedded),
-        SceneProblem::Buffer {
-            problem: BufferProblem::NotEmbedded,
-            ..
-        }
+        BufferProblem::NotEmbedded
     ));
     assert!(matches!(
         problem(ExternalFiles::SameFolder),
-        SceneProblem::Buffer {
-            problem: BufferProblem::NotInFolder,
-            ..
-        }
+        BufferProblem::NotInFolder
     ));
     // Even the CLI reads only regular files.
     assert!(matches!(
         problem(ExternalFiles::Any),
-        SceneProblem::Buffer {
-            problem: BufferProblem::NotAFile,
-            ..
-        }
+        BufferProblem::NotAFile
     ));
     // A symlink in the scene's folder to /dev/zero is no way in either.
     std::os::unix::fs::symlink("/dev/zero", dir.0.join("zero.bin")).unwrap();
     let (linked, _) = doc.gltf_with_bin("zero.bin");
-    let problem = load_limited(
+    let problem = refused_buffer(
         &dir,
         "linked.gltf",
         linked.as_bytes(),
         ExternalFiles::SameFolder,
-    )
-    .unwrap_err()
-    .problem;
-    assert!(
-        matches!(
-            problem,
-            SceneProblem::Buffer {
-                problem: BufferProblem::NotInFolder,
-                ..
-            }
-        ),
-        "{problem}"
     );
+    assert!(matches!(problem, BufferProblem::NotInFolder), "{problem}");
     // A FIFO is refused before it is opened (opening one waits for a writer).
     let fifo = dir.0.join("fifo.bin");
     if std::process::Command::new("mkfifo")
@@ -360,22 +336,14 @@ fn finding2_reads_are_bounded_by_byte_length_and_the_read_limit() {
 
     // A byteLength beyond what is left of the limit is refused unread.
     let json = json.replace(r#""byteLength":36"#, r#""byteLength":68719476736"#);
-    let problem = load_limited(
+    let problem = refused_buffer(
         &dir,
         "long.gltf",
         json.as_bytes(),
         ExternalFiles::SameFolder,
-    )
-    .unwrap_err()
-    .problem;
+    );
     assert!(
-        matches!(
-            problem,
-            SceneProblem::Buffer {
-                problem: BufferProblem::OverLimit { .. },
-                ..
-            }
-        ),
+        matches!(problem, BufferProblem::OverLimit { .. }),
         "{problem}"
     );
 
@@ -674,6 +642,22 @@ fn load_limited(
         ..LoadLimits::default()
     };
     Scene::load_with(&path, &limits)
+}
+
+/// The buffer problem that loading `bytes` as `name` under `external_files` is refused for.
+fn refused_buffer(
+    dir: &TempDir,
+    name: &str,
+    bytes: &[u8],
+    external_files: ExternalFiles,
+) -> BufferProblem {
+    match load_limited(dir, name, bytes, external_files) {
+        Err(qvis::scene::SceneError {
+            problem: SceneProblem::Buffer { problem, .. },
+            ..
+        }) => problem,
+        other => panic!("expected a refused buffer, got {other:?}"),
+    }
 }
 
 /// The process's peak resident memory, where the system tells it.
