@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use qvis::client::SceneStatus;
+use qvis::client::{ClientError, SceneStatus};
 use qvis::server::{BuildRequest, JobState};
 
 mod common;
@@ -317,21 +317,26 @@ fn finding9_paths_long_targets_bearer_case_and_the_latest_job() {
     assert_eq!(status, 400, "{message}");
     // A long request target gets the API's JSON error.
     let long = format!("/v1/scenes?name={}", "x".repeat(10_000));
-    let reply = ureq_status(&server, &long);
-    assert_eq!(reply.0, 414);
-    assert!(reply.1.contains("\"uri_too_long\""), "{}", reply.1);
+    match client.post_raw(&long, "model/gltf-binary", &[]) {
+        Err(ClientError::Api { status, code, .. }) => {
+            assert_eq!((status, code.as_str()), (414, "uri_too_long"))
+        }
+        other => panic!("expected a JSON 414, got {other:?}"),
+    }
     // The scheme is case-insensitive.
     let lower = raw_delete(&server, "/v1/jobs/999", "bearer s3cret");
     assert_eq!(lower, 404, "authorized, then no such job");
     assert_eq!(raw_delete(&server, "/v1/jobs/999", "bearer wrong"), 401);
-    // While a later job runs, the scene names it.
+    // A later job supersedes (cancels) the earlier, and while it runs the
+    // scene names it.
     let slow = BuildRequest {
-        directions: Some(8),
+        directions: Some(10),
         ..BuildRequest::default()
     };
     let first = client.rebuild("5trees", &slow).unwrap();
     let second = client.rebuild("5trees", &slow).unwrap();
-    client.wait_job(first.id, WAIT).unwrap();
+    let first = client.wait_job(first.id, WAIT).unwrap();
+    assert_eq!(first.state, JobState::Cancelled, "{first:?}");
     let scene = client.scene("5trees").unwrap();
     let second_now = client.job(second.id).unwrap();
     if !second_now.state.is_finished() {
@@ -392,25 +397,6 @@ fn raw_delete(server: &TestServer, path: &str, authorization: &str) -> u16 {
     }
 }
 
-/// POST `path` with an empty body: status and body text.
-fn ureq_status(server: &TestServer, path: &str) -> (u16, String) {
-    let url = format!("{}{path}", server.client.base());
-    let agent: ureq::Agent = ureq::Agent::config_builder()
-        .http_status_as_error(false)
-        .build()
-        .into();
-    let mut reply = agent
-        .post(&url)
-        .header("authorization", "Bearer s3cret")
-        .send(&[][..])
-        .expect("an answer");
-    let status = reply.status().as_u16();
-    (
-        status,
-        reply.body_mut().read_to_string().unwrap_or_default(),
-    )
-}
-
 /// Two builds of one scene at once wrote the same temporary file; now each
 /// stages its own, and only the latest job's archive is served.
 #[test]
@@ -422,7 +408,8 @@ fn concurrent_builds_of_one_scene_never_share_a_file() {
         directions: Some(directions),
         ..BuildRequest::default()
     };
-    // With two build slots both run at once, each in its own staging file.
+    // With two build slots both start at once, each in its own staging
+    // file; the newer supersedes (cancels) the older.
     let older = client.rebuild("5trees", &build(9)).unwrap();
     let newer = client.rebuild("5trees", &build(8)).unwrap();
     assert_eq!(

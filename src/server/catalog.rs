@@ -193,16 +193,17 @@ impl Catalog {
             .sum()
     }
 
-    /// Job `job` now builds `name` (the scene's latest); its scene file, or
-    /// `None` when the scene is gone.
-    pub fn begin_build(&self, name: &str, job: u64) -> Option<PathBuf> {
+    /// Job `job` now builds `name` (the scene's latest): its scene file and
+    /// the job it supersedes, if one was queued or running; `None` when the
+    /// scene is gone.
+    pub fn begin_build(&self, name: &str, job: u64) -> Option<(PathBuf, Option<u64>)> {
         let mut scenes = self.write();
         let entry = scenes.get_mut(name)?;
-        entry.job = Some(job);
+        let superseded = entry.job.replace(job);
         if entry.loaded.is_none() {
             entry.state = SceneState::Building;
         }
-        Some(entry.source.clone())
+        Some((entry.source.clone(), superseded))
     }
 
     /// Install job `job`'s archive, staged at `staged`, as scene `name`'s at

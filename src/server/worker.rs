@@ -162,12 +162,17 @@ pub fn submit(state: &Arc<AppState>, name: &str, request: BuildRequest) -> JobIn
 fn submit_with(state: &Arc<AppState>, name: &str, request: BuildRequest, crashes: u32) -> JobInfo {
     let job = state.jobs.create(name, request, crashes);
     let info = job.info();
-    let Some(source) = state.catalog.begin_build(name, info.id) else {
+    let Some((source, superseded)) = state.catalog.begin_build(name, info.id) else {
         return state.jobs.update(&job, |i| {
             i.state = JobState::Failed;
             i.error = Some(format!("no scene {name}"));
         });
     };
+    // Only the latest build of a scene is ever installed: stop the one it
+    // replaces instead of letting it run to a discarded end.
+    if let Some(older) = superseded.and_then(|id| state.jobs.get(id)) {
+        state.jobs.cancel(&older);
+    }
     let state = state.clone();
     tokio::spawn(async move {
         let Ok(_permit) = state.builds.clone().acquire_owned().await else {
