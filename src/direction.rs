@@ -259,15 +259,17 @@ fn cell_centre(resolution: u32, k: usize) -> DVec3 {
 /// The face and warped coordinates of the line of `d`.
 fn face_point(d: DVec3) -> FacePoint {
     let a = d.abs();
-    let face = if a.x >= a.y && a.x >= a.z {
-        0
+    // The face's axis, then the next two axes in cyclic order.
+    let (face, main, first, second) = if a.x >= a.y && a.x >= a.z {
+        (0, d.x, d.y, d.z)
     } else if a.y >= a.z {
-        1
+        (1, d.y, d.z, d.x)
     } else {
-        2
+        (2, d.z, d.x, d.y)
     };
-    let main = d[face];
-    let alpha = [d[(face + 1) % 3] / main, d[(face + 2) % 3] / main].map(warp);
+    // One division (exact where callers scaled `main` to ±1).
+    let inverse = 1.0 / main;
+    let alpha = [first * inverse, second * inverse].map(warp);
     FacePoint { face, alpha }
 }
 

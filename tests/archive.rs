@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use bytemuck::{Pod, pod_read_unaligned};
 use qvis::archive::{self, Archive, ArchiveError, BuildParams, Header, SectionEntry, SectionKind};
-use qvis::archive::{VERSION, Verify};
+use qvis::archive::{Residence, VERSION, Verify};
 use qvis::direction::DirectionSet;
 use qvis::encoding::{Columns, EncodingKind, FrameColumns};
 use qvis::frame::{FrameParams, FrameSizing};
@@ -31,6 +31,8 @@ const FRAME: FrameParams = FrameParams {
     slices: 63,
 };
 const VERIFY: [Verify; 2] = [Verify::AtOpen, Verify::Lazy];
+/// Paired with [`VERIFY`] in the answer tests: each residence is checked, with either verification.
+const RESIDENCES: [Residence; 2] = [Residence::Mapped, Residence::Preloaded];
 const VARIANTS: [Variant; 2] = [Variant::Midpoint, Variant::Traced];
 
 /// The version field of the header.
@@ -561,8 +563,9 @@ fn archive_answers_equal_in_memory_encodings() {
                 ..params(encoding)
             };
             build_archive(&scene, &params, &path);
-            for verify in VERIFY {
-                let archive = open(&path, verify);
+            for (verify, residence) in VERIFY.into_iter().zip(RESIDENCES) {
+                let archive = Archive::open_in(&path, verify, residence)
+                    .unwrap_or_else(|e| panic!("opening {}: {e}", path.display()));
                 archive
                     .check_segments(&to_local(archive.index(), &segments), true)
                     .expect("an intact archive verifies");
@@ -573,7 +576,8 @@ fn archive_answers_equal_in_memory_encodings() {
                     "{what}: columns"
                 );
                 let got = answers(archive.index(), &segments);
-                assert_same_answers(&expected, &got, &format!("{what}, {verify:?}"));
+                let what = format!("{what}, {verify:?}, {residence:?}");
+                assert_same_answers(&expected, &got, &what);
             }
         }
     }

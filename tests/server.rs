@@ -908,6 +908,8 @@ fn a_rebuild_under_a_stream_of_queries_answers_old_or_new() {
     server.stop();
 }
 
+/// The second start also reads its archives into memory (`storage.preload`)
+/// instead of mapping them: the answers stay the same.
 #[test]
 fn a_restart_loads_archives_without_rebuilding() {
     let folders = Folders::with(&["ground_box", "thin_walls"]);
@@ -922,7 +924,7 @@ fn a_restart_loads_archives_without_rebuilding() {
     first.stop();
 
     let start = Instant::now();
-    let second = TestServer::ready(&folders, &[]);
+    let second = TestServer::ready(&folders, &[("QVIS__STORAGE__PRELOAD", "true")]);
     let ready_after = start.elapsed();
     assert!(
         ready_after < Duration::from_secs(10),

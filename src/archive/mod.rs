@@ -18,7 +18,7 @@ mod writer;
 pub use crate::encoding::SectionKind;
 pub use estimate::{BuildEstimate, estimate};
 pub use format::{ALIGN, Header, SectionEntry, VERSION};
-pub use reader::{Archive, Verify};
+pub use reader::{Archive, Residence, Verify};
 pub use writer::{BuildReport, Progress, build, build_with, rename_durably};
 
 use std::path::{Path, PathBuf};

@@ -42,6 +42,19 @@ pub enum Verify {
     Lazy,
 }
 
+/// Where an open archive's bytes live.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Residence {
+    /// Memory-mapped from the file: opens at once, pages come in on use and
+    /// the kernel may drop them again.
+    #[default]
+    Mapped,
+    /// Read into memory of its own at open, on 2 MiB pages where the kernel
+    /// gives them (transparent huge pages): fewer TLB misses per look-up,
+    /// at the price of reading the whole file and keeping it resident.
+    Preloaded,
+}
+
 /// An open archive: `Send + Sync`, share it behind an `Arc`.
 pub struct Archive {
     path: PathBuf,
@@ -56,17 +69,40 @@ pub struct Archive {
     bytes: OwnedBytes,
 }
 
+impl Residence {
+    /// [`Preloaded`](Self::Preloaded) when `preload`, else [`Mapped`](Self::Mapped).
+    pub fn preloading(preload: bool) -> Self {
+        match preload {
+            true => Self::Preloaded,
+            false => Self::Mapped,
+        }
+    }
+}
+
 impl Archive {
-    /// Open and validate an archive.
+    /// Open and validate a memory-mapped archive.
     pub fn open(path: &Path, verify: Verify) -> Result<Self, ArchiveError> {
-        let file = File::open(path).map_err(ArchiveError::io(path))?;
+        Self::open_in(path, verify, Residence::Mapped)
+    }
+
+    /// Open and validate an archive whose bytes live as `residence` says.
+    pub fn open_in(
+        path: &Path,
+        verify: Verify,
+        residence: Residence,
+    ) -> Result<Self, ArchiveError> {
+        let mut file = File::open(path).map_err(ArchiveError::io(path))?;
         let length = file.metadata().map_err(ArchiveError::io(path))?.len();
         let minimum = (size_of::<Header>() + size_of::<Footer>()) as u64;
         if length < minimum {
             let what = format!("{length} bytes, shorter than a header and a footer");
             return Err(ArchiveError::corrupt(path, what));
         }
-        let bytes = OwnedBytes::map(&file).map_err(ArchiveError::io(path))?;
+        let bytes = match residence {
+            Residence::Mapped => OwnedBytes::map(&file),
+            Residence::Preloaded => OwnedBytes::preload(&mut file, length as usize),
+        }
+        .map_err(ArchiveError::io(path))?;
         let layout = Layout::parse(path, &bytes)?;
         if verify == Verify::AtOpen {
             let bad = layout

@@ -15,6 +15,19 @@ use crate::query::pencil::PencilAnswer;
 use crate::query::{Answerer, LocalSegment};
 use crate::stats::Confusion;
 
+/// CPU seconds that this process's threads have run so far, where the
+/// system tells (Linux: `/proc/self/task/*/schedstat`, in nanoseconds).
+/// Beside wall time it tells a slow answer from a busy machine: time spent
+/// waiting for a core does not count.
+pub fn cpu_seconds() -> Option<f64> {
+    let tasks = std::fs::read_dir("/proc/self/task").ok()?;
+    let nanoseconds = tasks
+        .filter_map(|task| std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok())
+        .filter_map(|line| line.split_whitespace().next()?.parse::<u64>().ok())
+        .sum::<u64>();
+    Some(nanoseconds as f64 * 1e-9)
+}
+
 /// The two pools every throughput is measured on.
 pub struct Pools {
     /// One thread.

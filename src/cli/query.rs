@@ -4,7 +4,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use qvis::archive::{Archive, Verify};
+use qvis::archive::{Archive, Residence, Verify};
+use qvis::bench::measure::cpu_seconds;
 use qvis::query::{Answerer, Answers, DirectionMode, LocalSegment, QueryOptions, Variant};
 use qvis::reference::Reference;
 use qvis::stats::Confusion;
@@ -49,6 +50,10 @@ pub struct QueryArgs {
     /// Verify each direction's checksums on first use instead of all at open.
     #[arg(long)]
     lazy: bool,
+    /// Read the archive into memory (on 2 MiB pages where the kernel gives
+    /// them) instead of mapping it: fewer TLB misses per look-up.
+    #[arg(long)]
+    preload: bool,
 }
 
 pub fn run(args: &QueryArgs) -> Result<()> {
@@ -57,7 +62,7 @@ pub fn run(args: &QueryArgs) -> Result<()> {
     } else {
         Verify::AtOpen
     };
-    let archive = Archive::open(&args.archive, verify)?;
+    let archive = Archive::open_in(&args.archive, verify, Residence::preloading(args.preload))?;
     if let Some(path) = &args.pencils {
         archive.verify_all()?;
         return super::pencils::run(path, &archive, args.tolerance, args.exact.as_deref());
@@ -74,13 +79,14 @@ pub fn run(args: &QueryArgs) -> Result<()> {
     let answerer = archive
         .index()
         .answerer(options, DirectionMode::interpolating(args.interpolate));
-    let start = Instant::now();
+    let (start, cpu_start) = (Instant::now(), cpu_seconds());
     let answers = pool.install(|| answerer.answer_batch(&segments));
     let seconds = start.elapsed().as_secs_f64();
     println!(
-        "{} segments in {:.3} s: {:.2} M segments/s on {} threads ({:?}{})",
+        "{} segments in {:.3} s{}: {:.2} M segments/s on {} threads ({:?}{})",
         segments.len(),
         seconds,
+        cpu_note(cpu_start),
         segments.len() as f64 / seconds / 1e6,
         pool.current_num_threads(),
         args.variant,
@@ -140,9 +146,10 @@ fn compare_exact(
     let scene = super::scene_of_archive(archive, scene_path)?;
     let reference = Reference::new(&scene);
     // The archive's local frame and the scene's are the same origin (same content).
-    let start = Instant::now();
+    let (start, cpu_start) = (Instant::now(), cpu_seconds());
     let exact = pool.install(|| reference.answer_batch(segments)).occluded;
     let exact_seconds = start.elapsed().as_secs_f64();
+    let exact_cpu = cpu_note(cpu_start);
     let c = Confusion::of(&answers.occluded, &exact);
     let mean_error = answers
         .visibility()
@@ -152,7 +159,7 @@ fn compare_exact(
         .sum::<f64>()
         / segments.len().max(1) as f64;
     println!(
-        "exact (obvhs): {:.2} M segments/s; qvis is {:.2}× the exact reference",
+        "exact (obvhs){exact_cpu}: {:.2} M segments/s; qvis is {:.2}× the exact reference",
         segments.len() as f64 / exact_seconds / 1e6,
         exact_seconds / seconds
     );
@@ -164,4 +171,12 @@ fn compare_exact(
         mean_error
     );
     Ok(())
+}
+
+/// ` (C s of CPU)`: the CPU time this process spent since `start`, where the system tells.
+fn cpu_note(start: Option<f64>) -> String {
+    match (start, cpu_seconds()) {
+        (Some(start), Some(now)) => format!(" ({:.3} s of CPU)", now - start),
+        _ => String::new(),
+    }
 }

@@ -4,7 +4,8 @@
 //! archive's memory map — so encodings own their arrays with no lifetime,
 //! clone in O(1), and index them as plain slices (no indirection per access).
 //!
-//! This file holds the crate's only `unsafe` code.
+//! This file holds the crate's only `unsafe` code (with [`prefetch`], the
+//! one cache hint the query engine gives).
 //!
 //! Invariants:
 //! 1. An [`ArcSlice`]'s `ptr..ptr + len` lies inside memory that its `owner`
@@ -28,7 +29,7 @@ use std::ptr::NonNull;
 use std::sync::Arc;
 
 use bytemuck::{Pod, PodCastError};
-use memmap2::Mmap;
+use memmap2::{Mmap, MmapMut};
 
 /// An immutable array of `T` kept alive by a shared owner.
 pub struct ArcSlice<T> {
@@ -85,12 +86,52 @@ impl<T: Pod> ArcSlice<T> {
     }
 }
 
+impl<T> ArcSlice<T> {
+    /// Hint that element `index` will be read soon (nothing when it is out of bounds).
+    #[inline]
+    pub fn prefetch(&self, index: usize) {
+        if index < self.len {
+            // SAFETY: invariant 1 — `index < len`, so the pointer stays inside the owner's memory.
+            prefetch(unsafe { &*self.ptr.as_ptr().add(index) });
+        }
+    }
+}
+
+/// Hint that `value` will be read soon: its cache line is fetched into
+/// every cache level, and nothing else changes (a no-op off x86-64).
+#[inline(always)]
+pub fn prefetch<T>(value: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch has no architectural effect and never faults, and
+    // SSE, which provides it, is part of every x86-64 target.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>(std::ptr::from_ref(value).cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = value;
+}
+
 impl OwnedBytes {
     /// Map a whole file read-only.
     pub fn map(file: &File) -> io::Result<Self> {
         // SAFETY: invariant 2 — qvis never modifies a mapped archive.
         let map = Arc::new(unsafe { Mmap::map(file)? });
         Ok(Self::within(&map, map.clone()))
+    }
+
+    /// Read a whole file of `length` bytes into memory of its own, on 2 MiB
+    /// pages where the kernel gives them: a look-up's address translation
+    /// then hits the TLB, where 4 KiB pages of a large archive mostly miss.
+    pub fn preload(file: &mut File, length: usize) -> io::Result<Self> {
+        use std::io::Read;
+        let mut memory = MmapMut::map_anon(length)?;
+        #[cfg(target_os = "linux")]
+        // Only a hint: without transparent huge pages it changes nothing.
+        let _ = memory.advise(memmap2::Advice::HugePage);
+        file.read_exact(&mut memory)?;
+        let memory = Arc::new(memory.make_read_only()?);
+        Ok(Self::within(&memory, memory.clone()))
     }
 }
 

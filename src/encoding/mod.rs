@@ -23,7 +23,7 @@ pub mod quadtree;
 mod runs;
 
 pub use bits::BitColumns;
-pub use bytes::{ArcSlice, OwnedBytes};
+pub use bytes::{ArcSlice, OwnedBytes, prefetch};
 pub use codec::{Codec, DataCorruption, FrameShape, SectionKind, Sections};
 pub use depth_tree::DepthTree;
 pub use runs::RunTiles;
@@ -35,8 +35,27 @@ pub trait Columns: Send + Sync {
     /// Is any slice in `s1..=s2` of pixel (i, j) occupied?
     fn occluded(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool;
 
+    /// Hint that pixel (i, j) will be looked up soon, so that its memory is
+    /// on its way by then. Ignored for pixels outside the frame; by default
+    /// it does nothing.
+    #[inline]
+    fn prefetch(&self, i: u32, j: u32, stage: PrefetchStage) {
+        let _ = (i, j, stage);
+    }
+
     /// Bytes of the encoding's arrays.
     fn size_bytes(&self) -> usize;
+}
+
+/// How far along a column's chain of dependent loads a [`Columns::prefetch`]
+/// reaches: a look-up's index entry must arrive before its address of the
+/// data is known, so an engine asks for the index first and the data later.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PrefetchStage {
+    /// The column's entry in the encoding's index arrays.
+    Index,
+    /// The column's data, read through its (by now cached) index entry.
+    Data,
 }
 
 impl Columns for Occupancy {
@@ -225,6 +244,11 @@ impl Columns for FrameColumns {
     #[inline]
     fn occluded(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool {
         with_columns!(self, c => c.occluded(i, j, s1, s2))
+    }
+
+    #[inline]
+    fn prefetch(&self, i: u32, j: u32, stage: PrefetchStage) {
+        with_columns!(self, c => c.prefetch(i, j, stage))
     }
 
     fn size_bytes(&self) -> usize {

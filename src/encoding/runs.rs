@@ -24,7 +24,7 @@
 
 use super::bytes::ArcSlice;
 use super::codec::{Codec, DataCorruption, FrameShape, SectionKind, Sections};
-use super::{Columns, clamp_query};
+use super::{Columns, PrefetchStage, clamp_query};
 use crate::slice::Occupancy;
 
 /// Top bit of a tile's offset base: all its columns share one run list.
@@ -228,16 +228,28 @@ impl RunTiles {
     /// The runs of pixel (i, j), which lies inside the frame.
     #[inline]
     fn column(&self, i: u32, j: u32) -> &[[u16; 2]] {
-        let side = self.side;
-        let tiles_u = self.nu.div_ceil(side);
-        let t = ((j / side) * tiles_u + i / side) as usize;
+        let t = self.tile_of(i, j);
         let [base, offset_base] = self.tiles[t];
         let base = base as usize;
         if offset_base & UNIFORM != 0 {
             return &self.runs[base..self.tiles[t + 1][0] as usize];
         }
-        let k = offset_base as usize + ((j % side) * side + i % side) as usize;
+        let k = self.offset_of(offset_base, i, j);
         &self.runs[base + self.offsets[k] as usize..base + self.offsets[k + 1] as usize]
+    }
+
+    /// The tile holding pixel (i, j).
+    #[inline]
+    fn tile_of(&self, i: u32, j: u32) -> usize {
+        let side = self.side;
+        ((j / side) * self.nu.div_ceil(side) + i / side) as usize
+    }
+
+    /// Where pixel (i, j)'s run offset lies, in a mixed tile whose offsets start at `offset_base`.
+    #[inline]
+    fn offset_of(&self, offset_base: u32, i: u32, j: u32) -> usize {
+        let side = self.side;
+        offset_base as usize + ((j % side) * side + i % side) as usize
     }
 }
 
@@ -252,6 +264,25 @@ impl Columns for RunTiles {
             .iter()
             .find(|r| u32::from(r[1]) >= s1)
             .is_some_and(|r| u32::from(r[0]) <= s2)
+    }
+
+    /// Index: the pixel's run offset (its tile entry is small and cached);
+    /// data: the pixel's first run.
+    #[inline]
+    fn prefetch(&self, i: u32, j: u32, stage: PrefetchStage) {
+        if i >= self.nu || j >= self.nv {
+            return;
+        }
+        let [base, offset_base] = self.tiles[self.tile_of(i, j)];
+        let base = base as usize;
+        if offset_base & UNIFORM != 0 {
+            return self.runs.prefetch(base);
+        }
+        let k = self.offset_of(offset_base, i, j);
+        match stage {
+            PrefetchStage::Index => self.offsets.prefetch(k),
+            PrefetchStage::Data => self.runs.prefetch(base + self.offsets[k] as usize),
+        }
     }
 
     fn size_bytes(&self) -> usize {

@@ -339,6 +339,10 @@ impl<C: Columns> Index<C> {
             min: self.local_bounds.min - margin,
             max: self.local_bounds.max + margin,
         };
+        let inside = |p: DVec3| p.cmpge(area.min).all() && p.cmple(area.max).all();
+        if inside(seg.p0) && inside(seg.p1) {
+            return Some(*seg); // the common case, without a division
+        }
         let (mut t0, mut t1) = (0.0f64, 1.0f64);
         for axis in 0..3 {
             let (p, d) = (seg.p0[axis], delta[axis]);

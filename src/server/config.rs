@@ -45,6 +45,9 @@ pub struct StorageConfig {
     pub scenes: PathBuf,
     /// Archives (NAME.qvis), job records (jobs/) and uploads (scenes/).
     pub archives: PathBuf,
+    /// Read archives into memory (on 2 MiB pages where the kernel gives
+    /// them) instead of mapping them.
+    pub preload: bool,
 }
 
 /// `[workers]`.

@@ -12,7 +12,7 @@ use super::config::GpuMode;
 use super::jobs::{BuildRequest, Job, JobInfo, JobState};
 use super::registry;
 use crate::archive::{
-    self, Archive, ArchiveError, BuildEstimate, BuildParams, BuildReport, Verify,
+    self, Archive, ArchiveError, BuildEstimate, BuildParams, BuildReport, Residence, Verify,
 };
 use crate::frame::FrameSizing;
 use crate::scene::{ExternalFiles, LoadLimits, Scene, SceneError};
@@ -92,7 +92,7 @@ fn open_or_build(state: &Arc<AppState>, name: &str, source: &Path, resumed: Opti
     if !path.exists() {
         return rebuild_after_stop(state, name, resumed, true);
     }
-    match Archive::open(&path, Verify::AtOpen) {
+    match Archive::open_in(&path, Verify::AtOpen, residence(state)) {
         Ok(archive) => {
             let current = load_scene(state, source).map(|s| archive.built_from(&s));
             if matches!(current, Ok(false)) {
@@ -268,9 +268,10 @@ fn run_build(
             ControlFlow::Continue(())
         }
     })?;
-    let archive = Archive::open(&staged, Verify::AtOpen).inspect_err(|_| {
-        let _ = std::fs::remove_file(&staged);
-    })?;
+    let archive =
+        Archive::open_in(&staged, Verify::AtOpen, residence(state)).inspect_err(|_| {
+            let _ = std::fs::remove_file(&staged);
+        })?;
     Ok((archive, report))
 }
 
@@ -502,4 +503,9 @@ pub fn load_limits(state: &AppState, source: &Path) -> LoadLimits {
         max_triangles: state.config.limits.triangles,
         ..LoadLimits::default()
     }
+}
+
+/// Where the server keeps open archives (`storage.preload`).
+fn residence(state: &AppState) -> Residence {
+    Residence::preloading(state.config.storage.preload)
 }
