@@ -37,6 +37,10 @@ pub struct RunTiles {
     nv: u32,
     slices: u32,
     side: u32,
+    /// log2 of `side` (a power of two), so that a look-up shifts where it would divide.
+    shift: u32,
+    /// Tiles per row of the tile grid.
+    tiles_u: u32,
     tiles: ArcSlice<[u32; 2]>,
     offsets: ArcSlice<u16>,
     runs: ArcSlice<[u16; 2]>,
@@ -73,15 +77,12 @@ impl Codec for RunTiles {
             }
         }
         tiles.push([runs.len() as u32, offsets.len() as u32]);
-        Self {
-            nu,
-            nv,
-            slices: d,
-            side,
-            tiles: ArcSlice::from_vec(tiles),
-            offsets: ArcSlice::from_vec(offsets),
-            runs: ArcSlice::from_vec(runs),
-        }
+        Self::assemble(
+            [nu, nv, d, side],
+            ArcSlice::from_vec(tiles),
+            ArcSlice::from_vec(offsets),
+            ArcSlice::from_vec(runs),
+        )
     }
 
     /// The tile side, which the slice count fixes.
@@ -99,15 +100,13 @@ impl Codec for RunTiles {
     }
 
     fn read(shape: FrameShape, sections: &Sections<'_>) -> Result<Self, DataCorruption> {
-        Ok(Self {
-            nu: shape.nu,
-            nv: shape.nv,
-            slices: shape.slices,
-            side: shape.param,
-            tiles: sections.array(SectionKind::RunTiles)?,
-            offsets: sections.array(SectionKind::RunOffsets)?,
-            runs: sections.array(SectionKind::Runs)?,
-        })
+        check_side(shape.param, shape.slices)?;
+        Ok(Self::assemble(
+            [shape.nu, shape.nv, shape.slices, shape.param],
+            sections.array(SectionKind::RunTiles)?,
+            sections.array(SectionKind::RunOffsets)?,
+            sections.array(SectionKind::Runs)?,
+        ))
     }
 
     /// Check that stored parts cannot send a lookup out of bounds: one tile
@@ -115,14 +114,9 @@ impl Codec for RunTiles {
     /// count, and each mixed tile's offsets inside the array, rising, and
     /// within the tile's runs; runs inside the frame's slices.
     fn validate(&self) -> Result<(), DataCorruption> {
-        use SectionKind::{Frame, RunOffsets, RunTiles as Tiles, Runs};
+        use SectionKind::{RunOffsets, RunTiles as Tiles, Runs};
         let bad = |section, what: String| Err(DataCorruption::new(section, what));
-        if self.side != tile_side(self.slices) {
-            return bad(
-                Frame,
-                format!("tile side {} for {} slices", self.side, self.slices),
-            );
-        }
+        check_side(self.side, self.slices)?;
         let count = (self.nu.div_ceil(self.side) * self.nv.div_ceil(self.side)) as usize;
         if self.tiles.len() != count + 1 {
             let what = format!("{} tile entries for {count} tiles", self.tiles.len());
@@ -160,6 +154,18 @@ impl Codec for RunTiles {
             Some(r) => bad(Runs, format!("run {r:?} outside {} slices", self.slices)),
             None => Ok(()),
         }
+    }
+}
+
+/// The tile side must be the one `slices` fixes: look-ups shift by it, and
+/// their run offsets must fit in u16.
+fn check_side(side: u32, slices: u32) -> Result<(), DataCorruption> {
+    match side == tile_side(slices) {
+        true => Ok(()),
+        false => Err(DataCorruption::new(
+            SectionKind::Frame,
+            format!("tile side {side} for {slices} slices"),
+        )),
     }
 }
 
@@ -205,6 +211,27 @@ fn tile_pixels(
 }
 
 impl RunTiles {
+    /// The encoding of `[nu, nv, slices, side]` pixels, slices and tile side
+    /// (a [`tile_side`], so a power of two) from its arrays.
+    fn assemble(
+        [nu, nv, slices, side]: [u32; 4],
+        tiles: ArcSlice<[u32; 2]>,
+        offsets: ArcSlice<u16>,
+        runs: ArcSlice<[u16; 2]>,
+    ) -> Self {
+        Self {
+            nu,
+            nv,
+            slices,
+            side,
+            shift: side.trailing_zeros(),
+            tiles_u: nu.div_ceil(side),
+            tiles,
+            offsets,
+            runs,
+        }
+    }
+
     /// Pixels per side of a tile.
     pub fn side(&self) -> u32 {
         self.side
@@ -241,15 +268,14 @@ impl RunTiles {
     /// The tile holding pixel (i, j).
     #[inline]
     fn tile_of(&self, i: u32, j: u32) -> usize {
-        let side = self.side;
-        ((j / side) * self.nu.div_ceil(side) + i / side) as usize
+        ((j >> self.shift) * self.tiles_u + (i >> self.shift)) as usize
     }
 
     /// Where pixel (i, j)'s run offset lies, in a mixed tile whose offsets start at `offset_base`.
     #[inline]
     fn offset_of(&self, offset_base: u32, i: u32, j: u32) -> usize {
-        let side = self.side;
-        offset_base as usize + ((j % side) * side + i % side) as usize
+        let mask = (1 << self.shift) - 1;
+        offset_base as usize + (((j & mask) << self.shift) + (i & mask)) as usize
     }
 }
 

@@ -6,15 +6,16 @@
 //!
 //! 1. **Map** (in parallel, per chunk of the batch): each segment is mapped
 //!    once ([`Index::map_nearest`]: cut part, nearest direction, voxel ends),
-//!    and the chunk's segments are grouped by direction with a counting sort.
+//!    and the chunk's entries are grouped by direction with a counting sort.
 //! 2. **Look up** (in parallel, per direction): a direction's segments from
 //!    every chunk of the *whole* batch are looked up together
 //!    ([`Index::occluded_mapped`]), so one frame's columns (a few hundred
 //!    kilobytes) are read at a time and stay in the core's cache. The
 //!    look-ups a few places ahead are prefetched in two stages
-//!    ([`Columns::prefetch`]): first the segment's mapping and its midpoint
-//!    column's index entry, then that column's data, so that several misses
-//!    are in flight per core rather than one. (Ordering a direction's
+//!    ([`Columns::prefetch`]): first the index entry of the column under
+//!    the segment's midpoint, then that column's data, so that several
+//!    misses are in flight per core rather than one. Entries are read in
+//!    sequence (a random read of each would miss the TLB). (Ordering a direction's
 //!    segments by image position as well was measured slower: once a frame
 //!    stays cached, the sort costs more than it saves.)
 //!
@@ -33,28 +34,31 @@ use crate::encoding::{Columns, PrefetchStage};
 /// almost nothing among so few segments.
 pub(crate) const SMALL: usize = 256;
 
-/// Most segments mapped in one chunk of the first pass (the chunk's entry
-/// numbers fit in 16 bits of a record).
+/// Most segments mapped in one chunk of the first pass: their entries
+/// (64 bytes each, 4 MiB) stay in the cache and the TLB between mapping
+/// and grouping.
 const CHUNK: usize = 1 << 16;
 
-/// Look-ups between a segment's first prefetch (index entry, mapping) and
-/// its second (column data); the first runs twice this far ahead.
+/// Look-ups between a segment's first prefetch (its column's index entry)
+/// and its second (the column's data); the first runs twice this far ahead.
 const AHEAD: usize = 8;
 
-/// One segment of a chunk, mapped, with its place in the batch.
+/// One segment, mapped, with its place in the batch and its first pixel.
+#[derive(Clone, Copy)]
 struct Entry {
     mapped: Mapped,
     slot: u32,
+    /// [`midpoint_pixel`], where the look-up's prefetches aim.
+    pixel: u32,
 }
 
 /// The first pass's result for one chunk of the batch.
 struct Chunk {
-    /// The chunk's segments that need a look-up, in the batch's order.
+    /// The chunk's segments that need a look-up, grouped by direction: those
+    /// of direction k are `entries[starts[k]..starts[k + 1]]`, so the second
+    /// pass reads them in sequence.
     entries: Vec<Entry>,
-    /// Per direction k, the records of its entries are `records[starts[k]..starts[k + 1]]`.
     starts: Vec<u32>,
-    /// `prefetch pixel << 32 | entry`, grouped by direction.
-    records: Vec<u64>,
 }
 
 /// Is each segment occluded (nearest direction, `options`)? In parallel on
@@ -74,99 +78,101 @@ pub(crate) fn occluded_until<C: Columns, K: Checkpoint>(
     let chunks = segments
         .par_chunks(chunk)
         .enumerate()
-        .map(|(c, part)| {
+        .map_init(Vec::new, |mapped, (c, part)| {
             checkpoint.check()?;
-            Ok(Chunk::map(index, part, c * chunk))
+            Ok(Chunk::map(index, part, c * chunk, mapped))
         })
         .collect::<Result<Vec<_>, _>>()?;
     let occluded: Vec<AtomicBool> = segments.iter().map(|_| AtomicBool::new(false)).collect();
-    (0..index.frames.len())
-        .into_par_iter()
-        .try_for_each_init(Vec::new, |records, k| {
-            checkpoint.check()?;
-            look_up_direction(index, options, &chunks, k, records, &occluded);
-            Ok(())
-        })?;
+    (0..index.frames.len()).into_par_iter().try_for_each(|k| {
+        checkpoint.check()?;
+        look_up_direction(index, options, &chunks, k, &occluded);
+        Ok(())
+    })?;
     Ok(occluded.into_iter().map(AtomicBool::into_inner).collect())
 }
 
 impl Chunk {
-    /// Map the segments of `part`, which starts at `first` in the batch, and
-    /// group them by direction.
-    fn map<C: Columns>(index: &Index<C>, part: &[LocalSegment], first: usize) -> Self {
-        let mut entries = Vec::with_capacity(part.len());
-        let mut pixels = Vec::with_capacity(part.len());
-        for (n, segment) in part.iter().enumerate() {
-            if let Some(mapped) = index.map_nearest(segment) {
-                pixels.push(midpoint_pixel(&mapped));
-                let slot = (first + n) as u32;
-                entries.push(Entry { mapped, slot });
-            }
-        }
+    /// Map the segments of `part`, which starts at `first` in the batch
+    /// (`scratch`: a reusable buffer), and group them by direction.
+    fn map<C: Columns>(
+        index: &Index<C>,
+        part: &[LocalSegment],
+        first: usize,
+        scratch: &mut Vec<Entry>,
+    ) -> Self {
+        scratch.clear();
+        scratch.extend(
+            part.iter()
+                .zip(first as u32..)
+                .filter_map(|(segment, slot)| {
+                    let mapped = index.map_nearest(segment)?;
+                    let pixel = midpoint_pixel(&mapped);
+                    Some(Entry {
+                        mapped,
+                        slot,
+                        pixel,
+                    })
+                }),
+        );
         let mut starts = vec![0u32; index.frames.len() + 1];
-        for entry in &entries {
+        for entry in scratch.iter() {
             starts[entry.mapped.k + 1] += 1;
         }
         for k in 1..starts.len() {
             starts[k] += starts[k - 1];
         }
         let mut next = starts.clone();
-        let mut records = vec![0u64; entries.len()];
-        for (n, (entry, pixel)) in entries.iter().zip(pixels).enumerate() {
+        let mut entries = vec![Entry::UNUSED; scratch.len()];
+        for entry in scratch.iter() {
             let at = &mut next[entry.mapped.k];
-            records[*at as usize] = u64::from(pixel) << 32 | n as u64;
+            entries[*at as usize] = *entry;
             *at += 1;
         }
-        Self {
-            entries,
-            starts,
-            records,
-        }
+        Self { entries, starts }
     }
 
-    /// The records of direction `k`.
-    fn records_of(&self, k: usize) -> &[u64] {
-        &self.records[self.starts[k] as usize..self.starts[k + 1] as usize]
+    /// The entries of direction `k`.
+    fn of(&self, k: usize) -> &[Entry] {
+        &self.entries[self.starts[k] as usize..self.starts[k + 1] as usize]
     }
 }
 
-/// Answer every segment of direction `k`, from every chunk (`records` is
-/// the thread's reusable buffer).
+impl Entry {
+    /// What a grouped chunk holds before its entries are scattered into it.
+    const UNUSED: Self = Self {
+        mapped: Mapped {
+            k: 0,
+            q0: glam::DVec3::ZERO,
+            q1: glam::DVec3::ZERO,
+        },
+        slot: 0,
+        pixel: 0,
+    };
+}
+
+/// Answer every segment of direction `k`, from every chunk in turn, with
+/// each look-up's column prefetched while the ones before it run.
 fn look_up_direction<C: Columns>(
     index: &Index<C>,
     options: &QueryOptions,
     chunks: &[Chunk],
     k: usize,
-    records: &mut Vec<u64>,
     occluded: &[AtomicBool],
 ) {
-    records.clear();
-    for (c, chunk) in chunks.iter().enumerate() {
-        // Entry n of chunk c as one 32-bit number: CHUNK is 2^16.
-        let id = (c as u64) << 16;
-        records.extend(chunk.records_of(k).iter().map(|&r| r | id));
-    }
-    if records.is_empty() {
-        return;
-    }
     let columns = &index.columns[k];
-    let entry = |record: u64| {
-        let id = record as u32;
-        &chunks[(id >> 16) as usize].entries[(id & 0xffff) as usize]
+    let entries = || chunks.iter().flat_map(|chunk| chunk.of(k));
+    let prefetch = |entry: &Entry, stage| {
+        columns.prefetch(entry.pixel & 0xffff, entry.pixel >> 16, stage);
     };
-    let prefetch = |record: u64, stage| {
-        let pixel = (record >> 32) as u32;
-        columns.prefetch(pixel & 0xffff, pixel >> 16, stage);
-    };
-    for (n, &record) in records.iter().enumerate() {
-        if let Some(&far) = records.get(n + 2 * AHEAD) {
-            crate::encoding::prefetch(entry(far));
-            prefetch(far, PrefetchStage::Index);
+    let (mut near, mut far) = (entries().skip(AHEAD), entries().skip(2 * AHEAD));
+    for entry in entries() {
+        if let Some(ahead) = far.next() {
+            prefetch(ahead, PrefetchStage::Index);
         }
-        if let Some(&near) = records.get(n + AHEAD) {
-            prefetch(near, PrefetchStage::Data);
+        if let Some(ahead) = near.next() {
+            prefetch(ahead, PrefetchStage::Data);
         }
-        let entry = entry(record);
         if index.occluded_mapped(&entry.mapped, options) {
             occluded[entry.slot as usize].store(true, Ordering::Relaxed);
         }
