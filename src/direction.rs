@@ -158,8 +158,9 @@ impl DirectionSet {
         let p = face_point(d);
         let r = self.resolution as usize;
         let [i, j] = p.alpha.map(|a| {
-            let x = ((a + 1.0) * 0.5 * r as f64).floor();
-            (x.max(0.0) as usize).min(r - 1)
+            // Truncation is the floor where it matters (x ≥ 0); below, both clamp to 0.
+            let x = (a + 1.0) * 0.5 * r as f64;
+            (x as usize).min(r - 1)
         });
         (p.face * r + j) * r + i
     }
