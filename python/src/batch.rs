@@ -1,0 +1,182 @@
+//! The queries of one call, from whichever form a segment method was given:
+//! `segments` of shape (N, 6), `p0` and `p1` of shape (N, 3), or Embree's
+//! ray form `org`, `dir` (N, 3), `tnear` and `tfar` (N,) or scalars.
+//!
+//! Arrays are read through `numpy.ascontiguousarray(x, dtype=float32)`, which
+//! hands a C-contiguous float32 array over as it is (no copy) and converts
+//! anything else (float64, lists, strided views) once. Shapes are checked
+//! here; finiteness and range by the library's own validation, so that an
+//! array and an HTTP body are refused for the same reasons in the same words.
+
+use numpy::{PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+use qvis::query::{QueryOptions, check_tolerance};
+use qvis::wire::{Layout, Ray, SegmentsRequest, encode_rays, encode_segments};
+use qvis::{Archive, LocalSegment, Segment};
+
+use crate::{errors, json};
+
+/// The arrays a segment method was called with, as given.
+pub struct Forms<'py> {
+    pub segments: Option<Bound<'py, PyAny>>,
+    pub p0: Option<Bound<'py, PyAny>>,
+    pub p1: Option<Bound<'py, PyAny>>,
+    pub org: Option<Bound<'py, PyAny>>,
+    pub dir: Option<Bound<'py, PyAny>>,
+    pub tnear: Option<Bound<'py, PyAny>>,
+    pub tfar: Option<Bound<'py, PyAny>>,
+}
+
+const FORMS: &str =
+    "give segments (N, 6), or p0 and p1 (N, 3), or org and dir (N, 3) with tfar (and tnear)";
+
+impl Forms<'_> {
+    /// The batch: segments in the first two forms, rays in the third.
+    pub fn request(&self) -> PyResult<SegmentsRequest> {
+        let rays_only = self.tnear.is_some() || self.tfar.is_some();
+        let request = match (&self.segments, &self.p0, &self.p1, &self.org, &self.dir) {
+            (Some(s), None, None, None, None) if !rays_only => SegmentsRequest {
+                segments: rows::<6>(s, "segments")?,
+                ..SegmentsRequest::default()
+            },
+            (None, Some(p0), Some(p1), None, None) if !rays_only => SegmentsRequest {
+                segments: pairs(&rows::<3>(p0, "p0")?, &rows::<3>(p1, "p1")?)?,
+                ..SegmentsRequest::default()
+            },
+            (None, None, None, Some(org), Some(dir)) => SegmentsRequest {
+                rays: self.rays(&rows::<3>(org, "org")?, &rows::<3>(dir, "dir")?)?,
+                ..SegmentsRequest::default()
+            },
+            _ => return Err(errors::value(FORMS)),
+        };
+        Ok(request)
+    }
+
+    fn rays(&self, org: &[[f32; 3]], dir: &[[f32; 3]]) -> PyResult<Vec<Ray>> {
+        same_length(org.len(), dir.len(), "org", "dir")?;
+        let n = org.len();
+        let tfar = match &self.tfar {
+            Some(tfar) => per_ray(tfar, n, "tfar")?,
+            None => return Err(errors::value(FORMS)),
+        };
+        let tnear = match &self.tnear {
+            Some(tnear) => per_ray(tnear, n, "tnear")?,
+            None => vec![0.0; n],
+        };
+        Ok((0..n)
+            .map(|k| Ray {
+                origin: org[k],
+                direction: dir[k],
+                tnear: tnear[k],
+                tfar: tfar[k],
+            })
+            .collect())
+    }
+}
+
+/// `value` as a C-contiguous float32 array, without a copy when it is one.
+fn float32<'py>(value: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArrayDyn<'py, f32>> {
+    let py = value.py();
+    let numpy = py.import("numpy")?;
+    let dtype = numpy.getattr("float32")?;
+    let array = numpy.call_method1("ascontiguousarray", (value, dtype))?;
+    Ok(array.cast_into::<PyArrayDyn<f32>>()?.readonly())
+}
+
+/// The rows of an (N, `W`) array.
+fn rows<const W: usize>(value: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<[f32; W]>> {
+    let array = float32(value)?;
+    let shape = array.shape();
+    if shape.len() != 2 || shape[1] != W {
+        return Err(errors::value(format!(
+            "{name} must have shape (N, {W}), not {}",
+            tuple(shape)
+        )));
+    }
+    let (rows, _) = contiguous(&array)?.as_chunks::<W>();
+    Ok(rows.to_vec())
+}
+
+/// One value per ray: an (N,) array, or one value (a scalar) for all.
+fn per_ray(value: &Bound<'_, PyAny>, n: usize, name: &str) -> PyResult<Vec<f32>> {
+    let array = float32(value)?;
+    let values = contiguous(&array)?;
+    match (array.ndim(), values) {
+        (0 | 1, &[one]) => Ok(vec![one; n]),
+        (1, values) if values.len() == n => Ok(values.to_vec()),
+        _ => Err(errors::value(format!(
+            "{name} must be a number or have shape ({n},), not {}",
+            tuple(array.shape())
+        ))),
+    }
+}
+
+/// A shape as Python writes it: `(3,)`, `(3, 5)`.
+fn tuple(shape: &[usize]) -> String {
+    match shape {
+        [n] => format!("({n},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+fn contiguous<'a>(array: &'a PyReadonlyArrayDyn<'_, f32>) -> PyResult<&'a [f32]> {
+    array.as_slice().map_err(errors::value)
+}
+
+/// Segments `p0[k] → p1[k]`.
+fn pairs(p0: &[[f32; 3]], p1: &[[f32; 3]]) -> PyResult<Vec<[f32; 6]>> {
+    same_length(p0.len(), p1.len(), "p0", "p1")?;
+    Ok(p0
+        .iter()
+        .zip(p1)
+        .map(|(&[x0, y0, z0], &[x1, y1, z1])| [x0, y0, z0, x1, y1, z1])
+        .collect())
+}
+
+fn same_length(a: usize, b: usize, name_a: &str, name_b: &str) -> PyResult<()> {
+    match a == b {
+        true => Ok(()),
+        false => Err(errors::value(format!(
+            "{name_a} and {name_b} must have the same length, not {a} and {b}"
+        ))),
+    }
+}
+
+/// The batch validated and in the archive's local coordinates; a record that
+/// is not finite or out of range is a `ValueError` naming it.
+pub fn local(request: &SegmentsRequest, archive: &Archive) -> PyResult<Vec<LocalSegment>> {
+    let index = archive.index();
+    request
+        .to_local(index.origin, &index.local_bounds)
+        .map_err(errors::value)
+}
+
+/// The batch as a binary body (`proto/wire.md`) and its record layout.
+pub fn body(request: &SegmentsRequest) -> (Layout, Vec<u8>) {
+    match request.rays.is_empty() {
+        true => {
+            let segments: Vec<Segment> = request
+                .segments
+                .iter()
+                .map(|&s| Segment::from_array(s))
+                .collect();
+            (Layout::Segments, encode_segments(&segments))
+        }
+        false => (Layout::Rays, encode_rays(&request.rays)),
+    }
+}
+
+/// The options of a segment method, checked.
+pub fn options(variant_name: &str, tolerance: f64) -> PyResult<QueryOptions> {
+    Ok(QueryOptions {
+        variant: json::named(variant_name, "variant", "\"traced\" or \"midpoint\"")?,
+        endpoint_tolerance: check_tolerance(tolerance).map_err(errors::value)?,
+    })
+}
