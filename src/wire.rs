@@ -246,11 +246,12 @@ impl SegmentsRequest {
             .iter()
             .map(|&s| Segment::from_array(s).to_local(origin));
         let rays = self.rays.iter().map(|r| r.to_local(origin, bounds));
-        segments
-            .chain(rays)
-            .enumerate()
-            .map(|(index, s)| s.map_err(|error| WireError::Record { index, error }))
-            .collect()
+        // Allocated once: collecting `Result`s would grow the vector by doubling.
+        let mut local = Vec::with_capacity(self.len());
+        for (index, s) in segments.chain(rays).enumerate() {
+            local.push(s.map_err(|error| WireError::Record { index, error })?);
+        }
+        Ok(local)
     }
 }
 

@@ -13,7 +13,7 @@ use qvis::query::{DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, check_tolerance};
 use qvis::wire::PencilOutcome;
 use qvis::{Answerer, Answers};
 
-use crate::batch::{self, Forms};
+use crate::batch::{self, Forms, Local};
 use crate::{errors, json};
 
 /// An archive (`.qvis`, from `qvis.build` or `qvis build`), memory-mapped.
@@ -80,8 +80,10 @@ impl Archive {
             tnear,
             tfar,
         };
-        let answers = self.answer(py, &forms, variant, tolerance, threads, false)?;
-        Ok(PyArray1::from_vec(py, answers.occluded))
+        let answers = self.answer(py, &forms, variant, tolerance, threads, false, |a| {
+            a.occluded
+        })?;
+        Ok(PyArray1::from_vec(py, answers))
     }
 
     /// The visibility of each segment over the interpolated directions: a
@@ -114,8 +116,16 @@ impl Archive {
             tnear,
             tfar,
         };
-        let answers = self.answer(py, &forms, variant, tolerance, threads, true)?;
-        Ok(PyArray1::from_vec(py, answers.into_visibility()))
+        let answers = self.answer(
+            py,
+            &forms,
+            variant,
+            tolerance,
+            threads,
+            true,
+            Answers::into_visibility,
+        )?;
+        Ok(PyArray1::from_vec(py, answers))
     }
 
     /// Answer pencil queries: a list of dicts as the HTTP API's `pencils`
@@ -137,10 +147,14 @@ impl Archive {
         let answers = py.detach(|| {
             archive.verify_all().map_err(errors::archive)?;
             let index = archive.index();
-            on_threads(threads, || {
+            let answer_all = || {
                 pencil::answer_all(&queries, index.origin, |p| {
                     pencil::approximate(index, p, tolerance)
                 })
+            };
+            Ok::<_, PyErr>(match pool(threads)? {
+                Some(pool) => pool.install(answer_all),
+                None => answer_all(),
             })
         })?;
         let outcomes: Vec<PencilOutcome> = answers.into_iter().map(PencilOutcome::from).collect();
@@ -214,9 +228,17 @@ impl Archive {
     }
 }
 
+/// Segments converted and answered at a time. One buffer of their local
+/// form (12 MiB) serves every piece of a call: a fresh batch-sized buffer
+/// costs more in page faults than the conversion itself, and this one stays
+/// under the allocator's threshold for handing memory back to the system.
+const PIECE: usize = 1 << 18;
+
 impl Archive {
-    /// The answers to a call's batch, the GIL released while they are computed.
-    fn answer(
+    /// The answers to a call's batch, piece by piece: each converted under
+    /// the GIL and answered with it released; `take` keeps what the call returns.
+    #[allow(clippy::too_many_arguments)]
+    fn answer<T: Send>(
         &self,
         py: Python<'_>,
         forms: &Forms<'_>,
@@ -224,32 +246,42 @@ impl Archive {
         tolerance: f64,
         threads: Option<usize>,
         interpolate: bool,
-    ) -> PyResult<Answers> {
+        take: fn(Answers) -> Vec<T>,
+    ) -> PyResult<Vec<T>> {
         let options = batch::options(variant, tolerance)?;
-        let segments = batch::local(&forms.request()?, &self.archive)?;
         let archive = &self.archive;
-        py.detach(|| {
-            archive
-                .check_segments(&segments, interpolate)
-                .map_err(errors::archive)?;
-            let answerer = archive
-                .index()
-                .answerer(options, DirectionMode::interpolating(interpolate));
-            on_threads(threads, || answerer.answer_batch(&segments))
-        })
+        let batch = Local::of(forms, archive)?;
+        let pool = pool(threads)?;
+        let answerer = archive
+            .index()
+            .answerer(options, DirectionMode::interpolating(interpolate));
+        let n = batch.len();
+        let (mut answers, mut buffer) = (Vec::with_capacity(n), Vec::new());
+        for start in (0..n).step_by(PIECE) {
+            let segments = batch.piece(start..n.min(start + PIECE), archive, &mut buffer)?;
+            let piece = py.detach(|| {
+                archive
+                    .check_segments(segments, interpolate)
+                    .map_err(errors::archive)?;
+                Ok::<_, PyErr>(match &pool {
+                    Some(pool) => pool.install(|| answerer.answer_batch(segments)),
+                    None => answerer.answer_batch(segments),
+                })
+            })?;
+            answers.extend(take(piece));
+        }
+        Ok(answers)
     }
 }
 
-/// `work` on `threads` threads (0: all cores), or on the global pool.
-fn on_threads<T: Send>(threads: Option<usize>, work: impl FnOnce() -> T + Send) -> PyResult<T> {
-    match threads {
-        None => Ok(work()),
-        Some(n) => {
-            let pool = rayon::ThreadPoolBuilder::new()
+/// A pool of `threads` threads (0: all cores), or `None` for the global pool.
+fn pool(threads: Option<usize>) -> PyResult<Option<rayon::ThreadPool>> {
+    threads
+        .map(|n| {
+            rayon::ThreadPoolBuilder::new()
                 .num_threads(n)
                 .build()
-                .map_err(errors::value)?;
-            Ok(pool.install(work))
-        }
-    }
+                .map_err(errors::value)
+        })
+        .transpose()
 }

@@ -10,8 +10,8 @@
 
 use numpy::{PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use qvis::query::{QueryOptions, check_tolerance};
-use qvis::wire::{Layout, Ray, SegmentsRequest, encode_rays, encode_segments};
+use qvis::query::{MAX_COORDINATE, QueryOptions, check_tolerance};
+use qvis::wire::{Layout, Ray, SegmentsRequest, WireError, encode_rays, encode_segments};
 use qvis::{Archive, LocalSegment, Segment};
 
 use crate::{errors, json};
@@ -83,8 +83,11 @@ fn float32<'py>(value: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArrayDyn<'py, f
     Ok(array.cast_into::<PyArrayDyn<f32>>()?.readonly())
 }
 
-/// The rows of an (N, `W`) array.
-fn rows<const W: usize>(value: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<[f32; W]>> {
+/// `value` as an (N, `W`) float32 array, its shape checked.
+fn table<'py, const W: usize>(
+    value: &Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<PyReadonlyArrayDyn<'py, f32>> {
     let array = float32(value)?;
     let shape = array.shape();
     if shape.len() != 2 || shape[1] != W {
@@ -93,8 +96,13 @@ fn rows<const W: usize>(value: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<[f
             tuple(shape)
         )));
     }
-    let (rows, _) = contiguous(&array)?.as_chunks::<W>();
-    Ok(rows.to_vec())
+    Ok(array)
+}
+
+/// The rows of an (N, `W`) array.
+fn rows<const W: usize>(value: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<[f32; W]>> {
+    let array = table::<W>(value, name)?;
+    Ok(contiguous(&array)?.as_chunks::<W>().0.to_vec())
 }
 
 /// One value per ray: an (N,) array, or one value (a scalar) for all.
@@ -149,13 +157,86 @@ fn same_length(a: usize, b: usize, name_a: &str, name_b: &str) -> PyResult<()> {
     }
 }
 
-/// The batch validated and in the archive's local coordinates; a record that
-/// is not finite or out of range is a `ValueError` naming it.
-pub fn local(request: &SegmentsRequest, archive: &Archive) -> PyResult<Vec<LocalSegment>> {
-    let index = archive.index();
-    request
-        .to_local(index.origin, &index.local_bounds)
-        .map_err(errors::value)
+/// A call's batch on its way to an archive: the common (N, 6) array, read
+/// in place and converted piece by piece, or any other form converted whole.
+pub enum Local<'py> {
+    /// An (N, 6) float32 array, in numpy's memory.
+    Rows(PyReadonlyArrayDyn<'py, f32>),
+    /// Validated segments in the archive's local coordinates.
+    Converted(Vec<LocalSegment>),
+}
+
+impl<'py> Local<'py> {
+    /// The batch of `forms` for `archive`; a ray or a segment of another form
+    /// that is not finite or out of range is a `ValueError` naming it.
+    pub fn of(forms: &Forms<'py>, archive: &Archive) -> PyResult<Self> {
+        let index = archive.index();
+        match forms {
+            Forms {
+                segments: Some(segments),
+                p0: None,
+                p1: None,
+                org: None,
+                dir: None,
+                tnear: None,
+                tfar: None,
+            } => Ok(Self::Rows(table::<6>(segments, "segments")?)),
+            _ => Ok(Self::Converted(
+                forms
+                    .request()?
+                    .to_local(index.origin, &index.local_bounds)
+                    .map_err(errors::value)?,
+            )),
+        }
+    }
+
+    /// Segments in the batch.
+    pub fn len(&self) -> usize {
+        match self {
+            Self::Rows(array) => array.shape()[0],
+            Self::Converted(segments) => segments.len(),
+        }
+    }
+
+    /// Segments `range` validated and local, converted into `buffer` when
+    /// they are rows; a row that is not finite or out of range is a
+    /// `ValueError` naming it.
+    pub fn piece<'a>(
+        &'a self,
+        range: std::ops::Range<usize>,
+        archive: &Archive,
+        buffer: &'a mut Vec<LocalSegment>,
+    ) -> PyResult<&'a [LocalSegment]> {
+        let array = match self {
+            Self::Converted(segments) => return Ok(&segments[range]),
+            Self::Rows(array) => array,
+        };
+        let (rows, _) = contiguous(array)?.as_chunks::<6>();
+        let origin = archive.index().origin;
+        buffer.clear();
+        buffer.reserve(range.len());
+        for (index, &row) in rows[range.clone()].iter().enumerate() {
+            // `Segment::to_local`, inlined for the rows it accepts (every
+            // coordinate finite and within ±MAX_COORDINATE): a call per row
+            // would cost more than the arithmetic. It judges, and words, the rest.
+            let segment = Segment::from_array(row);
+            if row.iter().all(|v| v.abs() <= MAX_COORDINATE) {
+                buffer.push(LocalSegment {
+                    p0: segment.p0.as_dvec3() - origin,
+                    p1: segment.p1.as_dvec3() - origin,
+                });
+                continue;
+            }
+            match segment.to_local(origin) {
+                Ok(segment) => buffer.push(segment),
+                Err(error) => {
+                    let index = range.start + index;
+                    return Err(errors::value(WireError::Record { index, error }));
+                }
+            }
+        }
+        Ok(buffer)
+    }
 }
 
 /// The batch as a binary body (`proto/wire.md`) and its record layout.
