@@ -64,8 +64,8 @@ def ground_rays(
 
 
 def ambient_occlusion(
-    occluded: Callable[..., np.ndarray], bounds, size: int = 160, samples: int = 32,
-    reach: float = 4.0,
+    occluded: Callable[..., np.ndarray], bounds, size: int = 160, samples: int = 64,
+    reach: float = 10.0,
 ) -> np.ndarray:
     """The (size, size) image of unoccluded shares, from `occluded(org=, dir=, tfar=)`."""
     org, dirs = ground_rays(bounds, size, samples)
@@ -76,7 +76,7 @@ def ambient_occlusion(
 def start_server(binary: Path, scene: Path, folder: Path) -> Tuple[subprocess.Popen, str]:
     """`qvis serve` over a copy of `scene` on a free loopback port, once ready."""
     scenes, archives = folder / "scenes", folder / "archives"
-    scenes.mkdir()
+    scenes.mkdir(parents=True)
     archives.mkdir()
     shutil.copy(scene, scenes)
     with socket.socket() as s:
@@ -112,8 +112,8 @@ def main() -> None:
     parser.add_argument("--qvis", type=Path, default=REPO / "target" / "release" / "qvis",
                         help="the qvis binary that starts a server when --server is not given")
     parser.add_argument("--size", type=int, default=160, help="pixels per side")
-    parser.add_argument("--samples", type=int, default=32, help="rays per pixel")
-    parser.add_argument("--reach", type=float, default=4.0, help="ray length, scene units")
+    parser.add_argument("--samples", type=int, default=64, help="rays per pixel")
+    parser.add_argument("--reach", type=float, default=10.0, help="ray length, scene units")
     parser.add_argument("--out", type=Path, default=Path("ambient_occlusion.png"))
     args = parser.parse_args()
     import matplotlib
@@ -150,15 +150,15 @@ def main() -> None:
                 process.wait()
     (a, b) = images.values()
     print(f"pixels that differ: {int((a != b).sum())} of {a.size}")
-    figure, axes = plt.subplots(1, 2, figsize=(10, 5.4))
+    figure, axes = plt.subplots(1, 2, figsize=(11, 5), layout="constrained")
     extent = [bounds[0][0], bounds[1][0], bounds[1][2], bounds[0][2]]
     for ax, (label, image) in zip(axes, images.items()):
-        ax.imshow(image, cmap="gray", vmin=0, vmax=1, extent=extent)
+        shown = ax.imshow(image, cmap="gray", vmin=0.5, vmax=1, extent=extent)
         ax.set_title(label)
         ax.set_xlabel("x")
         ax.set_ylabel("z")
+    figure.colorbar(shown, ax=axes, label="unoccluded share of the hemisphere")
     figure.suptitle(f"Ambient occlusion of {name}'s ground ({args.samples} rays per pixel)")
-    figure.tight_layout()
     figure.savefig(args.out, dpi=100)
     print(f"wrote {args.out}")
 

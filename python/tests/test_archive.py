@@ -121,6 +121,16 @@ def test_bad_input_is_a_value_error(archive, kwargs, message):
         archive.visibility(**kwargs)
 
 
+def test_large_batches_in_pieces(archive, segments):
+    large = np.tile(segments, (20, 1))  # 400,000 rows: answered in pieces
+    large[345_678, 4] = np.nan
+    with pytest.raises(ValueError, match="^segment 345678: segment end point .* not finite"):
+        archive.occluded(large)
+    # Pieces are stitched back in order.
+    expected = np.tile(archive.occluded(segments), 20)
+    np.testing.assert_array_equal(archive.occluded(np.tile(segments, (20, 1))), expected)
+
+
 def test_bad_pencils(archive):
     point = {"from": {"type": "point", "position": [0, 1, 0]},
              "to": {"type": "point", "position": [0, 9, 0]}}
