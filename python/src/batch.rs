@@ -5,8 +5,10 @@
 //! Arrays are read through `numpy.ascontiguousarray(x, dtype=float32)`, which
 //! hands a C-contiguous float32 array over as it is (no copy) and converts
 //! anything else (float64, lists, strided views) once. Shapes are checked
-//! here; finiteness and range by the library's own validation, so that an
-//! array and an HTTP body are refused for the same reasons in the same words.
+//! here; finiteness and range by the library's own validation
+//! (`Segment::to_local`, `Ray::to_local`), so that an array and an HTTP body
+//! are refused for the same reasons in the same words. An (N, 6) array is
+//! converted piece by piece straight from numpy's memory ([`Local`]).
 
 use numpy::{PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;

@@ -353,7 +353,7 @@ fn job_id(job: &Bound<'_, PyAny>) -> PyResult<u64> {
     match job.cast::<PyDict>() {
         Ok(dict) => match dict.get_item("id")? {
             Some(id) => id.extract(),
-            None => Err(errors::value("a job dict has an \"id\"")),
+            None => Err(errors::value("a job dict needs its \"id\"")),
         },
         Err(_) => job.extract(),
     }
