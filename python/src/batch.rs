@@ -12,7 +12,7 @@
 
 use numpy::{PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use qvis::query::{MAX_COORDINATE, QueryOptions, check_tolerance};
+use qvis::query::{QueryOptions, check_tolerance};
 use qvis::wire::{Layout, Ray, SegmentsRequest, WireError, encode_rays, encode_segments};
 use qvis::{Archive, LocalSegment, Segment};
 
@@ -218,18 +218,9 @@ impl<'py> Local<'py> {
         buffer.clear();
         buffer.reserve(range.len());
         for (index, &row) in rows[range.clone()].iter().enumerate() {
-            // `Segment::to_local`, inlined for the rows it accepts (every
-            // coordinate finite and within ±MAX_COORDINATE): a call per row
-            // would cost more than the arithmetic. It judges, and words, the rest.
-            let segment = Segment::from_array(row);
-            if row.iter().all(|v| v.abs() <= MAX_COORDINATE) {
-                buffer.push(LocalSegment {
-                    p0: segment.p0.as_dvec3() - origin,
-                    p1: segment.p1.as_dvec3() - origin,
-                });
-                continue;
-            }
-            match segment.to_local(origin) {
+            // `to_local` is inlined across the crate boundary: a call per
+            // row would cost more than its arithmetic.
+            match Segment::from_array(row).to_local(origin) {
                 Ok(segment) => buffer.push(segment),
                 Err(error) => {
                     let index = range.start + index;

@@ -121,6 +121,7 @@ impl Segment {
     }
 
     /// From `[x0, y0, z0, x1, y1, z1]`, the order of every wire format.
+    #[inline]
     pub fn from_array([x0, y0, z0, x1, y1, z1]: [f32; 6]) -> Self {
         Self::new(Vec3::new(x0, y0, z0), Vec3::new(x1, y1, z1))
     }
@@ -132,6 +133,8 @@ impl Segment {
     }
 
     /// Validate and move into local coordinates (world − `origin`, in f64).
+    /// Inlined: bulk callers run it once per record.
+    #[inline]
     pub fn to_local(&self, origin: DVec3) -> Result<LocalSegment, QueryError> {
         for p in [self.p0, self.p1] {
             if !p.is_finite() {
