@@ -4,12 +4,13 @@
 //! cargo run --release --example render -- [--width 320 --height 240 --samples 64 --out results/render]
 //! ```
 //!
-//! A pinhole camera finds each pixel's primary hit with an exact closest-hit
-//! BVH (obvhs, built here like `qvis::reference` builds its own). Each hit
-//! facing the light becomes one pencil, point → parallelogram light, and the
-//! pencils go to the server in batches over HTTP: once answered by qvis's
-//! archive, once by the exact reference (`"exact": true`, the same Sobol
-//! samples, so the difference is qvis's discretization error alone). Shading
+//! A pinhole camera finds each pixel's primary hit with the exact reference's
+//! closest-hit caster (`qvis::render`, shared with the server's render
+//! endpoint). Each hit facing the light becomes one pencil, point →
+//! parallelogram light, and the pencils go to the server in batches over
+//! HTTP: once answered by qvis's archive, once by the exact reference
+//! (`"exact": true`, the same Sobol samples, so the difference is qvis's
+//! discretization error alone). Shading
 //! is albedo × (ambient + light form factor × visibility). Three PNGs come
 //! out — qvis's shadows, the reference's, and |Δ visibility| × 4 — with the
 //! time of each pass and the mean absolute error of visibility.
@@ -18,22 +19,22 @@
 //! temporary copy of the scene, so it runs alone; `--url` talks to a running
 //! server instead (which must serve `5trees` built from the same file).
 
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Parser;
 use glam::DVec3;
 use qvis::client::Client;
+use qvis::query::Never;
 use qvis::query::pencil::form_factor::point_to_polygon;
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{PencilAnswer, PencilQuery};
 use qvis::reference::Reference;
+use qvis::render::{self, Camera};
 use qvis::scene::Scene;
 use qvis::server::{Config, Server};
-use rayon::prelude::*;
 
 #[derive(Parser)]
 #[command(about = "Render 5trees' soft shadows with qvis pencils and the exact reference")]
@@ -105,8 +106,8 @@ fn main() -> Result<()> {
     let start = Instant::now();
     let caster = Reference::new(&scene);
     let camera = Camera::looking_at(
-        DVec3::new(15.0, 9.0, 20.0),
-        DVec3::new(-0.5, 2.0, -2.5),
+        DVec3::new(15.0, 9.0, 20.0) - scene.origin,
+        DVec3::new(-0.5, 2.0, -2.5) - scene.origin,
         55.0,
         f64::from(args.width) / f64::from(args.height),
     );
@@ -258,39 +259,6 @@ fn shade(hits: &[Option<Hit>], visibility: &[f64], exposure: f64) -> Vec<[f64; 3
         .collect()
 }
 
-/// A pinhole camera.
-struct Camera {
-    eye: DVec3,
-    forward: DVec3,
-    right: DVec3,
-    up: DVec3,
-    /// tan(vertical fov / 2).
-    tan_half: f64,
-    aspect: f64,
-}
-
-impl Camera {
-    fn looking_at(eye: DVec3, target: DVec3, fov_degrees: f64, aspect: f64) -> Self {
-        let forward = (target - eye).normalize();
-        let right = forward.cross(DVec3::Y).normalize();
-        Self {
-            eye,
-            forward,
-            right,
-            up: right.cross(forward),
-            tan_half: (fov_degrees.to_radians() / 2.0).tan(),
-            aspect,
-        }
-    }
-
-    /// The direction through the centre of pixel (x, y), y down.
-    fn direction(&self, x: u32, y: u32, width: u32, height: u32) -> DVec3 {
-        let u = (2.0 * (f64::from(x) + 0.5) / f64::from(width) - 1.0) * self.tan_half * self.aspect;
-        let v = (1.0 - 2.0 * (f64::from(y) + 0.5) / f64::from(height)) * self.tan_half;
-        (self.forward + self.right * u + self.up * v).normalize()
-    }
-}
-
 fn primary_hits(
     caster: &Reference,
     scene: &Scene,
@@ -299,15 +267,11 @@ fn primary_hits(
     height: u32,
 ) -> Vec<Option<Hit>> {
     let light = light_polygon();
-    (0..width * height)
-        .into_par_iter()
-        .map(|k| {
-            let direction = camera.direction(k % width, k / width, width, height);
-            let (t, mut normal) = caster.closest_hit(camera.eye - scene.origin, direction)?;
-            let position = camera.eye + direction * t;
-            if normal.dot(direction) > 0.0 {
-                normal = -normal;
-            }
+    let Ok(hits) = render::primary_hits_until(caster, camera, (width, height), &Never);
+    hits.into_iter()
+        .map(|hit| {
+            let hit = hit?;
+            let (position, normal) = (hit.position + scene.origin, hit.normal);
             let on_ground = position.y < 0.02 && normal.y > 0.9;
             Some(Hit {
                 position,
@@ -323,22 +287,9 @@ fn primary_hits(
         .collect()
 }
 
-/// Linear RGB to an sRGB-ish 8-bit PNG (gamma 2.2).
 fn write_png(path: &Path, (width, height): (u32, u32), pixels: &[[f64; 3]]) -> Result<()> {
-    if pixels.len() != (width * height) as usize {
-        bail!("{} pixels for {width} × {height}", pixels.len());
-    }
-    let bytes: Vec<u8> = pixels
-        .iter()
-        .flatten()
-        .map(|c| (c.clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0).round() as u8)
-        .collect();
-    let file = std::fs::File::create(path).with_context(|| path.display().to_string())?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), width, height);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    encoder.write_header()?.write_image_data(&bytes)?;
-    Ok(())
+    let png = render::encode_png(width, height, pixels)?;
+    std::fs::write(path, png).with_context(|| path.display().to_string())
 }
 
 /// A server on its own runtime thread over a temporary copy of the scene.

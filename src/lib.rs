@@ -76,6 +76,7 @@ pub mod encoding;
 pub mod frame;
 pub mod query;
 pub mod reference;
+pub mod render;
 pub mod scene;
 #[cfg(feature = "server")]
 pub mod server;

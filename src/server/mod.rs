@@ -15,6 +15,7 @@ mod metrics;
 pub mod openapi;
 mod queries;
 mod registry;
+mod render;
 mod routes;
 mod worker;
 
@@ -28,6 +29,7 @@ pub use catalog::{ArchiveInfo, SceneInfo, SceneStatus};
 pub use config::Config;
 pub use jobs::{BuildRequest, JobInfo, JobState};
 pub use queries::{PencilsRequest, SegmentsRequest};
+pub use render::{RenderRequest, RenderResponse};
 
 use crate::query::Cancel;
 use catalog::Catalog;

@@ -6,7 +6,7 @@
 use utoipa::OpenApi;
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
 
-use super::{queries, routes};
+use super::{queries, render, routes};
 
 #[derive(OpenApi)]
 #[openapi(
@@ -24,6 +24,7 @@ use super::{queries, routes};
         routes::cancel_job,
         queries::segments,
         queries::pencils,
+        render::render,
     ),
     modifiers(&BearerAuth)
 )]

@@ -188,11 +188,14 @@ pub async fn pencils(
 }
 
 /// The scene's current archive, or why there is none.
-fn ready(state: &AppState, name: &str) -> Result<Arc<Loaded>, ServiceError> {
+pub(super) fn ready(state: &AppState, name: &str) -> Result<Arc<Loaded>, ServiceError> {
     Ok(state.catalog.ready(name)?)
 }
 
-fn scene_source(state: &AppState, name: &str) -> Result<std::path::PathBuf, ServiceError> {
+pub(super) fn scene_source(
+    state: &AppState,
+    name: &str,
+) -> Result<std::path::PathBuf, ServiceError> {
     state
         .catalog
         .source(name)

@@ -20,7 +20,7 @@ use super::catalog::SceneInfo;
 use super::catalog::{Unavailable, valid_name};
 use super::error::{ApiError, ErrorBody, ServiceError, code_for, content_type_is, parse_json};
 use super::jobs::{BuildRequest, JobInfo, JobState};
-use super::{AppState, queries, registry, uploads_folder, worker};
+use super::{AppState, queries, registry, render, uploads_folder, worker};
 
 pub fn router(state: Arc<AppState>) -> Router {
     let limits = &state.config.limits;
@@ -35,7 +35,8 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route(
             "/v1/scenes/{name}/pencils",
             post(queries::pencils).layer(json),
-        );
+        )
+        .route("/v1/scenes/{name}/render", post(render::render).layer(json));
     let mutating = Router::new()
         .route(
             "/v1/scenes",
