@@ -48,6 +48,8 @@ pub struct StorageConfig {
     /// Read archives into memory (on 2 MiB pages where the kernel gives
     /// them) instead of mapping them.
     pub preload: bool,
+    /// `qvis bench` results: the web page shows the plots of the newest run here.
+    pub bench: PathBuf,
 }
 
 /// `[workers]`.

@@ -60,6 +60,8 @@ pub enum ServiceError {
     NoJob(String),
     #[error("no such route")]
     NoRoute,
+    #[error("no plot {0:?} in the latest bench run")]
+    NoPlot(String),
     #[error("scene {0} exists; delete it or rebuild it")]
     SceneExists(String),
     /// A count or size over a per-request limit.
@@ -107,6 +109,7 @@ impl From<ServiceError> for ApiError {
             },
             ServiceError::Unavailable(Unavailable::NoScene(_))
             | ServiceError::NoJob(_)
+            | ServiceError::NoPlot(_)
             | ServiceError::NoRoute => (StatusCode::NOT_FOUND, "not_found", None),
             ServiceError::Unavailable(Unavailable::Failed { .. }) => {
                 (StatusCode::CONFLICT, "scene_failed", None)

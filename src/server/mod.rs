@@ -13,6 +13,8 @@ mod error;
 mod jobs;
 mod metrics;
 pub mod openapi;
+mod page;
+mod plots;
 mod queries;
 mod registry;
 mod render;

@@ -6,7 +6,7 @@
 use utoipa::OpenApi;
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
 
-use super::{queries, render, routes};
+use super::{plots, queries, render, routes};
 
 #[derive(OpenApi)]
 #[openapi(
@@ -25,6 +25,8 @@ use super::{queries, render, routes};
         queries::segments,
         queries::pencils,
         render::render,
+        plots::list,
+        plots::get,
     ),
     modifiers(&BearerAuth)
 )]

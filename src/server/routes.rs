@@ -20,7 +20,7 @@ use super::catalog::SceneInfo;
 use super::catalog::{Unavailable, valid_name};
 use super::error::{ApiError, ErrorBody, ServiceError, code_for, content_type_is, parse_json};
 use super::jobs::{BuildRequest, JobInfo, JobState};
-use super::{AppState, queries, registry, render, uploads_folder, worker};
+use super::{AppState, page, plots, queries, registry, render, uploads_folder, worker};
 
 pub fn router(state: Arc<AppState>) -> Router {
     let limits = &state.config.limits;
@@ -55,6 +55,9 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/scenes/{name}", get(get_scene))
         .route("/v1/jobs", get(list_jobs))
         .route("/v1/jobs/{id}", get(get_job))
+        .route("/v1/plots", get(plots::list))
+        .route("/v1/plots/{file}", get(plots::get))
+        .merge(page::router())
         .merge(queries)
         .merge(mutating)
         .fallback(|| async { ServiceError::NoRoute })
