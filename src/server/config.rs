@@ -17,7 +17,7 @@ pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
 pub struct Config {
     /// `[server]`: where to listen, who may mutate.
     pub server: ServerConfig,
-    /// `[storage]`: the scene and archive folders.
+    /// `[storage]`: the scene, archive and bench folders.
     pub storage: StorageConfig,
     /// `[workers]`: query threads, builds at once, the GPU.
     pub workers: WorkerConfig,
