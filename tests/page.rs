@@ -1,8 +1,8 @@
 //! The web page at `/`, in a real browser: headless Chromium loads it from a
 //! server that has a token, and the test waits for what a person would look
 //! at — the scenes list, the visibility preview, the bench plot — then
-//! rebuilds a scene through the page's form once the token is given, and
-//! saves a screenshot (`target/tmp/page/page.png`; `QVIS_WRITE_SCREENSHOT=1`
+//! rebuilds a scene through the page's form once the token is given,
+//! uploads a `.glb` and deletes it, and saves a screenshot (`target/tmp/page/page.png`; `QVIS_WRITE_SCREENSHOT=1`
 //! also writes `docs/page.png`, the README's).
 //!
 //! Without Chromium it skips, saying why, except in CI (`CI=true`), where it
@@ -70,6 +70,7 @@ fn the_page_shows_scenes_previews_and_plots_and_rebuilds_with_the_token() {
     assert_eq!(plot, 1500, "the plot's own width");
 
     rebuild_with_the_token(&mut browser, &server);
+    upload_and_delete(&mut browser);
 
     let png = browser.screenshot(WINDOW.0);
     let (width, _) = png_size(&png);
@@ -157,6 +158,38 @@ fn rebuild_with_the_token(browser: &mut Browser, server: &TestServer) {
     assert_eq!(info.directions_total, 75, "r = 5: 3 · 5² directions");
     let scene = server.client.scene("ground_box").unwrap();
     assert_eq!(scene.archive.map(|a| a.directions), Some(75));
+}
+
+/// Upload a `.glb` through the file input, see it built, then delete it.
+fn upload_and_delete(browser: &mut Browser) {
+    let root = browser.call("DOM.getDocument", serde_json::json!({}));
+    let input = browser.call(
+        "DOM.querySelector",
+        serde_json::json!({"nodeId": root["root"]["nodeId"], "selector": "#upload-file"}),
+    );
+    let glb = common::server::repo_scene("thin_walls");
+    browser.call(
+        "DOM.setFileInputFiles",
+        serde_json::json!({"nodeId": input["nodeId"], "files": [path_text(&glb)]}),
+    );
+    browser.eval(
+        "const file = document.getElementById('upload-file'); \
+         file.dispatchEvent(new Event('change')); \
+         document.getElementById('upload-form').requestSubmit()",
+    );
+    browser.wait_for(
+        "the uploaded scene, ready",
+        "document.querySelector('#scenes tr[data-name=\"thin_walls\"][data-state=\"ready\"]') !== null",
+    );
+    browser.eval(
+        "window.confirm = () => true; \
+         [...document.querySelectorAll('#scenes tr[data-name=\"thin_walls\"] button')] \
+           .find(b => b.textContent === 'Delete').click()",
+    );
+    browser.wait_for(
+        "the deleted scene gone",
+        "document.querySelector('#scenes tr[data-name=\"thin_walls\"]') === null",
+    );
 }
 
 /// A bench folder with an older run and the latest one, as `qvis bench` leaves them.

@@ -90,7 +90,11 @@ const round = (n) => Number(n.toPrecision(4));
 const seconds = (s) => (s < 1 ? `${(s * 1000).toFixed(0)} ms` : `${s.toFixed(2)} s`);
 const percent = (x) => `${(100 * x).toFixed(2)}%`;
 
+/** Set a select's options, untouched when they are the same (so polling
+ * neither closes an open menu nor loses the choice). */
 function fillSelect(select, values) {
+  const current = [...select.options].map((o) => o.value);
+  if (current.join("\n") === values.join("\n")) return;
   const keep = select.value;
   select.replaceChildren(...values.map((v) => el("option", v)));
   if (values.includes(keep)) select.value = keep;
@@ -158,6 +162,7 @@ $("upload-form").addEventListener("submit", (event) => {
   act(`uploaded ${name}; building`, async () => {
     const body = await file.arrayBuffer();
     await api("POST", `/v1/scenes?name=${encodeURIComponent(name)}`, body, "model/gltf-binary");
+    $("upload-form").reset();
   });
 });
 
