@@ -170,11 +170,14 @@ impl Probes {
             .iter()
             .map(|h| h.as_ref().map_or(0.0, |h| lighting.unoccluded(h)))
             .collect();
-        let pixels: Vec<usize> = (0..hits.len()).filter(|&k| unoccluded[k] > 0.0).collect();
-        let segments = pixels
+        let lit: Vec<(usize, Hit)> = hits
+            .iter()
+            .enumerate()
+            .filter_map(|(k, h)| h.filter(|_| unoccluded[k] > 0.0).map(|h| (k, h)))
+            .collect();
+        let segments = lit
             .par_iter()
-            .flat_map_iter(|&k| {
-                let hit = hits[k].expect("a lit pixel has a hit");
+            .flat_map_iter(|&(k, hit)| {
                 let start = hit.position + hit.normal * lift;
                 (0..samples).map(move |j| {
                     let [a, b, ..] = sobol_burley::sample_4d(j, 0, k as u32).map(f64::from);
@@ -184,7 +187,7 @@ impl Probes {
             .collect();
         Self {
             segments,
-            pixels,
+            pixels: lit.into_iter().map(|(k, _)| k).collect(),
             samples: samples as usize,
             unoccluded,
         }
