@@ -53,7 +53,7 @@
 //!
 //! # Features
 //!
-//! The core (everything above) needs none; all are on by default.
+//! The core (everything above) needs none; all but `embree` are on by default.
 //!
 //! * `gpu` — the wgpu slicer ([`slice::gpu`], `Slicer::Gpu`); without it
 //!   every build slices on the CPU.
@@ -63,6 +63,9 @@
 //!   whose JSON types it speaks).
 //! * `cli` — what the `qvis` binary adds: `clap` derives on the core enums
 //!   and the benchmark harness ([`bench`]). The binary needs `cli` and `server`.
+//! * `embree` (off by default) — Embree 3 as a second exact answerer
+//!   (`embree`), linked from the system's `libembree3`, so that `qvis bench`
+//!   and `qvis query --exact` also measure it.
 
 #![warn(missing_docs)]
 
@@ -72,6 +75,8 @@ pub mod bench;
 #[cfg(feature = "client")]
 pub mod client;
 pub mod direction;
+#[cfg(feature = "embree")]
+pub mod embree;
 pub mod encoding;
 pub mod frame;
 pub mod query;
