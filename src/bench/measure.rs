@@ -11,8 +11,9 @@ use std::time::Instant;
 
 use rayon::ThreadPool;
 
+use super::run::Caster;
 use crate::query::pencil::PencilAnswer;
-use crate::query::{Answerer, LocalSegment};
+use crate::query::{Answerer, LocalSegment, Never, per_segment};
 use crate::stats::Confusion;
 
 /// CPU seconds that this process's threads have run so far, where the
@@ -143,20 +144,45 @@ pub fn paired<A: Send, B: Send>(
     (out, s[0], s[1])
 }
 
-/// A segment classifier's speed, the exact reference's beside it, and
-/// their disagreements.
+/// Another exact caster's speed on a row's items, and the row's
+/// disagreements with that caster's answers.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Versus {
+    /// The other caster's speed, timed in the same passes.
+    pub speed: Speed,
+    /// The row's answers against the other caster's.
+    pub confusion: Confusion,
+}
+
+impl Versus {
+    /// `ours` against the other caster's answers and speed.
+    pub fn of(ours: &[bool], (theirs, speed): Measurement) -> Self {
+        Self {
+            speed,
+            confusion: Confusion::of(ours, &theirs),
+        }
+    }
+}
+
+/// A segment classifier's speed, batched and segment by segment, the exact
+/// reference's (and Embree's) beside it, and their disagreements.
 #[derive(Clone, Copy, Debug)]
 pub struct SegmentResult {
-    /// The archive's speed.
+    /// The archive's batch speed ([`Answerer::answer_batch`]: the engine
+    /// where the mode has one).
     pub speed: Speed,
+    /// The same answerer segment by segment ([`per_segment`]).
+    pub per_segment: Speed,
     /// The exact reference's speed on the same segments.
     pub exact: Speed,
+    /// Embree's speed and the archive's disagreements with it, where measured.
+    pub embree: Option<Versus>,
     /// The archive's disagreements with the reference.
     pub confusion: Confusion,
 }
 
 /// Measure `answerer` on `segments` against the `exact` answers, timing
-/// `reference` in the same passes.
+/// its per-segment path, `reference` and `embree` in the same passes.
 pub fn segments(
     pools: &Pools,
     passes: usize,
@@ -164,19 +190,76 @@ pub fn segments(
     exact: &[bool],
     answerer: &impl Answerer,
     reference: &impl Answerer,
+    embree: Option<&Caster>,
 ) -> SegmentResult {
-    let (answers, speed, exact_speed) = paired(
+    let batch = || answerer.answer_batch(segments).occluded;
+    let one_by_one = || {
+        let Ok(answers) = per_segment(answerer, segments, &Never);
+        answers.occluded
+    };
+    let exact_work = || reference.answer_batch(segments).occluded;
+    let (measured, theirs) = throughputs_beside(
         pools,
         passes,
-        segments.len(),
-        || answerer.answer_batch(segments).occluded,
-        || reference.answer_batch(segments).occluded,
+        segments,
+        &[&batch, &one_by_one, &exact_work],
+        embree,
     );
+    let mut measured = measured.into_iter();
+    let (answers, speed) = measured.next().unwrap_or_default();
+    let per_segment = measured.next().unwrap_or_default().1;
+    let exact_speed = measured.next().unwrap_or_default().1;
+    let embree = theirs.map(|theirs| Versus::of(&answers, theirs));
     SegmentResult {
         speed,
+        per_segment,
         exact: exact_speed,
+        embree,
         confusion: Confusion::of(&answers, exact),
     }
+}
+
+/// A batch of segments answered, as [`throughputs`] times it.
+pub type Work<'a> = &'a (dyn Fn() -> Vec<bool> + Sync);
+
+/// A work's answers (from its untimed run) and speed.
+pub type Measurement = (Vec<bool>, Speed);
+
+/// Each of `works`' answers and speed, and those of `embree` (where given)
+/// on `segments`, all timed in the same passes by [`throughputs`].
+pub fn throughputs_beside(
+    pools: &Pools,
+    passes: usize,
+    segments: &[LocalSegment],
+    works: &[Work<'_>],
+    embree: Option<&Caster>,
+) -> (Vec<Measurement>, Option<Measurement>) {
+    let theirs = embree.map(|e| move || e(segments));
+    let mut all = works.to_vec();
+    all.extend(theirs.as_ref().map(|w| w as Work<'_>));
+    let mut measured = throughputs(pools, passes, segments.len(), &all);
+    let theirs = theirs.and_then(|_| measured.pop());
+    (measured, theirs)
+}
+
+/// Each of `works`' answers (from an untimed first run on all threads, as
+/// in [`throughput`]) and speed, timed in the same passes by [`speeds`].
+pub fn throughputs(
+    pools: &Pools,
+    passes: usize,
+    items: usize,
+    works: &[Work<'_>],
+) -> Vec<Measurement> {
+    let answers: Vec<Vec<bool>> = works.iter().map(|w| pools.all.install(w)).collect();
+    let timed: Vec<Box<dyn Fn() + Sync + '_>> = works
+        .iter()
+        .map(|w| Box::new(move || drop(std::hint::black_box(w()))) as Box<dyn Fn() + Sync>)
+        .collect();
+    let timed: Vec<&(dyn Fn() + Sync)> = timed.iter().map(|w| w.as_ref()).collect();
+    answers
+        .into_iter()
+        .zip(speeds(pools, passes, items, &timed))
+        .collect()
 }
 
 /// How well pencil answers match the exact answer with many segments.

@@ -29,7 +29,7 @@ pub mod scaling;
 use std::path::{Path, PathBuf};
 
 pub use config::{BuildConfig, Config, QueryMode, Sizing, Sweep};
-pub use measure::{Machine, Pools, Speed};
+pub use measure::{Machine, Pools, Speed, Versus};
 pub use report::Row;
 pub use run::{Workload, bench_scene};
 
@@ -45,6 +45,10 @@ pub enum BenchError {
     /// A pencil query was refused.
     #[error("pencil query refused: {0}")]
     Pencil(PencilError),
+    /// Embree refused the scene.
+    #[cfg(feature = "embree")]
+    #[error(transparent)]
+    Embree(#[from] crate::embree::EmbreeError),
     /// A file could not be written.
     #[error("{path}: {source}")]
     Io {

@@ -6,7 +6,7 @@
 use std::fmt::Write as _;
 
 use super::config::Config;
-use super::measure::{Machine, PencilError, Speed};
+use super::measure::{Machine, PencilError, Speed, Versus};
 use crate::stats::Confusion;
 
 /// What one build cost and produced.
@@ -67,8 +67,14 @@ pub struct Row {
     pub threads: usize,
     /// Items per second.
     pub speed: Speed,
+    /// Segments per second of the same configuration answered segment by
+    /// segment (the engine's oracle), for a configuration's segment rows.
+    pub per_segment: Option<Speed>,
     /// The exact reference's items per second on the same items.
     pub exact: Speed,
+    /// Embree's speed on the same items and this row's disagreements with
+    /// its answers (feature `embree`; segment rows).
+    pub embree: Option<Versus>,
     /// Resident set size while querying, bytes.
     pub resident_bytes: u64,
 }
@@ -116,6 +122,13 @@ impl Row {
         let confusion = self.confusion();
         let pencil = self.pencil_error();
         let ratio = self.speed.ratio(&self.exact);
+        let per_segment = self.per_segment;
+        let embree = self.embree;
+        let speed_of = |s: Option<Speed>, pick: fn(Speed) -> f64| opt(s.map(|s| num(pick(s))));
+        let ratio_to = |s: Option<Speed>, pick: fn(Speed) -> f64| {
+            opt(s.map(|s| num(pick(self.speed.ratio(&s)))))
+        };
+        let embree_speed = embree.map(|e| e.speed);
         vec![
             ("scene", self.scene.clone()),
             ("triangles", self.triangles.to_string()),
@@ -176,6 +189,38 @@ impl Row {
             ("exact_per_s_all_threads", num(self.exact.all)),
             ("ratio_1_thread", num(ratio.single)),
             ("ratio_all_threads", num(ratio.all)),
+            (
+                "per_segment_per_s_1_thread",
+                speed_of(per_segment, |s| s.single),
+            ),
+            (
+                "per_segment_per_s_all_threads",
+                speed_of(per_segment, |s| s.all),
+            ),
+            (
+                "ratio_per_segment_1_thread",
+                ratio_to(per_segment, |s| s.single),
+            ),
+            (
+                "embree_per_s_1_thread",
+                speed_of(embree_speed, |s| s.single),
+            ),
+            (
+                "embree_per_s_all_threads",
+                speed_of(embree_speed, |s| s.all),
+            ),
+            (
+                "ratio_embree_1_thread",
+                ratio_to(embree_speed, |s| s.single),
+            ),
+            (
+                "ratio_embree_all_threads",
+                ratio_to(embree_speed, |s| s.all),
+            ),
+            (
+                "wrong_rate_vs_embree",
+                opt(embree.map(|e| num(e.confusion.rate()))),
+            ),
             ("wrong_rate", opt(confusion.map(|c| num(c.rate())))),
             (
                 "false_occluded_rate",
@@ -331,6 +376,7 @@ pub fn summary(rows: &[Row], ctx: &Context<'_>) -> String {
         );
         builds_table(&mut out, &of_scene);
         segments_table(&mut out, &of_scene);
+        casters_table(&mut out, &of_scene);
         pencils_table(&mut out, &of_scene);
         fronts(&mut out, &of_scene);
     }
@@ -412,6 +458,66 @@ fn segments_table(out: &mut String, rows: &[&Row]) {
                 }));
             }
             cells
+        })
+        .collect();
+    table(out, &header, &body);
+}
+
+/// Per configuration and workload, the batch engine beside its own
+/// per-segment path and the exact ray casters timed in the same passes.
+fn casters_table(out: &mut String, rows: &[&Row]) {
+    let seg: Vec<&Row> = rows
+        .iter()
+        .copied()
+        .filter(|r| r.confusion().is_some())
+        .collect();
+    let Some(threads) = seg.first().map(|r| r.threads) else {
+        return;
+    };
+    let _ = writeln!(
+        out,
+        "### Engine beside the ray casters\n\nM segments/s on 1 / {threads} threads, each timed in \
+         the same passes: the batch (the engine, for nearest-direction modes), the same answerer \
+         segment by segment, obvhs and Embree (feature `embree`); the batch's speed-ups on 1 \
+         thread; wrong % against obvhs (against Embree).\n"
+    );
+    let pair = |s: Speed| format!("{} / {}", mega(s.single), mega(s.all));
+    let times = |r: &Row, s: Option<Speed>| {
+        s.map_or_else(String::new, |s| format!("{:.2}×", r.speed.ratio(&s).single))
+    };
+    let header = [
+        "config",
+        "workload",
+        "batch",
+        "per segment",
+        "obvhs",
+        "Embree",
+        "÷ per segment",
+        "÷ obvhs",
+        "÷ Embree",
+        "wrong % (vs Embree)",
+    ]
+    .map(String::from);
+    let embree_speed = |r: &Row| r.embree.map(|e| e.speed);
+    let body: Vec<Vec<String>> = seg
+        .iter()
+        .map(|r| {
+            let c = r.confusion().unwrap_or_default();
+            let versus = r.embree.map_or_else(String::new, |e| {
+                format!(" ({:.3})", 100.0 * e.confusion.rate())
+            });
+            vec![
+                r.label(),
+                r.workload(),
+                pair(r.speed),
+                r.per_segment.map_or_else(String::new, pair),
+                pair(r.exact),
+                embree_speed(r).map_or_else(String::new, pair),
+                times(r, r.per_segment),
+                times(r, Some(r.exact)),
+                times(r, embree_speed(r)),
+                format!("{:.3}{versus}", 100.0 * c.rate()),
+            ]
         })
         .collect();
     table(out, &header, &body);

@@ -12,7 +12,7 @@ use glam::DVec3;
 
 use super::BenchError;
 use super::config::{BuildConfig, Config, QueryMode, Sweep};
-use super::measure::{self, PencilError, Pools, Speed};
+use super::measure::{self, PencilError, Pools, Speed, Versus};
 use super::report::{BuildResult, Measured, Row};
 use crate::archive::{self, Archive, BuildParams, Verify};
 use crate::encoding::{Columns, FrameColumns};
@@ -61,6 +61,26 @@ impl Workload {
     }
 }
 
+/// A second exact caster timed beside the reference: a batch's answers.
+pub type Caster = Box<dyn Fn(&[LocalSegment]) -> Vec<bool> + Send + Sync>;
+
+/// Embree over `scene` where the feature `embree` is on, else `None`: the
+/// ray caster users would compare with, measured in the same run.
+pub fn embree(scene: &Scene) -> Result<Option<Caster>, BenchError> {
+    #[cfg(feature = "embree")]
+    {
+        let embree = crate::embree::Embree::new(scene)?;
+        Ok(Some(Box::new(move |s: &[LocalSegment]| {
+            embree.answer_batch(s).occluded
+        })))
+    }
+    #[cfg(not(feature = "embree"))]
+    {
+        let _ = scene;
+        Ok(None)
+    }
+}
+
 /// One workload with the exact answers and speed.
 pub struct ExactSegments {
     /// The workload.
@@ -71,6 +91,9 @@ pub struct ExactSegments {
     pub occluded: Vec<bool>,
     /// The exact reference's speed on them.
     pub speed: Speed,
+    /// Embree's speed beside it and the reference's disagreements with
+    /// Embree, where measured.
+    pub embree: Option<Versus>,
 }
 
 /// Point → light pencils at one sample count, with the exact side.
@@ -89,6 +112,8 @@ pub struct Exact<'a> {
     pub scene: &'a Scene,
     /// Its exact reference.
     pub reference: Reference,
+    /// Embree over the same triangles, where the feature is on.
+    pub embree: Option<Caster>,
     /// Each workload, answered exactly.
     pub segments: Vec<ExactSegments>,
     /// Receivers (point, normal) of the pencils, local coordinates.
@@ -107,16 +132,23 @@ impl<'a> Exact<'a> {
     /// exact pencil speeds at every sample count of the sweep.
     pub fn prepare(scene: &'a Scene, sweep: &Sweep, pools: &Pools) -> Result<Self, BenchError> {
         let reference = Reference::new(scene);
+        let embree = embree(scene)?;
         let segments = Workload::ALL
             .iter()
             .enumerate()
             .map(|(k, &workload)| {
                 let segments = workload.generate(scene, sweep.segments, sweep.seed + k as u64);
-                let (occluded, speed) =
-                    measure::throughput(pools, sweep.passes, segments.len(), || {
-                        reference.answer_batch(&segments).occluded
-                    });
+                let obvhs = || reference.answer_batch(&segments).occluded;
+                let (mut measured, theirs) = measure::throughputs_beside(
+                    pools,
+                    sweep.passes,
+                    &segments,
+                    &[&obvhs],
+                    embree.as_ref(),
+                );
+                let (occluded, speed) = measured.pop().unwrap_or_default();
                 ExactSegments {
+                    embree: theirs.map(|theirs| Versus::of(&occluded, theirs)),
                     workload,
                     segments,
                     occluded,
@@ -130,6 +162,7 @@ impl<'a> Exact<'a> {
         let mut exact = Self {
             scene,
             reference,
+            embree,
             segments,
             receivers,
             light,
@@ -198,13 +231,14 @@ impl<'a> Exact<'a> {
     /// Its speed is the median of every time it was measured: once here in
     /// [`Exact::prepare`], and once beside each configuration in `measured`
     /// (the rows of [`measure_config`]), so the one figure that every
-    /// configuration is compared with rests on the most passes.
+    /// configuration is compared with rests on the most passes. Embree's
+    /// speed, where measured, is taken the same way.
     pub fn rows(&self, pools: &Pools, measured: &[Row]) -> Vec<Row> {
         let rss = measure::resident_bytes();
-        let median_speed = |own: Speed, workload: &str| {
+        let median_of = |own: Speed, workload: &str, of: fn(&Row) -> Option<Speed>| {
             let beside = measured.iter().filter(|r| r.workload() == workload);
             let (mut single, mut all): (Vec<f64>, Vec<f64>) = std::iter::once(own)
-                .chain(beside.map(|r| r.exact))
+                .chain(beside.filter_map(of))
                 .map(|s| (s.single, s.all))
                 .unzip();
             Speed {
@@ -212,6 +246,7 @@ impl<'a> Exact<'a> {
                 all: measure::median(&mut all),
             }
         };
+        let median_speed = |own: Speed, workload: &str| median_of(own, workload, |r| Some(r.exact));
         let segment_rows = self.segments.iter().map(|s| {
             let measured = Measured::Segments {
                 workload: s.workload.name(),
@@ -224,6 +259,10 @@ impl<'a> Exact<'a> {
             };
             row.exact = median_speed(s.speed, &row.workload());
             row.speed = row.exact;
+            row.embree = s.embree.map(|e| Versus {
+                speed: median_of(e.speed, &row.workload(), |r| r.embree.map(|e| e.speed)),
+                ..e
+            });
             row
         });
         let pencil_rows = self.pencils.iter().map(|p| {
@@ -262,7 +301,9 @@ impl<'a> Exact<'a> {
             items: 0,
             threads: pools.threads(),
             speed: Speed::default(),
+            per_segment: None,
             exact,
+            embree: None,
             resident_bytes,
         }
     }
@@ -318,6 +359,7 @@ pub fn measure_config<C: Columns>(
             &e.occluded,
             &answerer,
             &exact.reference,
+            exact.embree.as_ref(),
         );
         rows.push(Row {
             measured: Measured::Segments {
@@ -326,6 +368,8 @@ pub fn measure_config<C: Columns>(
             },
             items: e.segments.len(),
             speed: result.speed,
+            per_segment: Some(result.per_segment),
+            embree: result.embree,
             ..exact.row(
                 Some((config, build)),
                 pools,
@@ -471,6 +515,10 @@ mod tests {
                 assert_eq!(c.rate(), 0.0);
             }
         }
+        for r in rows.iter().filter(|r| r.confusion().is_some()) {
+            assert_eq!(r.per_segment.is_some(), r.config.is_some(), "{r:?}");
+            assert_eq!(r.embree.is_some(), cfg!(feature = "embree"), "{r:?}");
+        }
         for r in rows.iter().filter(|r| r.config.is_some()) {
             assert!(r.speed.single > 0.0 && r.exact.single > 0.0, "{r:?}");
             if let Some(c) = r.confusion() {
@@ -490,6 +538,7 @@ mod tests {
         };
         let summary = report::summary(&rows, &ctx);
         assert!(summary.contains("## ground_box") && summary.contains("Pareto"));
+        assert!(summary.contains("Engine beside the ray casters"));
         let refs: Vec<&Row> = rows.iter().collect();
         plot::segments(&refs, &dir.path().join("s.svg")).unwrap();
         plot::pencils(&refs, &dir.path().join("p.svg")).unwrap();

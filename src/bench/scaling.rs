@@ -128,6 +128,7 @@ pub fn run(
             &exact,
             &answerer,
             &reference,
+            super::run::embree(&scene)?.as_ref(),
         );
         rows.push(Row {
             scene: scene.name.clone(),
@@ -146,7 +147,9 @@ pub fn run(
             items: segments.len(),
             threads: pools.threads(),
             speed: result.speed,
+            per_segment: Some(result.per_segment),
             exact: result.exact,
+            embree: result.embree,
             resident_bytes: measure::resident_bytes(),
         });
         drop(archive);

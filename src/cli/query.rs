@@ -134,7 +134,8 @@ fn write_answers(path: &Path, answers: &Answers, interpolate: bool) -> Result<()
     std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
-/// Run the exact reference on the same segments and print speed and error side by side.
+/// Run the exact reference (and Embree, with the feature `embree`) on the
+/// same segments and print speeds and errors side by side.
 fn compare_exact(
     scene_path: &Path,
     archive: &Archive,
@@ -146,10 +147,9 @@ fn compare_exact(
     let scene = super::scene_of_archive(archive, scene_path)?;
     let reference = Reference::new(&scene);
     // The archive's local frame and the scene's are the same origin (same content).
-    let (start, cpu_start) = (Instant::now(), cpu_seconds());
-    let exact = pool.install(|| reference.answer_batch(segments)).occluded;
-    let exact_seconds = start.elapsed().as_secs_f64();
-    let exact_cpu = cpu_note(cpu_start);
+    let exact = time_caster("exact (obvhs)", pool, segments.len(), seconds, || {
+        reference.answer_batch(segments).occluded
+    });
     let c = Confusion::of(&answers.occluded, &exact);
     let mean_error = answers
         .visibility()
@@ -159,18 +159,52 @@ fn compare_exact(
         .sum::<f64>()
         / segments.len().max(1) as f64;
     println!(
-        "exact (obvhs){exact_cpu}: {:.2} M segments/s; qvis is {:.2}× the exact reference",
-        segments.len() as f64 / exact_seconds / 1e6,
-        exact_seconds / seconds
-    );
-    println!(
-        "misclassified {:.3}% (false occluded {:.3}%, false free {:.3}%), mean |visibility error| {:.4}",
-        100.0 * c.rate(),
-        100.0 * c.false_occluded_rate(),
-        100.0 * c.false_free_rate(),
+        "misclassified {}, mean |visibility error| {:.4}",
+        shares(&c),
         mean_error
     );
+    if let Some(embree) = qvis::bench::run::embree(&scene)? {
+        let theirs = time_caster("Embree", pool, segments.len(), seconds, || embree(segments));
+        let differ = Confusion::of(&theirs, &exact);
+        println!(
+            "against Embree: misclassified {}; Embree differs from obvhs on {:.4}% ({} segments)",
+            shares(&Confusion::of(&answers.occluded, &theirs)),
+            100.0 * differ.rate(),
+            differ.false_occluded + differ.false_free
+        );
+    }
     Ok(())
+}
+
+/// Run an exact caster on `pool` and print its rate, its CPU time and how
+/// many times as fast qvis was (`seconds` for the same `items`); its answers.
+fn time_caster(
+    name: &str,
+    pool: &rayon::ThreadPool,
+    items: usize,
+    seconds: f64,
+    work: impl Fn() -> Vec<bool> + Send,
+) -> Vec<bool> {
+    let (start, cpu_start) = (Instant::now(), cpu_seconds());
+    let answers = pool.install(work);
+    let own = start.elapsed().as_secs_f64();
+    println!(
+        "{name}{}: {:.2} M segments/s; qvis is {:.2}× {name}",
+        cpu_note(cpu_start),
+        items as f64 / own / 1e6,
+        own / seconds
+    );
+    answers
+}
+
+/// `W% (false occluded O%, false free F%)`.
+fn shares(c: &Confusion) -> String {
+    format!(
+        "{:.3}% (false occluded {:.3}%, false free {:.3}%)",
+        100.0 * c.rate(),
+        100.0 * c.false_occluded_rate(),
+        100.0 * c.false_free_rate()
+    )
 }
 
 /// ` (C s of CPU)`: the CPU time this process spent since `start`, where the system tells.
