@@ -199,8 +199,8 @@ impl<C: Columns> Answerer for Discrete<'_, C> {
         self.directions == DirectionMode::Interpolated
     }
 
-    /// Nearest-direction batches of [`engine::SMALL`] segments or more go
-    /// through the batch engine, which stops within a chunk of up to 64 Ki
+    /// Nearest-direction batches of [`engine::SMALL`] segments or more (up
+    /// to 2³² − 1) go through the batch engine, which stops within a chunk of up to 64 Ki
     /// segments per thread when cancelled; others segment by segment.
     fn answer_batch_until<K: Checkpoint>(
         &self,
@@ -208,10 +208,19 @@ impl<C: Columns> Answerer for Discrete<'_, C> {
         checkpoint: &K,
     ) -> Result<Answers, K::Stopped> {
         match self.directions {
-            DirectionMode::Nearest if segments.len() >= engine::SMALL => Ok(Answers {
-                occluded: engine::occluded_until(self.index, &self.options, segments, checkpoint)?,
-                visibility: None,
-            }),
+            DirectionMode::Nearest
+                if (engine::SMALL..=engine::LARGEST).contains(&segments.len()) =>
+            {
+                Ok(Answers {
+                    occluded: engine::occluded_until(
+                        self.index,
+                        &self.options,
+                        segments,
+                        checkpoint,
+                    )?,
+                    visibility: None,
+                })
+            }
             _ => per_segment(self, segments, checkpoint),
         }
     }

@@ -34,6 +34,10 @@ use crate::encoding::{Columns, PrefetchStage};
 /// almost nothing among so few segments.
 pub(crate) const SMALL: usize = 256;
 
+/// Batches longer than this take the per-segment path too: an entry keeps
+/// its segment's place in 32 bits.
+pub(crate) const LARGEST: usize = u32::MAX as usize;
+
 /// Most segments mapped in one chunk of the first pass: their entries
 /// (64 bytes each, 4 MiB) stay in the cache and the TLB between mapping
 /// and grouping.
@@ -70,7 +74,7 @@ pub(crate) fn occluded_until<C: Columns, K: Checkpoint>(
     segments: &[LocalSegment],
     checkpoint: &K,
 ) -> Result<Vec<bool>, K::Stopped> {
-    // No fewer chunks than threads, each a whole number of blocks.
+    // No fewer chunks than threads, none smaller than a block.
     let chunk = segments
         .len()
         .div_ceil(rayon::current_num_threads())
