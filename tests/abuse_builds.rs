@@ -433,7 +433,7 @@ fn concurrent_builds_of_one_scene_never_share_a_file() {
 fn concurrent_uploads_of_one_name_take_it_once() {
     let folders = Folders::with(&["ground_box"]);
     let server = TestServer::ready(&folders, &[]);
-    let walls = std::fs::read(common::server::repo_scene("thin_walls")).unwrap();
+    let walls = std::fs::read(common::scenes::sample_path("thin_walls")).unwrap();
     let uploads: Vec<_> = (0..4)
         .map(|_| {
             let (client, walls) = (server.client.clone(), walls.clone());

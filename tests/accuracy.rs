@@ -1,25 +1,16 @@
 //! Accuracy against the exact reference on the sample scenes.
 
-use std::path::Path;
+mod common;
+use common::scenes::sample;
 
 use glam::DVec3;
 use qvis::direction::DirectionSet;
 use qvis::frame::FrameParams;
 use qvis::query::{Index, QueryOptions, Variant};
 use qvis::reference::Reference;
-use qvis::scene::Scene;
 use qvis::slice::SliceRule;
 use qvis::stats::{Confusion, StatsConfig, measure};
 use qvis::workload;
-
-fn sample(name: &str) -> Scene {
-    Scene::load(
-        &Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("scenes")
-            .join(format!("{name}.glb")),
-    )
-    .unwrap()
-}
 
 /// The floor for 5trees at the default parameters (8 × 8 cells per cube face,
 /// 128 pixels, 127 slices, endpoint tolerance 3) on 100,000 random segments.

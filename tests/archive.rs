@@ -24,6 +24,9 @@ use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use xxhash_rust::xxh3::xxh3_64;
 
+mod common;
+use common::scenes::{sample, sample_path};
+
 /// Small enough for 2 cores: K = 27 directions of 48 × ≤48 × 63 voxels.
 const DIRECTION_RESOLUTION: u32 = 3;
 const FRAME: FrameParams = FrameParams {
@@ -44,11 +47,6 @@ use archive_bytes::{
     ENTRY_BYTES, FOOTER_BYTES, FOOTER_SECTION_COUNT, FOOTER_TABLE_OFFSET, HEADER_BYTES, reseal,
     table_range,
 };
-
-fn scene(name: &str) -> Scene {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenes/{name}.glb"));
-    Scene::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
 
 /// Fixed frames, so the archive's grids are the in-memory index's.
 fn params(encoding: EncodingKind) -> BuildParams {
@@ -546,7 +544,7 @@ fn header_geometry_cases(fixture: &Fixture) -> Vec<Case> {
 
 #[test]
 fn archive_answers_equal_in_memory_encodings() {
-    let scene = scene("pinetree");
+    let scene = sample("pinetree");
     let segments = world_segments(&scene, 100_000, 1);
     let dir = tempfile::tempdir().expect("temp dir");
     for rule in [SliceRule::Conservative, SliceRule::Sampled] {
@@ -585,7 +583,7 @@ fn archive_answers_equal_in_memory_encodings() {
 
 #[test]
 fn truncated_archives_are_refused() {
-    let scene = scene("ground_box");
+    let scene = sample("ground_box");
     let mut rng = Pcg64::seed_from_u64(2);
     for encoding in EncodingKind::ALL {
         let fixture = Fixture::new(&scene, encoding);
@@ -595,7 +593,7 @@ fn truncated_archives_are_refused() {
 
 #[test]
 fn flipped_bits_are_refused_or_caught_by_checksums_and_padding_is_harmless() {
-    let scene = scene("ground_box");
+    let scene = sample("ground_box");
     let mut rng = Pcg64::seed_from_u64(3);
     for encoding in EncodingKind::ALL {
         let fixture = Fixture::new(&scene, encoding);
@@ -620,7 +618,7 @@ fn flipped_bits_are_refused_or_caught_by_checksums_and_padding_is_harmless() {
 
 #[test]
 fn structurally_damaged_archives_with_valid_checksums_never_panic() {
-    let scene = scene("ground_box");
+    let scene = sample("ground_box");
     let mut rng = Pcg64::seed_from_u64(4);
     for encoding in EncodingKind::ALL {
         let fixture = Fixture::new(&scene, encoding);
@@ -634,13 +632,13 @@ fn structurally_damaged_archives_with_valid_checksums_never_panic() {
 /// indexes out of bounds (origin ±∞ with bounds -∞..∞).
 #[test]
 fn header_with_non_finite_geometry_is_refused_or_harmless() {
-    let fixture = Fixture::new(&scene("ground_box"), EncodingKind::Runs);
+    let fixture = Fixture::new(&sample("ground_box"), EncodingKind::Runs);
     run_cases(&fixture, &header_geometry_cases(&fixture));
 }
 
 #[test]
 fn other_versions_are_incompatible_and_bad_magic_is_corrupt() {
-    let fixture = Fixture::new(&scene("thin_walls"), EncodingKind::Runs);
+    let fixture = Fixture::new(&sample("thin_walls"), EncodingKind::Runs);
     let path = fixture.path.with_file_name("edited.qvis");
     // The header checksum is xxh3-64 of its first 248 bytes.
     let resealed_header = |edit: &dyn Fn(&mut Header)| {
@@ -678,11 +676,11 @@ fn other_versions_are_incompatible_and_bad_magic_is_corrupt() {
 
 #[test]
 fn cancelled_build_keeps_the_old_archive_and_leaves_no_temporary_file() {
-    let old = scene("thin_walls");
+    let old = sample("thin_walls");
     let fixture = Fixture::new(&old, EncodingKind::Runs);
     let mut seen = Vec::new();
     let result = archive::build(
-        &scene("ground_box"),
+        &sample("ground_box"),
         &params(EncodingKind::Runs),
         &fixture.path,
         |p| {
@@ -712,11 +710,11 @@ fn cancelled_build_keeps_the_old_archive_and_leaves_no_temporary_file() {
 
 #[test]
 fn killed_build_leaves_an_archive_that_opens_and_no_stray_qvis_file() {
-    let fixture = Fixture::new(&scene("ground_box"), EncodingKind::Runs);
+    let fixture = Fixture::new(&sample("ground_box"), EncodingKind::Runs);
     let dir = fixture.path.parent().unwrap().to_owned();
     let target = dir.join("t.qvis");
     std::fs::copy(&fixture.path, &target).expect("copy");
-    let scene_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/5trees.glb");
+    let scene_path = sample_path("5trees");
     let mut child = Command::new(env!("CARGO_BIN_EXE_qvis"))
         .arg("build")
         .arg(&scene_path)
@@ -771,7 +769,7 @@ fn killed_build_leaves_an_archive_that_opens_and_no_stray_qvis_file() {
 
 #[test]
 fn invalid_parameters_are_refused_and_leave_the_target_untouched() {
-    let scene = scene("ground_box");
+    let scene = sample("ground_box");
     let fixture = Fixture::new(&scene, EncodingKind::Runs);
     let fixed = |resolution, slices| Some(FrameSizing::Fixed(FrameParams { resolution, slices }));
     let cases = [

@@ -1,7 +1,8 @@
 //! Embree (feature `embree`) answers as the obvhs reference does.
 #![cfg(feature = "embree")]
 
-use std::path::Path;
+mod common;
+use common::scenes::sample;
 
 use qvis::embree::Embree;
 use qvis::query::Answerer;
@@ -16,15 +17,6 @@ const SAMPLES: [&str; 5] = [
     "pinetree",
     "thin_walls",
 ];
-
-fn sample(name: &str) -> Scene {
-    Scene::load(
-        &Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("scenes")
-            .join(format!("{name}.glb")),
-    )
-    .unwrap()
-}
 
 /// On every sample scene and 4 × 100,000 segments (uniform in the bounds,
 /// shadow rays from surfaces, short ambient rays, long ones across), the two

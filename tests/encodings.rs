@@ -1,6 +1,7 @@
 //! The encodings against the dense bits they encode.
 
-use std::path::Path;
+mod common;
+use common::scenes::sample;
 
 use proptest::prelude::*;
 use qvis::direction::DirectionSet;
@@ -9,7 +10,6 @@ use qvis::encoding::quadtree::QuadForestBuilder;
 use qvis::encoding::{Columns, EncodingKind, FrameColumns};
 use qvis::frame::FrameParams;
 use qvis::query::{Answerer, DirectionMode, Index, QueryOptions, Variant};
-use qvis::scene::Scene;
 use qvis::slice::Occupancy;
 use qvis::workload;
 
@@ -159,8 +159,7 @@ fn out_of_range_queries_never_panic() {
 #[test]
 fn encodings_answer_like_the_dense_grid_on_sample_scenes() {
     for name in ["pinetree", "5trees", "thin_walls"] {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenes/{name}.glb"));
-        let scene = Scene::load(&path).unwrap();
+        let scene = sample(name);
         let dense = Index::build(
             &scene,
             DirectionSet::new(4).unwrap(),

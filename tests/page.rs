@@ -167,7 +167,7 @@ fn upload_and_delete(browser: &mut Browser) {
         "DOM.querySelector",
         serde_json::json!({"nodeId": root["root"]["nodeId"], "selector": "#upload-file"}),
     );
-    let glb = common::server::repo_scene("thin_walls");
+    let glb = common::scenes::sample_path("thin_walls");
     browser.call(
         "DOM.setFileInputFiles",
         serde_json::json!({"nodeId": input["nodeId"], "files": [path_text(&glb)]}),

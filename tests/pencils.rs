@@ -1,11 +1,10 @@
 //! Pencil queries: closed forms, known occlusions, accuracy against the
 //! exact reference, determinism.
 
-use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 mod common;
-use common::scenes::{real_models, scene_of};
+use common::scenes::{real_models, sample, scene_of};
 
 use glam::{DVec3, Vec3};
 use qvis::direction::DirectionSet;
@@ -214,7 +213,7 @@ fn a_point_on_a_surface_facing_the_light_is_not_self_shadowed() {
 
 #[test]
 fn answers_are_deterministic_across_threads() {
-    let scene = Scene::load(&sample_path("5trees")).unwrap();
+    let scene = sample("5trees");
     let index = index_of(&scene, 6, 128.0);
     let queries = light_queries(&scene, 64, 64);
     let run = |threads| {
@@ -230,10 +229,6 @@ fn answers_are_deterministic_across_threads() {
     };
     assert_eq!(run(1), run(2));
     assert_eq!(run(2), run(2));
-}
-
-fn sample_path(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenes/{name}.glb"))
 }
 
 /// Points on the lowest tenth of the scene's box, lit by a square light
@@ -309,7 +304,7 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>) -> (f64, f64, f64) {
 /// fully lit points) or a broken estimator (MAE of 0.1 and more).
 #[test]
 fn five_trees_point_to_light_accuracy() {
-    let scene = Scene::load(&sample_path("5trees")).unwrap();
+    let scene = sample("5trees");
     let index = index_of(&scene, 13, 256.0);
     let (mae, coverage, widened) = accuracy(&scene, &index);
     println!(

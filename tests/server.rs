@@ -23,7 +23,8 @@ use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
 mod common;
-use common::server::{Folders, TestServer, WAIT, path_text, repo_scene, status_of, wait_for};
+use common::scenes::sample_path;
+use common::server::{Folders, TestServer, WAIT, path_text, status_of, wait_for};
 
 // ---------------------------------------------------------------- queries
 
@@ -600,8 +601,10 @@ fn bad_input_is_refused_with_json_errors() {
     let (status, message) = status_of(client.upload_glb("garbage", b"not a glb"));
     assert_eq!(status, 400);
     assert!(message.contains("not a readable glTF file"), "{message}");
-    let (status, _) =
-        status_of(client.upload_glb(".hidden", &std::fs::read(repo_scene("thin_walls")).unwrap()));
+    let (status, _) = status_of(client.upload_glb(
+        ".hidden",
+        &std::fs::read(sample_path("thin_walls")).unwrap(),
+    ));
     assert_eq!(status, 400, "an invalid name");
     assert_eq!(client.scenes().unwrap().len(), 1, "nothing was added");
     server.stop();
@@ -664,7 +667,7 @@ fn scenes_are_uploaded_registered_rebuilt_cancelled_and_deleted() {
     let folders = Folders::with(&["ground_box"]);
     let server = TestServer::ready(&folders, &[]);
     let client = &server.client;
-    let thin_walls = std::fs::read(repo_scene("thin_walls")).unwrap();
+    let thin_walls = std::fs::read(sample_path("thin_walls")).unwrap();
 
     // Upload: built, served, and its answers those of the archive written.
     let job = client.upload_glb("walls", &thin_walls).unwrap();

@@ -26,6 +26,17 @@ pub fn local(scene: &Scene, p0: Vec3, p1: Vec3) -> LocalSegment {
     Segment::new(p0, p1).to_local(scene.origin).unwrap()
 }
 
+/// The path of sample scene `name` (`scenes/NAME.glb`).
+pub fn sample_path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenes/{name}.glb"))
+}
+
+/// Sample scene `name`, loaded.
+pub fn sample(name: &str) -> Scene {
+    let path = sample_path(name);
+    Scene::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// The real third-party models (`../shared/scenes-real/`, never copied
 /// here) of `models`, by their paths under that folder. A missing model is
 /// skipped with a message on a developer's machine, and fails the test in

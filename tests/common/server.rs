@@ -35,7 +35,8 @@ impl Folders {
         std::fs::create_dir_all(&archives).unwrap();
         for name in names {
             let file = format!("{name}.glb");
-            std::fs::copy(repo_scene(name), scenes.join(&file)).expect("copy a sample scene");
+            std::fs::copy(super::scenes::sample_path(name), scenes.join(&file))
+                .expect("copy a sample scene");
         }
         Self {
             root,
@@ -52,10 +53,6 @@ impl Folders {
     pub fn scene(&self, name: &str) -> Scene {
         Scene::load(&self.scenes.join(format!("{name}.glb"))).expect("the scene loads")
     }
-}
-
-pub fn repo_scene(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenes/{name}.glb"))
 }
 
 /// A server on its own runtime and thread, stopped through its shutdown future.
