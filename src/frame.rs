@@ -211,6 +211,13 @@ impl Frame {
         self.voxel_from_local.transform_point3(p)
     }
 
+    /// Local scene point of voxel coordinates `p`: the inverse of
+    /// [`Frame::to_voxel`], up to rounding.
+    pub fn to_local(&self, p: DVec3) -> DVec3 {
+        let q = self.min + p * self.voxel;
+        self.u * q.x + self.v * q.y + self.w * q.z
+    }
+
     /// Slices in one voxel edge: the depth of the voxel's longest edge, in slices.
     #[inline]
     pub fn slices_per_edge(&self) -> f64 {

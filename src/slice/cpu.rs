@@ -42,10 +42,10 @@ use crate::frame::Frame;
 use crate::scene::Scene;
 
 /// Rows of the grid per parallel task.
-const BAND_ROWS: usize = 4;
+pub(super) const BAND_ROWS: usize = 4;
 
 /// ε per unit of coordinate magnitude: 2⁻⁴⁴ = 512u (module doc, "Rounding").
-const TOLERANCE_PER_UNIT: f64 = 1.0 / 17_592_186_044_416.0;
+pub(super) const TOLERANCE_PER_UNIT: f64 = 1.0 / 17_592_186_044_416.0;
 
 /// The allowance ε by which [`slice`] grows every voxel box of `frame` for
 /// `tri` (voxel coordinates): 2⁻⁴⁴ · the largest magnitude of its coordinates
@@ -72,7 +72,7 @@ pub fn slice_with(scene: &Scene, frame: &Frame, rule: SliceRule) -> Occupancy {
         .map(|tri| tri.map(|p| frame.to_voxel(p.as_dvec3())))
         .collect();
     let mut grid = Occupancy::new(frame.nu, frame.nv, frame.slices);
-    let bins = bin_by_band(&voxel_tris, frame);
+    let bins = bin_by_band(&voxel_tris, frame, 0.0);
     let words_per_column = grid.words_per_column();
     let band_words = BAND_ROWS * frame.nu as usize * words_per_column;
     let raster = Raster {
@@ -96,12 +96,14 @@ pub fn slice_with(scene: &Scene, frame: &Frame, rule: SliceRule) -> Occupancy {
     grid
 }
 
-/// For each band of rows, the triangles whose row range (grown by ε) meets it.
-fn bin_by_band(tris: &[[DVec3; 3]], frame: &Frame) -> Vec<Vec<u32>> {
+/// For each band of rows, the triangles whose row range, grown by ε and by
+/// `reach` (pixels), meets it.
+pub(super) fn bin_by_band(tris: &[[DVec3; 3]], frame: &Frame, reach: f64) -> Vec<Vec<u32>> {
     let bands = (frame.nv as usize).div_ceil(BAND_ROWS);
     let mut bins = vec![Vec::new(); bands];
     for (t, tri) in tris.iter().enumerate() {
-        let (lo, hi) = span(tri.map(|p| p.y), frame.nv, tolerance(tri, frame));
+        let grow = tolerance(tri, frame) + reach;
+        let (lo, hi) = span(tri.map(|p| p.y), frame.nv, grow);
         if lo <= hi {
             for bin in &mut bins[lo as usize / BAND_ROWS..=hi as usize / BAND_ROWS] {
                 bin.push(t as u32);
@@ -121,7 +123,7 @@ fn span(values: [f64; 3], n: u32, eps: f64) -> (i64, i64) {
 
 /// Cells `[k − ε, k + 1 + ε]` of a grid of `n` unit cells touched by the
 /// closed interval [min, max].
-fn cell_range(min: f64, max: f64, n: u32, eps: f64) -> (i64, i64) {
+pub(super) fn cell_range(min: f64, max: f64, n: u32, eps: f64) -> (i64, i64) {
     let top = f64::from(n) - 1.0;
     let lo = ((min - eps).ceil() - 1.0).clamp(0.0, f64::from(n));
     let hi = (max + eps).floor().clamp(-1.0, top);
@@ -140,7 +142,7 @@ impl Raster<'_> {
         let eps = tolerance(tri, self.frame);
         let (lo, hi) = span(tri.map(|p| p.y), first_row + rows, eps);
         let lo = lo.max(i64::from(first_row));
-        let whole = Polygon::from_triangle(tri);
+        let whole = Polygon::<8>::from_points(tri);
         for j in lo..=hi {
             let strip = whole.clip_cell(1, j as f64, eps);
             if strip.is_empty() {
@@ -211,34 +213,45 @@ fn centre_range(values: [f64; 3], lo: u32, hi: u32) -> (u32, u32) {
 #[cfg(feature = "gpu")]
 pub(super) fn column_slices(tri: &[DVec3; 3], i: u32, j: u32, frame: &Frame) -> Option<(u32, u32)> {
     let eps = tolerance(tri, frame);
-    let cell = Polygon::from_triangle(tri)
+    let cell = Polygon::<8>::from_points(tri)
         .clip_cell(1, f64::from(j), eps)
         .clip_cell(0, f64::from(i), eps);
     let (s1, s2) = cell.cell_range(2, frame.slices, eps);
     (s1 <= s2).then_some((s1 as u32, s2 as u32))
 }
 
-/// A convex polygon of at most 7 vertices (a triangle clipped by four planes).
+/// A convex polygon of fewer than `N` vertices: a triangle (or a segment)
+/// clipped by axis planes, each of which adds at most one vertex (a
+/// triangle clipped by the column's four planes has at most 7).
 #[derive(Clone, Copy)]
-struct Polygon {
+pub(super) struct Polygon<const N: usize> {
     len: usize,
-    points: [DVec3; 8],
+    points: [DVec3; N],
 }
 
-impl Polygon {
-    fn from_triangle(tri: &[DVec3; 3]) -> Self {
-        let mut points = [DVec3::ZERO; 8];
-        points[..3].copy_from_slice(tri);
-        Self { len: 3, points }
+impl<const N: usize> Polygon<N> {
+    /// The polygon of `points` in order (two points: a segment, there and back).
+    pub(super) fn from_points(points: &[DVec3]) -> Self {
+        let mut out = Self {
+            len: points.len(),
+            points: [DVec3::ZERO; N],
+        };
+        out.points[..points.len()].copy_from_slice(points);
+        out
     }
 
-    fn is_empty(&self) -> bool {
+    /// Its vertices, in order.
+    pub(super) fn points(&self) -> &[DVec3] {
+        &self.points[..self.len]
+    }
+
+    pub(super) fn is_empty(&self) -> bool {
         self.len == 0
     }
 
     /// Cells `[k − ε, k + 1 + ε]` of a grid of `n` touched along `axis`
     /// (empty when lo > hi).
-    fn cell_range(&self, axis: usize, n: u32, eps: f64) -> (i64, i64) {
+    pub(super) fn cell_range(&self, axis: usize, n: u32, eps: f64) -> (i64, i64) {
         if self.is_empty() {
             return (1, 0);
         }
@@ -249,17 +262,17 @@ impl Polygon {
     }
 
     /// Keep the slab `k − ε ≤ p[axis] ≤ k + 1 + ε` of cell k along `axis`.
-    fn clip_cell(&self, axis: usize, k: f64, eps: f64) -> Self {
+    pub(super) fn clip_cell(&self, axis: usize, k: f64, eps: f64) -> Self {
         self.clip(axis, k - eps, 1.0)
             .clip(axis, k + 1.0 + eps, -1.0)
     }
 
     /// Keep the closed half-space `side · (p[axis] − c) ≥ 0` (Sutherland–Hodgman).
     /// Points created on the plane get exactly `c` on that axis.
-    fn clip(&self, axis: usize, c: f64, side: f64) -> Self {
+    pub(super) fn clip(&self, axis: usize, c: f64, side: f64) -> Self {
         let mut out = Self {
             len: 0,
-            points: [DVec3::ZERO; 8],
+            points: [DVec3::ZERO; N],
         };
         let inside = |p: &DVec3| side * (p[axis] - c) >= 0.0;
         for k in 0..self.len {

@@ -5,12 +5,16 @@
 //! [`cpu`] computes it per pixel column, every box grown by a rounding
 //! allowance so a point computed on a boundary keeps every voxel around it
 //! (see there); [`overlap`] is an independent separating-axis triangle–box
-//! test that the tests hold it to.
+//! test that the tests hold it to. [`opaque`] is the other side: the voxels
+//! that every line of a direction's cone crossing them provably hits.
 
 pub mod cpu;
 #[cfg(feature = "gpu")]
 pub mod gpu;
+pub mod opaque;
 pub mod overlap;
+
+pub use opaque::{OpenEdges, opaque_slabs};
 
 /// Where frames are sliced.
 #[derive(Clone, Default)]

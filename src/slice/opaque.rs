@@ -1,0 +1,307 @@
+//! Opaque slabs: voxels that every line of a direction's cone crossing them
+//! provably hits (DESIGN: *opaque stretch*, one slice deep).
+//!
+//! Voxel (i, j, s) is *opaque* for a cone angle θ when every line whose
+//! direction is within θ of the frame's w (as a line: ±w), and that lies in
+//! the closed pixel P = [i, i+1] × [j, j+1] at some depth z* ∈ [s, s+1], meets
+//! a triangle at a depth in [s, s+1]. A segment whose depth range contains the
+//! slab (strictly, for the reference's end trim) is then occluded: that margin
+//! is the caller's business.
+//!
+//! # The argument
+//!
+//! Work in voxel coordinates, where such a line drifts sideways by at most
+//! r = (slice thickness / pixel) · tan θ pixels per slice (the *reach*). Let
+//! K be the slab s ≤ z ≤ s + 1 and S the 2-chain Σ_T (T ∩ K) of the scene's
+//! triangles clipped to it, each oriented by its vertex order. The projection
+//! along w pushes S to a chain of the image plane: a *degree* function, at y
+//! the signed count of clipped triangles over y (an edge-on one counts
+//! nothing), locally constant off the projection of ∂S.
+//!
+//! *Where ∂S lies.* ∂(T ∩ K) is the part of T's edges inside K plus a chain
+//! in T ∩ ∂K (in every case, a triangle lying on a slab plane included). An
+//! edge's part inside K depends on the edge alone, so the directed edge a → b
+//! of one triangle cancels b → a of another ([`OpenEdges`]: vertices matched
+//! by their f32 bits): ∂S lies in the *open* edges (net count non-zero:
+//! open boundaries, inconsistent winding) inside K and in the sections of
+//! triangles by the planes z = s and z = s + 1.
+//!
+//! *Why that proves a hit.* Let Q = [i − r, i + 1 + r] × [j − r, j + 1 + r]
+//! ⊇ P ⊕ disk(r), and suppose no piece of that boundary projects into Q.
+//! Then the degree is one integer k on Q, and k = ∫_Q degree / area(Q) = the
+//! signed areas of the projected clipped triangles inside Q, summed, over
+//! area(Q). Take a line direction d within θ of w and z* ∈ [s, s+1]; turn
+//! d back to w along the great circle (staying in the cone), projecting
+//! onto the plane z = z* along each direction of the way. Each projection
+//! moves a point of K by at most r from where w takes it, so no point of ∂S
+//! ever lands in P: the degree over P is the same k along the whole homotopy.
+//! If k ≠ 0, every line through P at depth z* in direction d crosses S, that
+//! is, meets a triangle inside the slab. Folds, holes, overlapping sheets and
+//! clipped triangles need no case: they are in the degree or in ∂S.
+//!
+//! What this does not prove: a wall whose depth over Q spans more than the
+//! slab (its plane sections cross Q), a surface lying on a slab plane (its
+//! section is all of it; both slabs give it up), and lines grazing an open
+//! edge or a winding seam (a mesh stitched from separately wound parts
+//! keeps its seams as boundary).
+//!
+//! # Rounding
+//!
+//! Every decision errs towards "not opaque". The computed voxel-coordinate
+//! vertices and clipped points lie within ε ([`cpu::tolerance`], module doc
+//! there) of the exact ones. So a boundary piece *poisons* every voxel whose
+//! Q grown by ε it may meet: an open edge is clipped to the slab grown by ε,
+//! a plane section is taken as the triangle's part within ε of the plane
+//! (which keeps every point of the exact section), both projected and
+//! clipped against the grown square. The exact degree on an unpoisoned Q is
+//! then an integer k, and each piece's computed area is off by less than
+//! 6ε · side(Q) (the boundary moved by ε, plus the shoelace's rounding,
+//! which is far smaller), so the sum over at most one piece per triangle is
+//! within 6Nε of k · area(Q) for N triangles. A frame where 24Nε ≥ 1 (beyond
+//! 10⁷ triangles in the largest grids) is left all transparent; otherwise
+//! the nearest integer is k. A residual beyond 2⁻²⁰ is refused as well: the
+//! argument rules it out, and it costs nothing.
+//!
+//! Like the conservative slicer, each rayon task owns a band of rows, with
+//! the triangles whose rows, grown by the reach, meet it; the work is
+//! proportional to the (triangle, slab, pixel) triples touched.
+//!
+//! [`cpu::tolerance`]: super::cpu::tolerance
+
+use glam::{DVec3, Vec3};
+use rayon::prelude::*;
+
+use super::Occupancy;
+use super::cpu::{BAND_ROWS, Polygon, TOLERANCE_PER_UNIT, bin_by_band, tolerance};
+use crate::frame::Frame;
+use crate::scene::Scene;
+
+/// A triangle or a segment clipped to a slab and a square: at most 3 + 6
+/// vertices in exact arithmetic; the rest is room for rounding near a plane.
+type Piece = Polygon<16>;
+
+/// Largest |degree − k| accepted (module doc, "Rounding").
+const RESIDUAL: f64 = 1.0 / 1_048_576.0;
+
+/// For each triangle, which of its edges are *open*: their directed copies
+/// over the whole scene (vertices matched by f32 bits, −0 as +0) do not
+/// cancel. Built once per scene, shared by all its frames.
+pub struct OpenEdges {
+    /// Bit k of triangle t: its edge from vertex k to vertex k + 1 (mod 3).
+    open: Vec<u8>,
+}
+
+impl OpenEdges {
+    /// The open edges of the scene's triangles (a parallel sort of the 3N
+    /// directed edges).
+    pub fn new(scene: &Scene) -> Self {
+        let key = |p: Vec3| (p + Vec3::ZERO).to_array().map(f32::to_bits);
+        let mut edges: Vec<([u32; 3], [u32; 3], u64)> = scene
+            .triangles
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(t, tri)| {
+                (0..3).map(move |k| {
+                    let (a, b) = (key(tri[k]), key(tri[(k + 1) % 3]));
+                    let id = ((t * 3 + k) as u64) << 1;
+                    if a <= b { (a, b, id) } else { (b, a, id | 1) }
+                })
+            })
+            .collect();
+        edges.par_sort_unstable_by_key(|&(a, b, _)| (a, b));
+        let mut open = vec![0u8; scene.triangles.len()];
+        for group in edges.chunk_by(|x, y| (x.0, x.1) == (y.0, y.1)) {
+            let net: i64 = group.iter().map(|e| 1 - 2 * (e.2 & 1) as i64).sum();
+            if net != 0 {
+                for e in group {
+                    let edge = (e.2 >> 1) as usize;
+                    open[edge / 3] |= 1 << (edge % 3);
+                }
+            }
+        }
+        Self { open }
+    }
+
+    /// Number of open triangle edges.
+    pub fn count(&self) -> usize {
+        self.open.iter().map(|b| b.count_ones() as usize).sum()
+    }
+}
+
+/// The opaque slabs of `frame` for lines within `cone` radians of its
+/// direction (module doc); `edges` are the scene's. A cone outside
+/// [0, π/2) proves nothing.
+pub fn opaque_slabs(scene: &Scene, edges: &OpenEdges, frame: &Frame, cone: f64) -> Occupancy {
+    let mut grid = Occupancy::new(frame.nu, frame.nv, frame.slices);
+    let Some(reach) = reach(frame, cone) else {
+        return grid;
+    };
+    if !within_rounding_budget(scene.triangles.len(), frame) {
+        return grid;
+    }
+    let tris: Vec<[DVec3; 3]> = scene
+        .triangles
+        .par_iter()
+        .map(|tri| tri.map(|p| frame.to_voxel(p.as_dvec3())))
+        .collect();
+    let bins = bin_by_band(&tris, frame, reach);
+    let words_per_column = grid.words_per_column();
+    let band_words = BAND_ROWS * frame.nu as usize * words_per_column;
+    grid.words
+        .par_chunks_mut(band_words)
+        .zip(bins.par_iter())
+        .enumerate()
+        .for_each(|(band, (words, bin))| {
+            let rows = (words.len() / (frame.nu as usize * words_per_column)) as u32;
+            let mut degrees = Degrees::new(frame, (band * BAND_ROWS) as u32, rows, reach);
+            for &t in bin {
+                degrees.add(&tris[t as usize], edges.open[t as usize]);
+            }
+            degrees.write(words, words_per_column);
+        });
+    grid
+}
+
+/// The reach r of a line within `cone` of w over one slice, in pixels; `None`
+/// when the cone proves nothing.
+fn reach(frame: &Frame, cone: f64) -> Option<f64> {
+    (0.0..std::f64::consts::FRAC_PI_2)
+        .contains(&cone)
+        .then(|| frame.voxel.z * cone.tan() / frame.voxel.x)
+        .filter(|r| r.is_finite())
+}
+
+/// Is the summed area of one voxel's pieces, at most one per triangle, sure
+/// to be within 1/4 of area(Q) of the exact one (module doc, "Rounding")?
+fn within_rounding_budget(triangles: usize, frame: &Frame) -> bool {
+    let planes = f64::from(frame.nu.max(frame.nv).max(frame.slices)) + 1.0;
+    24.0 * triangles as f64 * planes * TOLERANCE_PER_UNIT < 1.0
+}
+
+/// The voxels of one band of rows.
+#[derive(Clone, Copy)]
+struct Band {
+    first_row: u32,
+    rows: u32,
+    nu: u32,
+}
+
+impl Band {
+    /// Calls `f` with each column of the band (its index in the band) whose
+    /// pixel grown by `grow` the polygon's projection meets, and the part of
+    /// the polygon over that grown pixel.
+    fn cells(&self, poly: &Piece, grow: f64, mut f: impl FnMut(usize, &Piece)) {
+        if poly.is_empty() {
+            return;
+        }
+        let (lo, hi) = poly.cell_range(1, self.first_row + self.rows, grow);
+        for j in lo.max(i64::from(self.first_row))..=hi {
+            let strip = poly.clip_cell(1, j as f64, grow);
+            if strip.is_empty() {
+                continue;
+            }
+            let row = (j as u32 - self.first_row) as usize * self.nu as usize;
+            let (ilo, ihi) = strip.cell_range(0, self.nu, grow);
+            for i in ilo..=ihi {
+                let cell = strip.clip_cell(0, i as f64, grow);
+                if !cell.is_empty() {
+                    f(row + i as usize, &cell);
+                }
+            }
+        }
+    }
+}
+
+/// Per voxel of a band: ∫_Q degree, or NaN once a boundary piece may meet Q.
+struct Degrees<'a> {
+    frame: &'a Frame,
+    band: Band,
+    reach: f64,
+    /// Column-major in the band: voxel (column c, slab s) at c · slices + s.
+    area: Vec<f64>,
+}
+
+impl<'a> Degrees<'a> {
+    fn new(frame: &'a Frame, first_row: u32, rows: u32, reach: f64) -> Self {
+        let band = Band {
+            first_row,
+            rows,
+            nu: frame.nu,
+        };
+        let voxels = rows as usize * frame.nu as usize * frame.slices as usize;
+        Self {
+            frame,
+            band,
+            reach,
+            area: vec![0.0; voxels],
+        }
+    }
+
+    /// Add a triangle (voxel coordinates) whose open edges are the bits of `open`.
+    fn add(&mut self, tri: &[DVec3; 3], open: u8) {
+        let eps = tolerance(tri, self.frame);
+        let slices = self.frame.slices as usize;
+        let whole = Piece::from_points(tri);
+        let (s_lo, s_hi) = whole.cell_range(2, self.frame.slices, eps);
+        for s in s_lo..=s_hi {
+            let piece = whole.clip_cell(2, s as f64, 0.0);
+            let area = &mut self.area;
+            self.band.cells(&piece, self.reach, |c, cell| {
+                area[c * slices + s as usize] += signed_area(cell);
+            });
+            for k in (0..3).filter(|k| open >> k & 1 == 1) {
+                let edge = Piece::from_points(&[tri[k], tri[(k + 1) % 3]]);
+                self.poison(&edge.clip_cell(2, s as f64, eps), s as u32, s as u32, eps);
+            }
+        }
+        let z = tri.map(|p| p.z);
+        let lowest = (z[0].min(z[1]).min(z[2]) - eps).ceil().max(0.0);
+        let highest = (z[0].max(z[1]).max(z[2]) + eps).floor();
+        let highest = highest.min(f64::from(self.frame.slices));
+        if lowest <= highest {
+            for c in lowest as u32..=highest as u32 {
+                let section =
+                    whole
+                        .clip(2, f64::from(c) - eps, 1.0)
+                        .clip(2, f64::from(c) + eps, -1.0);
+                let below = c.saturating_sub(1);
+                self.poison(&section, below, c.min(self.frame.slices - 1), eps);
+            }
+        }
+    }
+
+    /// Mark slabs `s1..=s2` of every column whose Q grown by ε the boundary
+    /// piece `poly` may meet.
+    fn poison(&mut self, poly: &Piece, s1: u32, s2: u32, eps: f64) {
+        let slices = self.frame.slices as usize;
+        let area = &mut self.area;
+        self.band.cells(poly, self.reach + eps, |c, _| {
+            area[c * slices + s1 as usize..=c * slices + s2 as usize].fill(f64::NAN);
+        });
+    }
+
+    /// Set the bits of the band's opaque voxels: degree a non-zero integer.
+    fn write(&self, words: &mut [u64], words_per_column: usize) {
+        let side = 1.0 + 2.0 * self.reach;
+        let slices = self.frame.slices as usize;
+        for (c, column) in self.area.chunks_exact(slices).enumerate() {
+            let bits = &mut words[c * words_per_column..(c + 1) * words_per_column];
+            for (s, &area) in column.iter().enumerate() {
+                let degree = area / (side * side);
+                let k = degree.round();
+                if k != 0.0 && (degree - k).abs() <= RESIDUAL {
+                    bits[s / 64] |= 1 << (s % 64);
+                }
+            }
+        }
+    }
+}
+
+/// Signed area of the polygon's projection on the image plane, taken
+/// relative to its first vertex so coordinates stay small.
+fn signed_area(poly: &Piece) -> f64 {
+    let p = poly.points();
+    let o = p[0];
+    let cross = |a: DVec3, b: DVec3| (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x);
+    0.5 * p.windows(2).skip(1).map(|w| cross(w[0], w[1])).sum::<f64>()
+}

@@ -1,0 +1,338 @@
+//! Opaque slabs: every line of the cone through an opaque voxel hits the
+//! scene inside the slab (the exact reference says so), and simple sheets
+//! are proven where the argument says they can be.
+
+mod common;
+
+use std::time::Instant;
+
+use common::scenes::{real_models, sample, scene_of};
+use glam::{DVec2, DVec3, Vec3};
+use qvis::frame::Frame;
+use qvis::scene::Scene;
+use qvis::slice::{Occupancy, OpenEdges, cpu, opaque_slabs};
+use qvis::{DirectionSet, FrameParams, FrameSizing, Reference};
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64;
+
+/// Depth margin of a test segment beyond the slab, in slices: more than the
+/// reference trims from each end (10⁻⁴ of the length), so the reference
+/// looks at the whole slab.
+const DEPTH_MARGIN: f64 = 3e-4;
+
+/// The frame of member `k` of the 13-resolution set at the default sizing,
+/// and the set's worst angle.
+fn frame_of(scene: &Scene, k: usize) -> (Frame, f64) {
+    let set = DirectionSet::new(13).unwrap();
+    let frame = Frame::sized(scene, set.direction(k), FrameSizing::default_for(scene));
+    (frame, set.worst_angle())
+}
+
+/// A random unit direction within `cone` of `w`, uniform in solid angle.
+fn in_cone(rng: &mut Pcg64, frame: &Frame, cone: f64) -> DVec3 {
+    let cos = 1.0 - rng.random::<f64>() * (1.0 - cone.cos());
+    let sin = (1.0 - cos * cos).max(0.0).sqrt();
+    let azimuth = rng.random::<f64>() * std::f64::consts::TAU;
+    let d = frame.w * cos + (frame.u * azimuth.cos() + frame.v * azimuth.sin()) * sin;
+    if rng.random::<bool>() { d } else { -d }
+}
+
+/// The local segment of the line through voxel point `p` in direction `d`
+/// between depths `z0` and `z1` (voxel coordinates).
+fn between_depths(frame: &Frame, p: DVec3, d: DVec3, z0: f64, z1: f64) -> (DVec3, DVec3) {
+    let at = |z: f64| frame.to_local(p) + d * ((z - p.z) * frame.voxel.z / d.dot(frame.w));
+    (at(z0), at(z1))
+}
+
+/// The opaque voxels of a grid.
+fn voxels(grid: &Occupancy) -> Vec<[u32; 3]> {
+    let mut out = Vec::new();
+    for j in 0..grid.nv() {
+        for i in 0..grid.nu() {
+            for s in 0..grid.slices() {
+                if grid.get(i, j, s) {
+                    out.push([i, j, s]);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Random lines of the cone through random opaque voxels: the reference
+/// must find a hit between the slab's depths. Returns the opaque voxels seen.
+fn check_lines(scene: &Scene, directions: &[usize], lines: usize, rng: &mut Pcg64) -> usize {
+    let reference = Reference::new(scene);
+    let edges = OpenEdges::new(scene);
+    let mut seen = 0;
+    for &k in directions {
+        let (frame, cone) = frame_of(scene, k);
+        let opaque = opaque_slabs(scene, &edges, &frame, cone);
+        let conservative = cpu::slice(scene, &frame);
+        let all = voxels(&opaque);
+        for &[i, j, s] in &all {
+            assert!(
+                conservative.get(i, j, s),
+                "{k}: opaque ({i}, {j}, {s}) is empty"
+            );
+        }
+        seen += all.len();
+        if all.is_empty() {
+            continue;
+        }
+        for _ in 0..lines {
+            let [i, j, s] = all[rng.random_range(0..all.len())];
+            let (x, y, z) = (
+                rng.random::<f64>(),
+                rng.random::<f64>(),
+                rng.random::<f64>(),
+            );
+            let p = DVec3::new(f64::from(i) + x, f64::from(j) + y, f64::from(s) + z);
+            let d = in_cone(rng, &frame, cone);
+            let (z0, z1) = (f64::from(s) - DEPTH_MARGIN, f64::from(s + 1) + DEPTH_MARGIN);
+            let (p0, p1) = between_depths(&frame, p, d, z0, z1);
+            assert!(
+                reference.occluded(p0, p1),
+                "direction {k}: the line through {p} along {d} misses opaque ({i}, {j}, {s})"
+            );
+        }
+    }
+    seen
+}
+
+#[test]
+fn every_line_of_the_cone_through_an_opaque_voxel_hits_the_slab() {
+    let mut rng = Pcg64::seed_from_u64(14);
+    let directions = [0, 84, 200, 333, 421, 506];
+    let mut seen = 0;
+    for name in [
+        "5trees",
+        "thin_walls",
+        "closed_box",
+        "ground_box",
+        "pinetree",
+    ] {
+        let found = check_lines(&sample(name), &directions, 4_000, &mut rng);
+        println!("{name}: {found} opaque voxels");
+        seen += found;
+    }
+    assert!(seen > 10_000, "too few opaque voxels to test: {seen}");
+}
+
+/// Slack beyond Q in the expectations: pixels within it of a decision are
+/// not asserted either way.
+const SLACK: f64 = 1e-6;
+
+/// Sheets seen straight down z: the frame of w = z over the sheets plus an
+/// edge-on wall beside them that gives the grid 31 slices over z ∈ [0, 10]
+/// (the sheets' z keep clear of slab planes), and the reach of `CONE`.
+struct Straight {
+    scene: Scene,
+    frame: Frame,
+    grid: Occupancy,
+    reach: f64,
+}
+
+const CONE: f64 = 0.3;
+
+impl Straight {
+    fn new(sheets: &[[Vec3; 3]]) -> Self {
+        let mut triangles = sheets.to_vec();
+        let wall = [[11.0, 0.0, 0.0], [11.0, 0.0, 10.0], [11.5, 0.0, 5.0]];
+        triangles.push(wall.map(Vec3::from));
+        let scene = scene_of(&triangles);
+        let params = FrameParams {
+            resolution: 64,
+            slices: 31,
+        };
+        let frame = Frame::new(&scene, DVec3::Z, params);
+        let grid = opaque_slabs(&scene, &OpenEdges::new(&scene), &frame, CONE);
+        let reach = frame.voxel.z * CONE.tan() / frame.voxel.x;
+        Self {
+            scene,
+            frame,
+            grid,
+            reach,
+        }
+    }
+
+    /// The image-plane point of world (x, y) and the slab of world depth z.
+    fn image(&self, x: f64, y: f64) -> DVec2 {
+        let p = DVec3::new(x, y, 5.0) - self.scene.origin;
+        self.frame.to_voxel(p).truncate()
+    }
+
+    fn slab(&self, z: f64) -> u32 {
+        let p = DVec3::new(0.0, 0.0, z) - self.scene.origin;
+        self.frame.to_voxel(p).z as u32
+    }
+
+    /// Pixels whose square Q, grown by `extra`, is inside the world
+    /// rectangle, and those whose grown Q meets it.
+    fn pixels(&self, lo: (f64, f64), hi: (f64, f64), extra: f64) -> [Vec<[u32; 2]>; 2] {
+        let (a, b) = (self.image(lo.0, lo.1), self.image(hi.0, hi.1));
+        let (lo, hi) = (a.min(b), a.max(b));
+        let (mut inside, mut meets) = (Vec::new(), Vec::new());
+        for j in 0..self.frame.nv {
+            for i in 0..self.frame.nu {
+                let (q0, q1) = self.square([i, j], extra);
+                if q0.cmpge(lo).all() && q1.cmple(hi).all() {
+                    inside.push([i, j]);
+                }
+                if q1.cmpge(lo).all() && q0.cmple(hi).all() {
+                    meets.push([i, j]);
+                }
+            }
+        }
+        [inside, meets]
+    }
+
+    /// The corners of pixel (i, j)'s square Q grown by `extra`.
+    fn square(&self, [i, j]: [u32; 2], extra: f64) -> (DVec2, DVec2) {
+        let grow = self.reach + extra;
+        let q0 = DVec2::new(f64::from(i), f64::from(j)) - grow;
+        (q0, q0 + 1.0 + 2.0 * grow)
+    }
+
+    fn opaque(&self, [i, j]: [u32; 2], z: f64) -> bool {
+        self.grid.get(i, j, self.slab(z))
+    }
+}
+
+/// The two triangles of the rectangle [x0, x1] × [y0, y1] at depth z,
+/// counter-clockwise seen from +z, or the second one reversed.
+fn quad(x0: f32, x1: f32, y0: f32, y1: f32, z: f32, consistent: bool) -> [[Vec3; 3]; 2] {
+    let [a, b, c, d] = [[x0, y0], [x1, y0], [x1, y1], [x0, y1]].map(|[x, y]| Vec3::new(x, y, z));
+    let second = if consistent { [a, c, d] } else { [a, d, c] };
+    [[a, b, c], second]
+}
+
+#[test]
+fn a_quad_facing_the_direction_is_opaque_over_its_interior() {
+    let view = Straight::new(&quad(0.0, 10.0, 0.0, 10.0, 3.1, true));
+    let [inside, _] = view.pixels((0.0, 0.0), (10.0, 10.0), SLACK);
+    assert!(inside.len() > 500, "{} pixels", inside.len());
+    for &pixel in &inside {
+        assert!(view.opaque(pixel, 3.1), "{pixel:?}");
+    }
+    // Nothing else: the quad's slab beyond its interior, other slabs, the wall.
+    let [at_most, _] = view.pixels((0.0, 0.0), (10.0, 10.0), -SLACK);
+    assert!(view.grid.count_occupied() <= at_most.len() as u64);
+}
+
+#[test]
+fn a_winding_seam_is_boundary_but_each_side_still_proves() {
+    let view = Straight::new(&quad(0.0, 10.0, 0.0, 10.0, 3.1, false));
+    assert_eq!(OpenEdges::new(&view.scene).count(), 4 + 2 + 3);
+    let [inside, _] = view.pixels((0.0, 0.0), (10.0, 10.0), SLACK);
+    let (a, b) = (view.image(0.0, 0.0), view.image(10.0, 10.0));
+    // Does Q grown by `extra` meet the diagonal from a to b?
+    let crosses = |pixel: [u32; 2], extra: f64| {
+        let (q0, q1) = view.square(pixel, extra);
+        let (t0, t1) = ((q0 - a) / (b - a), (q1 - a) / (b - a));
+        t0.x <= t1.y && t0.y <= t1.x
+    };
+    let (mut seam, mut sides) = (0, 0);
+    for &pixel in &inside {
+        if crosses(pixel, -SLACK) {
+            seam += 1;
+            assert!(!view.opaque(pixel, 3.1), "seam pixel {pixel:?} proven");
+        } else if !crosses(pixel, SLACK) {
+            sides += 1;
+            assert!(view.opaque(pixel, 3.1), "side pixel {pixel:?} not proven");
+        }
+    }
+    assert!(seam > 20 && sides > 400, "{seam} seam, {sides} side pixels");
+}
+
+#[test]
+fn pixels_near_a_hole_are_not_opaque() {
+    let outer = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]];
+    let inner = [[4.0, 4.0], [6.0, 4.0], [6.0, 6.0], [4.0, 6.0]];
+    let at = |[x, y]: [f32; 2]| Vec3::new(x, y, 3.1);
+    let ring: Vec<[Vec3; 3]> = (0..4)
+        .flat_map(|k| {
+            let (o0, o1) = (at(outer[k]), at(outer[(k + 1) % 4]));
+            let (i0, i1) = (at(inner[k]), at(inner[(k + 1) % 4]));
+            [[o0, o1, i1], [o0, i1, i0]]
+        })
+        .collect();
+    let view = Straight::new(&ring);
+    let [inside, _] = view.pixels((0.0, 0.0), (10.0, 10.0), SLACK);
+    let [_, over_hole] = view.pixels((4.0, 4.0), (6.0, 6.0), -SLACK);
+    for pixel in &over_hole {
+        assert!(!view.opaque(*pixel, 3.1), "{pixel:?} over the hole");
+    }
+    let [_, near_hole] = view.pixels((4.0, 4.0), (6.0, 6.0), SLACK);
+    let solid: Vec<_> = inside.iter().filter(|p| !near_hole.contains(p)).collect();
+    assert!(solid.len() > 400);
+    for &&pixel in &solid {
+        assert!(view.opaque(pixel, 3.1), "{pixel:?} on the ring");
+    }
+}
+
+#[test]
+fn two_sheets_that_only_together_cover_a_pixel_do_not_prove_it() {
+    // A at z = 3.0 over x ∈ [0, 5.5], B at z = 3.15 over x ∈ [4.5, 10]: one
+    // slab, overlapping in projection, apart in depth.
+    let mut sheets = quad(0.0, 5.5, 0.0, 10.0, 3.0, true).to_vec();
+    sheets.extend(quad(4.5, 10.0, 0.0, 10.0, 3.15, true));
+    let view = Straight::new(&sheets);
+    assert_eq!(view.slab(3.0), view.slab(3.15));
+    let edges = |extra| {
+        let [_, a] = view.pixels((5.5, 0.0), (5.5, 10.0), extra);
+        let [_, b] = view.pixels((4.5, 0.0), (4.5, 10.0), extra);
+        [a, b].concat()
+    };
+    for pixel in &edges(-SLACK) {
+        assert!(!view.opaque(*pixel, 3.0), "{pixel:?} on an edge");
+    }
+    let [inside, _] = view.pixels((0.0, 0.0), (10.0, 10.0), SLACK);
+    let [overlap, _] = view.pixels((4.5, 0.0), (5.5, 10.0), SLACK);
+    assert!(overlap.iter().all(|&p| view.opaque(p, 3.0)) && !overlap.is_empty());
+    let near_edges = edges(SLACK);
+    let clear: Vec<_> = inside.iter().filter(|p| !near_edges.contains(p)).collect();
+    assert!(clear.len() > 400);
+    for &&pixel in &clear {
+        assert!(
+            view.opaque(pixel, 3.0),
+            "{pixel:?} under one or both sheets"
+        );
+    }
+}
+
+/// The share of the conservative occupancy that is opaque, and the time per
+/// frame on this machine's threads: `cargo test --release --test opaque --
+/// --ignored --nocapture` (`RAYON_NUM_THREADS=1` for one core).
+#[test]
+#[ignore]
+fn opaque_share_and_time() {
+    let mut scenes = vec![("5trees".to_string(), sample("5trees"))];
+    for (model, path) in real_models(&["sponza/Sponza.gltf"]) {
+        scenes.push((model.to_string(), Scene::load(&path).unwrap()));
+    }
+    let set = DirectionSet::new(13).unwrap();
+    for (name, scene) in scenes {
+        let start = Instant::now();
+        let edges = OpenEdges::new(&scene);
+        let edge_time = start.elapsed();
+        let (mut opaque, mut occupied, mut time) = (0, 0, 0.0);
+        let directions: Vec<usize> = (0..set.len()).step_by(25).collect();
+        for &k in &directions {
+            let frame = Frame::sized(&scene, set.direction(k), FrameSizing::default_for(&scene));
+            let start = Instant::now();
+            let grid = opaque_slabs(&scene, &edges, &frame, set.worst_angle());
+            time += start.elapsed().as_secs_f64();
+            opaque += grid.count_occupied();
+            occupied += cpu::slice(&scene, &frame).count_occupied();
+        }
+        println!(
+            "{name}: {} triangles, {} open edges ({edge_time:.2?}); {} frames: opaque {opaque} of {occupied} conservative ({:.1} %), {:.0} ms per frame",
+            scene.triangles.len(),
+            edges.count(),
+            directions.len(),
+            100.0 * opaque as f64 / occupied as f64,
+            1e3 * time / directions.len() as f64
+        );
+    }
+}
