@@ -73,9 +73,16 @@ impl Reference {
 
     /// Is the segment between local points `p0` and `p1` occluded?
     pub fn occluded(&self, p0: DVec3, p1: DVec3) -> bool {
+        self.occluded_span(p0, p1, ENDPOINT_TRIM, 1.0 - ENDPOINT_TRIM)
+    }
+
+    /// Does a triangle meet `p0 + (p1 − p0)·t` at some t in [t0, t1]? Cast
+    /// from `p0` along the same ray as [`occluded`](Self::occluded), so
+    /// that spans covering [ε, 1 − ε] answer as the whole segment does.
+    pub fn occluded_span(&self, p0: DVec3, p1: DVec3, t0: f64, t1: f64) -> bool {
         let delta = p1 - p0;
         let length = delta.length();
-        if length == 0.0 || self.triangles.is_empty() {
+        if length == 0.0 || self.triangles.is_empty() || t0 > t1 {
             return false;
         }
         // + 0.0 turns −0.0 (also what a tiny f64 rounds to) into +0.0: obvhs
@@ -84,8 +91,8 @@ impl Reference {
         let ray = Ray::new(
             Vec3A::from(p0.as_vec3()),
             direction,
-            (length * ENDPOINT_TRIM) as f32,
-            (length * (1.0 - ENDPOINT_TRIM)) as f32,
+            (length * t0) as f32,
+            (length * t1) as f32,
         );
         !self
             .bvh

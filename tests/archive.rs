@@ -64,10 +64,10 @@ fn build_archive(scene: &Scene, params: &BuildParams, path: &Path) {
         .unwrap_or_else(|e| panic!("building {}: {e}", path.display()));
 }
 
-/// The same discretization in memory, before encoding.
+/// The same discretization in memory, with its proof layers, before encoding.
 fn sliced(scene: &Scene, rule: SliceRule) -> Index<Occupancy> {
     let set = DirectionSet::new(DIRECTION_RESOLUTION).expect("valid resolution");
-    Index::build_with(scene, set, FrameSizing::Fixed(FRAME), rule)
+    Index::build_proven(scene, set, FrameSizing::Fixed(FRAME), rule)
 }
 
 fn open(path: &Path, verify: Verify) -> Archive {
@@ -573,6 +573,8 @@ fn archive_answers_equal_in_memory_encodings() {
                     archive.index().columns == reference.columns,
                     "{what}: columns"
                 );
+                assert!(archive.index().proofs.is_some(), "{what}: proofs stored");
+                assert!(archive.index().proofs == reference.proofs, "{what}: proofs");
                 let got = answers(archive.index(), &segments);
                 let what = format!("{what}, {verify:?}, {residence:?}");
                 assert_same_answers(&expected, &got, &what);
@@ -670,6 +672,41 @@ fn other_versions_are_incompatible_and_bad_magic_is_corrupt() {
             matches!(result, Err(ArchiveError::DataCorruption { .. })),
             "bad magic, {verify:?}: {:?}",
             result.err()
+        );
+    }
+}
+
+/// A version-1 archive (no proof layers; built before them) opens and
+/// answers as before, without proofs; an archive built without proofs
+/// holds none and is smaller.
+#[test]
+fn version_1_archives_open_without_proofs() {
+    let scene = sample("thin_walls");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (lean, proven) = (dir.path().join("lean.qvis"), dir.path().join("proven.qvis"));
+    let lean_params = BuildParams {
+        proofs: false,
+        ..params(EncodingKind::Runs)
+    };
+    build_archive(&scene, &lean_params, &lean);
+    build_archive(&scene, &params(EncodingKind::Runs), &proven);
+    let size = |p: &Path| std::fs::metadata(p).expect("built").len();
+    assert!(size(&lean) < size(&proven));
+    let mut bytes = std::fs::read(&lean).expect("readable");
+    edit_record(&mut bytes, 0, |h: &mut Header| h.version = 1);
+    let sum = xxh3_64(&bytes[..HEADER_BYTES - 8]);
+    bytes[HEADER_BYTES - 8..HEADER_BYTES].copy_from_slice(&sum.to_le_bytes());
+    let old = dir.path().join("old.qvis");
+    std::fs::write(&old, bytes).expect("writable");
+    let segments = world_segments(&scene, 20_000, 5);
+    for verify in VERIFY {
+        let (old, lean) = (open(&old, verify), open(&lean, verify));
+        assert_eq!(old.header().version, 1);
+        assert!(old.index().proofs.is_none() && lean.index().proofs.is_none());
+        assert_same_answers(
+            &answers(lean.index(), &segments),
+            &answers(old.index(), &segments),
+            "version 1",
         );
     }
 }

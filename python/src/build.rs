@@ -40,6 +40,7 @@ pub fn build<'py>(
             "\"runs\", \"bits\" or \"depth-tree\"",
         )?,
         slicing: json::named::<SliceRule>(slicing, "slicing", "\"sampled\" or \"conservative\"")?,
+        proofs: true,
     };
     // The first error the progress callback raised (or a Ctrl-C), which stopped the build.
     let mut stopped: Option<PyErr> = None;

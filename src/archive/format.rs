@@ -11,8 +11,11 @@ compile_error!("qvis archives are little endian; this target is not");
 pub const MAGIC: [u8; 8] = *b"QVISARCH";
 /// First bytes of the footer.
 pub const FOOTER_MAGIC: [u8; 8] = *b"QVISEND\0";
-/// The format version this build writes and reads.
-pub const VERSION: u32 = 1;
+/// The format version this build writes. Version 2 added proof layers
+/// ([`Header::layers`]); version 1 files read as archives without them.
+pub const VERSION: u32 = 2;
+/// The oldest format version this build reads.
+pub const OLDEST_VERSION: u32 = 1;
 /// Written as a u32; reads back as this value only on a little-endian file.
 pub const ENDIAN_MARK: u32 = 0x0102_0304;
 /// Every section starts at a multiple of this, so arrays cast in place.
@@ -21,6 +24,12 @@ pub const ALIGN: u64 = 64;
 /// How frames were sized, in [`Header::sizing`].
 pub const SIZING_FIXED: u32 = 1;
 pub const SIZING_VOXEL: u32 = 2;
+
+/// [`Header::layers`]: conservative occupancy, stored when the slicing
+/// rule is another (the columns are the conservative layer otherwise).
+pub const LAYER_CONSERVATIVE: u32 = 1;
+/// [`Header::layers`]: opaque slabs.
+pub const LAYER_OPAQUE: u32 = 2;
 
 /// The file header, at offset 0.
 #[repr(C)]
@@ -62,8 +71,15 @@ pub struct Header {
     pub content_hash: [u8; 32],
     /// `CARGO_PKG_VERSION` of the writer, NUL padded.
     pub tool_version: [u8; 16],
+    /// The proof layers each direction holds after its columns, a set of
+    /// [`LAYER_CONSERVATIVE`] and [`LAYER_OPAQUE`] (0 in version 1).
+    pub layers: u32,
+    /// Zero.
+    pub layers_padding: u32,
+    /// With [`LAYER_OPAQUE`]: the cone (radians) its slabs are opaque to; else 0.
+    pub cone: f64,
     /// Zero; room for fields a later version adds.
-    pub reserved: [u8; 64],
+    pub reserved: [u8; 48],
     /// xxh3-64 of every byte above.
     pub checksum: u64,
 }
@@ -127,7 +143,19 @@ pub struct FrameRecord {
     pub encoding_param: u32,
 }
 
+/// Heads a proof layer's sections in a direction: which layer, and its
+/// encoding's parameter for that frame.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct LayerRecord {
+    /// [`LAYER_CONSERVATIVE`] or [`LAYER_OPAQUE`].
+    pub layer: u32,
+    /// [`crate::encoding::Codec::param`] of the layer's encoding.
+    pub encoding_param: u32,
+}
+
 const _: () = assert!(size_of::<Header>() == 256);
+const _: () = assert!(size_of::<LayerRecord>() == 8);
 const _: () = assert!(size_of::<SectionEntry>() == 32);
 const _: () = assert!(size_of::<Footer>() == 64);
 const _: () = assert!(size_of::<FrameRecord>() == 136);

@@ -17,7 +17,7 @@ mod writer;
 
 pub use crate::encoding::SectionKind;
 pub use estimate::{BuildEstimate, estimate};
-pub use format::{ALIGN, Header, SectionEntry, VERSION};
+pub use format::{ALIGN, Header, OLDEST_VERSION, SectionEntry, VERSION};
 pub use reader::{Archive, Residence, Verify};
 pub use writer::{BuildReport, Progress, build, build_with, rename_durably};
 
@@ -48,7 +48,10 @@ pub enum ArchiveError {
         what: String,
     },
     /// A format version this build does not read.
-    #[error("{path}: archive format version {found}, this build reads version {supported}")]
+    #[error(
+        "{path}: archive format version {found}, this build reads versions {}–{supported}; rebuild it with `qvis build`",
+        format::OLDEST_VERSION
+    )]
     IncompatibleVersion {
         /// The file.
         path: PathBuf,
@@ -111,6 +114,9 @@ pub struct BuildParams {
     pub encoding: EncodingKind,
     /// Which voxels a triangle occupies.
     pub slicing: SliceRule,
+    /// Store the proof layers (conservative occupancy where the rule is
+    /// another, opaque slabs) that classify segments and certify answers.
+    pub proofs: bool,
 }
 
 /// The default direction-set resolution: 13 × 13 cells per face, K = 507.
@@ -123,6 +129,7 @@ impl Default for BuildParams {
             sizing: None,
             encoding: EncodingKind::Runs,
             slicing: SliceRule::default(),
+            proofs: true,
         }
     }
 }

@@ -23,12 +23,13 @@ use rayon::prelude::*;
 
 use super::ArchiveError;
 use super::format::{
-    self, ENDIAN_MARK, FOOTER_MAGIC, Footer, FrameRecord, Header, MAGIC, SectionEntry, VERSION,
+    self, ENDIAN_MARK, FOOTER_MAGIC, Footer, FrameRecord, Header, LAYER_CONSERVATIVE, LAYER_OPAQUE,
+    LayerRecord, MAGIC, OLDEST_VERSION, SectionEntry, VERSION,
 };
 use crate::direction::DirectionSet;
 use crate::encoding::{EncodingKind, FrameColumns, FrameShape, OwnedBytes, SectionKind, Sections};
 use crate::frame::{Frame, MAX_RESOLUTION, MAX_SLICES};
-use crate::query::{Index, LocalSegment};
+use crate::query::{Index, LocalSegment, Proofs};
 use crate::scene::{Bounds, Scene};
 use crate::slice::SliceRule;
 
@@ -256,6 +257,8 @@ struct Layout {
     by_direction: Vec<Vec<usize>>,
     directions: DirectionSet,
     encoding: EncodingKind,
+    /// The proof layers after each direction's columns, in order.
+    layers: Vec<u32>,
 }
 
 impl Layout {
@@ -265,7 +268,7 @@ impl Layout {
         if header.magic != MAGIC {
             return Err(corrupt("not a qvis archive (bad magic)".into()));
         }
-        if header.version != VERSION {
+        if !(OLDEST_VERSION..=VERSION).contains(&header.version) {
             return Err(ArchiveError::IncompatibleVersion {
                 path: path.to_owned(),
                 found: header.version,
@@ -306,15 +309,22 @@ impl Layout {
         let encoding = EncodingKind::from_code(header.encoding)
             .ok_or_else(|| corrupt(format!("unknown encoding {}", header.encoding)))?;
         check_geometry(&header).map_err(corrupt)?;
-        let by_direction =
-            group_sections(&sections, directions.len(), encoding, footer.table_offset)
-                .map_err(corrupt)?;
+        let layers = stored_layers(&header).map_err(corrupt)?;
+        let by_direction = group_sections(
+            &sections,
+            directions.len(),
+            encoding,
+            &layers,
+            footer.table_offset,
+        )
+        .map_err(corrupt)?;
         Ok(Self {
             header,
             sections,
             by_direction,
             directions,
             encoding,
+            layers,
         })
     }
 
@@ -324,6 +334,7 @@ impl Layout {
             |k: usize, what: String| ArchiveError::corrupt(path, format!("direction {k}: {what}"));
         let mut frames = Vec::with_capacity(self.by_direction.len());
         let mut columns = Vec::with_capacity(self.by_direction.len());
+        let mut layers: Vec<Vec<FrameColumns>> = vec![Vec::new(); self.layers.len()];
         for (k, ids) in self.by_direction.iter().enumerate() {
             // In range: checked by `group_sections`.
             let part = |n: usize| {
@@ -333,25 +344,44 @@ impl Layout {
                     .slice(range)
                     .ok_or_else(|| corrupt(k, format!("section {n} outside the file")))
             };
-            let (&first, arrays) = ids
-                .split_first()
+            // Each block: a record (the frame's, or a layer's), then the encoding's arrays.
+            let mut blocks = ids.chunks_exact(1 + self.encoding.sections().len());
+            let mut read_block = |param: &dyn Fn(&[u8]) -> Result<u32, String>,
+                                  record: &FrameRecord| {
+                let ids = blocks
+                    .next()
+                    .ok_or_else(|| corrupt(k, "sections missing".into()))?;
+                let encoding_param = param(&part(ids[0])?).map_err(|e| corrupt(k, e))?;
+                let parts = (self.encoding.sections().iter().zip(&ids[1..]))
+                    .map(|(&kind, &n)| Ok((kind, part(n)?)))
+                    .collect::<Result<Vec<_>, ArchiveError>>()?;
+                let shape = FrameShape {
+                    nu: record.nu,
+                    nv: record.nv,
+                    slices: record.slices,
+                    param: encoding_param,
+                };
+                FrameColumns::read(self.encoding, shape, &Sections(&parts))
+                    .map_err(|e| corrupt(k, e.to_string()))
+            };
+            let first = *ids
+                .first()
                 .ok_or_else(|| corrupt(k, "no sections".into()))?;
             let record: FrameRecord = read_record(&part(first)?).map_err(|e| corrupt(k, e))?;
             let frame =
                 frame_of(&record, self.directions.direction(k)).map_err(|e| corrupt(k, e))?;
-            let parts = (self.encoding.sections().iter().zip(arrays))
-                .map(|(&kind, &n)| Ok((kind, part(n)?)))
-                .collect::<Result<Vec<_>, ArchiveError>>()?;
-            let shape = FrameShape {
-                nu: record.nu,
-                nv: record.nv,
-                slices: record.slices,
-                param: record.encoding_param,
-            };
-            let encoded = FrameColumns::read(self.encoding, shape, &Sections(&parts))
-                .map_err(|e| corrupt(k, e.to_string()))?;
+            columns.push(read_block(&|_| Ok(record.encoding_param), &record)?);
+            for (&layer, encoded) in self.layers.iter().zip(&mut layers) {
+                let param = |bytes: &[u8]| {
+                    let r: LayerRecord = read_record(bytes)?;
+                    match r.layer == layer {
+                        true => Ok(r.encoding_param),
+                        false => Err(format!("layer {} where layer {layer} is expected", r.layer)),
+                    }
+                };
+                encoded.push(read_block(&param, &record)?);
+            }
             frames.push(frame);
-            columns.push(encoded);
         }
         let h = &self.header;
         Ok(Index {
@@ -363,6 +393,19 @@ impl Layout {
             directions: self.directions.clone(),
             frames,
             columns,
+            proofs: self.proofs(layers),
+        })
+    }
+
+    /// The proof layers read, as the index holds them.
+    fn proofs(&self, mut layers: Vec<Vec<FrameColumns>>) -> Option<Proofs<FrameColumns>> {
+        let opaque = layers
+            .pop()
+            .filter(|_| self.layers.last() == Some(&LAYER_OPAQUE))?;
+        Some(Proofs {
+            conservative: layers.pop(),
+            opaque,
+            cone: self.header.cone,
         })
     }
 }
@@ -378,6 +421,29 @@ fn check_geometry(h: &Header) -> Result<(), String> {
         return Err(format!("unknown slicing rule {}", h.slicing));
     }
     Ok(())
+}
+
+/// The proof layers a header names, in the order they are stored: a
+/// conservative layer only beside opaque slabs, and only for a rule that is
+/// not conservative itself; a cone that is a usable angle.
+fn stored_layers(h: &Header) -> Result<Vec<u32>, String> {
+    let conservative_rule = h.slicing == SliceRule::Conservative.code();
+    let layers = match h.layers {
+        0 => vec![],
+        LAYER_OPAQUE => vec![LAYER_OPAQUE],
+        both if both == LAYER_CONSERVATIVE | LAYER_OPAQUE && !conservative_rule => {
+            vec![LAYER_CONSERVATIVE, LAYER_OPAQUE]
+        }
+        other => return Err(format!("unknown proof layers {other:#x}")),
+    };
+    let cone_ok = h.cone.is_finite() && (0.0..std::f64::consts::FRAC_PI_2).contains(&h.cone);
+    if !layers.is_empty() && !cone_ok {
+        return Err(format!(
+            "opaque-slab cone {} is not an angle below 90°",
+            h.cone
+        ));
+    }
+    Ok(layers)
 }
 
 /// The section table, in range and intact.
@@ -398,16 +464,20 @@ fn read_table(bytes: &[u8], footer: &Footer) -> Result<Vec<SectionEntry>, String
         .collect())
 }
 
-/// Sections per direction, in the order the encoding needs them; each entry
+/// Sections per direction, in the order the encoding and the proof layers
+/// need them; each entry
 /// aligned and inside the data area.
 fn group_sections(
     sections: &[SectionEntry],
     directions: usize,
     encoding: EncodingKind,
+    layers: &[u32],
     data_end: u64,
 ) -> Result<Vec<Vec<usize>>, String> {
-    let expected: Vec<u32> = std::iter::once(SectionKind::Frame)
-        .chain(encoding.sections().iter().copied())
+    let block =
+        |head: SectionKind| std::iter::once(head).chain(encoding.sections().iter().copied());
+    let expected: Vec<u32> = block(SectionKind::Frame)
+        .chain(layers.iter().flat_map(|_| block(SectionKind::Layer)))
         .map(SectionKind::code)
         .collect();
     let mut by_direction = vec![Vec::new(); directions];

@@ -17,15 +17,15 @@ use bytemuck::Zeroable;
 use rayon::prelude::*;
 
 use super::format::{
-    self, ALIGN, ENDIAN_MARK, FOOTER_MAGIC, Footer, FrameRecord, Header, MAGIC, SIZING_FIXED,
-    SIZING_VOXEL, SectionEntry, VERSION,
+    self, ALIGN, ENDIAN_MARK, FOOTER_MAGIC, Footer, FrameRecord, Header, LAYER_CONSERVATIVE,
+    LAYER_OPAQUE, LayerRecord, MAGIC, SIZING_FIXED, SIZING_VOXEL, SectionEntry, VERSION,
 };
 use super::{ArchiveError, BuildParams};
 use crate::direction::DirectionSet;
 use crate::encoding::{FrameColumns, SectionKind};
 use crate::frame::{Frame, FrameSizing};
 use crate::scene::Scene;
-use crate::slice::Slicer;
+use crate::slice::{SliceRule, Slicer, opaque};
 
 /// Progress of a build, reported after each direction is written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -93,14 +93,24 @@ pub fn build_with(
         sizing,
     )))?;
     let (mut slicing, mut encoding) = (Duration::ZERO, Duration::ZERO);
+    let edges = params.proofs.then(|| opaque::OpenEdges::new(scene));
     let batch = 2 * rayon::current_num_threads();
     for first in (0..directions.len()).step_by(batch) {
         let last = (first + batch).min(directions.len());
-        let encoded = encode_batch(scene, &directions, first..last, sizing, params, slicer)
-            .map_err(|source| ArchiveError::Slicing {
-                path: target.to_owned(),
-                source: Box::new(source),
-            })?;
+        let proofs = edges.as_ref();
+        let encoded = encode_batch(
+            scene,
+            &directions,
+            first..last,
+            sizing,
+            params,
+            proofs,
+            slicer,
+        )
+        .map_err(|source| ArchiveError::Slicing {
+            path: target.to_owned(),
+            source: Box::new(source),
+        })?;
         for (k, e) in (first..).zip(&encoded) {
             out.direction(k as u32, e)?;
             slicing += e.slicing;
@@ -150,6 +160,12 @@ fn header(scene: &Scene, params: &BuildParams, set: &DirectionSet, sizing: Frame
     header.origin = scene.origin.to_array();
     header.bounds_min = scene.local_bounds.min.to_array();
     header.bounds_max = scene.local_bounds.max.to_array();
+    if params.proofs {
+        header.layers = proof_layers(params.slicing)
+            .iter()
+            .fold(0, |all, &l| all | l);
+        header.cone = set.worst_angle();
+    }
     match sizing {
         FrameSizing::Fixed(p) => {
             header.sizing = SIZING_FIXED;
@@ -171,13 +187,24 @@ fn header(scene: &Scene, params: &BuildParams, set: &DirectionSet, sizing: Frame
     header
 }
 
-/// Slice a batch of directions with `slicer`, then encode them in parallel.
+/// The proof layers stored beside columns sliced by `rule`, in order.
+fn proof_layers(rule: SliceRule) -> &'static [u32] {
+    match rule {
+        SliceRule::Conservative => &[LAYER_OPAQUE],
+        SliceRule::Sampled => &[LAYER_CONSERVATIVE, LAYER_OPAQUE],
+    }
+}
+
+/// Slice a batch of directions with `slicer`, then encode them in parallel;
+/// with proofs, also their conservative occupancy (if the rule is another)
+/// and their opaque slabs.
 fn encode_batch(
     scene: &Scene,
     directions: &DirectionSet,
     range: std::ops::Range<usize>,
     sizing: FrameSizing,
     params: &BuildParams,
+    edges: Option<&opaque::OpenEdges>,
     slicer: &Slicer,
 ) -> Result<Vec<Encoded>, crate::slice::SliceError> {
     let start = Instant::now();
@@ -185,17 +212,36 @@ fn encode_batch(
         .map(|k| Frame::sized(scene, directions.direction(k), sizing))
         .collect();
     let grids = slicer.slice_frames(scene, &frames, params.slicing)?;
+    let conservative = match edges.is_some() && params.slicing != SliceRule::Conservative {
+        true => Some(slicer.slice_frames(scene, &frames, SliceRule::Conservative)?),
+        false => None,
+    };
     // The batch's slicing time, shared evenly among its directions.
     let slicing = start.elapsed() / frames.len().max(1) as u32;
-    Ok(frames
-        .into_par_iter()
+    let cone = directions.worst_angle();
+    let mut conservative = conservative.map(Vec::into_iter);
+    let work: Vec<_> = frames
+        .into_iter()
         .zip(grids)
-        .map(|(frame, grid)| {
+        .map(|(frame, grid)| (frame, grid, conservative.as_mut().and_then(Iterator::next)))
+        .collect();
+    Ok(work
+        .into_par_iter()
+        .map(|(frame, grid, conservative)| {
             let start = Instant::now();
-            let columns = FrameColumns::build(params.encoding, &grid);
+            let encode = |grid: &_| FrameColumns::build(params.encoding, grid);
+            let mut proofs = Vec::new();
+            if let Some(grid) = conservative {
+                proofs.push((LAYER_CONSERVATIVE, encode(&grid)));
+            }
+            if let Some(edges) = edges {
+                let slabs = opaque::opaque_slabs(scene, edges, &frame, cone);
+                proofs.push((LAYER_OPAQUE, encode(&slabs)));
+            }
             Encoded {
+                columns: encode(&grid),
                 frame,
-                columns,
+                proofs,
                 slicing,
                 encoding: start.elapsed(),
             }
@@ -207,6 +253,8 @@ fn encode_batch(
 struct Encoded {
     frame: Frame,
     columns: FrameColumns,
+    /// The proof layers, in the order the header lists them.
+    proofs: Vec<(u32, FrameColumns)>,
     slicing: Duration,
     encoding: Duration,
 }
@@ -281,6 +329,16 @@ impl SectionWriter {
         self.section(SectionKind::Frame, k, bytemuck::bytes_of(&encoded.record()))?;
         for (kind, bytes) in encoded.columns.sections() {
             self.section(kind, k, bytes)?;
+        }
+        for (layer, columns) in &encoded.proofs {
+            let record = LayerRecord {
+                layer: *layer,
+                encoding_param: columns.param(),
+            };
+            self.section(SectionKind::Layer, k, bytemuck::bytes_of(&record))?;
+            for (kind, bytes) in columns.sections() {
+                self.section(kind, k, bytes)?;
+            }
         }
         Ok(())
     }

@@ -321,6 +321,8 @@ pub fn build_archive(
         sizing: Some(build.sizing.for_scene(scene)),
         encoding: build.encoding,
         slicing: build.slicing,
+        // The bench answers from the columns alone.
+        proofs: false,
     };
     let report = archive::build(scene, &params, path, |_| ControlFlow::Continue(()))?;
     let archive = Archive::open(path, Verify::AtOpen)?;

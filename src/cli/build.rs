@@ -37,6 +37,10 @@ pub struct BuildArgs {
     /// How each frame's columns are stored.
     #[arg(long, value_enum, default_value_t = EncodingKind::Runs)]
     encoding: EncodingKind,
+    /// Leave out the proof layers (conservative occupancy, opaque slabs):
+    /// a smaller archive that answers without a mode only.
+    #[arg(long)]
+    no_proofs: bool,
 }
 
 pub fn run(args: &BuildArgs) -> Result<()> {
@@ -48,6 +52,7 @@ pub fn run(args: &BuildArgs) -> Result<()> {
             .map_err(anyhow::Error::msg)?,
         encoding: args.encoding,
         slicing: args.slicing,
+        proofs: !args.no_proofs,
     };
     if let Some(estimate) = archive::estimate(&scene, &params, rayon::current_num_threads()) {
         println!("estimate: {estimate}");

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use qvis::archive::{Archive, SectionKind, Verify};
+use qvis::encoding::{Columns, FrameColumns};
 
 #[derive(clap::Args)]
 pub struct InspectArgs {
@@ -47,6 +48,7 @@ pub fn run(args: &InspectArgs) -> Result<()> {
         archive.encoding().name(),
         archive.slicing()
     );
+    print_layers(&archive);
     print_sections(&archive);
     print_directions(&archive, args.all);
     archive.verify_all()?;
@@ -55,6 +57,26 @@ pub fn run(args: &InspectArgs) -> Result<()> {
         archive.sections().len()
     );
     Ok(())
+}
+
+/// The bytes of each layer: the columns, and the proof layers if any.
+fn print_layers(archive: &Archive) {
+    let index = archive.index();
+    let bytes = |layer: &[FrameColumns]| layer.iter().map(Columns::size_bytes).sum::<usize>();
+    println!("columns         {} bytes", bytes(&index.columns));
+    match &index.proofs {
+        None => println!("proof layers    none (no --mode answers; rebuild to add them)"),
+        Some(proofs) => {
+            if let Some(conservative) = &proofs.conservative {
+                println!("conservative    {} bytes", bytes(conservative));
+            }
+            println!(
+                "opaque slabs    {} bytes, for lines within {:.3}° of their direction",
+                bytes(&proofs.opaque),
+                proofs.cone.to_degrees()
+            );
+        }
+    }
 }
 
 fn print_sections(archive: &Archive) {

@@ -6,8 +6,12 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use qvis::archive::{Archive, Residence, Verify};
 use qvis::bench::measure::cpu_seconds;
-use qvis::query::{Answerer, Answers, DirectionMode, LocalSegment, QueryOptions, Variant};
+use qvis::query::{
+    Answerer, Answers, ClassCounts, DirectionMode, Hybrid, LocalSegment, Mode, QueryOptions,
+    Variant,
+};
 use qvis::reference::Reference;
+use qvis::scene::Scene;
 use qvis::stats::Confusion;
 use qvis::wire::{decode_segments, encode_f32s};
 use qvis::workload;
@@ -19,9 +23,15 @@ pub struct QueryArgs {
     /// File of segments: 24-byte records of six little-endian f32 (p0, p1), no header.
     #[arg(long, conflicts_with_all = ["random", "pencils"], required_unless_present_any = ["random", "pencils"])]
     segments: Option<PathBuf>,
-    /// Generate this many segments uniform in the scene's bounds enlarged by 10%.
+    /// Generate this many segments of --workload.
     #[arg(long, conflicts_with = "pencils")]
     random: Option<usize>,
+    /// What --random generates: segments uniform in the scene's bounds
+    /// enlarged by 10%, or (with --exact, which has the triangles) shadow
+    /// rays from lit surface points to a light above the scene, or
+    /// ambient-occlusion rays (5% of the diagonal) off surface points.
+    #[arg(long, value_enum, default_value_t = Workload::Uniform, requires = "random")]
+    workload: Workload,
     /// A JSON array of pencil queries (the HTTP API's); prints a JSON array of answers.
     #[arg(long)]
     pencils: Option<PathBuf>,
@@ -38,9 +48,18 @@ pub struct QueryArgs {
     /// The segment query: traced (every column crossed, more accurate) or the paper's midpoint.
     #[arg(long, value_enum, default_value_t = Variant::Traced)]
     variant: Variant,
-    /// Voxel edges trimmed off each end of a segment.
+    /// Voxel edges trimmed off each end of a segment; with --mode, the
+    /// length of each end zone that the reference answers where it is not
+    /// proven free.
     #[arg(long, default_value_t = qvis::query::DEFAULT_ENDPOINT_TOLERANCE)]
     tolerance: f64,
+    /// Classify each segment from the archive's proof layers (free,
+    /// occluded or unsure, the ends answered exactly) and answer the unsure
+    /// ones by the best guess (approximate) or the exact reference
+    /// (certified, every answer equal to it). Needs --exact SCENE; without
+    /// it, answers come from the columns alone, ends trimmed.
+    #[arg(long, value_enum, requires = "exact", conflicts_with_all = ["interpolate", "pencils"])]
+    mode: Option<Mode>,
     /// Query threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -67,7 +86,16 @@ pub fn run(args: &QueryArgs) -> Result<()> {
         archive.verify_all()?;
         return super::pencils::run(path, &archive, args.tolerance, args.exact.as_deref());
     }
-    let segments = load_segments(args, &archive)?;
+    // The scene and its reference are built before the clock starts.
+    let exact = match &args.exact {
+        Some(path) => {
+            let scene = super::scene_of_archive(&archive, path)?;
+            let reference = Reference::new(&scene);
+            Some((scene, reference))
+        }
+        None => None,
+    };
+    let segments = load_segments(args, &archive, exact.as_ref().map(|(s, _)| s))?;
     archive.check_segments(&segments, args.interpolate)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.unwrap_or(0))
@@ -76,39 +104,93 @@ pub fn run(args: &QueryArgs) -> Result<()> {
         variant: args.variant,
         endpoint_tolerance: args.tolerance,
     };
-    let answerer = archive
-        .index()
-        .answerer(options, DirectionMode::interpolating(args.interpolate));
+    let index = archive.index();
+    let hybrid = match (args.mode, &exact) {
+        (Some(mode), Some((_, reference))) => {
+            Some(Hybrid::new(index, reference, mode, args.tolerance)?)
+        }
+        _ => None,
+    };
+    let discrete = index.answerer(options, DirectionMode::interpolating(args.interpolate));
     let (start, cpu_start) = (Instant::now(), cpu_seconds());
-    let answers = pool.install(|| answerer.answer_batch(&segments));
+    let answers = pool.install(|| match &hybrid {
+        Some(hybrid) => hybrid.answer_batch(&segments),
+        None => discrete.answer_batch(&segments),
+    });
     let seconds = start.elapsed().as_secs_f64();
+    let how = match args.mode {
+        Some(mode) => format!("{} mode", mode.name()),
+        None if args.interpolate => format!("{:?}, interpolated", args.variant),
+        None => format!("{:?}", args.variant),
+    };
     println!(
-        "{} segments in {:.3} s{}: {:.2} M segments/s on {} threads ({:?}{})",
+        "{} segments in {:.3} s{}: {:.2} M segments/s on {} threads ({how})",
         segments.len(),
         seconds,
         cpu_note(cpu_start),
         segments.len() as f64 / seconds / 1e6,
         pool.current_num_threads(),
-        args.variant,
-        if args.interpolate {
-            ", interpolated"
-        } else {
-            ""
-        }
     );
+    if let Some(classes) = &answers.classes {
+        println!("{}", class_shares(classes));
+    }
     if let Some(out) = &args.out {
         write_answers(out, &answers, args.interpolate)?;
     }
-    if let Some(scene) = &args.exact {
-        compare_exact(scene, &archive, &segments, &answers, seconds, &pool)?;
+    if let Some((scene, reference)) = &exact {
+        compare_exact(scene, reference, &segments, &answers, seconds, &pool)?;
     }
     Ok(())
 }
 
-fn load_segments(args: &QueryArgs, archive: &Archive) -> Result<Vec<LocalSegment>> {
+/// What `--random` generates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Workload {
+    /// Both ends uniform in the scene's bounds enlarged by 10%.
+    Uniform,
+    /// From lit surface points to a light above the scene.
+    Shadow,
+    /// Short rays off surface points over the normal's hemisphere.
+    AmbientOcclusion,
+}
+
+/// `free F%, free but for the ends E%, occluded O%, unsure U%`.
+fn class_shares(c: &ClassCounts) -> String {
+    let share = |n: u64| 100.0 * n as f64 / c.total().max(1) as f64;
+    format!(
+        "classes: free {:.2}%, free but for the ends {:.2}%, occluded {:.2}%, unsure {:.2}%",
+        share(c.free),
+        share(c.free_but_ends),
+        share(c.occluded),
+        share(c.unsure)
+    )
+}
+
+fn load_segments(
+    args: &QueryArgs,
+    archive: &Archive,
+    scene: Option<&Scene>,
+) -> Result<Vec<LocalSegment>> {
     let index = archive.index();
     if let Some(n) = args.random {
-        return Ok(workload::uniform_in_box(&index.local_bounds, n, args.seed));
+        let (bounds, seed) = (&index.local_bounds, args.seed);
+        let triangles = || match scene {
+            Some(scene) => Ok(&scene.triangles),
+            None => Err(anyhow::anyhow!(
+                "--workload {:?} needs --exact SCENE",
+                args.workload
+            )),
+        };
+        return Ok(match args.workload {
+            Workload::Uniform => workload::uniform_in_box(bounds, n, seed),
+            Workload::Shadow => {
+                let light = workload::AreaLight::above(bounds);
+                workload::shadow(triangles()?, &light, n, seed)
+            }
+            Workload::AmbientOcclusion => {
+                workload::ambient_occlusion(triangles()?, bounds, n, seed)
+            }
+        });
     }
     let Some(path) = &args.segments else {
         bail!("give --segments FILE or --random N");
@@ -137,15 +219,13 @@ fn write_answers(path: &Path, answers: &Answers, interpolate: bool) -> Result<()
 /// Run the exact reference (and Embree, with the feature `embree`) on the
 /// same segments and print speeds and errors side by side.
 fn compare_exact(
-    scene_path: &Path,
-    archive: &Archive,
+    scene: &Scene,
+    reference: &Reference,
     segments: &[LocalSegment],
     answers: &Answers,
     seconds: f64,
     pool: &rayon::ThreadPool,
 ) -> Result<()> {
-    let scene = super::scene_of_archive(archive, scene_path)?;
-    let reference = Reference::new(&scene);
     // The archive's local frame and the scene's are the same origin (same content).
     let exact = time_caster("exact (obvhs)", pool, segments.len(), seconds, || {
         reference.answer_batch(segments).occluded
@@ -163,7 +243,7 @@ fn compare_exact(
         shares(&c),
         mean_error
     );
-    if let Some(embree) = qvis::bench::run::embree(&scene)? {
+    if let Some(embree) = qvis::bench::run::embree(scene)? {
         let theirs = time_caster("Embree", pool, segments.len(), seconds, || embree(segments));
         let differ = Confusion::of(&theirs, &exact);
         println!(

@@ -27,11 +27,13 @@ pub enum SectionKind {
     RunOffsets,
     /// Run tiles: `[u16; 2]` runs.
     Runs,
+    /// The archive's record heading a proof layer of the direction.
+    Layer,
 }
 
 impl SectionKind {
     /// Every kind, in the order of their codes (1, 2, …).
-    pub const ALL: [Self; 7] = [
+    pub const ALL: [Self; 8] = [
         Self::Frame,
         Self::BitWords,
         Self::QuadRoots,
@@ -39,6 +41,7 @@ impl SectionKind {
         Self::RunTiles,
         Self::RunOffsets,
         Self::Runs,
+        Self::Layer,
     ];
 
     /// The section's code in an archive's section table (from 1).
@@ -61,6 +64,7 @@ impl SectionKind {
             Self::RunTiles => "run-tiles",
             Self::RunOffsets => "run-offsets",
             Self::Runs => "runs",
+            Self::Layer => "layer",
         }
     }
 }

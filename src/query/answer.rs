@@ -18,8 +18,9 @@ use std::borrow::Cow;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::{BLOCK, Checkpoint, Index, LocalSegment, Never, QueryOptions, engine};
-use crate::encoding::Columns;
+use super::classify::{ClassCounts, Flags, Hybrid};
+use super::{BLOCK, Checkpoint, Index, LocalSegment, Mapped, Never, QueryOptions, engine};
+use crate::encoding::{Columns, PrefetchStage};
 
 /// How each segment picks its direction(s).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -73,6 +74,9 @@ pub struct Answers {
     /// Graded visibilities, as f32 (what the wire carries), from an answerer
     /// that [grades](Answerer::graded); `None` when every answer is all or nothing.
     pub visibility: Option<Vec<f32>>,
+    /// How many segments the archive proved free or occluded, and how many
+    /// it was unsure of, from a [`Hybrid`] answerer; `None` from others.
+    pub classes: Option<ClassCounts>,
 }
 
 impl Answers {
@@ -153,6 +157,7 @@ pub fn per_segment<A: Answerer + ?Sized, K: Checkpoint>(
     Ok(Answers {
         occluded,
         visibility: answerer.graded().then_some(visibility),
+        classes: None,
     })
 }
 
@@ -211,17 +216,95 @@ impl<C: Columns> Answerer for Discrete<'_, C> {
             DirectionMode::Nearest
                 if (engine::SMALL..=engine::LARGEST).contains(&segments.len()) =>
             {
+                let answers = engine::look_up_until(self, segments, checkpoint)?;
                 Ok(Answers {
-                    occluded: engine::occluded_until(
-                        self.index,
-                        &self.options,
-                        segments,
-                        checkpoint,
-                    )?,
+                    occluded: answers.into_iter().map(|a| a != 0).collect(),
                     visibility: None,
+                    classes: None,
                 })
             }
             _ => per_segment(self, segments, checkpoint),
         }
+    }
+}
+
+/// Nearest-direction occlusion bits, for the engine.
+impl<C: Columns> engine::LookUp for Discrete<'_, C> {
+    fn directions(&self) -> usize {
+        self.index.frames.len()
+    }
+
+    #[inline]
+    fn map(&self, segment: &LocalSegment) -> Option<Mapped> {
+        self.index.map_nearest(segment)
+    }
+
+    #[inline]
+    fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
+        self.index.columns[k].prefetch(i, j, stage);
+    }
+
+    #[inline]
+    fn look_up(&self, mapped: &Mapped) -> u8 {
+        u8::from(self.index.occluded_mapped(mapped, &self.options))
+    }
+}
+
+/// Walk flags, for the engine.
+impl<C: Columns> engine::LookUp for Hybrid<'_, C> {
+    fn directions(&self) -> usize {
+        self.index.frames.len()
+    }
+
+    #[inline]
+    fn map(&self, segment: &LocalSegment) -> Option<Mapped> {
+        self.index.map_nearest(&super::classify::trimmed(segment))
+    }
+
+    #[inline]
+    fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
+        Hybrid::prefetch(self, k, i, j, stage);
+    }
+
+    #[inline]
+    fn look_up(&self, mapped: &Mapped) -> u8 {
+        self.flags_mapped(mapped).0
+    }
+}
+
+/// Proven answers where the archive can prove them, the rest settled in
+/// the mode: through the engine for batches of [`engine::SMALL`] or more.
+impl<C: Columns> Answerer for Hybrid<'_, C> {
+    fn answer(&self, segment: &LocalSegment) -> Answer {
+        Answer::all_or_nothing(self.resolve(segment, self.flags(segment)))
+    }
+
+    fn answer_batch_until<K: Checkpoint>(
+        &self,
+        segments: &[LocalSegment],
+        checkpoint: &K,
+    ) -> Result<Answers, K::Stopped> {
+        let flags: Vec<Flags> = if (engine::SMALL..=engine::LARGEST).contains(&segments.len()) {
+            let bytes = engine::look_up_until(self, segments, checkpoint)?;
+            bytes.into_iter().map(Flags).collect()
+        } else {
+            segments.par_iter().map(|s| self.flags(s)).collect()
+        };
+        let mut occluded = vec![false; segments.len()];
+        occluded
+            .par_chunks_mut(BLOCK)
+            .zip(segments.par_chunks(BLOCK).zip(flags.par_chunks(BLOCK)))
+            .try_for_each(|(occluded, (block, flags))| {
+                checkpoint.check()?;
+                for ((o, s), &f) in occluded.iter_mut().zip(block).zip(flags) {
+                    *o = self.resolve(s, f);
+                }
+                Ok(())
+            })?;
+        Ok(Answers {
+            occluded,
+            visibility: None,
+            classes: Some(ClassCounts::of(&flags)),
+        })
     }
 }

@@ -5,14 +5,15 @@
 //! dependent cache misses. So a batch is answered in two passes:
 //!
 //! 1. **Map** (in parallel, per chunk of the batch): each segment is mapped
-//!    once ([`Index::map_nearest`]: cut part, nearest direction, voxel ends),
+//!    once ([`LookUp::map`]: cut part, nearest direction, voxel ends),
 //!    and the chunk's entries are grouped by direction with a counting sort.
 //! 2. **Look up** (in parallel, per direction): a direction's segments from
 //!    every chunk of the *whole* batch are looked up together
-//!    ([`Index::occluded_mapped`]), so one frame's columns (a few hundred
+//!    ([`LookUp::look_up`]: an occlusion bit, or a walk's classification
+//!    flags), so one frame's columns (a few hundred
 //!    kilobytes) are read at a time and stay in the core's cache. The
 //!    look-ups a few places ahead are prefetched in two stages
-//!    ([`Columns::prefetch`]): first the index entry of the column under
+//!    ([`LookUp::prefetch`]): first the index entry of the column under
 //!    the segment's midpoint, then that column's data, so that several
 //!    misses are in flight per core rather than one. Entries are read in
 //!    sequence (a random read of each would miss the TLB). (Ordering a direction's
@@ -23,12 +24,12 @@
 //! for bit: the very same functions run on the very same values, only in
 //! another order.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicU8, Ordering};
 
 use rayon::prelude::*;
 
-use super::{BLOCK, Checkpoint, Index, LocalSegment, Mapped, QueryOptions};
-use crate::encoding::{Columns, PrefetchStage};
+use super::{BLOCK, Checkpoint, LocalSegment, Mapped};
+use crate::encoding::PrefetchStage;
 
 /// Batches shorter than this take the per-segment path: grouping would share
 /// almost nothing among so few segments.
@@ -65,15 +66,28 @@ struct Chunk {
     starts: Vec<u32>,
 }
 
-/// Is each segment occluded (nearest direction, `options`)? In parallel on
-/// the current rayon pool; every chunk of the first pass and every direction
-/// of the second passes `checkpoint` first.
-pub(crate) fn occluded_until<C: Columns, K: Checkpoint>(
-    index: &Index<C>,
-    options: &QueryOptions,
+/// What the engine asks of each segment: [`Discrete`](super::Discrete)'s
+/// occlusion bit, or [`Hybrid`](super::Hybrid)'s walk flags.
+pub(crate) trait LookUp: Sync {
+    /// Directions of the index asked (frames, one per member).
+    fn directions(&self) -> usize;
+    /// The segment mapped into its direction's frame, or `None` when it
+    /// needs no look-up (its answer is then 0).
+    fn map(&self, segment: &LocalSegment) -> Option<Mapped>;
+    /// Hint that pixel (i, j) of direction `k` will be looked up soon.
+    fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage);
+    /// The answer of a mapped segment, as a byte.
+    fn look_up(&self, mapped: &Mapped) -> u8;
+}
+
+/// Each segment's [`LookUp::look_up`] (0 where it maps to nothing), in the
+/// batch's order. In parallel on the current rayon pool; every chunk of the
+/// first pass and every direction of the second passes `checkpoint` first.
+pub(crate) fn look_up_until<L: LookUp, K: Checkpoint>(
+    look: &L,
     segments: &[LocalSegment],
     checkpoint: &K,
-) -> Result<Vec<bool>, K::Stopped> {
+) -> Result<Vec<u8>, K::Stopped> {
     // No fewer chunks than threads, none smaller than a block.
     let chunk = segments
         .len()
@@ -84,23 +98,23 @@ pub(crate) fn occluded_until<C: Columns, K: Checkpoint>(
         .enumerate()
         .map_init(Vec::new, |mapped, (c, part)| {
             checkpoint.check()?;
-            Ok(Chunk::map(index, part, c * chunk, mapped))
+            Ok(Chunk::map(look, part, c * chunk, mapped))
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let occluded: Vec<AtomicBool> = segments.iter().map(|_| AtomicBool::new(false)).collect();
-    (0..index.frames.len()).into_par_iter().try_for_each(|k| {
+    let answers: Vec<AtomicU8> = segments.iter().map(|_| AtomicU8::new(0)).collect();
+    (0..look.directions()).into_par_iter().try_for_each(|k| {
         checkpoint.check()?;
-        look_up_direction(index, options, &chunks, k, &occluded);
+        look_up_direction(look, &chunks, k, &answers);
         Ok(())
     })?;
-    Ok(occluded.into_iter().map(AtomicBool::into_inner).collect())
+    Ok(answers.into_iter().map(AtomicU8::into_inner).collect())
 }
 
 impl Chunk {
     /// Map the segments of `part`, which starts at `first` in the batch
     /// (`scratch`: a reusable buffer), and group them by direction.
-    fn map<C: Columns>(
-        index: &Index<C>,
+    fn map<L: LookUp>(
+        look: &L,
         part: &[LocalSegment],
         first: usize,
         scratch: &mut Vec<Entry>,
@@ -110,7 +124,7 @@ impl Chunk {
             part.iter()
                 .zip(first as u32..)
                 .filter_map(|(segment, slot)| {
-                    let mapped = index.map_nearest(segment)?;
+                    let mapped = look.map(segment)?;
                     let pixel = midpoint_pixel(&mapped);
                     Some(Entry {
                         mapped,
@@ -119,7 +133,7 @@ impl Chunk {
                     })
                 }),
         );
-        let mut starts = vec![0u32; index.frames.len() + 1];
+        let mut starts = vec![0u32; look.directions() + 1];
         for entry in scratch.iter() {
             starts[entry.mapped.k + 1] += 1;
         }
@@ -157,17 +171,10 @@ impl Entry {
 
 /// Answer every segment of direction `k`, from every chunk in turn, with
 /// each look-up's column prefetched while the ones before it run.
-fn look_up_direction<C: Columns>(
-    index: &Index<C>,
-    options: &QueryOptions,
-    chunks: &[Chunk],
-    k: usize,
-    occluded: &[AtomicBool],
-) {
-    let columns = &index.columns[k];
+fn look_up_direction<L: LookUp>(look: &L, chunks: &[Chunk], k: usize, answers: &[AtomicU8]) {
     let entries = || chunks.iter().flat_map(|chunk| chunk.of(k));
     let prefetch = |entry: &Entry, stage| {
-        columns.prefetch(entry.pixel & 0xffff, entry.pixel >> 16, stage);
+        look.prefetch(k, entry.pixel & 0xffff, entry.pixel >> 16, stage);
     };
     let (mut near, mut far) = (entries().skip(AHEAD), entries().skip(2 * AHEAD));
     for entry in entries() {
@@ -177,8 +184,9 @@ fn look_up_direction<C: Columns>(
         if let Some(ahead) = near.next() {
             prefetch(ahead, PrefetchStage::Data);
         }
-        if index.occluded_mapped(&entry.mapped, options) {
-            occluded[entry.slot as usize].store(true, Ordering::Relaxed);
+        let answer = look.look_up(&entry.mapped);
+        if answer != 0 {
+            answers[entry.slot as usize].store(answer, Ordering::Relaxed);
         }
     }
 }

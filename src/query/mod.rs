@@ -45,11 +45,13 @@
 
 mod answer;
 mod cancel;
+mod classify;
 mod engine;
 pub mod pencil;
 
 pub use answer::{Answer, Answerer, Answers, DirectionMode, Discrete, per_segment};
 pub use cancel::{Cancel, Cancelled, Checkpoint, Never};
+pub use classify::{Class, ClassCounts, Flags, Hybrid, Mode, NoProofs, Proofs};
 
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
@@ -58,7 +60,7 @@ use crate::direction::DirectionSet;
 use crate::encoding::Columns;
 use crate::frame::{Frame, FrameParams, FrameSizing};
 use crate::scene::{Bounds, Scene};
-use crate::slice::{Occupancy, SliceRule, cpu};
+use crate::slice::{Occupancy, SliceRule, cpu, opaque};
 
 /// Default endpoint tolerance, in voxel edges.
 pub const DEFAULT_ENDPOINT_TOLERANCE: f64 = 3.0;
@@ -204,6 +206,8 @@ pub struct Index<C> {
     pub frames: Vec<Frame>,
     /// Member k's encoded columns.
     pub columns: Vec<C>,
+    /// The layers that prove answers, if the index has them.
+    pub proofs: Option<Proofs<C>>,
 }
 
 impl Index<Occupancy> {
@@ -237,7 +241,39 @@ impl Index<Occupancy> {
             directions,
             frames,
             columns,
+            proofs: None,
         }
+    }
+}
+
+impl Index<Occupancy> {
+    /// [`build_with`](Self::build_with), with the [`Proofs`] that classify
+    /// segments: conservative occupancy (where `rule` is another) and
+    /// opaque slabs for the direction set's worst angle.
+    pub fn build_proven(
+        scene: &Scene,
+        directions: DirectionSet,
+        sizing: FrameSizing,
+        rule: SliceRule,
+    ) -> Self {
+        let mut index = Self::build_with(scene, directions, sizing, rule);
+        let edges = opaque::OpenEdges::new(scene);
+        let cone = index.directions.worst_angle();
+        let frames = &index.frames;
+        index.proofs = Some(Proofs {
+            conservative: (rule != SliceRule::Conservative).then(|| {
+                frames
+                    .iter()
+                    .map(|f| cpu::slice_with(scene, f, SliceRule::Conservative))
+                    .collect()
+            }),
+            opaque: frames
+                .iter()
+                .map(|f| opaque::opaque_slabs(scene, &edges, f, cone))
+                .collect(),
+            cone,
+        });
+        index
     }
 }
 
@@ -253,7 +289,8 @@ impl<C> Index<C> {
             local_bounds: self.local_bounds,
             directions: self.directions.clone(),
             frames: self.frames.clone(),
-            columns: self.columns.par_iter().map(encode).collect(),
+            columns: self.columns.par_iter().map(&encode).collect(),
+            proofs: self.proofs.as_ref().map(|p| p.map_layers(&encode)),
         }
     }
 }
@@ -271,9 +308,15 @@ impl<C: Columns> Index<C> {
     /// look up with [`occluded_mapped`](Self::occluded_mapped), computing it once.
     #[inline]
     pub(crate) fn map_nearest(&self, seg: &LocalSegment) -> Option<Mapped> {
+        self.map_nearest_part(seg).map(|(_, mapped)| mapped)
+    }
+
+    /// [`map_nearest`](Self::map_nearest), with the cut part it mapped.
+    #[inline]
+    pub(crate) fn map_nearest_part(&self, seg: &LocalSegment) -> Option<(LocalSegment, Mapped)> {
         let part = self.near_part(seg)?;
         let k = self.directions.nearest(part.p1 - part.p0);
-        Some(self.map_in(k, &part))
+        Some((part, self.map_in(k, &part)))
     }
 
     /// Fraction of the segment's visibility over the interpolated directions:

@@ -1,0 +1,540 @@
+//! Sure or unsure: what the archive proves about a segment, and the two
+//! modes that answer from there.
+//!
+//! An archive built with [`Proofs`] holds, beside the columns it guesses
+//! with (its slicing rule's), two layers per frame:
+//!
+//! * the **conservative** occupancy (every voxel a triangle meets): a piece
+//!   of a segment whose voxels are all empty there meets no triangle;
+//! * the **opaque slabs** (`slice::opaque`): voxel (i, j, s) is opaque when
+//!   every line within [`Proofs::cone`] of the frame's direction that spans
+//!   the slab [s, s + 1] and is inside pixel (i, j) at some depth of it meets
+//!   a triangle there.
+//!
+//! A segment is walked once, traced (every pixel its projection crosses)
+//! and untrimmed, over its part [ε, 1 − ε] (ε: the reference's
+//! [`ENDPOINT_TRIM`]), in three pieces: two **end zones** of `zone` length
+//! each (the endpoint tolerance, in voxel edges) and the **middle**. Each
+//! piece that meets a conservative voxel is *touched*. The middle is
+//! *proven occluded* when it crosses an opaque slab lying strictly inside
+//! its depth range and its direction is within the cone. So, in the walk's
+//! [`Flags`]: occluded (an opaque slab), free (nothing touched), free but
+//! for its ends (an end zone touched: a ray leaving a surface), or unsure
+//! (the middle touched, no slab proven).
+//!
+//! **Exact ends.** A touched end zone — a shadow ray's own surface, an
+//! ambient-occlusion ray's short reach — is answered by the exact reference
+//! on that span alone ([`Reference::occluded_span`], cast along the same
+//! ray as the whole segment), so a ray leaving a surface is right at any
+//! angle and length, at the price of one short ray cast.
+//!
+//! **Modes.** [`Mode::Certified`] answers an unsure segment with the exact
+//! reference (so every answer equals it, the proofs being sound);
+//! [`Mode::Approximate`] walks it again: the stretches touched from each
+//! end on — the surface a grazing ray leaves stays in its voxels far beyond
+//! the end zone — go to the reference, and what lies between the first and
+//! the last pixel clear of conservative voxels is guessed from the guess
+//! columns.
+
+use serde::{Deserialize, Serialize};
+
+use super::{Index, LocalSegment, Mapped, PixelWalk, clip_to_image, slice_range};
+use crate::encoding::{Columns, PrefetchStage};
+use crate::frame::Frame;
+use crate::reference::{ENDPOINT_TRIM, Reference};
+
+/// How unsure segments are answered.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// By the archive's best guess (its slicing rule's columns): fast.
+    #[default]
+    Approximate,
+    /// By the exact reference: every answer equals it.
+    Certified,
+}
+
+impl Mode {
+    /// The name on the wire and in the CLI.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Approximate => "approximate",
+            Self::Certified => "certified",
+        }
+    }
+}
+
+/// The layers that let an archive prove answers: per frame, like
+/// [`Index::columns`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Proofs<C> {
+    /// Conservative occupancy; `None` when the index's columns are
+    /// conservative themselves.
+    pub conservative: Option<Vec<C>>,
+    /// Opaque slabs.
+    pub opaque: Vec<C>,
+    /// Radians: the slabs are opaque to lines within this angle of their
+    /// frame's direction (the direction set's worst angle when built).
+    pub cone: f64,
+}
+
+impl<C> Proofs<C> {
+    /// The same proofs with each layer re-encoded.
+    pub fn map_layers<D>(&self, encode: impl Fn(&C) -> D) -> Proofs<D> {
+        Proofs {
+            conservative: self
+                .conservative
+                .as_ref()
+                .map(|layer| layer.iter().map(&encode).collect()),
+            opaque: self.opaque.iter().map(&encode).collect(),
+            cone: self.cone,
+        }
+    }
+}
+
+/// What one walk found about a segment (a bit set; [`Flags::FREE`] is none).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Flags(pub u8);
+
+impl Flags {
+    /// Nothing touched: provably free.
+    pub const FREE: Self = Self(0);
+    /// The first end zone meets a conservative voxel.
+    pub const FIRST_END: u8 = 1;
+    /// The second end zone meets a conservative voxel.
+    pub const SECOND_END: u8 = 2;
+    /// The middle meets a conservative voxel.
+    pub const MIDDLE: u8 = 4;
+    /// The middle crosses an opaque slab: provably occluded.
+    pub const OPAQUE: u8 = 8;
+    /// Too short for a middle: the first end zone is the whole segment.
+    pub const SHORT: u8 = 16;
+
+    fn has(self, bit: u8) -> bool {
+        self.0 & bit != 0
+    }
+
+    /// The class these flags put a segment in.
+    pub fn class(self) -> Class {
+        if self.has(Self::OPAQUE) {
+            Class::Occluded
+        } else if self.has(Self::MIDDLE) {
+            Class::Unsure
+        } else if self.has(Self::FIRST_END | Self::SECOND_END) {
+            Class::FreeButEnds
+        } else {
+            Class::Free
+        }
+    }
+}
+
+/// What the archive alone knows about a segment.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Class {
+    /// Every voxel it crosses is empty: provably free.
+    Free,
+    /// Provably free but for an end zone, which the reference answers.
+    FreeButEnds,
+    /// It crosses an opaque slab: provably occluded.
+    Occluded,
+    /// Neither.
+    Unsure,
+}
+
+/// How many segments of a batch fell in each [`Class`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
+pub struct ClassCounts {
+    /// Provably free.
+    pub free: u64,
+    /// Provably free but for their end zones (answered exactly).
+    pub free_but_ends: u64,
+    /// Provably occluded.
+    pub occluded: u64,
+    /// Answered by the reference (certified) or the guess (approximate).
+    pub unsure: u64,
+}
+
+impl ClassCounts {
+    /// The counts of `flags`.
+    pub fn of(flags: &[Flags]) -> Self {
+        let mut counts = Self::default();
+        for f in flags {
+            *match f.class() {
+                Class::Free => &mut counts.free,
+                Class::FreeButEnds => &mut counts.free_but_ends,
+                Class::Occluded => &mut counts.occluded,
+                Class::Unsure => &mut counts.unsure,
+            } += 1;
+        }
+        counts
+    }
+
+    /// Segments counted.
+    pub fn total(&self) -> u64 {
+        self.free + self.free_but_ends + self.occluded + self.unsure
+    }
+}
+
+/// The ε-trimmed part of a segment that the walk classifies: what the
+/// reference tests of it.
+#[inline]
+pub(crate) fn trimmed(segment: &LocalSegment) -> LocalSegment {
+    let delta = segment.p1 - segment.p0;
+    LocalSegment {
+        p0: segment.p0 + delta * ENDPOINT_TRIM,
+        p1: segment.p0 + delta * (1.0 - ENDPOINT_TRIM),
+    }
+}
+
+impl<C: Columns> Index<C> {
+    /// Walk a segment [mapped](Index::map_nearest) from its [`trimmed`]
+    /// part, with end zones of `zone` local units.
+    /// `cone_cos2`: cos² of [`Proofs::cone`].
+    pub(crate) fn classify_mapped(
+        &self,
+        proofs: &Proofs<C>,
+        mapped: &Mapped,
+        zone: f64,
+        cone_cos2: f64,
+    ) -> Flags {
+        let Mapped { k, q0, q1 } = *mapped;
+        let frame = &self.frames[k];
+        let layers = self.layers(proofs, k);
+        let delta = q1 - q0;
+        let world = delta * frame.voxel;
+        let length = world.length();
+        let end = zone / length;
+        let within_cone = world.z * world.z >= cone_cos2 * length * length;
+        layers.walk(q0, delta, end, within_cone)
+    }
+}
+
+impl<C> Index<C> {
+    /// Frame `k`'s layers.
+    fn layers<'a>(&'a self, proofs: &'a Proofs<C>, k: usize) -> Layers<'a, C> {
+        Layers {
+            frame: &self.frames[k],
+            conservative: proofs.conservative.as_ref().map(|l| &l[k]),
+            opaque: &proofs.opaque[k],
+            guess: &self.columns[k],
+        }
+    }
+}
+
+/// One frame's layers, as one walk reads them.
+struct Layers<'a, C> {
+    frame: &'a Frame,
+    /// `None`: the guess columns are conservative.
+    conservative: Option<&'a C>,
+    opaque: &'a C,
+    guess: &'a C,
+}
+
+impl<C: Columns> Layers<'_, C> {
+    /// The flags of `q0 + delta·t`, t ∈ [0, 1], with end zones of `end` in t.
+    fn walk(&self, q0: glam::DVec3, delta: glam::DVec3, end: f64, within_cone: bool) -> Flags {
+        let short = end >= 0.5;
+        let (middle_from, middle_to) = (end, 1.0 - end);
+        // Slabs strictly inside the middle's depth range.
+        let (za, zb) = (q0.z + delta.z * middle_from, q0.z + delta.z * middle_to);
+        let slabs = (za.min(zb).floor() + 1.0, za.max(zb).ceil() - 2.0);
+        let mut flags = if short { Flags::SHORT } else { 0 };
+        let Some((start, stop)) = clip_to_image(self.frame, q0, delta, 0.0, 1.0) else {
+            return Flags(flags);
+        };
+        let a = q0 + delta * start;
+        let piece = delta * (stop - start);
+        let mut cells = PixelWalk::new(a, piece, self.frame);
+        while let Some((i, j, t0, t1)) = cells.next(self.frame) {
+            let (t0, t1) = (
+                start + (stop - start) * t0,
+                start + (stop - start) * t1.min(1.0),
+            );
+            let depths = |from: f64, to: f64| {
+                let (z0, z1) = (q0.z + delta.z * from, q0.z + delta.z * to);
+                (z0.min(z1), z0.max(z1))
+            };
+            if short {
+                if self.touches(i, j, depths(t0, t1)) {
+                    return Flags(flags | Flags::FIRST_END);
+                }
+                continue;
+            }
+            for (from, to, bit) in [
+                (0.0, middle_from, Flags::FIRST_END),
+                (middle_to, 1.0, Flags::SECOND_END),
+            ] {
+                let (from, to) = (t0.max(from), t1.min(to));
+                if from <= to && flags & bit == 0 && self.touches(i, j, depths(from, to)) {
+                    flags |= bit;
+                }
+            }
+            let (from, to) = (t0.max(middle_from), t1.min(middle_to));
+            if from > to {
+                continue;
+            }
+            let (z0, z1) = depths(from, to);
+            if !self.touches(i, j, (z0, z1)) {
+                continue;
+            }
+            flags |= Flags::MIDDLE;
+            if within_cone && self.opaque_between(i, j, z0, z1, slabs) {
+                return Flags(flags | Flags::OPAQUE);
+            }
+        }
+        Flags(flags)
+    }
+
+    /// Is a conservative voxel of pixel (i, j) within depths `z0..=z1`?
+    fn touches(&self, i: u32, j: u32, (z0, z1): (f64, f64)) -> bool {
+        let layer = self.conservative.unwrap_or(self.guess);
+        occupied(layer, self.frame, i, j, z0, z1)
+    }
+
+    /// The guess for an unsure segment `q0 + delta·t`, t ∈ [0, 1]: the
+    /// stretches from each end up to its first clear run of pixels (none
+    /// touching a conservative voxel) at least `margin` long — a surface the
+    /// segment leaves or reaches, however grazing: the touched state of
+    /// pixels flickers for as long as the segment stays within a voxel of
+    /// it — and whether a guess voxel lies between the two.
+    fn guess(&self, q0: glam::DVec3, delta: glam::DVec3, margin: f64) -> Guess {
+        let all_clear = Guess {
+            exact_until: 0.0,
+            exact_from: 1.0,
+            between: false,
+        };
+        let Some(((start, stop), cells)) = crossings(self.frame, q0, delta) else {
+            return all_clear;
+        };
+        let depths = |t0: f64, t1: f64| {
+            let (z0, z1) = (q0.z + delta.z * t0, q0.z + delta.z * t1);
+            (z0.min(z1), z0.max(z1))
+        };
+        // Clear runs [a, b]; outside the frame's box is clear, and a run
+        // reaching an end of the segment counts as long.
+        let (mut first, mut last) = (None, None);
+        let mut close = |(a, b): (f64, f64)| {
+            if b - a >= margin || a <= 0.0 || b >= 1.0 {
+                first.get_or_insert(a);
+                last = Some(b);
+            }
+        };
+        let mut run = (start > 0.0).then_some((0.0, start));
+        for (i, j, t0, t1) in cells {
+            if self.touches(i, j, depths(t0, t1)) {
+                run.take().map(&mut close);
+            } else {
+                run = Some((run.map_or(t0, |r| r.0), t1));
+            }
+        }
+        if stop < 1.0 {
+            run = Some((run.map_or(stop, |r| r.0), 1.0));
+        }
+        run.map(&mut close);
+        let (Some(from), Some(to)) = (first, last) else {
+            return Guess {
+                exact_until: 1.0,
+                exact_from: 0.0,
+                between: false,
+            };
+        };
+        let between = from < to
+            && crossings(self.frame, q0, delta).is_some_and(|(_, cells)| {
+                cells.into_iter().any(|(i, j, t0, t1)| {
+                    let (t0, t1) = (t0.max(from), t1.min(to));
+                    t0 <= t1 && {
+                        let range = depths(t0, t1);
+                        self.touches(i, j, range)
+                            && (self.conservative.is_none()
+                                || occupied(self.guess, self.frame, i, j, range.0, range.1))
+                    }
+                })
+            });
+        Guess {
+            exact_until: from,
+            exact_from: to,
+            between,
+        }
+    }
+
+    /// Is slab s of pixel (i, j) opaque for some s with [s, s + 1] meeting
+    /// depths [z0, z1] and inside `slabs` (the first and last admissible s)?
+    fn opaque_between(&self, i: u32, j: u32, z0: f64, z1: f64, slabs: (f64, f64)) -> bool {
+        let top = f64::from(self.frame.slices) - 1.0;
+        let lo = slabs.0.max(z0.ceil() - 1.0).max(0.0);
+        let hi = slabs.1.min(z1.floor()).min(top);
+        // `as` after the clamps: both in [0, slices − 1] when lo ≤ hi.
+        lo <= hi && self.opaque.occluded(i, j, lo as u32, hi as u32)
+    }
+}
+
+/// A pixel (i, j) crossed and the range [t0, t1] of the parameter spent in it.
+type Crossing = (u32, u32, f64, f64);
+
+/// The pixels that `q0 + delta·t`, t ∈ [0, 1], crosses inside the frame;
+/// and the range of t inside the frame's box. `None` when it misses the box.
+fn crossings(
+    frame: &Frame,
+    q0: glam::DVec3,
+    delta: glam::DVec3,
+) -> Option<((f64, f64), impl Iterator<Item = Crossing> + '_)> {
+    let (start, stop) = clip_to_image(frame, q0, delta, 0.0, 1.0)?;
+    // Walked afresh over [0, 1] (see `traced`), then mapped back.
+    let mut cells = PixelWalk::new(q0 + delta * start, delta * (stop - start), frame);
+    let back = move |t: f64| start + (stop - start) * t.min(1.0);
+    let visits = std::iter::from_fn(move || cells.next(frame))
+        .map(move |(i, j, t0, t1)| (i, j, back(t0), back(t1)));
+    Some(((start, stop), visits))
+}
+
+fn occupied<C: Columns>(layer: &C, frame: &Frame, i: u32, j: u32, z0: f64, z1: f64) -> bool {
+    slice_range(z0, z1, frame.slices).is_some_and(|(s1, s2)| layer.occluded(i, j, s1, s2))
+}
+
+/// An unsure segment's guess, in the walked part's parameter.
+struct Guess {
+    /// Answered exactly up to here (0: nothing to answer): the stretch
+    /// touched from the first end on.
+    exact_until: f64,
+    /// Answered exactly from here (1: nothing): the stretch touched up to
+    /// the second end.
+    exact_from: f64,
+    /// A guess voxel lies between the two.
+    between: bool,
+}
+
+/// The discretization with its proofs and the exact reference, answering
+/// in one [`Mode`].
+pub struct Hybrid<'a, C> {
+    /// The index asked; it has [`Proofs`].
+    pub index: &'a Index<C>,
+    proofs: &'a Proofs<C>,
+    /// The exact reference over the scene the index was built from.
+    pub reference: &'a Reference,
+    /// How unsure segments are answered.
+    pub mode: Mode,
+    /// End-zone length, local units.
+    zone: f64,
+    /// cos² of the proofs' cone.
+    cone_cos2: f64,
+}
+
+/// An index without proofs cannot classify.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[error(
+    "this archive holds no proof layers (built before format version 2, or with --no-proofs): \
+     rebuild it with `qvis build` to answer in a mode"
+)]
+pub struct NoProofs;
+
+impl<'a, C: Columns> Hybrid<'a, C> {
+    /// Answer from `index` and `reference` in `mode`, with end zones of
+    /// `end_edges` voxel edges (the endpoint tolerance).
+    pub fn new(
+        index: &'a Index<C>,
+        reference: &'a Reference,
+        mode: Mode,
+        end_edges: f64,
+    ) -> Result<Self, NoProofs> {
+        let proofs = index.proofs.as_ref().ok_or(NoProofs)?;
+        let edge = index
+            .frames
+            .iter()
+            .map(|f| f.voxel.max_element())
+            .fold(0.0, f64::max);
+        Ok(Self {
+            index,
+            proofs,
+            reference,
+            mode,
+            zone: edge * end_edges,
+            cone_cos2: proofs.cone.cos().powi(2),
+        })
+    }
+
+    /// The walk's flags for one segment (the per-segment path).
+    pub fn flags(&self, segment: &LocalSegment) -> Flags {
+        self.index
+            .map_nearest(&trimmed(segment))
+            .map_or(Flags::FREE, |mapped| self.flags_mapped(&mapped))
+    }
+
+    #[inline]
+    pub(crate) fn flags_mapped(&self, mapped: &Mapped) -> Flags {
+        self.index
+            .classify_mapped(self.proofs, mapped, self.zone, self.cone_cos2)
+    }
+
+    fn layers(&self, k: usize) -> Layers<'_, C> {
+        self.index.layers(self.proofs, k)
+    }
+
+    /// Prefetch what [`flags_mapped`](Self::flags_mapped) reads first.
+    #[inline]
+    pub(crate) fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
+        match &self.proofs.conservative {
+            Some(layer) => layer[k].prefetch(i, j, stage),
+            None => self.index.columns[k].prefetch(i, j, stage),
+        }
+    }
+
+    /// The answer from a segment's flags: proven, or settled in the mode.
+    pub fn resolve(&self, segment: &LocalSegment, flags: Flags) -> bool {
+        if flags.has(Flags::OPAQUE) {
+            return true;
+        }
+        let (p0, p1) = (segment.p0, segment.p1);
+        if flags.has(Flags::MIDDLE) && self.mode == Mode::Certified {
+            return self.reference.occluded(p0, p1);
+        }
+        let last = 1.0 - ENDPOINT_TRIM;
+        if flags.has(Flags::SHORT) {
+            return flags.has(Flags::FIRST_END)
+                && self.reference.occluded_span(p0, p1, ENDPOINT_TRIM, last);
+        }
+        let end = self.zone / (p1 - p0).length();
+        if flags.has(Flags::MIDDLE) {
+            return self.approximate_unsure(segment);
+        }
+        let first = flags.has(Flags::FIRST_END)
+            && self
+                .reference
+                .occluded_span(p0, p1, ENDPOINT_TRIM, ENDPOINT_TRIM + end);
+        first
+            || (flags.has(Flags::SECOND_END)
+                && self.reference.occluded_span(p0, p1, last - end, last))
+    }
+
+    /// An unsure segment in [`Mode::Approximate`]: the stretches touched
+    /// from each end answered exactly (so a ray leaving a surface is right
+    /// at any angle), the rest by the guess columns.
+    fn approximate_unsure(&self, segment: &LocalSegment) -> bool {
+        let (p0, p1) = (segment.p0, segment.p1);
+        let Some((part, mapped)) = self.index.map_nearest_part(&trimmed(segment)) else {
+            return false;
+        };
+        let delta = mapped.q1 - mapped.q0;
+        let margin = self.zone / (delta * self.index.frames[mapped.k].voxel).length();
+        let guess = self.layers(mapped.k).guess(mapped.q0, delta, margin);
+        if guess.exact_until >= guess.exact_from {
+            return self.reference.occluded(p0, p1); // no long clear run
+        }
+        // The part's parameter u to the segment's t.
+        let delta = p1 - p0;
+        let t_of = |p: glam::DVec3| (p - p0).dot(delta) / delta.length_squared();
+        let (ta, tb) = (t_of(part.p0), t_of(part.p1));
+        let t = |u: f64| ta + (tb - ta) * u;
+        guess.between
+            || (guess.exact_until > 0.0
+                && self
+                    .reference
+                    .occluded_span(p0, p1, ENDPOINT_TRIM, t(guess.exact_until)))
+            || (guess.exact_from < 1.0
+                && self
+                    .reference
+                    .occluded_span(p0, p1, t(guess.exact_from), 1.0 - ENDPOINT_TRIM))
+    }
+}

@@ -1,0 +1,355 @@
+//! Sure or unsure: certified answers equal the exact reference on every
+//! workload and hard case; the engine classifies as the per-segment path
+//! does; approximate answers are right for rays leaving or reaching
+//! surfaces at every angle and length.
+
+mod common;
+use common::scenes::{real_models, sample, scene_of};
+
+use glam::{DVec3, Vec3};
+use qvis::direction::DirectionSet;
+use qvis::encoding::{Codec, RunTiles};
+use qvis::frame::FrameSizing;
+use qvis::query::{
+    Answerer, ClassCounts, Hybrid, Index, LocalSegment, Mode, Never, NoProofs, per_segment,
+};
+use qvis::reference::Reference;
+use qvis::scene::Scene;
+use qvis::slice::SliceRule;
+use qvis::workload::{self, AreaLight};
+
+const MODES: [Mode; 2] = [Mode::Approximate, Mode::Certified];
+
+/// The scene's proven index in run tiles: `r`² cells per cube face, voxels
+/// of 1/`voxels` of the diagonal.
+fn index_of(scene: &Scene, rule: SliceRule, r: u32, voxels: f64) -> Index<RunTiles> {
+    let sizing = FrameSizing::VoxelSize(scene.local_bounds.diagonal() / voxels);
+    let set = DirectionSet::new(r).unwrap();
+    Index::build_proven(scene, set, sizing, rule).map_columns(RunTiles::build)
+}
+
+/// The workloads a renderer and the paper's test cast, `n` of each.
+fn workloads(scene: &Scene, n: usize) -> Vec<(&'static str, Vec<LocalSegment>)> {
+    let bounds = &scene.local_bounds;
+    let light = AreaLight::above(bounds);
+    vec![
+        ("uniform", workload::uniform_in_box(bounds, n, 1)),
+        ("long", workload::long_across(bounds, n, 2)),
+        ("shadow", workload::shadow(&scene.triangles, &light, n, 3)),
+        (
+            "shadow, reversed",
+            reversed(workload::shadow(&scene.triangles, &light, n, 4)),
+        ),
+        (
+            "ambient occlusion",
+            workload::ambient_occlusion(&scene.triangles, bounds, n, 5),
+        ),
+    ]
+}
+
+fn reversed(segments: Vec<LocalSegment>) -> Vec<LocalSegment> {
+    segments
+        .into_iter()
+        .map(|s| LocalSegment { p0: s.p1, p1: s.p0 })
+        .collect()
+}
+
+/// Answers of `mode` against the reference: the number that differ, and the classes.
+fn differences(
+    index: &Index<RunTiles>,
+    reference: &Reference,
+    mode: Mode,
+    segments: &[LocalSegment],
+) -> (usize, ClassCounts) {
+    let hybrid = Hybrid::new(index, reference, mode, 3.0).unwrap();
+    let got = hybrid.answer_batch(segments);
+    let exact = reference.answer_batch(segments);
+    let differ = got
+        .occluded
+        .iter()
+        .zip(&exact.occluded)
+        .filter(|(g, e)| g != e)
+        .count();
+    (
+        differ,
+        got.classes.expect("a hybrid batch counts its classes"),
+    )
+}
+
+/// Certified answers equal the reference on every sample scene and
+/// workload, with either slicing rule's guess columns.
+#[test]
+fn certified_answers_equal_the_reference_on_sample_scenes() {
+    for name in [
+        "5trees",
+        "pinetree",
+        "thin_walls",
+        "closed_box",
+        "ground_box",
+    ] {
+        let scene = sample(name);
+        let reference = Reference::new(&scene);
+        for rule in [SliceRule::Sampled, SliceRule::Conservative] {
+            let index = index_of(&scene, rule, 6, 128.0);
+            for (what, segments) in workloads(&scene, 50_000) {
+                let (differ, classes) = differences(&index, &reference, Mode::Certified, &segments);
+                println!("{name}, {rule:?}, {what}: {classes:?}");
+                assert_eq!(
+                    differ, 0,
+                    "{name}, {rule:?}, {what}: certified answers differ"
+                );
+                assert_eq!(classes.total(), segments.len() as u64);
+            }
+        }
+    }
+}
+
+/// The real scenes, where present: certified equals the reference on
+/// random and surface-start segments at a coarse grid.
+#[test]
+fn certified_answers_equal_the_reference_on_real_scenes() {
+    let models = ["fern-02/fern_02.glb", "medieval-fence/fence.glb"];
+    for (model, path) in real_models(&models) {
+        let scene = Scene::load(&path).unwrap();
+        let reference = Reference::new(&scene);
+        let index = index_of(&scene, SliceRule::Sampled, 4, 128.0);
+        for (what, segments) in workloads(&scene, 20_000) {
+            let (differ, classes) = differences(&index, &reference, Mode::Certified, &segments);
+            println!("{model}, {what}: {classes:?}");
+            assert_eq!(differ, 0, "{model}, {what}: certified answers differ");
+        }
+    }
+}
+
+/// The engine's batches (answers and class counts) equal the per-segment
+/// path in both modes, on one thread and on two.
+#[test]
+fn the_engine_answers_and_classifies_as_the_per_segment_path() {
+    let scene = sample("5trees");
+    let reference = Reference::new(&scene);
+    let index = index_of(&scene, SliceRule::Sampled, 6, 128.0);
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        for mode in MODES {
+            let hybrid = Hybrid::new(&index, &reference, mode, 3.0).unwrap();
+            for (what, segments) in workloads(&scene, 30_000) {
+                let got = pool.install(|| hybrid.answer_batch(&segments));
+                let Ok(expected) = per_segment(&hybrid, &segments, &Never);
+                assert_eq!(got.occluded, expected.occluded, "{mode:?}, {what}");
+                let flags: Vec<_> = segments.iter().map(|s| hybrid.flags(s)).collect();
+                assert_eq!(
+                    got.classes,
+                    Some(ClassCounts::of(&flags)),
+                    "{mode:?}, {what}"
+                );
+            }
+        }
+    }
+}
+
+/// A unit quad at height `y`, two triangles wound upward, `scale` wide.
+fn quad(y: f32, scale: f32) -> [[Vec3; 3]; 2] {
+    let [a, b, c, d] = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]
+        .map(|[x, z]| Vec3::new(x * scale, y, z * scale));
+    [[a, c, b], [a, d, c]]
+}
+
+/// Rays leaving a point at every elevation from 0.25° to 89.75° and
+/// azimuth, `length` long.
+fn fan(origin: DVec3, up: DVec3, length: f64) -> Vec<LocalSegment> {
+    let (u, v) = qvis::direction::orthonormal_basis(up);
+    let mut rays = Vec::new();
+    for e in 0..360 {
+        let elevation = (0.25 + 0.25 * f64::from(e)).to_radians();
+        for a in 0..24 {
+            let azimuth = f64::from(a) * std::f64::consts::TAU / 24.0 + 0.1;
+            let d =
+                up * elevation.sin() + (u * azimuth.cos() + v * azimuth.sin()) * elevation.cos();
+            rays.push(LocalSegment {
+                p0: origin,
+                p1: origin + d * length,
+            });
+        }
+    }
+    rays
+}
+
+/// Both modes against the reference on `segments`: certified answers all
+/// equal, approximate ones wrong on at most `approximate` of them.
+fn check_modes(scene: &Scene, segments: &[LocalSegment], what: &str, approximate: f64) {
+    let reference = Reference::new(scene);
+    let index = index_of(scene, SliceRule::Sampled, 6, 128.0);
+    for mode in MODES {
+        let (differ, classes) = differences(&index, &reference, mode, segments);
+        let share = differ as f64 / segments.len() as f64;
+        println!("{what}, {mode:?}: {:.4}% wrong, {classes:?}", 100.0 * share);
+        let bound = if mode == Mode::Certified {
+            0.0
+        } else {
+            approximate
+        };
+        assert!(
+            share <= bound,
+            "{what}, {mode:?}: {differ} wrong, {classes:?}"
+        );
+    }
+}
+
+/// Rays from three points of a plane at every angle, short (ambient
+/// occlusion) and long.
+fn plane_fans(scene: &Scene) -> Vec<LocalSegment> {
+    let mut rays = Vec::new();
+    for (x, z) in [(0.05, 0.02), (-0.61, 0.37), (0.83, -0.77)] {
+        let p0 = DVec3::new(x, 0.0, z) - scene.origin;
+        for length in [0.02, 0.1, 3.0] {
+            rays.extend(fan(p0, DVec3::Y, length));
+        }
+    }
+    rays
+}
+
+/// Rays leaving a ground plane and ending on it, at every angle and
+/// length: certified right, approximate right but for a few rays within a
+/// voxel of the plane for most of their length (the stretch touched from
+/// the plane goes to the reference until a clear run of pixels, and a
+/// grazing ray's pixels flicker); under a lid that blocks some, approximate
+/// errs also where the rays meet the lid.
+#[test]
+fn rays_leaving_a_plane_are_right_at_every_angle_and_length() {
+    let plane = scene_of(&quad(0.0, 1.0));
+    let rays = plane_fans(&plane);
+    check_modes(&plane, &rays, "rays leaving a plane", 0.001);
+    check_modes(&plane, &reversed(rays), "rays ending on a plane", 0.001);
+    let mut triangles = quad(0.0, 1.0).to_vec();
+    triangles.extend(quad(0.3, 0.4));
+    let lidded = scene_of(&triangles);
+    let rays = plane_fans(&lidded);
+    check_modes(&lidded, &rays, "rays leaving a plane under a lid", 0.01);
+}
+
+/// An icosphere of radius 1, subdivided `levels` times, wound outward.
+fn sphere(levels: u32) -> Vec<[Vec3; 3]> {
+    let t = (1.0 + 5f32.sqrt()) / 2.0;
+    let v = [
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
+    ]
+    .map(|p| Vec3::from_array(p).normalize());
+    let faces = [
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    let mut triangles: Vec<[Vec3; 3]> = faces.iter().map(|f| f.map(|i| v[i])).collect();
+    for _ in 0..levels {
+        triangles = triangles
+            .iter()
+            .flat_map(|&[a, b, c]| {
+                let [ab, bc, ca] = [(a + b), (b + c), (c + a)].map(Vec3::normalize);
+                [[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]
+            })
+            .collect();
+    }
+    triangles
+}
+
+/// Rays leaving a sphere's triangles at every angle to their normal, short
+/// and long, and rays ending on it: certified right, approximate as on the plane.
+#[test]
+fn rays_leaving_a_sphere_are_right_at_every_angle_and_length() {
+    let triangles = sphere(3);
+    let scene = scene_of(&triangles);
+    let mut rays = Vec::new();
+    for tri in triangles.iter().step_by(97) {
+        let [a, b, c] = tri.map(|p| p.as_dvec3() - scene.origin);
+        let p0 = (a * 0.2 + b * 0.3 + c * 0.5).as_vec3().as_dvec3();
+        let normal = (b - a).cross(c - a).normalize();
+        for length in [0.05, 4.0] {
+            rays.extend(fan(p0, normal, length).into_iter().step_by(7));
+        }
+    }
+    check_modes(&scene, &rays, "rays leaving a sphere", 0.001);
+    check_modes(&scene, &reversed(rays), "rays ending on a sphere", 0.001);
+}
+
+/// Segments through a wall's shared diagonal, along an edge-on wall (in
+/// its plane and a hair off it, closer than a voxel: no discretization
+/// tells them apart) and grazing a wall's edge: certified right, and
+/// approximate wrong only on the ones a voxel cannot resolve.
+#[test]
+fn shared_edges_and_edge_on_walls_are_right() {
+    // A wall in the plane x = 0 (two triangles sharing the diagonal y = z),
+    // and an edge-on wall in the plane z = 0.5 seen along it.
+    let wall = quad(0.0, 1.0).map(|t| t.map(|p| Vec3::new(p.y, p.x, p.z)));
+    let edge_on = quad(0.0, 0.5).map(|t| t.map(|p| Vec3::new(p.x + 2.0, p.z, 0.5 + p.y)));
+    let triangles: Vec<_> = wall.into_iter().chain(edge_on).collect();
+    let scene = scene_of(&triangles);
+    let o = scene.origin;
+    let mut segments = Vec::new();
+    for k in 0..2000 {
+        let s = f64::from(k) / 2000.0 * 1.8 - 0.9;
+        let tilt = f64::from(k % 13) * 0.01;
+        // Across the diagonal and along it.
+        segments.push(LocalSegment {
+            p0: DVec3::new(-1.0, s, s + tilt) - o,
+            p1: DVec3::new(1.0, s - tilt, s) - o,
+        });
+        // Along the edge-on wall, in its plane and just off it.
+        for dz in [0.0, 1e-4, 0.01] {
+            segments.push(LocalSegment {
+                p0: DVec3::new(1.2, s * 0.5, 0.5 + dz) - o,
+                p1: DVec3::new(2.8, s * 0.4, 0.5 + dz) - o,
+            });
+        }
+        // Grazing the wall's top edge.
+        segments.push(LocalSegment {
+            p0: DVec3::new(-1.0, 1.0 + tilt * 0.1, s) - o,
+            p1: DVec3::new(1.0, 1.0 - tilt * 0.1, s) - o,
+        });
+    }
+    check_modes(&scene, &segments, "shared edges and edge-on walls", 0.75);
+}
+
+/// An index without proofs answers no mode, with a message saying to rebuild.
+#[test]
+fn an_index_without_proofs_refuses_modes() {
+    let scene = sample("closed_box");
+    let reference = Reference::new(&scene);
+    let set = DirectionSet::new(3).unwrap();
+    let sizing = FrameSizing::default_for(&scene);
+    let index =
+        Index::build_with(&scene, set, sizing, SliceRule::Sampled).map_columns(RunTiles::build);
+    let refused = Hybrid::new(&index, &reference, Mode::Certified, 3.0).err();
+    assert_eq!(refused, Some(NoProofs));
+    assert!(NoProofs.to_string().contains("rebuild"));
+}
