@@ -60,11 +60,12 @@ fn voxels(grid: &Occupancy) -> Vec<[u32; 3]> {
 }
 
 /// Random lines of the cone through random opaque voxels: the reference
-/// must find a hit between the slab's depths. Returns the opaque voxels seen.
-fn check_lines(scene: &Scene, directions: &[usize], lines: usize, rng: &mut Pcg64) -> usize {
+/// must find a hit between the slab's depths. Returns the opaque voxels seen
+/// and the lines tested.
+fn check_lines(scene: &Scene, directions: &[usize], lines: usize, rng: &mut Pcg64) -> [usize; 2] {
     let reference = Reference::new(scene);
     let edges = OpenEdges::new(scene);
-    let mut seen = 0;
+    let (mut seen, mut tested) = (0, 0);
     for &k in directions {
         let (frame, cone) = frame_of(scene, k);
         let opaque = opaque_slabs(scene, &edges, &frame, cone);
@@ -80,6 +81,7 @@ fn check_lines(scene: &Scene, directions: &[usize], lines: usize, rng: &mut Pcg6
         if all.is_empty() {
             continue;
         }
+        tested += lines;
         for _ in 0..lines {
             let [i, j, s] = all[rng.random_range(0..all.len())];
             let (x, y, z) = (
@@ -97,14 +99,14 @@ fn check_lines(scene: &Scene, directions: &[usize], lines: usize, rng: &mut Pcg6
             );
         }
     }
-    seen
+    [seen, tested]
 }
 
 #[test]
 fn every_line_of_the_cone_through_an_opaque_voxel_hits_the_slab() {
     let mut rng = Pcg64::seed_from_u64(14);
-    let directions = [0, 84, 200, 333, 421, 506];
-    let mut seen = 0;
+    let directions: Vec<usize> = (0..507).step_by(46).collect();
+    let (mut seen, mut tested) = (0, 0);
     for name in [
         "5trees",
         "thin_walls",
@@ -112,11 +114,12 @@ fn every_line_of_the_cone_through_an_opaque_voxel_hits_the_slab() {
         "ground_box",
         "pinetree",
     ] {
-        let found = check_lines(&sample(name), &directions, 4_000, &mut rng);
-        println!("{name}: {found} opaque voxels");
-        seen += found;
+        let [found, lines] = check_lines(&sample(name), &directions, 5_000, &mut rng);
+        println!("{name}: {found} opaque voxels, {lines} lines");
+        (seen, tested) = (seen + found, tested + lines);
     }
     assert!(seen > 10_000, "too few opaque voxels to test: {seen}");
+    assert!(tested >= 100_000, "too few lines: {tested}");
 }
 
 /// Slack beyond Q in the expectations: pixels within it of a decision are
@@ -316,7 +319,7 @@ fn opaque_share_and_time() {
         let start = Instant::now();
         let edges = OpenEdges::new(&scene);
         let edge_time = start.elapsed();
-        let (mut opaque, mut occupied, mut time) = (0, 0, 0.0);
+        let (mut opaque, mut occupied, mut time, mut slicing) = (0, 0, 0.0, 0.0);
         let directions: Vec<usize> = (0..set.len()).step_by(25).collect();
         for &k in &directions {
             let frame = Frame::sized(&scene, set.direction(k), FrameSizing::default_for(&scene));
@@ -324,15 +327,18 @@ fn opaque_share_and_time() {
             let grid = opaque_slabs(&scene, &edges, &frame, set.worst_angle());
             time += start.elapsed().as_secs_f64();
             opaque += grid.count_occupied();
+            let start = Instant::now();
             occupied += cpu::slice(&scene, &frame).count_occupied();
+            slicing += start.elapsed().as_secs_f64();
         }
         println!(
-            "{name}: {} triangles, {} open edges ({edge_time:.2?}); {} frames: opaque {opaque} of {occupied} conservative ({:.1} %), {:.0} ms per frame",
+            "{name}: {} triangles, {} open edges ({edge_time:.2?}); {} frames: opaque {opaque} of {occupied} conservative ({:.1} %), {:.0} ms per frame (conservative slicing: {:.0} ms)",
             scene.triangles.len(),
             edges.count(),
             directions.len(),
             100.0 * opaque as f64 / occupied as f64,
-            1e3 * time / directions.len() as f64
+            1e3 * time / directions.len() as f64,
+            1e3 * slicing / directions.len() as f64
         );
     }
 }

@@ -263,6 +263,10 @@ impl<const N: usize> Polygon<N> {
 
     /// Keep the slab `k − ε ≤ p[axis] ≤ k + 1 + ε` of cell k along `axis`.
     pub(super) fn clip_cell(&self, axis: usize, k: f64, eps: f64) -> Self {
+        let values = self.points().iter().map(|p| p[axis]);
+        if values.clone().all(|x| x >= k - eps) && values.clone().all(|x| x <= k + 1.0 + eps) {
+            return *self; // what both clips would return, vertex for vertex
+        }
         self.clip(axis, k - eps, 1.0)
             .clip(axis, k + 1.0 + eps, -1.0)
     }

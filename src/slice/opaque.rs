@@ -77,8 +77,9 @@ use crate::frame::Frame;
 use crate::scene::Scene;
 
 /// A triangle or a segment clipped to a slab and a square: at most 3 + 6
-/// vertices in exact arithmetic; the rest is room for rounding near a plane.
-type Piece = Polygon<16>;
+/// vertices in exact arithmetic; the rest is room for rounding near a plane
+/// (a larger array costs time: every clip copies it).
+type Piece = Polygon<12>;
 
 /// Largest |degree − k| accepted (module doc, "Rounding").
 const RESIDUAL: f64 = 1.0 / 1_048_576.0;
@@ -240,8 +241,9 @@ impl<'a> Degrees<'a> {
     /// Add a triangle (voxel coordinates) whose open edges are the bits of `open`.
     fn add(&mut self, tri: &[DVec3; 3], open: u8) {
         let eps = tolerance(tri, self.frame);
-        let slices = self.frame.slices as usize;
         let whole = Piece::from_points(tri);
+        self.poison_sections(&whole, eps);
+        let slices = self.frame.slices as usize;
         let (s_lo, s_hi) = whole.cell_range(2, self.frame.slices, eps);
         for s in s_lo..=s_hi {
             let piece = whole.clip_cell(2, s as f64, 0.0);
@@ -254,9 +256,16 @@ impl<'a> Degrees<'a> {
                 self.poison(&edge.clip_cell(2, s as f64, eps), s as u32, s as u32, eps);
             }
         }
-        let z = tri.map(|p| p.z);
-        let lowest = (z[0].min(z[1]).min(z[2]) - eps).ceil().max(0.0);
-        let highest = (z[0].max(z[1]).max(z[2]) + eps).floor();
+    }
+
+    /// Poison the slabs on both sides of each slab plane near which the
+    /// triangle passes, around its part within ε of the plane.
+    fn poison_sections(&mut self, whole: &Piece, eps: f64) {
+        let z = whole.points().iter().map(|p| p.z);
+        let lowest = (z.clone().fold(f64::INFINITY, f64::min) - eps)
+            .ceil()
+            .max(0.0);
+        let highest = (z.fold(f64::NEG_INFINITY, f64::max) + eps).floor();
         let highest = highest.min(f64::from(self.frame.slices));
         if lowest <= highest {
             for c in lowest as u32..=highest as u32 {
