@@ -245,8 +245,8 @@ impl<C: Columns> engine::LookUp for Discrete<'_, C> {
     }
 
     #[inline]
-    fn look_up(&self, mapped: &Mapped) -> u8 {
-        u8::from(self.index.occluded_mapped(mapped, &self.options))
+    fn look_up(&self, mapped: &Mapped) -> u64 {
+        u64::from(self.index.occluded_mapped(mapped, &self.options))
     }
 }
 
@@ -267,7 +267,7 @@ impl<C: Columns> engine::LookUp for Hybrid<'_, C> {
     }
 
     #[inline]
-    fn look_up(&self, mapped: &Mapped) -> u8 {
+    fn look_up(&self, mapped: &Mapped) -> u64 {
         self.flags_mapped(mapped).0
     }
 }
@@ -285,8 +285,8 @@ impl<C: Columns> Answerer for Hybrid<'_, C> {
         checkpoint: &K,
     ) -> Result<Answers, K::Stopped> {
         let flags: Vec<Flags> = if (engine::SMALL..=engine::LARGEST).contains(&segments.len()) {
-            let bytes = engine::look_up_until(self, segments, checkpoint)?;
-            bytes.into_iter().map(Flags).collect()
+            let words = engine::look_up_until(self, segments, checkpoint)?;
+            words.into_iter().map(Flags).collect()
         } else {
             segments.par_iter().map(|s| self.flags(s)).collect()
         };

@@ -94,26 +94,51 @@ impl<C> Proofs<C> {
     }
 }
 
-/// What one walk found about a segment (a bit set; [`Flags::FREE`] is none).
+/// What one walk found about a segment: classification bits in the low
+/// byte, and where its first and last pixels clear of conservative voxels
+/// begin and end ([`Flags::clear_between`]). [`Flags::FREE`] is nothing found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Flags(pub u8);
+pub struct Flags(pub u64);
+
+/// Steps of the walked part's parameter in a stored clear mark (24 bits).
+const CLEAR_STEPS: f64 = ((1u64 << 24) - 1) as f64;
 
 impl Flags {
     /// Nothing touched: provably free.
     pub const FREE: Self = Self(0);
     /// The first end zone meets a conservative voxel.
-    pub const FIRST_END: u8 = 1;
+    pub const FIRST_END: u64 = 1;
     /// The second end zone meets a conservative voxel.
-    pub const SECOND_END: u8 = 2;
+    pub const SECOND_END: u64 = 2;
     /// The middle meets a conservative voxel.
-    pub const MIDDLE: u8 = 4;
+    pub const MIDDLE: u64 = 4;
     /// The middle crosses an opaque slab: provably occluded.
-    pub const OPAQUE: u8 = 8;
+    pub const OPAQUE: u64 = 8;
     /// Too short for a middle: the first end zone is the whole segment.
-    pub const SHORT: u8 = 16;
+    pub const SHORT: u64 = 16;
+    /// A guess voxel lies in the middle between two clear pixels: the
+    /// approximate guess for an unsure segment is occluded.
+    pub const GUESSED: u64 = 32;
+    /// Some pixel crossed (or the part outside the frame's box) is clear.
+    pub const CLEARED: u64 = 64;
 
-    fn has(self, bit: u8) -> bool {
-        self.0 & bit != 0
+    fn has(self, bits: u64) -> bool {
+        self.0 & bits != 0
+    }
+
+    /// With [`CLEARED`](Self::CLEARED): where, in the walked part's
+    /// parameter, the first clear pixel begins (rounded up) and the last one
+    /// ends (rounded down), so that the stretches outside them cover what
+    /// the segment touches from each end on.
+    pub fn clear_between(self) -> (f64, f64) {
+        let mark = |shift: u32| ((self.0 >> shift) & 0xff_ffff) as f64 / CLEAR_STEPS;
+        (mark(8), mark(32))
+    }
+
+    fn with_clear(self, first: f64, last: f64) -> Self {
+        let mark = |t: f64| t.clamp(0.0, 1.0) * CLEAR_STEPS;
+        let (first, last) = (mark(first).ceil() as u64, mark(last).floor() as u64);
+        Self(self.0 | Self::CLEARED | first << 8 | last << 32)
     }
 
     /// The class these flags put a segment in.
@@ -242,122 +267,70 @@ impl<C: Columns> Layers<'_, C> {
         let (za, zb) = (q0.z + delta.z * middle_from, q0.z + delta.z * middle_to);
         let slabs = (za.min(zb).floor() + 1.0, za.max(zb).ceil() - 2.0);
         let mut flags = if short { Flags::SHORT } else { 0 };
-        let Some((start, stop)) = clip_to_image(self.frame, q0, delta, 0.0, 1.0) else {
+        let Some(((start, stop), cells)) = crossings(self.frame, q0, delta) else {
             return Flags(flags);
         };
-        let a = q0 + delta * start;
-        let piece = delta * (stop - start);
-        let mut cells = PixelWalk::new(a, piece, self.frame);
-        while let Some((i, j, t0, t1)) = cells.next(self.frame) {
-            let (t0, t1) = (
-                start + (stop - start) * t0,
-                start + (stop - start) * t1.min(1.0),
-            );
-            let depths = |from: f64, to: f64| {
-                let (z0, z1) = (q0.z + delta.z * from, q0.z + delta.z * to);
-                (z0.min(z1), z0.max(z1))
-            };
+        let depths = |from: f64, to: f64| {
+            let (z0, z1) = (q0.z + delta.z * from, q0.z + delta.z * to);
+            (z0.min(z1), z0.max(z1))
+        };
+        // Clear pixels: the first and the last; a guess voxel after the first
+        // counts once another clear pixel follows it (outside the box is clear).
+        let mut clear = Clear::new(start > 0.0);
+        for (i, j, t0, t1) in cells {
             if short {
                 if self.touches(i, j, depths(t0, t1)) {
                     return Flags(flags | Flags::FIRST_END);
                 }
                 continue;
             }
+            let mut touched = false;
             for (from, to, bit) in [
                 (0.0, middle_from, Flags::FIRST_END),
                 (middle_to, 1.0, Flags::SECOND_END),
             ] {
                 let (from, to) = (t0.max(from), t1.min(to));
-                if from <= to && flags & bit == 0 && self.touches(i, j, depths(from, to)) {
+                if from <= to && self.touches(i, j, depths(from, to)) {
                     flags |= bit;
+                    touched = true;
                 }
             }
             let (from, to) = (t0.max(middle_from), t1.min(middle_to));
-            if from > to {
-                continue;
+            if from <= to {
+                let (z0, z1) = depths(from, to);
+                if self.touches(i, j, (z0, z1)) {
+                    flags |= Flags::MIDDLE;
+                    touched = true;
+                    if within_cone && self.opaque_between(i, j, z0, z1, slabs) {
+                        return Flags(flags | Flags::OPAQUE);
+                    }
+                    if clear.guessing() && self.guessed(i, j, (z0, z1)) {
+                        clear.pending = true;
+                    }
+                }
             }
-            let (z0, z1) = depths(from, to);
-            if !self.touches(i, j, (z0, z1)) {
-                continue;
-            }
-            flags |= Flags::MIDDLE;
-            if within_cone && self.opaque_between(i, j, z0, z1, slabs) {
-                return Flags(flags | Flags::OPAQUE);
+            if !touched {
+                clear.pixel(t0, t1);
             }
         }
-        Flags(flags)
+        if stop < 1.0 {
+            clear.pixel(stop, 1.0);
+        }
+        clear.into_flags(Flags(flags))
+    }
+
+    /// Is a guess voxel of pixel (i, j) within depths `z0..=z1`?
+    fn guessed(&self, i: u32, j: u32, (z0, z1): (f64, f64)) -> bool {
+        match self.conservative {
+            None => true, // the guess columns are what `touches` just read
+            Some(_) => occupied(self.guess, self.frame, i, j, z0, z1),
+        }
     }
 
     /// Is a conservative voxel of pixel (i, j) within depths `z0..=z1`?
     fn touches(&self, i: u32, j: u32, (z0, z1): (f64, f64)) -> bool {
         let layer = self.conservative.unwrap_or(self.guess);
         occupied(layer, self.frame, i, j, z0, z1)
-    }
-
-    /// The guess for an unsure segment `q0 + delta·t`, t ∈ [0, 1]: the
-    /// stretches from each end up to its first clear run of pixels (none
-    /// touching a conservative voxel) at least `margin` long — a surface the
-    /// segment leaves or reaches, however grazing: the touched state of
-    /// pixels flickers for as long as the segment stays within a voxel of
-    /// it — and whether a guess voxel lies between the two.
-    fn guess(&self, q0: glam::DVec3, delta: glam::DVec3, margin: f64) -> Guess {
-        let all_clear = Guess {
-            exact_until: 0.0,
-            exact_from: 1.0,
-            between: false,
-        };
-        let Some(((start, stop), cells)) = crossings(self.frame, q0, delta) else {
-            return all_clear;
-        };
-        let depths = |t0: f64, t1: f64| {
-            let (z0, z1) = (q0.z + delta.z * t0, q0.z + delta.z * t1);
-            (z0.min(z1), z0.max(z1))
-        };
-        // Clear runs [a, b]; outside the frame's box is clear, and a run
-        // reaching an end of the segment counts as long.
-        let (mut first, mut last) = (None, None);
-        let mut close = |(a, b): (f64, f64)| {
-            if b - a >= margin || a <= 0.0 || b >= 1.0 {
-                first.get_or_insert(a);
-                last = Some(b);
-            }
-        };
-        let mut run = (start > 0.0).then_some((0.0, start));
-        for (i, j, t0, t1) in cells {
-            if self.touches(i, j, depths(t0, t1)) {
-                run.take().map(&mut close);
-            } else {
-                run = Some((run.map_or(t0, |r| r.0), t1));
-            }
-        }
-        if stop < 1.0 {
-            run = Some((run.map_or(stop, |r| r.0), 1.0));
-        }
-        run.map(&mut close);
-        let (Some(from), Some(to)) = (first, last) else {
-            return Guess {
-                exact_until: 1.0,
-                exact_from: 0.0,
-                between: false,
-            };
-        };
-        let between = from < to
-            && crossings(self.frame, q0, delta).is_some_and(|(_, cells)| {
-                cells.into_iter().any(|(i, j, t0, t1)| {
-                    let (t0, t1) = (t0.max(from), t1.min(to));
-                    t0 <= t1 && {
-                        let range = depths(t0, t1);
-                        self.touches(i, j, range)
-                            && (self.conservative.is_none()
-                                || occupied(self.guess, self.frame, i, j, range.0, range.1))
-                    }
-                })
-            });
-        Guess {
-            exact_until: from,
-            exact_from: to,
-            between,
-        }
     }
 
     /// Is slab s of pixel (i, j) opaque for some s with [s, s + 1] meeting
@@ -394,16 +367,51 @@ fn occupied<C: Columns>(layer: &C, frame: &Frame, i: u32, j: u32, z0: f64, z1: f
     slice_range(z0, z1, frame.slices).is_some_and(|(s1, s2)| layer.occluded(i, j, s1, s2))
 }
 
-/// An unsure segment's guess, in the walked part's parameter.
-struct Guess {
-    /// Answered exactly up to here (0: nothing to answer): the stretch
-    /// touched from the first end on.
-    exact_until: f64,
-    /// Answered exactly from here (1: nothing): the stretch touched up to
-    /// the second end.
-    exact_from: f64,
-    /// A guess voxel lies between the two.
-    between: bool,
+/// The clear pixels of a walk, as it goes.
+struct Clear {
+    /// Where the first clear pixel begins and the last one ends.
+    first: Option<f64>,
+    last: f64,
+    /// A guess voxel after the first clear pixel, not yet followed by another.
+    pending: bool,
+    /// A guess voxel between two clear pixels.
+    guessed: bool,
+}
+
+impl Clear {
+    /// Before any pixel; `outside`: the part starts outside the frame's box (clear).
+    fn new(outside: bool) -> Self {
+        Self {
+            first: outside.then_some(0.0),
+            last: 0.0,
+            pending: false,
+            guessed: false,
+        }
+    }
+
+    /// Whether a guess voxel now could lie between two clear pixels.
+    fn guessing(&self) -> bool {
+        self.first.is_some() && !self.guessed
+    }
+
+    /// A clear pixel over [t0, t1].
+    fn pixel(&mut self, t0: f64, t1: f64) {
+        self.first.get_or_insert(t0);
+        self.last = t1;
+        self.guessed |= self.pending;
+        self.pending = false;
+    }
+
+    fn into_flags(self, flags: Flags) -> Flags {
+        let Some(first) = self.first else {
+            return flags;
+        };
+        let flags = flags.with_clear(first, self.last);
+        match self.guessed {
+            true => Flags(flags.0 | Flags::GUESSED),
+            false => flags,
+        }
+    }
 }
 
 /// The discretization with its proofs and the exact reference, answering
@@ -468,10 +476,6 @@ impl<'a, C: Columns> Hybrid<'a, C> {
             .classify_mapped(self.proofs, mapped, self.zone, self.cone_cos2)
     }
 
-    fn layers(&self, k: usize) -> Layers<'_, C> {
-        self.index.layers(self.proofs, k)
-    }
-
     /// Prefetch what [`flags_mapped`](Self::flags_mapped) reads first.
     #[inline]
     pub(crate) fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
@@ -497,7 +501,7 @@ impl<'a, C: Columns> Hybrid<'a, C> {
         }
         let end = self.zone / (p1 - p0).length();
         if flags.has(Flags::MIDDLE) {
-            return self.approximate_unsure(segment);
+            return self.approximate_unsure(segment, flags);
         }
         let first = flags.has(Flags::FIRST_END)
             && self
@@ -508,33 +512,38 @@ impl<'a, C: Columns> Hybrid<'a, C> {
                 && self.reference.occluded_span(p0, p1, last - end, last))
     }
 
-    /// An unsure segment in [`Mode::Approximate`]: the stretches touched
-    /// from each end answered exactly (so a ray leaving a surface is right
-    /// at any angle), the rest by the guess columns.
-    fn approximate_unsure(&self, segment: &LocalSegment) -> bool {
+    /// An unsure segment in [`Mode::Approximate`]: the stretches it
+    /// touches from each end on (a surface it leaves or reaches, however
+    /// grazing), and the end zones, answered exactly; the rest guessed.
+    fn approximate_unsure(&self, segment: &LocalSegment, flags: Flags) -> bool {
         let (p0, p1) = (segment.p0, segment.p1);
-        let Some((part, mapped)) = self.index.map_nearest_part(&trimmed(segment)) else {
-            return false;
-        };
-        let delta = mapped.q1 - mapped.q0;
-        let margin = self.zone / (delta * self.index.frames[mapped.k].voxel).length();
-        let guess = self.layers(mapped.k).guess(mapped.q0, delta, margin);
-        if guess.exact_until >= guess.exact_from {
-            return self.reference.occluded(p0, p1); // no long clear run
+        if flags.has(Flags::GUESSED) {
+            return true;
         }
-        // The part's parameter u to the segment's t.
+        let part = self.index.near_part(&trimmed(segment));
+        let (Some(part), true) = (part, flags.has(Flags::CLEARED)) else {
+            return self.reference.occluded(p0, p1); // no clear pixel
+        };
+        let (first, last) = flags.clear_between();
+        // The part's parameter to the segment's.
         let delta = p1 - p0;
         let t_of = |p: glam::DVec3| (p - p0).dot(delta) / delta.length_squared();
         let (ta, tb) = (t_of(part.p0), t_of(part.p1));
+        let end = self.zone / (tb - ta).abs().max(f64::MIN_POSITIVE) / delta.length();
+        let first = match flags.has(Flags::FIRST_END) {
+            true => first.max(end),
+            false => first,
+        };
+        let last = match flags.has(Flags::SECOND_END) {
+            true => last.min(1.0 - end),
+            false => last,
+        };
+        if first >= last {
+            return self.reference.occluded(p0, p1);
+        }
         let t = |u: f64| ta + (tb - ta) * u;
-        guess.between
-            || (guess.exact_until > 0.0
-                && self
-                    .reference
-                    .occluded_span(p0, p1, ENDPOINT_TRIM, t(guess.exact_until)))
-            || (guess.exact_from < 1.0
-                && self
-                    .reference
-                    .occluded_span(p0, p1, t(guess.exact_from), 1.0 - ENDPOINT_TRIM))
+        let (trim, tail) = (ENDPOINT_TRIM, 1.0 - ENDPOINT_TRIM);
+        (first > 0.0 && self.reference.occluded_span(p0, p1, trim, t(first)))
+            || (last < 1.0 && self.reference.occluded_span(p0, p1, t(last), tail))
     }
 }

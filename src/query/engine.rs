@@ -24,7 +24,7 @@
 //! for bit: the very same functions run on the very same values, only in
 //! another order.
 
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use rayon::prelude::*;
 
@@ -76,8 +76,8 @@ pub(crate) trait LookUp: Sync {
     fn map(&self, segment: &LocalSegment) -> Option<Mapped>;
     /// Hint that pixel (i, j) of direction `k` will be looked up soon.
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage);
-    /// The answer of a mapped segment, as a byte.
-    fn look_up(&self, mapped: &Mapped) -> u8;
+    /// The answer of a mapped segment, as a word.
+    fn look_up(&self, mapped: &Mapped) -> u64;
 }
 
 /// Each segment's [`LookUp::look_up`] (0 where it maps to nothing), in the
@@ -87,7 +87,7 @@ pub(crate) fn look_up_until<L: LookUp, K: Checkpoint>(
     look: &L,
     segments: &[LocalSegment],
     checkpoint: &K,
-) -> Result<Vec<u8>, K::Stopped> {
+) -> Result<Vec<u64>, K::Stopped> {
     // No fewer chunks than threads, none smaller than a block.
     let chunk = segments
         .len()
@@ -101,13 +101,13 @@ pub(crate) fn look_up_until<L: LookUp, K: Checkpoint>(
             Ok(Chunk::map(look, part, c * chunk, mapped))
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let answers: Vec<AtomicU8> = segments.iter().map(|_| AtomicU8::new(0)).collect();
+    let answers: Vec<AtomicU64> = segments.iter().map(|_| AtomicU64::new(0)).collect();
     (0..look.directions()).into_par_iter().try_for_each(|k| {
         checkpoint.check()?;
         look_up_direction(look, &chunks, k, &answers);
         Ok(())
     })?;
-    Ok(answers.into_iter().map(AtomicU8::into_inner).collect())
+    Ok(answers.into_iter().map(AtomicU64::into_inner).collect())
 }
 
 impl Chunk {
@@ -171,7 +171,7 @@ impl Entry {
 
 /// Answer every segment of direction `k`, from every chunk in turn, with
 /// each look-up's column prefetched while the ones before it run.
-fn look_up_direction<L: LookUp>(look: &L, chunks: &[Chunk], k: usize, answers: &[AtomicU8]) {
+fn look_up_direction<L: LookUp>(look: &L, chunks: &[Chunk], k: usize, answers: &[AtomicU64]) {
     let entries = || chunks.iter().flat_map(|chunk| chunk.of(k));
     let prefetch = |entry: &Entry, stage| {
         look.prefetch(k, entry.pixel & 0xffff, entry.pixel >> 16, stage);
