@@ -16,13 +16,13 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use ureq::http::{self, Method, header};
 
-use crate::query::Segment;
 use crate::query::pencil::{PencilAnswer, PencilQuery};
+use crate::query::{ClassCounts, Segment};
 pub use crate::server::{ArchiveInfo, SceneInfo, SceneStatus};
 use crate::server::{BuildRequest, JobInfo};
 use crate::wire::{
-    Layout, PencilsRequest, PencilsResponse, SegmentsRequest, SegmentsResponse, decode_bitmask,
-    decode_f32s, encode_rays, encode_segments,
+    CLASSES_HEADER, Layout, PencilsRequest, PencilsResponse, SegmentsRequest, SegmentsResponse,
+    decode_bitmask, decode_f32s, encode_rays, encode_segments, parse_classes_header,
 };
 // The options of a batch are the wire's; whether visibilities or occlusion
 // come back, and the binary layout, are chosen by the call (`visibility_*`
@@ -129,6 +129,8 @@ pub struct Reply {
     pub status: u16,
     /// The body as sent.
     pub body: Vec<u8>,
+    /// A binary segment answer's class counts, in a mode.
+    pub classes: Option<ClassCounts>,
 }
 
 /// A client of one server.
@@ -284,6 +286,25 @@ impl Client {
             ..json_request(options, false)
         };
         occluded_of(self.json_batch(name, &request)?)
+    }
+
+    /// Occlusion of each segment and, in a mode, the class counts, as JSON.
+    pub fn segments_classified(
+        &self,
+        name: &str,
+        segments: &[Segment],
+        options: &SegmentOptions,
+    ) -> Result<(Vec<bool>, Option<ClassCounts>)> {
+        let request = SegmentsRequest {
+            segments: segments.iter().map(Segment::to_array).collect(),
+            ..json_request(options, false)
+        };
+        match self.json_batch(name, &request)? {
+            SegmentsResponse::Occluded { occluded, classes } => Ok((occluded, classes)),
+            SegmentsResponse::Visibility { .. } => {
+                Err(ClientError::decode("no \"occluded\" field"))
+            }
+        }
     }
 
     /// Visibility in [0, 1] of each segment over the interpolated directions, as JSON.
@@ -448,6 +469,10 @@ impl Client {
             .headers()
             .get(header::RETRY_AFTER)
             .and_then(|v| v.to_str().ok()?.trim().parse().ok());
+        let classes = response
+            .headers()
+            .get(CLASSES_HEADER)
+            .and_then(|v| parse_classes_header(v.to_str().ok()?));
         let bytes = response
             .into_body()
             .with_config()
@@ -459,6 +484,7 @@ impl Client {
         Ok(Reply {
             status,
             body: bytes,
+            classes,
         })
     }
 }
@@ -517,7 +543,7 @@ fn binary_options(options: &SegmentOptions, layout: Layout, interpolate: bool) -
 
 fn occluded_of(answer: SegmentsResponse) -> Result<Vec<bool>> {
     match answer {
-        SegmentsResponse::Occluded { occluded } => Ok(occluded),
+        SegmentsResponse::Occluded { occluded, .. } => Ok(occluded),
         SegmentsResponse::Visibility { .. } => Err(ClientError::decode("no \"occluded\" field")),
     }
 }

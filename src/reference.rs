@@ -51,6 +51,13 @@ impl Reference {
         Self { bvh, triangles }
     }
 
+    /// Bytes of the BVH and its triangles.
+    pub fn size_bytes(&self) -> usize {
+        size_of_val(self.bvh.nodes.as_slice())
+            + size_of_val(self.bvh.primitive_indices.as_slice())
+            + size_of_val(self.triangles.as_slice())
+    }
+
     /// The nearest hit along a local ray from `origin` in unit `direction`:
     /// its distance and the unit normal of the triangle hit (for renderers
     /// that need primary hits beside their visibility queries).

@@ -11,7 +11,7 @@ use glam::{DVec3, Vec3};
 use serde::{Deserialize, Serialize, Serializer};
 
 use crate::query::pencil::{PencilAnswer, PencilError, PencilQuery};
-use crate::query::{Answers, LocalSegment, QueryError, Segment, Variant};
+use crate::query::{Answers, ClassCounts, LocalSegment, Mode, QueryError, Segment, Variant};
 use crate::scene::Bounds;
 
 /// Bytes per segment record: `p0.x p0.y p0.z p1.x p1.y p1.z` (files and
@@ -175,6 +175,12 @@ pub struct SegmentOptions {
     /// Binary bodies: `segments` (24-byte records, the default) or `rays` (32-byte records).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub layout: Option<Layout>,
+    /// Classify each segment from the archive's proof layers and answer the
+    /// unsure ones by the best guess (`approximate`) or the exact reference
+    /// (`certified`: every answer equals it); the class counts come back
+    /// (JSON `classes`, binary `X-Qvis-Classes`). Absent: the columns alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<Mode>,
 }
 
 impl SegmentOptions {
@@ -189,6 +195,9 @@ impl SegmentOptions {
         }
         if let Some(tolerance) = self.tolerance {
             query += &format!("&tolerance={tolerance}");
+        }
+        if let Some(mode) = self.mode {
+            query += &format!("&mode={}", mode.name());
         }
         query
     }
@@ -263,6 +272,10 @@ pub enum SegmentsResponse {
     Occluded {
         /// Segment k is occluded.
         occluded: Vec<bool>,
+        /// With a `mode`: how many segments the archive proved free
+        /// (`free`, `free_but_ends`) or occluded, and how many were unsure.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        classes: Option<ClassCounts>,
     },
     /// Graded answers (`interpolate`).
     Visibility {
@@ -280,6 +293,7 @@ impl SegmentsResponse {
             },
             false => Self::Occluded {
                 occluded: answers.occluded,
+                classes: answers.classes,
             },
         }
     }
@@ -287,7 +301,7 @@ impl SegmentsResponse {
     /// Answers in the batch.
     pub fn len(&self) -> usize {
         match self {
-            Self::Occluded { occluded } => occluded.len(),
+            Self::Occluded { occluded, .. } => occluded.len(),
             Self::Visibility { visibility } => visibility.len(),
         }
     }
@@ -296,6 +310,34 @@ impl SegmentsResponse {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+}
+
+/// The header that carries a binary answer's [`ClassCounts`] in a mode.
+pub const CLASSES_HEADER: &str = "x-qvis-classes";
+
+/// `free=N, free_but_ends=N, occluded=N, unsure=N`: the value of [`CLASSES_HEADER`].
+pub fn classes_header(c: &ClassCounts) -> String {
+    format!(
+        "free={}, free_but_ends={}, occluded={}, unsure={}",
+        c.free, c.free_but_ends, c.occluded, c.unsure
+    )
+}
+
+/// The counts of a [`CLASSES_HEADER`] value, if well formed.
+pub fn parse_classes_header(value: &str) -> Option<ClassCounts> {
+    let mut counts = ClassCounts::default();
+    for field in value.split(',') {
+        let (name, n) = field.trim().split_once('=')?;
+        let n: u64 = n.parse().ok()?;
+        *match name {
+            "free" => &mut counts.free,
+            "free_but_ends" => &mut counts.free_but_ends,
+            "occluded" => &mut counts.occluded,
+            "unsure" => &mut counts.unsure,
+            _ => return None,
+        } = n;
+    }
+    Some(counts)
 }
 
 /// The binary answer to a segment batch: f32 visibilities with

@@ -15,7 +15,10 @@ use qvis::client::{Client, ClientError, Ray, SceneStatus, SegmentOptions};
 use qvis::frame::DEFAULT_DIAGONAL_VOXELS;
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{self, PencilAnswer, PencilQuery};
-use qvis::query::{DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, QueryOptions, Segment, Variant};
+use qvis::query::{
+    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, Mode, QueryOptions, Segment,
+    Variant,
+};
 use qvis::reference::Reference;
 use qvis::scene::Scene;
 use qvis::server::{BuildRequest, Config, JobInfo, JobState};
@@ -353,6 +356,73 @@ fn segments_and_rays_equal_the_library_in_both_encodings() {
 
 /// The same ray ending well beyond ground_box (a 28 m diagonal; the test
 /// rays' directions are at least 1/2 long on some axis, so 100 m or more).
+/// Segments in a mode: certified equals the exact reference and
+/// approximate the library's, over JSON and binary, each with the class
+/// counts; a mode does not combine with `interpolate`.
+#[test]
+fn modes_answer_as_the_library_with_class_counts() {
+    let folders = Folders::with(&["ground_box"]);
+    let server = TestServer::ready(&folders, &[]);
+    let client = &server.client;
+    let name = "ground_box";
+    let (scene, archive) = (folders.scene(name), folders.archive(name));
+    let segments = ground_box_segments(7, 3000);
+    let reference = Reference::new(&scene);
+    let local: Vec<_> = segments
+        .iter()
+        .map(|s| s.to_local(scene.origin).unwrap())
+        .collect();
+    for mode in [Mode::Certified, Mode::Approximate] {
+        let hybrid = Hybrid::new(
+            archive.index(),
+            &reference,
+            mode,
+            DEFAULT_ENDPOINT_TOLERANCE,
+        );
+        let expected = hybrid.unwrap().answer_batch(&local);
+        let options = SegmentOptions {
+            mode: Some(mode),
+            ..SegmentOptions::default()
+        };
+        let (occluded, classes) = client
+            .segments_classified(name, &segments, &options)
+            .unwrap();
+        assert_eq!(occluded, expected.occluded, "{mode:?}, JSON");
+        assert_eq!(classes, expected.classes, "{mode:?}, JSON classes");
+        let body = qvis::wire::encode_segments(&segments);
+        let reply = client
+            .post_raw(
+                &format!("/v1/scenes/{name}/segments?{}", options.query_string()),
+                "application/octet-stream",
+                &body,
+            )
+            .unwrap();
+        let bits = qvis::wire::decode_bitmask(&reply.body, segments.len()).unwrap();
+        assert_eq!(bits, expected.occluded, "{mode:?}, binary");
+        assert_eq!(reply.classes, expected.classes, "{mode:?}, binary classes");
+    }
+    assert_eq!(
+        client
+            .segments_json(
+                name,
+                &segments,
+                &SegmentOptions {
+                    mode: Some(Mode::Certified),
+                    ..SegmentOptions::default()
+                }
+            )
+            .unwrap(),
+        exact_occluded(&scene, &segments)
+    );
+    let graded = SegmentOptions {
+        mode: Some(Mode::Approximate),
+        interpolate: true,
+        ..SegmentOptions::default()
+    };
+    let (status, message) = status_of(client.visibility_json(name, &segments, &graded));
+    assert_eq!(status, 400, "{message}");
+}
+
 fn beyond_the_scene(ray: &Ray) -> Ray {
     Ray {
         tfar: 200.0,

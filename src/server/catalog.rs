@@ -58,6 +58,14 @@ impl Loaded {
             })
             .clone()
     }
+
+    /// Bytes of the exact reference, if built.
+    pub fn reference_bytes(&self) -> Option<u64> {
+        match self.reference.get()? {
+            Ok(reference) => Some(reference.size_bytes() as u64),
+            Err(_) => None,
+        }
+    }
 }
 
 /// Every scene, by name, and the scenes found at start.
@@ -337,6 +345,12 @@ pub struct ArchiveInfo {
     /// Seconds its build took, when this server built it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub build_seconds: Option<f64>,
+    /// The archive holds proof layers: segment queries may ask for a `mode`.
+    pub proofs: bool,
+    /// Bytes of the exact reference (BVH and triangles) once a query built
+    /// it (`exact`, a `mode`, a render).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_bytes: Option<u64>,
 }
 
 impl SceneEntry {
@@ -385,6 +399,8 @@ fn archive_info(loaded: &Loaded) -> ArchiveInfo {
         encoding: archive.encoding().name().into(),
         slicing: format!("{:?}", archive.slicing()).to_lowercase(),
         build_seconds: loaded.build_seconds,
+        proofs: archive.index().proofs.is_some(),
+        reference_bytes: loaded.reference_bytes(),
     }
 }
 

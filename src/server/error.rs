@@ -81,6 +81,9 @@ pub enum ServiceError {
     /// gone, unreadable or no longer the archive's scene.
     #[error("the exact reference is unavailable: {0}")]
     Reference(String),
+    /// A mode was asked of an archive without proof layers.
+    #[error(transparent)]
+    NoProofs(#[from] crate::query::NoProofs),
     /// Our fault; the message is logged and kept short.
     #[error("{0}")]
     Internal(String),
@@ -119,6 +122,7 @@ impl From<ServiceError> for ApiError {
             }
             ServiceError::SceneExists(_) => (StatusCode::CONFLICT, "conflict", None),
             ServiceError::Reference(_) => (StatusCode::CONFLICT, "reference_unavailable", None),
+            ServiceError::NoProofs(_) => (StatusCode::CONFLICT, "no_proofs", None),
             ServiceError::TooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", None),
             ServiceError::UriTooLong { .. } => (StatusCode::URI_TOO_LONG, "uri_too_long", None),
             ServiceError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized", None),

@@ -11,12 +11,26 @@ pub struct Metrics {
     pub requests: IntCounterVec,
     pub latency: HistogramVec,
     pub segments: IntCounter,
+    /// Segments answered in a mode, by class.
+    pub classes: IntCounterVec,
     pub pencils: IntCounter,
     pub jobs: IntGaugeVec,
     pub archive_bytes: IntGauge,
 }
 
 impl Metrics {
+    /// Count a batch's classes.
+    pub fn count_classes(&self, c: &crate::query::ClassCounts) {
+        for (class, n) in [
+            ("free", c.free),
+            ("free_but_ends", c.free_but_ends),
+            ("occluded", c.occluded),
+            ("unsure", c.unsure),
+        ] {
+            self.classes.with_label_values(&[class]).inc_by(n);
+        }
+    }
+
     pub fn new() -> Self {
         let registry = Registry::new();
         let requests = IntCounterVec::new(
@@ -31,6 +45,14 @@ impl Metrics {
         .expect("valid metric");
         let segments =
             IntCounter::new("qvis_segments_total", "segments answered").expect("valid metric");
+        let classes = IntCounterVec::new(
+            Opts::new(
+                "qvis_segment_classes_total",
+                "segments answered in a mode, by what the archive proved",
+            ),
+            &["class"],
+        )
+        .expect("valid metric");
         let pencils =
             IntCounter::new("qvis_pencils_total", "pencils answered").expect("valid metric");
         let jobs = IntGaugeVec::new(Opts::new("qvis_jobs", "build jobs by state"), &["state"])
@@ -41,6 +63,7 @@ impl Metrics {
             Box::new(requests.clone()) as Box<dyn prometheus::core::Collector>,
             Box::new(latency.clone()),
             Box::new(segments.clone()),
+            Box::new(classes.clone()),
             Box::new(pencils.clone()),
             Box::new(jobs.clone()),
             Box::new(archive_bytes.clone()),
@@ -52,6 +75,7 @@ impl Metrics {
             requests,
             latency,
             segments,
+            classes,
             pencils,
             jobs,
             archive_bytes,

@@ -13,11 +13,13 @@ use super::catalog::{Loaded, Unavailable};
 use super::error::{ErrorBody, ServiceError, content_type_is, parse_json};
 use crate::query::pencil;
 use crate::query::{
-    Answerer, Answers, Cancel, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, LocalSegment,
-    QueryOptions, Variant, check_tolerance,
+    Answerer, Answers, Cancel, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, LocalSegment,
+    NoProofs, QueryOptions, Variant, check_tolerance,
 };
+
 use crate::wire::{
-    PencilOutcome, PencilsResponse, SegmentOptions, SegmentsResponse, encode_answers,
+    CLASSES_HEADER, PencilOutcome, PencilsResponse, SegmentOptions, SegmentsResponse,
+    classes_header, encode_answers,
 };
 pub use crate::wire::{PencilsRequest, SegmentsRequest};
 
@@ -50,6 +52,7 @@ pub async fn segments(
     };
     let options = request.options;
     let tolerance = endpoint_tolerance(options.tolerance)?;
+    check_mode(&options)?;
     let limit = state.config.limits.segments_per_request;
     if request.len() > limit {
         return Err(ServiceError::TooLarge(format!(
@@ -76,7 +79,25 @@ pub async fn segments(
         })
         .await??;
     state.metrics.segments.inc_by(count);
+    if let Some(classes) = &answers.classes {
+        state.metrics.count_classes(classes);
+    }
     Ok(respond(answers, binary, options.interpolate))
+}
+
+/// A mode answers all or nothing, from the archive: not with `interpolate`
+/// or `exact`.
+fn check_mode(options: &SegmentOptions) -> Result<(), ServiceError> {
+    match options.mode {
+        Some(mode) if options.interpolate || options.exact => {
+            Err(ServiceError::BadRequest(format!(
+                "mode {} answers all or nothing from the archive; \
+                 it does not combine with interpolate or exact",
+                mode.name()
+            )))
+        }
+        _ => Ok(()),
+    }
 }
 
 /// The answers to every segment, unless cancelled.
@@ -92,12 +113,23 @@ fn answer_segments(
         let reference = loaded.reference(source).map_err(ServiceError::Reference)?;
         return Ok(reference.answer_batch_until(segments, cancel)?);
     }
+    let index = loaded.archive.index();
+    if let Some(mode) = options.mode {
+        // The proofs are checked first: without them, no reference is built.
+        index
+            .proofs
+            .as_ref()
+            .ok_or(ServiceError::NoProofs(NoProofs))?;
+        let reference = loaded.reference(source).map_err(ServiceError::Reference)?;
+        let hybrid = Hybrid::new(index, &reference, mode, tolerance)?;
+        return Ok(hybrid.answer_batch_until(segments, cancel)?);
+    }
     let query = QueryOptions {
         variant: options.variant.unwrap_or(Variant::Traced),
         endpoint_tolerance: tolerance,
     };
     let directions = DirectionMode::interpolating(options.interpolate);
-    let answerer = loaded.archive.index().answerer(query, directions);
+    let answerer = index.answerer(query, directions);
     Ok(answerer.answer_batch_until(segments, cancel)?)
 }
 
@@ -110,11 +142,18 @@ fn endpoint_tolerance(given: Option<f64>) -> Result<f64, ServiceError> {
 
 fn respond(answers: Answers, binary: bool, interpolate: bool) -> Response {
     match binary {
-        true => (
-            [(header::CONTENT_TYPE, "application/octet-stream")],
-            encode_answers(answers, interpolate),
-        )
-            .into_response(),
+        true => {
+            let classes = answers.classes.as_ref().map(classes_header);
+            let mut response = (
+                [(header::CONTENT_TYPE, "application/octet-stream")],
+                encode_answers(answers, interpolate),
+            )
+                .into_response();
+            if let Some(classes) = classes.and_then(|c| c.parse().ok()) {
+                response.headers_mut().insert(CLASSES_HEADER, classes);
+            }
+            response
+        }
         false => axum::Json(SegmentsResponse::new(answers, interpolate)).into_response(),
     }
 }
