@@ -1230,7 +1230,7 @@ fn gpu_builds_equal_cpu_builds() {
         )),
         encoding: qvis::encoding::EncodingKind::Runs,
         slicing: qvis::slice::SliceRule::Conservative,
-        proofs: false,
+        proofs: true,
     };
     let cpu = folders.root.path().join("cpu.qvis");
     qvis::archive::build(&scene, &params, &cpu, |_| {
