@@ -217,13 +217,14 @@ pub(crate) fn trimmed(segment: &LocalSegment) -> LocalSegment {
 impl<C: Columns> Index<C> {
     /// Walk a segment [mapped](Index::map_nearest) from its [`trimmed`]
     /// part, with end zones of `zone` local units.
-    /// `cone_cos2`: cos² of [`Proofs::cone`].
+    /// `cone_cos2`: cos² of [`Proofs::cone`]; `mode`: where the walk may stop.
     pub(crate) fn classify_mapped(
         &self,
         proofs: &Proofs<C>,
         mapped: &Mapped,
         zone: f64,
         cone_cos2: f64,
+        mode: Mode,
     ) -> Flags {
         let Mapped { k, q0, q1 } = *mapped;
         let frame = &self.frames[k];
@@ -233,7 +234,7 @@ impl<C: Columns> Index<C> {
         let length = world.length();
         let end = zone / length;
         let within_cone = world.z * world.z >= cone_cos2 * length * length;
-        layers.walk(q0, delta, end, within_cone)
+        layers.walk(q0, delta, end, within_cone, mode)
     }
 }
 
@@ -260,7 +261,19 @@ struct Layers<'a, C> {
 
 impl<C: Columns> Layers<'_, C> {
     /// The flags of `q0 + delta·t`, t ∈ [0, 1], with end zones of `end` in t.
-    fn walk(&self, q0: glam::DVec3, delta: glam::DVec3, end: f64, within_cone: bool) -> Flags {
+    /// The walk stops once the answer is settled: at an opaque slab; in
+    /// [`Mode::Certified`] at the first touched pixel of the middle (the
+    /// reference answers it unless that pixel proves it occluded: walking
+    /// on would cost about what the reference does); in
+    /// [`Mode::Approximate`] at a guess voxel between clear pixels.
+    fn walk(
+        &self,
+        q0: glam::DVec3,
+        delta: glam::DVec3,
+        end: f64,
+        within_cone: bool,
+        mode: Mode,
+    ) -> Flags {
         let short = end >= 0.5;
         let (middle_from, middle_to) = (end, 1.0 - end);
         // Slabs strictly inside the middle's depth range.
@@ -304,6 +317,9 @@ impl<C: Columns> Layers<'_, C> {
                     if within_cone && self.opaque_between(i, j, z0, z1, slabs) {
                         return Flags(flags | Flags::OPAQUE);
                     }
+                    if mode == Mode::Certified {
+                        return Flags(flags);
+                    }
                     if clear.guessing() && self.guessed(i, j, (z0, z1)) {
                         clear.pending = true;
                     }
@@ -311,6 +327,9 @@ impl<C: Columns> Layers<'_, C> {
             }
             if !touched {
                 clear.pixel(t0, t1);
+                if clear.guessed {
+                    break;
+                }
             }
         }
         if stop < 1.0 {
@@ -473,7 +492,7 @@ impl<'a, C: Columns> Hybrid<'a, C> {
     #[inline]
     pub(crate) fn flags_mapped(&self, mapped: &Mapped) -> Flags {
         self.index
-            .classify_mapped(self.proofs, mapped, self.zone, self.cone_cos2)
+            .classify_mapped(self.proofs, mapped, self.zone, self.cone_cos2, self.mode)
     }
 
     /// Prefetch what [`flags_mapped`](Self::flags_mapped) reads first.
