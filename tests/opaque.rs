@@ -1,6 +1,7 @@
-//! Opaque slabs: every line of the cone through an opaque voxel hits the
-//! scene inside the slab (the exact reference says so), and simple sheets
-//! are proven where the argument says they can be.
+//! Opaque stretches: every line of the cone through an opaque voxel of an
+//! m-layer hits the scene inside the stretch (the exact reference says so),
+//! and simple sheets, flat or tilted, are proven where the argument says
+//! they can be.
 
 mod common;
 
@@ -10,14 +11,14 @@ use common::scenes::{real_models, sample, scene_of};
 use glam::{DVec2, DVec3, Vec3};
 use qvis::frame::Frame;
 use qvis::scene::Scene;
-use qvis::slice::{Occupancy, OpenEdges, cpu, opaque_slabs};
+use qvis::slice::{Occupancy, OpenEdges, cpu, opaque_slabs, opaque_stretches};
 use qvis::{DirectionSet, FrameParams, FrameSizing, Reference};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
-/// Depth margin of a test segment beyond the slab, in slices: more than the
+/// Depth margin of a test segment beyond the stretch, in slices: more than the
 /// reference trims from each end (10⁻⁴ of the length), so the reference
-/// looks at the whole slab.
+/// looks at the whole stretch.
 const DEPTH_MARGIN: f64 = 3e-4;
 
 /// The frame of member `k` of the 13-resolution set at the default sizing,
@@ -59,51 +60,50 @@ fn voxels(grid: &Occupancy) -> Vec<[u32; 3]> {
     out
 }
 
-/// Random lines of the cone through random opaque voxels: the reference
-/// must find a hit between the slab's depths. Returns the opaque voxels seen
-/// and the lines tested.
+/// Random lines of the cone through random opaque voxels of the m-layers:
+/// the reference must find a hit between the stretch's depths. Returns the
+/// opaque voxels seen and the lines tested.
 fn check_lines(scene: &Scene, directions: &[usize], lines: usize, rng: &mut Pcg64) -> [usize; 2] {
     let reference = Reference::new(scene);
     let edges = OpenEdges::new(scene);
     let (mut seen, mut tested) = (0, 0);
     for &k in directions {
         let (frame, cone) = frame_of(scene, k);
-        let opaque = opaque_slabs(scene, &edges, &frame, cone);
         let conservative = cpu::slice(scene, &frame);
-        let all = voxels(&opaque);
-        for &[i, j, s] in &all {
-            assert!(
-                conservative.get(i, j, s),
-                "{k}: opaque ({i}, {j}, {s}) is empty"
-            );
-        }
-        seen += all.len();
-        if all.is_empty() {
-            continue;
-        }
-        tested += lines;
-        for _ in 0..lines {
-            let [i, j, s] = all[rng.random_range(0..all.len())];
-            let (x, y, z) = (
-                rng.random::<f64>(),
-                rng.random::<f64>(),
-                rng.random::<f64>(),
-            );
-            let p = DVec3::new(f64::from(i) + x, f64::from(j) + y, f64::from(s) + z);
-            let d = in_cone(rng, &frame, cone);
-            let (z0, z1) = (f64::from(s) - DEPTH_MARGIN, f64::from(s + 1) + DEPTH_MARGIN);
-            let (p0, p1) = between_depths(&frame, p, d, z0, z1);
-            assert!(
-                reference.occluded(p0, p1),
-                "direction {k}: the line through {p} along {d} misses opaque ({i}, {j}, {s})"
-            );
+        for m in [1, 2, 4, 8] {
+            let opaque = opaque_stretches(scene, &edges, &frame, cone, m);
+            let all = voxels(&opaque);
+            for &[i, j, s] in &all {
+                assert!(
+                    (s..s + m).any(|s| conservative.get(i, j, s)),
+                    "{k}: opaque ({i}, {j}, {s}) of the {m}-layer is empty"
+                );
+            }
+            seen += all.len();
+            if all.is_empty() {
+                continue;
+            }
+            tested += lines;
+            for _ in 0..lines {
+                let [i, j, s] = all[rng.random_range(0..all.len())];
+                let (x, y) = (rng.random::<f64>(), rng.random::<f64>());
+                let z = rng.random::<f64>() * f64::from(m);
+                let p = DVec3::new(f64::from(i) + x, f64::from(j) + y, f64::from(s) + z);
+                let d = in_cone(rng, &frame, cone);
+                let (z0, z1) = (f64::from(s) - DEPTH_MARGIN, f64::from(s + m) + DEPTH_MARGIN);
+                let (p0, p1) = between_depths(&frame, p, d, z0, z1);
+                assert!(
+                    reference.occluded(p0, p1),
+                    "direction {k}: the line through {p} along {d} misses opaque ({i}, {j}, {s}) of the {m}-layer"
+                );
+            }
         }
     }
     [seen, tested]
 }
 
 #[test]
-fn every_line_of_the_cone_through_an_opaque_voxel_hits_the_slab() {
+fn every_line_of_the_cone_through_an_opaque_voxel_hits_the_stretch() {
     let mut rng = Pcg64::seed_from_u64(14);
     let directions: Vec<usize> = (0..507).step_by(46).collect();
     let (mut seen, mut tested) = (0, 0);
@@ -114,12 +114,12 @@ fn every_line_of_the_cone_through_an_opaque_voxel_hits_the_slab() {
         "ground_box",
         "pinetree",
     ] {
-        let [found, lines] = check_lines(&sample(name), &directions, 5_000, &mut rng);
+        let [found, lines] = check_lines(&sample(name), &directions, 2_000, &mut rng);
         println!("{name}: {found} opaque voxels, {lines} lines");
         (seen, tested) = (seen + found, tested + lines);
     }
-    assert!(seen > 10_000, "too few opaque voxels to test: {seen}");
-    assert!(tested >= 100_000, "too few lines: {tested}");
+    assert!(seen > 40_000, "too few opaque voxels to test: {seen}");
+    assert!(tested >= 200_000, "too few lines: {tested}");
 }
 
 /// Slack beyond Q in the expectations: pixels within it of a decision are
@@ -128,7 +128,8 @@ const SLACK: f64 = 1e-6;
 
 /// Sheets seen straight down z: the frame of w = z over the sheets plus an
 /// edge-on wall beside them that gives the grid 31 slices over z ∈ [0, 10]
-/// (the sheets' z keep clear of slab planes), and the reach of `CONE`.
+/// (the sheets' z keep clear of slab planes), its m-layer for a cone and
+/// that layer's reach.
 struct Straight {
     scene: Scene,
     frame: Frame,
@@ -139,7 +140,12 @@ struct Straight {
 const CONE: f64 = 0.3;
 
 impl Straight {
+    /// The slabs for `CONE`.
     fn new(sheets: &[[Vec3; 3]]) -> Self {
+        Self::layer(sheets, CONE, 1)
+    }
+
+    fn layer(sheets: &[[Vec3; 3]], cone: f64, m: u32) -> Self {
         let mut triangles = sheets.to_vec();
         let wall = [[11.0, 0.0, 0.0], [11.0, 0.0, 10.0], [11.5, 0.0, 5.0]];
         triangles.push(wall.map(Vec3::from));
@@ -149,8 +155,8 @@ impl Straight {
             slices: 31,
         };
         let frame = Frame::new(&scene, DVec3::Z, params);
-        let grid = opaque_slabs(&scene, &OpenEdges::new(&scene), &frame, CONE);
-        let reach = frame.voxel.z * CONE.tan() / frame.voxel.x;
+        let grid = opaque_stretches(&scene, &OpenEdges::new(&scene), &frame, cone, m);
+        let reach = f64::from(m) * frame.voxel.z * cone.tan() / frame.voxel.x;
         Self {
             scene,
             frame,
@@ -302,6 +308,93 @@ fn two_sheets_that_only_together_cover_a_pixel_do_not_prove_it() {
             "{pixel:?} under one or both sheets"
         );
     }
+}
+
+/// A wall tilted by `degrees` from the image plane about the y axis: world
+/// x ∈ [0.5, 4.5], y ∈ [0, 10], rising from z = 1.1 along x.
+fn tilted(degrees: f64) -> [[Vec3; 3]; 2] {
+    let rise = (4.0 * degrees.to_radians().tan()) as f32;
+    let (a, b) = (Vec3::new(0.5, 0.0, 1.1), Vec3::new(4.5, 0.0, 1.1 + rise));
+    let (c, d) = (Vec3::new(4.5, 10.0, 1.1 + rise), Vec3::new(0.5, 10.0, 1.1));
+    [[a, b, c], [a, c, d]]
+}
+
+/// The voxels of the m-layer over a tilted wall that the argument proves
+/// (Q grown by `extra` inside the wall's projection, its depth over Q
+/// strictly inside the stretch): with `extra` = SLACK those the slicer
+/// must mark, with −SLACK all it may mark.
+fn proven(view: &Straight, wall: &[[Vec3; 3]; 2], m: u32, extra: f64) -> Vec<[u32; 3]> {
+    let [a, b, _] = wall[0].map(|p| view.frame.to_voxel(p.as_dvec3() - view.scene.origin));
+    let d = view
+        .frame
+        .to_voxel(wall[1][2].as_dvec3() - view.scene.origin);
+    // Depth is affine over the image: a.z + gx · (x − a.x) + gy · (y − a.y).
+    let (gx, gy) = ((b.z - a.z) / (b.x - a.x), (d.z - a.z) / (d.y - a.y));
+    let depth = |x: f64, y: f64| a.z + gx * (x - a.x) + gy * (y - a.y);
+    let [inside, _] = view.pixels((0.5, 0.0), (4.5, 10.0), extra);
+    let mut out = Vec::new();
+    for pixel in inside {
+        let (q0, q1) = view.square(pixel, extra);
+        let corners = [
+            depth(q0.x, q0.y),
+            depth(q1.x, q0.y),
+            depth(q0.x, q1.y),
+            depth(q1.x, q1.y),
+        ];
+        let lo = corners.iter().copied().fold(f64::INFINITY, f64::min) - extra;
+        let hi = corners.iter().copied().fold(f64::NEG_INFINITY, f64::max) + extra;
+        let first = ((hi - f64::from(m)).floor() + 1.0).max(0.0);
+        let last = (lo.ceil() - 1.0).min(f64::from(view.frame.slices - m));
+        if first <= last {
+            out.extend((first as u32..=last as u32).map(|s| [pixel[0], pixel[1], s]));
+        }
+    }
+    out
+}
+
+/// The tilted wall's m-layer is what the argument gives, up to `SLACK`;
+/// returns the voxels proven.
+fn check_tilted(degrees: f64, cone: f64, m: u32) -> usize {
+    let wall = tilted(degrees);
+    let view = Straight::layer(&wall, cone, m);
+    let must = proven(&view, &wall, m, SLACK);
+    for &[i, j, s] in &must {
+        assert!(
+            view.grid.get(i, j, s),
+            "{degrees}°, m = {m}: ({i}, {j}, {s}) not proven"
+        );
+    }
+    let may = proven(&view, &wall, m, -SLACK);
+    for [i, j, s] in voxels(&view.grid) {
+        assert!(
+            may.contains(&[i, j, s]),
+            "{degrees}°, m = {m}: ({i}, {j}, {s}) proven"
+        );
+    }
+    must.len()
+}
+
+#[test]
+fn a_wall_tilted_by_45_degrees_is_opaque_in_a_deep_enough_stretch() {
+    // Reach 0.58 px per slice, depth 0.53 slices per px: the wall spans
+    // 0.53 · (1 + 1.16 m) slices over Q, more than one slab, less than
+    // m − 1 (room over every pixel) from m = 5 on.
+    assert_eq!(check_tilted(45.0, CONE, 1), 0);
+    check_tilted(45.0, CONE, 2);
+    let deep = check_tilted(45.0, CONE, 8);
+    assert!(deep > 300, "{deep} voxels");
+}
+
+#[test]
+fn a_wall_tilted_by_60_degrees_needs_a_narrower_cone() {
+    // tan 60° > 1 / (2 tan 0.3): no stretch is deep enough for this cone.
+    for m in [1, 4, 16] {
+        assert_eq!(check_tilted(60.0, CONE, m), 0, "m = {m}");
+    }
+    // At 0.1 rad: 0.92 · (1 + 0.38 m) slices over Q, below m − 1 from m = 4.
+    assert_eq!(check_tilted(60.0, 0.1, 1), 0);
+    let deep = check_tilted(60.0, 0.1, 4);
+    assert!(deep > 300, "{deep} voxels");
 }
 
 /// The share of the conservative occupancy that is opaque, and the time per

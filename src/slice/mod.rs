@@ -6,7 +6,8 @@
 //! allowance so a point computed on a boundary keeps every voxel around it
 //! (see there); [`overlap`] is an independent separating-axis triangle–box
 //! test that the tests hold it to. [`opaque`] is the other side: the voxels
-//! that every line of a direction's cone crossing them provably hits.
+//! that every line of a direction's cone crossing them provably hits, over
+//! one slab or a stretch of several.
 
 pub mod cpu;
 #[cfg(feature = "gpu")]
@@ -14,7 +15,7 @@ pub mod gpu;
 pub mod opaque;
 pub mod overlap;
 
-pub use opaque::{OpenEdges, opaque_slabs};
+pub use opaque::{OpenEdges, opaque_slabs, opaque_stretches};
 
 /// Where frames are sliced.
 #[derive(Clone, Default)]

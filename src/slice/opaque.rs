@@ -1,72 +1,89 @@
-//! Opaque slabs: voxels that every line of a direction's cone crossing them
-//! provably hits (DESIGN: *opaque stretch*, one slice deep).
+//! Opaque stretches: voxels that every line of a direction's cone crossing
+//! them provably hits (DESIGN: *opaque stretch*), m slices deep.
 //!
-//! Voxel (i, j, s) is *opaque* for a cone angle θ when every line whose
-//! direction is within θ of the frame's w (as a line: ±w), and that lies in
-//! the closed pixel P = [i, i+1] × [j, j+1] at some depth z* ∈ [s, s+1], meets
-//! a triangle at a depth in [s, s+1]. A segment whose depth range contains the
-//! slab (strictly, for the reference's end trim) is then occluded: that margin
-//! is the caller's business.
+//! Voxel (i, j, s) of the *m-layer* is *opaque* for a cone angle θ when
+//! every line whose direction is within θ of the frame's w (as a line: ±w),
+//! and that lies in the closed pixel P = [i, i+1] × [j, j+1] at some depth
+//! z* ∈ [s, s+m], meets a triangle at a depth in [s, s+m]. A segment whose
+//! depth range contains the stretch (strictly, for the reference's end trim)
+//! is then occluded: that margin is the caller's business. The 1-layer is
+//! the *opaque slabs*; deeper layers prove walls tilted too far for one slab.
 //!
 //! # The argument
 //!
 //! Work in voxel coordinates, where such a line drifts sideways by at most
-//! r = (slice thickness / pixel) · tan θ pixels per slice (the *reach*). Let
-//! K be the slab s ≤ z ≤ s + 1 and S the 2-chain Σ_T (T ∩ K) of the scene's
-//! triangles clipped to it, each oriented by its vertex order. The projection
-//! along w pushes S to a chain of the image plane: a *degree* function, at y
-//! the signed count of clipped triangles over y (an edge-on one counts
-//! nothing), locally constant off the projection of ∂S.
+//! m · (slice thickness / pixel) · tan θ pixels over the stretch: the
+//! *reach* r. Let K be the stretch s ≤ z ≤ s + m and S the 2-chain
+//! Σ_T (T ∩ K) of the scene's triangles clipped to it, each oriented by its
+//! vertex order. The projection along w pushes S to a chain of the image
+//! plane: a *degree* function, at y the signed count of clipped triangles
+//! over y (an edge-on one counts nothing), locally constant off the
+//! projection of ∂S.
 //!
 //! *Where ∂S lies.* ∂(T ∩ K) is the part of T's edges inside K plus a chain
-//! in T ∩ ∂K (in every case, a triangle lying on a slab plane included). An
+//! in T ∩ ∂K (in every case, a triangle lying on a plane of ∂K included). An
 //! edge's part inside K depends on the edge alone, so the directed edge a → b
 //! of one triangle cancels b → a of another ([`OpenEdges`]: vertices matched
 //! by their f32 bits): ∂S lies in the *open* edges (net count non-zero:
 //! open boundaries, inconsistent winding) inside K and in the sections of
-//! triangles by the planes z = s and z = s + 1.
+//! triangles by the planes z = s and z = s + m. The planes between are no
+//! boundary: T ∩ K is the sum of its m slabs' pieces, whose sections there
+//! cancel in pairs, so the degree is also the sum of the slabs' degrees.
 //!
 //! *Why that proves a hit.* Let Q = [i − r, i + 1 + r] × [j − r, j + 1 + r]
 //! ⊇ P ⊕ disk(r), and suppose no piece of that boundary projects into Q.
 //! Then the degree is one integer k on Q, and k = ∫_Q degree / area(Q) = the
 //! signed areas of the projected clipped triangles inside Q, summed, over
-//! area(Q). Take a line direction d within θ of w and z* ∈ [s, s+1]; turn
+//! area(Q). Take a line direction d within θ of w and z* ∈ [s, s+m]; turn
 //! d back to w along the great circle (staying in the cone), projecting
 //! onto the plane z = z* along each direction of the way. Each projection
 //! moves a point of K by at most r from where w takes it, so no point of ∂S
 //! ever lands in P: the degree over P is the same k along the whole homotopy.
 //! If k ≠ 0, every line through P at depth z* in direction d crosses S, that
-//! is, meets a triangle inside the slab. Folds, holes, overlapping sheets and
-//! clipped triangles need no case: they are in the degree or in ∂S.
+//! is, meets a triangle inside the stretch. Folds, holes, overlapping sheets
+//! and clipped triangles need no case: they are in the degree or in ∂S.
 //!
 //! What this does not prove: a wall whose depth over Q spans more than the
-//! slab (its plane sections cross Q), a surface lying on a slab plane (its
-//! section is all of it; both slabs give it up), and lines grazing an open
-//! edge or a winding seam (a mesh stitched from separately wound parts
-//! keeps its seams as boundary).
+//! stretch (its sections by the end planes cross Q), a surface lying on an
+//! end plane (its section is all of it), and lines grazing an open edge or
+//! a winding seam (a mesh stitched from separately wound parts keeps its
+//! seams as boundary). Q grows with m, and so does a wall's depth span over
+//! it: a plane tilted by β from the image plane spans
+//! c · tan β · (pixel / slice) · (1 + 2r) slices over Q, c ∈ [1, √2] by its
+//! azimuth, which stays below m − 1 for m large enough exactly when
+//! tan β < 1 / (2c · tan θ).
 //!
 //! # Rounding
 //!
 //! Every decision errs towards "not opaque". The computed voxel-coordinate
 //! vertices and clipped points lie within ε ([`cpu::tolerance`], module doc
-//! there) of the exact ones. So a boundary piece *poisons* every voxel whose
-//! Q grown by ε it may meet: an open edge is clipped to the slab grown by ε,
-//! a plane section is taken as the triangle's part within ε of the plane
-//! (which keeps every point of the exact section), both projected and
-//! clipped against the grown square. The exact degree on an unpoisoned Q is
-//! then an integer k, and each piece's computed area is off by less than
-//! 6ε · side(Q) (the boundary moved by ε, plus the shoelace's rounding,
-//! which is far smaller), so the sum over at most one piece per triangle is
-//! within 6Nε of k · area(Q) for N triangles. A frame where 24Nε ≥ 1 (beyond
-//! 10⁷ triangles in the largest grids) is left all transparent; otherwise
-//! the nearest integer is k. A residual beyond 2⁻²⁰ is refused as well: the
+//! there) of the exact ones. So a boundary piece *poisons* every stretch
+//! whose Q grown by ε it may meet: an open edge is clipped to each slab
+//! grown by ε, a plane section is taken as the triangle's part within ε of
+//! the plane (which keeps every point of the exact section), both projected
+//! and clipped against the grown square. The exact degree on an unpoisoned
+//! Q is then an integer k. Areas are summed slab by slab: each piece's
+//! computed area is off by less than 6ε · side(Q) (the boundary moved by ε,
+//! plus the shoelace's rounding, which is far smaller), so the sum over at
+//! most one piece per triangle and slab is within 6mNε of k · area(Q) for N
+//! triangles (the sums themselves, per slab and then as prefix differences
+//! along the column, add less than planes · N · 2⁻⁵³: one triangle's pieces
+//! project to disjoint parts of Q). A frame where 24mNε ≥ 1 (beyond 10⁷ / m
+//! triangles in the largest grids) is left all transparent; otherwise the
+//! nearest integer is k. A residual beyond 2⁻²⁰ is refused as well: the
 //! argument rules it out, and it costs nothing.
 //!
+//! # Work
+//!
 //! Like the conservative slicer, each rayon task owns a band of rows, with
-//! the triangles whose rows, grown by the reach, meet it; the work is
-//! proportional to the (triangle, slab, pixel) triples touched.
+//! the triangles whose rows, grown by the reach, meet it. It poisons first,
+//! for every triangle of the band, then adds areas only to the slabs that
+//! some live stretch holds: the work is proportional to the (triangle,
+//! slab, pixel) triples touched, less those already given up.
 //!
 //! [`cpu::tolerance`]: super::cpu::tolerance
+
+use std::ops::RangeInclusive;
 
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
@@ -130,14 +147,29 @@ impl OpenEdges {
 }
 
 /// The opaque slabs of `frame` for lines within `cone` radians of its
-/// direction (module doc); `edges` are the scene's. A cone outside
-/// [0, π/2) proves nothing.
+/// direction: [`opaque_stretches`] one slice deep.
 pub fn opaque_slabs(scene: &Scene, edges: &OpenEdges, frame: &Frame, cone: f64) -> Occupancy {
+    opaque_stretches(scene, edges, frame, cone, 1)
+}
+
+/// The opaque stretches of `m` slices of `frame` for lines within `cone`
+/// radians of its direction (module doc): bit s of column (i, j) says that
+/// voxel (i, j, s) of the *m-layer*, the stretch [s, s + m] over pixel
+/// (i, j), is opaque. `edges` are the scene's. A cone outside [0, π/2),
+/// m = 0 and m beyond the frame's slices prove nothing.
+pub fn opaque_stretches(
+    scene: &Scene,
+    edges: &OpenEdges,
+    frame: &Frame,
+    cone: f64,
+    m: u32,
+) -> Occupancy {
     let mut grid = Occupancy::new(frame.nu, frame.nv, frame.slices);
-    let Some(reach) = reach(frame, cone) else {
+    let Some(reach) = reach(frame, cone, m) else {
         return grid;
     };
-    if !within_rounding_budget(scene.triangles.len(), frame) {
+    if !(1..=frame.slices).contains(&m) || !within_rounding_budget(scene.triangles.len(), frame, m)
+    {
         return grid;
     }
     let tris: Vec<[DVec3; 3]> = scene
@@ -154,29 +186,35 @@ pub fn opaque_slabs(scene: &Scene, edges: &OpenEdges, frame: &Frame, cone: f64) 
         .enumerate()
         .for_each(|(band, (words, bin))| {
             let rows = (words.len() / (frame.nu as usize * words_per_column)) as u32;
-            let mut degrees = Degrees::new(frame, (band * BAND_ROWS) as u32, rows, reach);
+            let first_row = (band * BAND_ROWS) as u32;
+            let mut degrees = Degrees::new(frame, first_row, rows, reach, m);
             for &t in bin {
-                degrees.add(&tris[t as usize], edges.open[t as usize]);
+                degrees.poison_triangle(&tris[t as usize], edges.open[t as usize]);
+            }
+            degrees.settle();
+            for &t in bin {
+                degrees.add(&tris[t as usize]);
             }
             degrees.write(words, words_per_column);
         });
     grid
 }
 
-/// The reach r of a line within `cone` of w over one slice, in pixels; `None`
-/// when the cone proves nothing.
-fn reach(frame: &Frame, cone: f64) -> Option<f64> {
+/// The reach r of a line within `cone` of w over `m` slices, in pixels;
+/// `None` when the cone proves nothing.
+fn reach(frame: &Frame, cone: f64, m: u32) -> Option<f64> {
     (0.0..std::f64::consts::FRAC_PI_2)
         .contains(&cone)
-        .then(|| frame.voxel.z * cone.tan() / frame.voxel.x)
+        .then(|| f64::from(m) * frame.voxel.z * cone.tan() / frame.voxel.x)
         .filter(|r| r.is_finite())
 }
 
-/// Is the summed area of one voxel's pieces, at most one per triangle, sure
-/// to be within 1/4 of area(Q) of the exact one (module doc, "Rounding")?
-fn within_rounding_budget(triangles: usize, frame: &Frame) -> bool {
+/// Is the summed area of one voxel's pieces, at most one per triangle and
+/// slab of the stretch, sure to be within 1/4 of area(Q) of the exact one
+/// (module doc, "Rounding")?
+fn within_rounding_budget(triangles: usize, frame: &Frame, m: u32) -> bool {
     let planes = f64::from(frame.nu.max(frame.nv).max(frame.slices)) + 1.0;
-    24.0 * triangles as f64 * planes * TOLERANCE_PER_UNIT < 1.0
+    24.0 * f64::from(m) * triangles as f64 * planes * TOLERANCE_PER_UNIT < 1.0
 }
 
 /// The voxels of one band of rows.
@@ -187,11 +225,26 @@ struct Band {
     nu: u32,
 }
 
+/// One column that a polygon's projection, grown, may meet: the polygon's
+/// row strip, clipped to the column only when asked (the caller may know
+/// the answer cannot matter).
+struct Cell<'a> {
+    strip: &'a Piece,
+    i: f64,
+    grow: f64,
+}
+
+impl Cell<'_> {
+    /// The part of the polygon over the grown pixel, if any.
+    fn piece(&self) -> Option<Piece> {
+        Some(self.strip.clip_cell(0, self.i, self.grow)).filter(|p| !p.is_empty())
+    }
+}
+
 impl Band {
     /// Calls `f` with each column of the band (its index in the band) whose
-    /// pixel grown by `grow` the polygon's projection meets, and the part of
-    /// the polygon over that grown pixel.
-    fn cells(&self, poly: &Piece, grow: f64, mut f: impl FnMut(usize, &Piece)) {
+    /// pixel grown by `grow` the polygon's row strips reach.
+    fn cells(&self, poly: &Piece, grow: f64, mut f: impl FnMut(usize, Cell<'_>)) {
         if poly.is_empty() {
             return;
         }
@@ -204,26 +257,37 @@ impl Band {
             let row = (j as u32 - self.first_row) as usize * self.nu as usize;
             let (ilo, ihi) = strip.cell_range(0, self.nu, grow);
             for i in ilo..=ihi {
-                let cell = strip.clip_cell(0, i as f64, grow);
-                if !cell.is_empty() {
-                    f(row + i as usize, &cell);
-                }
+                let cell = Cell {
+                    strip: &strip,
+                    i: i as f64,
+                    grow,
+                };
+                f(row + i as usize, cell);
             }
         }
     }
 }
 
-/// Per voxel of a band: ∫_Q degree, or NaN once a boundary piece may meet Q.
+/// Per voxel of a band: ∫_Q degree over each slab, and which stretches a
+/// boundary piece may meet.
 struct Degrees<'a> {
     frame: &'a Frame,
     band: Band,
     reach: f64,
-    /// Column-major in the band: voxel (column c, slab s) at c · slices + s.
+    /// Slabs per stretch.
+    m: u32,
+    /// ∫_Q degree of slab k of column c, at c · slices + k (column-major).
     area: Vec<f64>,
+    /// Stretch s of column c, at c · slices + s: a boundary piece may meet
+    /// its Q (only s ≤ slices − m are stretches).
+    poisoned: Vec<bool>,
+    /// Slab k of column c: every stretch holding it is poisoned, so its
+    /// area is never read (and not computed).
+    dead: Vec<bool>,
 }
 
 impl<'a> Degrees<'a> {
-    fn new(frame: &'a Frame, first_row: u32, rows: u32, reach: f64) -> Self {
+    fn new(frame: &'a Frame, first_row: u32, rows: u32, reach: f64, m: u32) -> Self {
         let band = Band {
             first_row,
             rows,
@@ -234,32 +298,34 @@ impl<'a> Degrees<'a> {
             frame,
             band,
             reach,
+            m,
             area: vec![0.0; voxels],
+            poisoned: vec![false; voxels],
+            dead: vec![false; voxels],
         }
     }
 
-    /// Add a triangle (voxel coordinates) whose open edges are the bits of `open`.
-    fn add(&mut self, tri: &[DVec3; 3], open: u8) {
+    /// The stretches whose boundary a triangle (voxel coordinates) may
+    /// bring near Q: its sections by the planes, its open edges (the bits
+    /// of `open`) inside them.
+    fn poison_triangle(&mut self, tri: &[DVec3; 3], open: u8) {
         let eps = tolerance(tri, self.frame);
         let whole = Piece::from_points(tri);
         self.poison_sections(&whole, eps);
-        let slices = self.frame.slices as usize;
         let (s_lo, s_hi) = whole.cell_range(2, self.frame.slices, eps);
-        for s in s_lo..=s_hi {
-            let piece = whole.clip_cell(2, s as f64, 0.0);
-            let area = &mut self.area;
-            self.band.cells(&piece, self.reach, |c, cell| {
-                area[c * slices + s as usize] += signed_area(cell);
-            });
-            for k in (0..3).filter(|k| open >> k & 1 == 1) {
-                let edge = Piece::from_points(&[tri[k], tri[(k + 1) % 3]]);
-                self.poison(&edge.clip_cell(2, s as f64, eps), s as u32, s as u32, eps);
+        let top = self.frame.slices - self.m;
+        for k in (0..3).filter(|k| open >> k & 1 == 1) {
+            let edge = Piece::from_points(&[tri[k], tri[(k + 1) % 3]]);
+            for s in s_lo..=s_hi {
+                let s = s as u32;
+                let stretches = (s + 1).saturating_sub(self.m)..=s.min(top);
+                self.poison(&edge.clip_cell(2, f64::from(s), eps), stretches, eps);
             }
         }
     }
 
-    /// Poison the slabs on both sides of each slab plane near which the
-    /// triangle passes, around its part within ε of the plane.
+    /// Poison the stretches that end on each plane near which the triangle
+    /// passes, around its part within ε of the plane.
     fn poison_sections(&mut self, whole: &Piece, eps: f64) {
         let z = whole.points().iter().map(|p| p.z);
         let lowest = (z.clone().fold(f64::INFINITY, f64::min) - eps)
@@ -267,36 +333,96 @@ impl<'a> Degrees<'a> {
             .max(0.0);
         let highest = (z.fold(f64::NEG_INFINITY, f64::max) + eps).floor();
         let highest = highest.min(f64::from(self.frame.slices));
-        if lowest <= highest {
-            for c in lowest as u32..=highest as u32 {
-                let section =
-                    whole
-                        .clip(2, f64::from(c) - eps, 1.0)
-                        .clip(2, f64::from(c) + eps, -1.0);
-                let below = c.saturating_sub(1);
-                self.poison(&section, below, c.min(self.frame.slices - 1), eps);
+        if lowest > highest {
+            return;
+        }
+        let top = self.frame.slices - self.m;
+        for c in lowest as u32..=highest as u32 {
+            let section = whole
+                .clip(2, f64::from(c) - eps, 1.0)
+                .clip(2, f64::from(c) + eps, -1.0);
+            if c >= self.m {
+                self.poison(&section, c - self.m..=c - self.m, eps);
+            }
+            if c <= top {
+                self.poison(&section, c..=c, eps);
             }
         }
     }
 
-    /// Mark slabs `s1..=s2` of every column whose Q grown by ε the boundary
+    /// Mark `stretches` of every column whose Q grown by ε the boundary
     /// piece `poly` may meet.
-    fn poison(&mut self, poly: &Piece, s1: u32, s2: u32, eps: f64) {
+    fn poison(&mut self, poly: &Piece, stretches: RangeInclusive<u32>, eps: f64) {
         let slices = self.frame.slices as usize;
-        let area = &mut self.area;
-        self.band.cells(poly, self.reach + eps, |c, _| {
-            area[c * slices + s1 as usize..=c * slices + s2 as usize].fill(f64::NAN);
+        let (s1, s2) = (*stretches.start() as usize, *stretches.end() as usize);
+        let poisoned = &mut self.poisoned;
+        self.band.cells(poly, self.reach + eps, |c, cell| {
+            let range = &mut poisoned[c * slices + s1..=c * slices + s2];
+            if !range.iter().all(|&p| p) && cell.piece().is_some() {
+                range.fill(true);
+            }
         });
     }
 
-    /// Set the bits of the band's opaque voxels: degree a non-zero integer.
+    /// Mark the dead slabs, once every boundary piece is in.
+    fn settle(&mut self) {
+        let (slices, m) = (self.frame.slices as usize, self.m as usize);
+        // The first live stretch at or after each s (slices: none).
+        let mut live_from = vec![slices; slices + 1];
+        let columns = self.poisoned.chunks_exact(slices);
+        for (poisoned, dead) in columns.zip(self.dead.chunks_exact_mut(slices)) {
+            let mut next_live = slices;
+            for s in (0..=slices - m).rev() {
+                if !poisoned[s] {
+                    next_live = s;
+                }
+                live_from[s] = next_live;
+            }
+            for (k, dead) in dead.iter_mut().enumerate() {
+                let (first, last) = ((k + 1).saturating_sub(m), k.min(slices - m));
+                *dead = live_from[first] > last;
+            }
+        }
+    }
+
+    /// Add a triangle (voxel coordinates): its signed area over Q, slab by
+    /// slab, where the slab is not dead.
+    fn add(&mut self, tri: &[DVec3; 3]) {
+        let eps = tolerance(tri, self.frame);
+        let whole = Piece::from_points(tri);
+        let slices = self.frame.slices as usize;
+        let (s_lo, s_hi) = whole.cell_range(2, self.frame.slices, eps);
+        for s in s_lo..=s_hi {
+            let piece = whole.clip_cell(2, s as f64, 0.0);
+            let (area, dead) = (&mut self.area, &self.dead);
+            self.band.cells(&piece, self.reach, |c, cell| {
+                let at = c * slices + s as usize;
+                if !dead[at]
+                    && let Some(cell) = cell.piece()
+                {
+                    area[at] += signed_area(&cell);
+                }
+            });
+        }
+    }
+
+    /// Set the bits of the band's opaque voxels: a live stretch whose
+    /// degree is a non-zero integer.
     fn write(&self, words: &mut [u64], words_per_column: usize) {
         let side = 1.0 + 2.0 * self.reach;
-        let slices = self.frame.slices as usize;
-        for (c, column) in self.area.chunks_exact(slices).enumerate() {
+        let (slices, m) = (self.frame.slices as usize, self.m as usize);
+        let mut prefix = vec![0.0; slices + 1];
+        let columns = self
+            .area
+            .chunks_exact(slices)
+            .zip(self.poisoned.chunks_exact(slices));
+        for (c, (area, poisoned)) in columns.enumerate() {
+            for k in 0..slices {
+                prefix[k + 1] = prefix[k] + area[k];
+            }
             let bits = &mut words[c * words_per_column..(c + 1) * words_per_column];
-            for (s, &area) in column.iter().enumerate() {
-                let degree = area / (side * side);
+            for s in (0..=slices - m).filter(|&s| !poisoned[s]) {
+                let degree = (prefix[s + m] - prefix[s]) / (side * side);
                 let k = degree.round();
                 if k != 0.0 && (degree - k).abs() <= RESIDUAL {
                     bits[s / 64] |= 1 << (s % 64);
