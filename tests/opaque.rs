@@ -10,9 +10,12 @@ use std::time::Instant;
 use common::scenes::{real_models, sample, scene_of};
 use glam::{DVec2, DVec3, Vec3};
 use qvis::frame::Frame;
+use qvis::query::{Class, DEFAULT_ENDPOINT_TOLERANCE, Hybrid, Index, LocalSegment, Mode, Proofs};
+use qvis::reference::ENDPOINT_TRIM;
 use qvis::scene::Scene;
 use qvis::slice::{Occupancy, OpenEdges, cpu, opaque_slabs, opaque_stretches};
-use qvis::{DirectionSet, FrameParams, FrameSizing, Reference};
+use qvis::workload::uniform_in_box;
+use qvis::{DirectionSet, FrameParams, FrameSizing, Reference, SliceRule};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -434,4 +437,218 @@ fn opaque_share_and_time() {
             1e3 * slicing / directions.len() as f64
         );
     }
+}
+
+/// The layer sets compared by `stretch_layers_prove_segments`.
+const LAYER_SETS: [&[u32]; 6] = [
+    &[1],
+    &[1, 2],
+    &[1, 4],
+    &[1, 2, 4],
+    &[1, 4, 16],
+    &[1, 2, 4, 8, 16],
+];
+
+/// The share of random segments that the m-layers prove occluded, per set of
+/// layers, on the real scenes at a reduced direction set (r = 6, default
+/// sizing): `cargo test --release --test opaque stretch_layers -- --ignored
+/// --nocapture`. The proof rule is the walk's (`query::classify`), one
+/// stretch depth at a time: the traced middle crosses pixel (i, j) over
+/// depths [z0, z1], and stretch s of the m-layer is opaque there with
+/// max(⌊Za⌋ + 1, ⌈z0⌉ − m) ≤ s ≤ min(⌈Zb⌉ − 1 − m, ⌊z1⌋), [Za, Zb] the
+/// middle's depths.
+#[test]
+#[ignore]
+fn stretch_layers_prove_segments() {
+    let models = ["sponza/Sponza.gltf", "breakfast-room/BreakfastRoom.gltf"];
+    let depths: Vec<u32> = vec![1, 2, 4, 8, 16];
+    for (model, path) in real_models(&models) {
+        let scene = Scene::load(&path).unwrap();
+        let set = DirectionSet::new(6).unwrap();
+        let cone = set.worst_angle();
+        let sizing = FrameSizing::default_for(&scene);
+        let mut index = Index::build_with(&scene, set, sizing, SliceRule::Conservative);
+        let edges = OpenEdges::new(&scene);
+        let mut layers = Vec::new();
+        for &m in &depths {
+            let start = Instant::now();
+            let grids: Vec<Occupancy> = (index.frames.iter())
+                .map(|f| opaque_stretches(&scene, &edges, f, cone, m))
+                .collect();
+            let per_frame = start.elapsed().as_secs_f64() / index.frames.len() as f64;
+            let voxels: u64 = grids.iter().map(Occupancy::count_occupied).sum();
+            println!(
+                "{model}: m = {m}: {voxels} opaque voxels, {:.0} ms per frame",
+                per_frame * 1e3
+            );
+            layers.push(grids);
+        }
+        let reference = Reference::new(&scene);
+        let segments = uniform_in_box(&scene.local_bounds, 100_000, 1);
+        // The library's own walk over the 1-layer, to hold the copy here to.
+        index.proofs = Some(Proofs {
+            conservative: None,
+            opaque: layers[0].clone(),
+            cone,
+        });
+        let walk = ProofWalk::new(&index, cone);
+        let (mut occluded, mut proven) = (0, vec![0u64; LAYER_SETS.len()]);
+        let mut library = 0;
+        let hybrid = Hybrid::new(
+            &index,
+            &reference,
+            Mode::Certified,
+            DEFAULT_ENDPOINT_TOLERANCE,
+        )
+        .unwrap();
+        for segment in &segments {
+            let truth = reference.occluded(segment.p0, segment.p1);
+            occluded += u64::from(truth);
+            library += u64::from(hybrid.flags(segment).class() == Class::Occluded);
+            let by_depth: Vec<bool> = (depths.iter().zip(&layers))
+                .map(|(&m, grids)| walk.proves(segment, m, grids))
+                .collect();
+            for (set, count) in LAYER_SETS.iter().zip(&mut proven) {
+                let yes = set
+                    .iter()
+                    .any(|m| by_depth[depths.iter().position(|d| d == m).unwrap()]);
+                assert!(
+                    !yes || truth,
+                    "{model}: {segment:?} proven by {set:?}, free in truth"
+                );
+                *count += u64::from(yes);
+            }
+        }
+        let share = |n: u64| 100.0 * n as f64 / segments.len() as f64;
+        println!(
+            "{model}: {} directions, cone {:.2}°, {} triangles; occluded in truth {:.1} %; the library's walk over the slabs proves {:.1} %",
+            index.frames.len(),
+            cone.to_degrees(),
+            scene.triangles.len(),
+            share(occluded),
+            share(library)
+        );
+        for (set, &count) in LAYER_SETS.iter().zip(&proven) {
+            println!(
+                "{model}: layers {set:?}: {:.1} % proven ({:.1} % of the occluded)",
+                share(count),
+                100.0 * count as f64 / occluded as f64
+            );
+        }
+    }
+}
+
+/// The walk's proof rule for one layer depth at a time (module doc of
+/// `query::classify`; a copy for this measurement).
+struct ProofWalk<'a> {
+    index: &'a Index<Occupancy>,
+    cone_cos2: f64,
+    /// End-zone length, local units.
+    zone: f64,
+}
+
+impl<'a> ProofWalk<'a> {
+    fn new(index: &'a Index<Occupancy>, cone: f64) -> Self {
+        let edge = (index.frames.iter())
+            .map(|f| f.voxel.max_element())
+            .fold(0.0, f64::max);
+        Self {
+            index,
+            cone_cos2: cone.cos().powi(2),
+            zone: edge * DEFAULT_ENDPOINT_TOLERANCE,
+        }
+    }
+
+    /// Does an opaque stretch of the m-layers `grids` prove the segment?
+    fn proves(&self, segment: &LocalSegment, m: u32, grids: &[Occupancy]) -> bool {
+        let delta = segment.p1 - segment.p0;
+        let (p0, p1) = (
+            segment.p0 + delta * ENDPOINT_TRIM,
+            segment.p0 + delta * (1.0 - ENDPOINT_TRIM),
+        );
+        let k = self.index.directions.nearest(p1 - p0);
+        let (frame, grid) = (&self.index.frames[k], &grids[k]);
+        let (q0, q1) = (frame.to_voxel(p0), frame.to_voxel(p1));
+        let delta = q1 - q0;
+        let world = delta * frame.voxel;
+        let length = world.length();
+        let end = self.zone / length;
+        if end >= 0.5 || world.z * world.z < self.cone_cos2 * length * length {
+            return false;
+        }
+        let depth = |t: f64| q0.z + delta.z * t;
+        let (za, zb) = (
+            depth(end).min(depth(1.0 - end)),
+            depth(end).max(depth(1.0 - end)),
+        );
+        let m = f64::from(m);
+        let top = f64::from(frame.slices) - m;
+        pixels(frame, q0, delta).any(|(i, j, t0, t1)| {
+            let (from, to) = (t0.max(end), t1.min(1.0 - end));
+            let (z0, z1) = (depth(from).min(depth(to)), depth(from).max(depth(to)));
+            let lo = (za.floor() + 1.0).max(z0.ceil() - m).max(0.0);
+            let hi = (zb.ceil() - 1.0 - m).min(z1.floor()).min(top);
+            from <= to && lo <= hi && (lo as u32..=hi as u32).any(|s| grid.get(i, j, s))
+        })
+    }
+}
+
+/// The pixels that `q0 + delta·t`, t ∈ [0, 1], crosses inside the frame's
+/// box, each with its range of t: Liang–Barsky, then a grid walk.
+fn pixels(frame: &Frame, q0: DVec3, delta: DVec3) -> impl Iterator<Item = (u32, u32, f64, f64)> {
+    let size = DVec3::new(
+        f64::from(frame.nu),
+        f64::from(frame.nv),
+        f64::from(frame.slices),
+    );
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    for axis in 0..3 {
+        let (a, b) = (
+            (0.0 - q0[axis]) / delta[axis],
+            (size[axis] - q0[axis]) / delta[axis],
+        );
+        if delta[axis] == 0.0 {
+            if q0[axis] < 0.0 || q0[axis] > size[axis] {
+                hi = -1.0;
+            }
+            continue;
+        }
+        (lo, hi) = (lo.max(a.min(b)), hi.min(a.max(b)));
+    }
+    let start = q0 + delta * lo;
+    let piece = delta * (hi - lo).max(0.0);
+    let mut cell = [start.x.floor() as i64, start.y.floor() as i64];
+    let mut step = [0i64; 2];
+    let mut next = [f64::INFINITY; 2];
+    let mut per_cell = [f64::INFINITY; 2];
+    for axis in 0..2 {
+        let (p, d) = (start[axis], piece[axis]);
+        if d != 0.0 {
+            let boundary = if d > 0.0 { p.floor() + 1.0 } else { p.floor() };
+            (step[axis], per_cell[axis], next[axis]) =
+                (d.signum() as i64, 1.0 / d.abs(), (boundary - p) / d);
+        }
+    }
+    let mut t = if lo <= hi { 0.0 } else { f64::INFINITY };
+    let mut budget = frame.nu + frame.nv + 2;
+    std::iter::from_fn(move || {
+        while t <= 1.0 && budget > 0 {
+            budget -= 1;
+            let axis = usize::from(next[1] < next[0]);
+            let exit = next[axis].min(1.0);
+            let (enter, at) = (t, cell);
+            t = if exit >= 1.0 { f64::INFINITY } else { exit };
+            cell[axis] += step[axis];
+            next[axis] += per_cell[axis];
+            if at[0] >= 0
+                && at[1] >= 0
+                && at[0] < i64::from(frame.nu)
+                && at[1] < i64::from(frame.nv)
+            {
+                let back = |u: f64| lo + (hi - lo) * u;
+                return Some((at[0] as u32, at[1] as u32, back(enter), back(exit)));
+            }
+        }
+        None
+    })
 }
