@@ -10,7 +10,9 @@ use std::time::Instant;
 use common::scenes::{real_models, sample, scene_of};
 use glam::{DVec2, DVec3, Vec3};
 use qvis::frame::Frame;
-use qvis::query::{Class, DEFAULT_ENDPOINT_TOLERANCE, Hybrid, Index, LocalSegment, Mode, Proofs};
+use qvis::query::{
+    Class, DEFAULT_ENDPOINT_TOLERANCE, Hybrid, Index, LocalSegment, Mode, Proofs, Stretches,
+};
 use qvis::reference::ENDPOINT_TRIM;
 use qvis::scene::Scene;
 use qvis::slice::{Occupancy, OpenEdges, cpu, opaque_slabs, opaque_stretches};
@@ -488,7 +490,10 @@ fn stretch_layers_prove_segments() {
         // The library's own walk over the 1-layer, to hold the copy here to.
         index.proofs = Some(Proofs {
             conservative: None,
-            opaque: layers[0].clone(),
+            opaque: vec![Stretches {
+                slabs: 1,
+                frames: layers[0].clone(),
+            }],
             cone,
         });
         let walk = ProofWalk::new(&index, cone);
@@ -521,7 +526,7 @@ fn stretch_layers_prove_segments() {
         }
         let share = |n: u64| 100.0 * n as f64 / segments.len() as f64;
         println!(
-            "{model}: {} directions, cone {:.2}°, {} triangles; occluded in truth {:.1} %; the library's walk over the slabs proves {:.1} %",
+            "{model}: {} directions, cone {:.2}°, {} triangles; occluded in truth {:.1} %; the library's certified walk (which stops at the first touched pixel) over the slabs proves {:.1} %",
             index.frames.len(),
             cone.to_degrees(),
             scene.triangles.len(),

@@ -28,7 +28,8 @@ pub const SIZING_VOXEL: u32 = 2;
 /// [`Header::layers`]: conservative occupancy, stored when the slicing
 /// rule is another (the columns are the conservative layer otherwise).
 pub const LAYER_CONSERVATIVE: u32 = 1;
-/// [`Header::layers`]: opaque slabs.
+/// [`Header::layers`]: opaque stretches, one layer per length in
+/// [`Header::stretch_slabs`].
 pub const LAYER_OPAQUE: u32 = 2;
 
 /// The file header, at offset 0.
@@ -76,10 +77,13 @@ pub struct Header {
     pub layers: u32,
     /// Zero.
     pub layers_padding: u32,
-    /// With [`LAYER_OPAQUE`]: the cone (radians) its slabs are opaque to; else 0.
+    /// With [`LAYER_OPAQUE`]: the cone (radians) its stretches are opaque to; else 0.
     pub cone: f64,
+    /// With [`LAYER_OPAQUE`]: the slabs m of each opaque-stretch layer, in
+    /// the order stored, rising; 0 past the last.
+    pub stretch_slabs: [u16; 8],
     /// Zero; room for fields a later version adds.
-    pub reserved: [u8; 48],
+    pub reserved: [u8; 32],
     /// xxh3-64 of every byte above.
     pub checksum: u64,
 }
@@ -152,10 +156,14 @@ pub struct LayerRecord {
     pub layer: u32,
     /// [`crate::encoding::Codec::param`] of the layer's encoding.
     pub encoding_param: u32,
+    /// With [`LAYER_OPAQUE`]: its stretches' slabs m; else 0.
+    pub slabs: u32,
+    /// Zero.
+    pub padding: u32,
 }
 
 const _: () = assert!(size_of::<Header>() == 256);
-const _: () = assert!(size_of::<LayerRecord>() == 8);
+const _: () = assert!(size_of::<LayerRecord>() == 16);
 const _: () = assert!(size_of::<SectionEntry>() == 32);
 const _: () = assert!(size_of::<Footer>() == 64);
 const _: () = assert!(size_of::<FrameRecord>() == 136);

@@ -29,7 +29,7 @@ use super::format::{
 use crate::direction::DirectionSet;
 use crate::encoding::{EncodingKind, FrameColumns, FrameShape, OwnedBytes, SectionKind, Sections};
 use crate::frame::{Frame, MAX_RESOLUTION, MAX_SLICES};
-use crate::query::{Index, LocalSegment, Proofs};
+use crate::query::{Index, LocalSegment, Proofs, Stretches};
 use crate::scene::{Bounds, Scene};
 use crate::slice::SliceRule;
 
@@ -257,8 +257,9 @@ struct Layout {
     by_direction: Vec<Vec<usize>>,
     directions: DirectionSet,
     encoding: EncodingKind,
-    /// The proof layers after each direction's columns, in order.
-    layers: Vec<u32>,
+    /// The proof layers after each direction's columns, in order: (layer,
+    /// stretch slabs or 0).
+    layers: Vec<(u32, u32)>,
 }
 
 impl Layout {
@@ -371,12 +372,15 @@ impl Layout {
             let frame =
                 frame_of(&record, self.directions.direction(k)).map_err(|e| corrupt(k, e))?;
             columns.push(read_block(&|_| Ok(record.encoding_param), &record)?);
-            for (&layer, encoded) in self.layers.iter().zip(&mut layers) {
+            for (&(layer, slabs), encoded) in self.layers.iter().zip(&mut layers) {
                 let param = |bytes: &[u8]| {
                     let r: LayerRecord = read_record(bytes)?;
-                    match r.layer == layer {
+                    match (r.layer, r.slabs) == (layer, slabs) {
                         true => Ok(r.encoding_param),
-                        false => Err(format!("layer {} where layer {layer} is expected", r.layer)),
+                        false => Err(format!(
+                            "layer {} of {} slabs where layer {layer} of {slabs} is expected",
+                            r.layer, r.slabs
+                        )),
                     }
                 };
                 encoded.push(read_block(&param, &record)?);
@@ -398,12 +402,17 @@ impl Layout {
     }
 
     /// The proof layers read, as the index holds them.
-    fn proofs(&self, mut layers: Vec<Vec<FrameColumns>>) -> Option<Proofs<FrameColumns>> {
-        let opaque = layers
-            .pop()
-            .filter(|_| self.layers.last() == Some(&LAYER_OPAQUE))?;
-        Some(Proofs {
-            conservative: layers.pop(),
+    fn proofs(&self, layers: Vec<Vec<FrameColumns>>) -> Option<Proofs<FrameColumns>> {
+        let mut conservative = None;
+        let mut opaque = Vec::new();
+        for (&(layer, slabs), frames) in self.layers.iter().zip(layers) {
+            match layer {
+                LAYER_CONSERVATIVE => conservative = Some(frames),
+                _ => opaque.push(Stretches { slabs, frames }),
+            }
+        }
+        (!opaque.is_empty()).then(|| Proofs {
+            conservative,
             opaque,
             cone: self.header.cone,
         })
@@ -423,27 +432,41 @@ fn check_geometry(h: &Header) -> Result<(), String> {
     Ok(())
 }
 
-/// The proof layers a header names, in the order they are stored: a
-/// conservative layer only beside opaque slabs, and only for a rule that is
-/// not conservative itself; a cone that is a usable angle.
-fn stored_layers(h: &Header) -> Result<Vec<u32>, String> {
+/// The proof layers a header names, in the order they are stored, each
+/// with its stretch slabs (0 for the conservative layer): a conservative
+/// layer only beside opaque stretches, and only for a rule that is not
+/// conservative itself; stretch lengths rising; a cone that is a usable angle.
+fn stored_layers(h: &Header) -> Result<Vec<(u32, u32)>, String> {
     let conservative_rule = h.slicing == SliceRule::Conservative.code();
-    let layers = match h.layers {
-        0 => vec![],
-        LAYER_OPAQUE => vec![LAYER_OPAQUE],
-        both if both == LAYER_CONSERVATIVE | LAYER_OPAQUE && !conservative_rule => {
-            vec![LAYER_CONSERVATIVE, LAYER_OPAQUE]
-        }
+    let conservative = match h.layers {
+        0 => return Ok(Vec::new()),
+        LAYER_OPAQUE => false,
+        both if both == LAYER_CONSERVATIVE | LAYER_OPAQUE && !conservative_rule => true,
         other => return Err(format!("unknown proof layers {other:#x}")),
     };
+    let slabs: Vec<u32> = h
+        .stretch_slabs
+        .iter()
+        .take_while(|&&m| m > 0)
+        .map(|&m| u32::from(m))
+        .collect();
+    let rising = slabs.windows(2).all(|w| w[0] < w[1]);
+    let padded = h.stretch_slabs[slabs.len()..].iter().all(|&m| m == 0);
+    if slabs.is_empty() || !rising || !padded {
+        return Err(format!("opaque stretch lengths {:?}", h.stretch_slabs));
+    }
     let cone_ok = h.cone.is_finite() && (0.0..std::f64::consts::FRAC_PI_2).contains(&h.cone);
-    if !layers.is_empty() && !cone_ok {
+    if !cone_ok {
         return Err(format!(
-            "opaque-slab cone {} is not an angle below 90°",
+            "opaque-stretch cone {} is not an angle below 90°",
             h.cone
         ));
     }
-    Ok(layers)
+    let first = conservative.then_some((LAYER_CONSERVATIVE, 0));
+    Ok(first
+        .into_iter()
+        .chain(slabs.into_iter().map(|m| (LAYER_OPAQUE, m)))
+        .collect())
 }
 
 /// The section table, in range and intact.
@@ -471,7 +494,7 @@ fn group_sections(
     sections: &[SectionEntry],
     directions: usize,
     encoding: EncodingKind,
-    layers: &[u32],
+    layers: &[(u32, u32)],
     data_end: u64,
 ) -> Result<Vec<Vec<usize>>, String> {
     let block =

@@ -24,6 +24,7 @@ use super::{ArchiveError, BuildParams};
 use crate::direction::DirectionSet;
 use crate::encoding::{FrameColumns, SectionKind};
 use crate::frame::{Frame, FrameSizing};
+use crate::query::STRETCH_SLABS;
 use crate::scene::Scene;
 use crate::slice::{SliceRule, Slicer, opaque};
 
@@ -165,6 +166,9 @@ fn header(scene: &Scene, params: &BuildParams, set: &DirectionSet, sizing: Frame
             .iter()
             .fold(0, |all, &l| all | l);
         header.cone = set.worst_angle();
+        for (stored, &m) in header.stretch_slabs.iter_mut().zip(&STRETCH_SLABS) {
+            *stored = m as u16;
+        }
     }
     match sizing {
         FrameSizing::Fixed(p) => {
@@ -232,11 +236,13 @@ fn encode_batch(
             let encode = |grid: &_| FrameColumns::build(params.encoding, grid);
             let mut proofs = Vec::new();
             if let Some(grid) = conservative {
-                proofs.push((LAYER_CONSERVATIVE, encode(&grid)));
+                proofs.push((LAYER_CONSERVATIVE, 0, encode(&grid)));
             }
             if let Some(edges) = edges {
-                let slabs = opaque::opaque_slabs(scene, edges, &frame, cone);
-                proofs.push((LAYER_OPAQUE, encode(&slabs)));
+                for m in STRETCH_SLABS {
+                    let stretches = opaque::opaque_stretches(scene, edges, &frame, cone, m);
+                    proofs.push((LAYER_OPAQUE, m, encode(&stretches)));
+                }
             }
             Encoded {
                 columns: encode(&grid),
@@ -253,8 +259,8 @@ fn encode_batch(
 struct Encoded {
     frame: Frame,
     columns: FrameColumns,
-    /// The proof layers, in the order the header lists them.
-    proofs: Vec<(u32, FrameColumns)>,
+    /// The proof layers (layer, stretch slabs or 0), in the order the header lists them.
+    proofs: Vec<(u32, u32, FrameColumns)>,
     slicing: Duration,
     encoding: Duration,
 }
@@ -330,10 +336,12 @@ impl SectionWriter {
         for (kind, bytes) in encoded.columns.sections() {
             self.section(kind, k, bytes)?;
         }
-        for (layer, columns) in &encoded.proofs {
+        for (layer, slabs, columns) in &encoded.proofs {
             let record = LayerRecord {
                 layer: *layer,
                 encoding_param: columns.param(),
+                slabs: *slabs,
+                padding: 0,
             };
             self.section(SectionKind::Layer, k, bytemuck::bytes_of(&record))?;
             for (kind, bytes) in columns.sections() {

@@ -70,11 +70,15 @@ fn print_layers(archive: &Archive) {
             if let Some(conservative) = &proofs.conservative {
                 println!("conservative    {} bytes", bytes(conservative));
             }
-            println!(
-                "opaque slabs    {} bytes, for lines within {:.3}° of their direction",
-                bytes(&proofs.opaque),
-                proofs.cone.to_degrees()
-            );
+            for layer in &proofs.opaque {
+                println!(
+                    "opaque × {:<5} {} bytes: stretches of {} slabs, for lines within {:.3}° of their direction",
+                    layer.slabs,
+                    bytes(&layer.frames),
+                    layer.slabs,
+                    proofs.cone.to_degrees()
+                );
+            }
         }
     }
 }

@@ -6,19 +6,20 @@
 //!
 //! * the **conservative** occupancy (every voxel a triangle meets): a piece
 //!   of a segment whose voxels are all empty there meets no triangle;
-//! * the **opaque slabs** (`slice::opaque`): voxel (i, j, s) is opaque when
-//!   every line within [`Proofs::cone`] of the frame's direction that spans
-//!   the slab [s, s + 1] and is inside pixel (i, j) at some depth of it meets
-//!   a triangle there.
+//! * the **opaque stretches** (`slice::opaque`), one layer per length m in
+//!   [`STRETCH_SLABS`]: voxel (i, j, s) of the m-layer is opaque when every
+//!   line within [`Proofs::cone`] of the frame's direction that spans depths
+//!   [s, s + m] and is inside pixel (i, j) at some depth of them meets a
+//!   triangle there.
 //!
 //! A segment is walked once, traced (every pixel its projection crosses)
 //! and untrimmed, over its part [ε, 1 − ε] (ε: the reference's
 //! [`ENDPOINT_TRIM`]), in three pieces: two **end zones** of `zone` length
 //! each (the endpoint tolerance, in voxel edges) and the **middle**. Each
 //! piece that meets a conservative voxel is *touched*. The middle is
-//! *proven occluded* when it crosses an opaque slab lying strictly inside
+//! *proven occluded* when it crosses an opaque stretch lying strictly inside
 //! its depth range and its direction is within the cone. So, in the walk's
-//! [`Flags`]: occluded (an opaque slab), free (nothing touched), free but
+//! [`Flags`]: occluded (an opaque stretch), free (nothing touched), free but
 //! for its ends (an end zone touched: a ray leaving a surface), or unsure
 //! (the middle touched, no slab proven).
 //!
@@ -73,11 +74,27 @@ pub struct Proofs<C> {
     /// Conservative occupancy; `None` when the index's columns are
     /// conservative themselves.
     pub conservative: Option<Vec<C>>,
-    /// Opaque slabs.
-    pub opaque: Vec<C>,
-    /// Radians: the slabs are opaque to lines within this angle of their
-    /// frame's direction (the direction set's worst angle when built).
+    /// Opaque stretches, one layer per length, lengths rising.
+    pub opaque: Vec<Stretches<C>>,
+    /// Radians: the stretches are opaque to lines within this angle of
+    /// their frame's direction (the direction set's worst angle when built).
     pub cone: f64,
+}
+
+/// The lengths m (in slabs) of the opaque-stretch layers an archive stores:
+/// a wall tilted from a frame's image plane spans more than one slab over a
+/// pixel, so only a longer stretch proves it.
+pub const STRETCH_SLABS: [u32; 2] = [1, 4];
+
+/// One opaque-stretch layer: voxel (i, j, s) says that every line within
+/// the cone spanning depths [s, s + m] and crossing pixel (i, j) at some
+/// depth of it meets a triangle there (`slice::opaque`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stretches<C> {
+    /// m, in slabs.
+    pub slabs: u32,
+    /// Per frame, like [`Index::columns`].
+    pub frames: Vec<C>,
 }
 
 impl<C> Proofs<C> {
@@ -88,7 +105,14 @@ impl<C> Proofs<C> {
                 .conservative
                 .as_ref()
                 .map(|layer| layer.iter().map(&encode).collect()),
-            opaque: self.opaque.iter().map(&encode).collect(),
+            opaque: self
+                .opaque
+                .iter()
+                .map(|layer| Stretches {
+                    slabs: layer.slabs,
+                    frames: layer.frames.iter().map(&encode).collect(),
+                })
+                .collect(),
             cone: self.cone,
         }
     }
@@ -112,7 +136,7 @@ impl Flags {
     pub const SECOND_END: u64 = 2;
     /// The middle meets a conservative voxel.
     pub const MIDDLE: u64 = 4;
-    /// The middle crosses an opaque slab: provably occluded.
+    /// The middle crosses an opaque stretch: provably occluded.
     pub const OPAQUE: u64 = 8;
     /// Too short for a middle: the first end zone is the whole segment.
     pub const SHORT: u64 = 16;
@@ -162,7 +186,7 @@ pub enum Class {
     Free,
     /// Provably free but for an end zone, which the reference answers.
     FreeButEnds,
-    /// It crosses an opaque slab: provably occluded.
+    /// It crosses an opaque stretch: provably occluded.
     Occluded,
     /// Neither.
     Unsure,
@@ -244,7 +268,8 @@ impl<C> Index<C> {
         Layers {
             frame: &self.frames[k],
             conservative: proofs.conservative.as_ref().map(|l| &l[k]),
-            opaque: &proofs.opaque[k],
+            opaque: &proofs.opaque,
+            k,
             guess: &self.columns[k],
         }
     }
@@ -255,13 +280,15 @@ struct Layers<'a, C> {
     frame: &'a Frame,
     /// `None`: the guess columns are conservative.
     conservative: Option<&'a C>,
-    opaque: &'a C,
+    opaque: &'a [Stretches<C>],
+    /// The frame's index, in `opaque`.
+    k: usize,
     guess: &'a C,
 }
 
 impl<C: Columns> Layers<'_, C> {
     /// The flags of `q0 + delta·t`, t ∈ [0, 1], with end zones of `end` in t.
-    /// The walk stops once the answer is settled: at an opaque slab; in
+    /// The walk stops once the answer is settled: at an opaque stretch; in
     /// [`Mode::Certified`] at the first touched pixel of the middle (the
     /// reference answers it unless that pixel proves it occluded: walking
     /// on would cost about what the reference does); in
@@ -276,9 +303,9 @@ impl<C: Columns> Layers<'_, C> {
     ) -> Flags {
         let short = end >= 0.5;
         let (middle_from, middle_to) = (end, 1.0 - end);
-        // Slabs strictly inside the middle's depth range.
+        // The middle's depth range, where opaque stretches must lie.
         let (za, zb) = (q0.z + delta.z * middle_from, q0.z + delta.z * middle_to);
-        let slabs = (za.min(zb).floor() + 1.0, za.max(zb).ceil() - 2.0);
+        let middle = (za.min(zb), za.max(zb));
         let mut flags = if short { Flags::SHORT } else { 0 };
         let Some(((start, stop), cells)) = crossings(self.frame, q0, delta) else {
             return Flags(flags);
@@ -314,7 +341,7 @@ impl<C: Columns> Layers<'_, C> {
                 if self.touches(i, j, (z0, z1)) {
                     flags |= Flags::MIDDLE;
                     touched = true;
-                    if within_cone && self.opaque_between(i, j, z0, z1, slabs) {
+                    if within_cone && self.opaque_between(i, j, (z0, z1), middle) {
                         return Flags(flags | Flags::OPAQUE);
                     }
                     if mode == Mode::Certified {
@@ -352,14 +379,18 @@ impl<C: Columns> Layers<'_, C> {
         occupied(layer, self.frame, i, j, z0, z1)
     }
 
-    /// Is slab s of pixel (i, j) opaque for some s with [s, s + 1] meeting
-    /// depths [z0, z1] and inside `slabs` (the first and last admissible s)?
-    fn opaque_between(&self, i: u32, j: u32, z0: f64, z1: f64, slabs: (f64, f64)) -> bool {
+    /// Does the middle cross an opaque stretch in pixel (i, j) there, at
+    /// depths [z0, z1]? For m slabs, some s with [s, s + m] meeting
+    /// [z0, z1] and strictly inside the middle's depth range [za, zb].
+    fn opaque_between(&self, i: u32, j: u32, (z0, z1): (f64, f64), (za, zb): (f64, f64)) -> bool {
         let top = f64::from(self.frame.slices) - 1.0;
-        let lo = slabs.0.max(z0.ceil() - 1.0).max(0.0);
-        let hi = slabs.1.min(z1.floor()).min(top);
-        // `as` after the clamps: both in [0, slices − 1] when lo ≤ hi.
-        lo <= hi && self.opaque.occluded(i, j, lo as u32, hi as u32)
+        self.opaque.iter().any(|layer| {
+            let m = f64::from(layer.slabs);
+            let lo = (za.floor() + 1.0).max(z0.ceil() - m).max(0.0);
+            let hi = (zb.ceil() - 1.0 - m).min(z1.floor()).min(top);
+            // `as` after the clamps: both in [0, slices − 1] when lo ≤ hi.
+            lo <= hi && layer.frames[self.k].occluded(i, j, lo as u32, hi as u32)
+        })
     }
 }
 

@@ -51,7 +51,9 @@ pub mod pencil;
 
 pub use answer::{Answer, Answerer, Answers, DirectionMode, Discrete, per_segment};
 pub use cancel::{Cancel, Cancelled, Checkpoint, Never};
-pub use classify::{Class, ClassCounts, Flags, Hybrid, Mode, NoProofs, Proofs};
+pub use classify::{
+    Class, ClassCounts, Flags, Hybrid, Mode, NoProofs, Proofs, STRETCH_SLABS, Stretches,
+};
 
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
@@ -249,7 +251,7 @@ impl Index<Occupancy> {
 impl Index<Occupancy> {
     /// [`build_with`](Self::build_with), with the [`Proofs`] that classify
     /// segments: conservative occupancy (where `rule` is another) and
-    /// opaque slabs for the direction set's worst angle.
+    /// opaque stretches ([`STRETCH_SLABS`]) for the direction set's worst angle.
     pub fn build_proven(
         scene: &Scene,
         directions: DirectionSet,
@@ -267,9 +269,15 @@ impl Index<Occupancy> {
                     .map(|f| cpu::slice_with(scene, f, SliceRule::Conservative))
                     .collect()
             }),
-            opaque: frames
+            opaque: classify::STRETCH_SLABS
                 .iter()
-                .map(|f| opaque::opaque_slabs(scene, &edges, f, cone))
+                .map(|&m| Stretches {
+                    slabs: m,
+                    frames: frames
+                        .iter()
+                        .map(|f| opaque::opaque_stretches(scene, &edges, f, cone, m))
+                        .collect(),
+                })
                 .collect(),
             cone,
         });
