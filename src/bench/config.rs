@@ -1,16 +1,16 @@
-//! What a benchmark sweeps: build configurations, each with the query modes
-//! run against its archive, and the sizes of the workloads.
+//! What a benchmark sweeps: build configurations, each with the queries run
+//! against its archive, and the sizes of the workloads.
 //!
 //! A build is the expensive part (slicing every direction), so a sweep is a
-//! list of builds, each carrying the query modes (segment variant × nearest
-//! or interpolated directions) answered from the one archive it makes.
+//! list of builds, each carrying the queries (segment variant × nearest or
+//! interpolated directions from the columns alone, or a [`Mode`] over the
+//! proof layers) answered from the one archive it makes.
 
 use std::fmt;
 
 use crate::encoding::EncodingKind;
 use crate::frame::{DEFAULT_DIAGONAL_VOXELS, FrameParams, FrameSizing};
-use crate::query::DirectionMode;
-use crate::query::Variant;
+use crate::query::{DirectionMode, Mode, Variant};
 use crate::scene::Scene;
 use crate::slice::SliceRule;
 
@@ -93,38 +93,53 @@ impl fmt::Display for BuildConfig {
 
 /// How queries are answered from an archive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct QueryMode {
+pub struct QueryConfig {
     /// The segment query.
     pub variant: Variant,
     /// Nearest direction, or the weighted four of [`crate::direction::DirectionSet::interpolate`]
     /// (a segment is then occluded when its visibility is below 1/2).
     pub directions: DirectionMode,
+    /// `None`: the columns alone; a mode: [`crate::query::Hybrid`] over the
+    /// archive's proof layers and the exact reference (traced, nearest
+    /// direction, as the hybrid walk is).
+    pub mode: Option<Mode>,
 }
 
-impl QueryMode {
+impl QueryConfig {
     /// Traced, nearest direction: the default.
     pub const TRACED: Self = Self {
         variant: Variant::Traced,
         directions: DirectionMode::Nearest,
+        mode: None,
     };
     /// The paper's midpoint query, nearest direction.
     pub const MIDPOINT: Self = Self {
         variant: Variant::Midpoint,
-        directions: DirectionMode::Nearest,
+        ..Self::TRACED
     };
     /// Both variants, each with nearest and interpolated directions.
     pub const ALL: [Self; 4] = [
         Self::TRACED,
         Self::MIDPOINT,
         Self {
-            variant: Variant::Traced,
             directions: DirectionMode::Interpolated,
+            ..Self::TRACED
         },
         Self {
-            variant: Variant::Midpoint,
             directions: DirectionMode::Interpolated,
+            ..Self::MIDPOINT
         },
     ];
+    /// Both modes.
+    pub const MODES: [Self; 2] = [Self::moded(Mode::Approximate), Self::moded(Mode::Certified)];
+
+    /// `mode` over the traced, nearest-direction walk.
+    pub const fn moded(mode: Mode) -> Self {
+        Self {
+            mode: Some(mode),
+            ..Self::TRACED
+        }
+    }
 
     /// The variant's name in reports.
     pub fn variant_name(&self) -> &'static str {
@@ -138,10 +153,18 @@ impl QueryMode {
             DirectionMode::Interpolated => "interpolated",
         }
     }
+
+    /// The mode's name in reports; empty for the columns alone.
+    pub fn mode_name(&self) -> &'static str {
+        self.mode.map_or("", Mode::name)
+    }
 }
 
-impl fmt::Display for QueryMode {
+impl fmt::Display for QueryConfig {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(mode) = self.mode {
+            return f.write_str(mode.name());
+        }
         f.write_str(self.variant_name())?;
         if self.directions == DirectionMode::Interpolated {
             f.write_str(" interp")?;
@@ -156,7 +179,7 @@ pub struct Config {
     /// The archive built.
     pub build: BuildConfig,
     /// How it is queried.
-    pub query: QueryMode,
+    pub query: QueryConfig,
 }
 
 impl fmt::Display for Config {
@@ -170,8 +193,8 @@ impl fmt::Display for Config {
 pub struct Sweep {
     /// The sweep's name (`--sweep`).
     pub name: &'static str,
-    /// Each build with the query modes run against it.
-    pub builds: Vec<(BuildConfig, Vec<QueryMode>)>,
+    /// Each build with the queries run against it.
+    pub builds: Vec<(BuildConfig, Vec<QueryConfig>)>,
     /// Segments per workload.
     pub segments: usize,
     /// Point → light pencils per sample count.
@@ -191,7 +214,7 @@ impl Sweep {
     /// and one change at a time from it (fewer directions, coarser voxels,
     /// conservative slicing), and the three encodings at r = 8, 1/128 (where
     /// dense bit columns stay small). Both segment variants everywhere,
-    /// interpolated directions on the default only.
+    /// interpolated directions and both [`Mode`]s on the default only.
     pub fn small() -> Self {
         let at = |r, n, encoding, slicing| BuildConfig {
             direction_resolution: r,
@@ -199,23 +222,23 @@ impl Sweep {
             encoding,
             slicing,
         };
-        let both = vec![QueryMode::TRACED, QueryMode::MIDPOINT];
+        let both = vec![QueryConfig::TRACED, QueryConfig::MIDPOINT];
         let (runs, sampled) = (EncodingKind::Runs, SliceRule::Sampled);
         Self {
             name: "default",
             builds: vec![
-                (BuildConfig::DEFAULT, QueryMode::ALL.to_vec()),
+                (BuildConfig::DEFAULT, Self::default_queries()),
                 (at(8, 256, runs, sampled), both.clone()),
                 (at(13, 128, runs, sampled), both.clone()),
                 (at(13, 256, runs, SliceRule::Conservative), both.clone()),
                 (at(8, 128, runs, sampled), both),
                 (
                     at(8, 128, EncodingKind::Bits, sampled),
-                    vec![QueryMode::TRACED],
+                    vec![QueryConfig::TRACED],
                 ),
                 (
                     at(8, 128, EncodingKind::DepthTree, sampled),
-                    vec![QueryMode::TRACED],
+                    vec![QueryConfig::TRACED],
                 ),
             ],
             segments: 100_000,
@@ -230,7 +253,8 @@ impl Sweep {
     /// Every combination of r ∈ {8, 13, 18}, five sizings and both slicing
     /// rules with run tiles, plus bit columns and the depth tree at r = 8
     /// for the three coarser sizings (finer bit grids run to gigabytes),
-    /// every query mode on every build; more segments and passes.
+    /// every query of [`QueryConfig::ALL`] on every build, both [`Mode`]s on
+    /// the default; more segments and passes.
     pub fn full() -> Self {
         let sizings = [
             Sizing::Fraction(128),
@@ -255,7 +279,11 @@ impl Sweep {
                         encoding: EncodingKind::Runs,
                         slicing,
                     };
-                    builds.push((build, QueryMode::ALL.to_vec()));
+                    let queries = match build == BuildConfig::DEFAULT {
+                        true => Self::default_queries(),
+                        false => QueryConfig::ALL.to_vec(),
+                    };
+                    builds.push((build, queries));
                 }
             }
         }
@@ -267,7 +295,7 @@ impl Sweep {
                     encoding,
                     slicing: SliceRule::Sampled,
                 };
-                builds.push((build, QueryMode::ALL.to_vec()));
+                builds.push((build, QueryConfig::ALL.to_vec()));
             }
         }
         Self {
@@ -280,10 +308,22 @@ impl Sweep {
         }
     }
 
+    /// What the default build is asked: every query of the columns, then
+    /// both modes.
+    fn default_queries() -> Vec<QueryConfig> {
+        [QueryConfig::ALL.as_slice(), &QueryConfig::MODES].concat()
+    }
+
+    /// Whether a build asked `queries` needs the proof layers: only the
+    /// modes read them, so other builds stay smaller and faster.
+    pub fn needs_proofs(queries: &[QueryConfig]) -> bool {
+        queries.iter().any(|q| q.mode.is_some())
+    }
+
     /// Every configuration, in the order they are measured.
     pub fn configs(&self) -> impl Iterator<Item = Config> + '_ {
-        self.builds.iter().flat_map(|(build, modes)| {
-            modes.iter().map(|&query| Config {
+        self.builds.iter().flat_map(|(build, queries)| {
+            queries.iter().map(|&query| Config {
                 build: *build,
                 query,
             })

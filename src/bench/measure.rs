@@ -7,13 +7,14 @@
 //! from one per core; the exact reference is timed on the same segments and
 //! the same pools.
 
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use rayon::ThreadPool;
 
 use super::run::Caster;
 use crate::query::pencil::PencilAnswer;
-use crate::query::{Answerer, LocalSegment, Never, per_segment};
+use crate::query::{Answerer, ClassCounts, LocalSegment, Never, per_segment};
 use crate::stats::Confusion;
 
 /// CPU seconds that this process's threads have run so far, where the
@@ -179,6 +180,9 @@ pub struct SegmentResult {
     pub embree: Option<Versus>,
     /// The archive's disagreements with the reference.
     pub confusion: Confusion,
+    /// How many segments the archive proved free or occluded, from an
+    /// answerer that classifies ([`crate::query::Hybrid`]).
+    pub classes: Option<ClassCounts>,
 }
 
 /// Measure `answerer` on `segments` against the `exact` answers, timing
@@ -192,7 +196,13 @@ pub fn segments(
     reference: &impl Answerer,
     embree: Option<&Caster>,
 ) -> SegmentResult {
-    let batch = || answerer.answer_batch(segments).occluded;
+    // The classes come from the batch's own (untimed) first run.
+    let classes = OnceLock::new();
+    let batch = || {
+        let answers = answerer.answer_batch(segments);
+        classes.get_or_init(|| answers.classes);
+        answers.occluded
+    };
     let one_by_one = || {
         let Ok(answers) = per_segment(answerer, segments, &Never);
         answers.occluded
@@ -216,6 +226,7 @@ pub fn segments(
         exact: exact_speed,
         embree,
         confusion: Confusion::of(&answers, exact),
+        classes: classes.get().copied().flatten(),
     }
 }
 

@@ -8,9 +8,11 @@
 //! ([`run::Exact`]: reference, workloads, exact answers and speeds, dense
 //! pencil answers), then each build of the [`Sweep`] is written as a real
 //! archive and opened (what the server serves, read in place from the mapped
-//! file), and each query mode is measured against it ([`run::measure_config`]).
+//! file), and each query is measured against it ([`run::measure_config`]):
+//! from the columns alone, or in a [`crate::query::Mode`] over the proof
+//! layers (built only where a mode is asked).
 //!
-//! * [`config`] — what is swept ([`Config`] = build × query mode, [`Sweep`]);
+//! * [`config`] — what is swept ([`Config`] = build × query, [`Sweep`]);
 //! * [`measure`] — one function per measurement (median timing on one and
 //!   all threads, segment confusion via [`crate::stats::Confusion`], pencil
 //!   error and coverage, resident memory, machine, date);
@@ -28,12 +30,13 @@ pub mod scaling;
 
 use std::path::{Path, PathBuf};
 
-pub use config::{BuildConfig, Config, QueryMode, Sizing, Sweep};
+pub use config::{BuildConfig, Config, QueryConfig, Sizing, Sweep};
 pub use measure::{Machine, Pools, Speed, Versus};
 pub use report::Row;
 pub use run::{Workload, bench_scene};
 
 use crate::archive::ArchiveError;
+use crate::query::NoProofs;
 use crate::query::pencil::PencilError;
 
 /// Errors of a benchmark run.
@@ -42,6 +45,9 @@ pub enum BenchError {
     /// An archive could not be built or opened.
     #[error(transparent)]
     Archive(#[from] ArchiveError),
+    /// A mode was asked of an archive built without proof layers.
+    #[error(transparent)]
+    NoProofs(#[from] NoProofs),
     /// A pencil query was refused.
     #[error("pencil query refused: {0}")]
     Pencil(PencilError),

@@ -5,8 +5,9 @@
 
 use std::fmt::Write as _;
 
-use super::config::Config;
+use super::config::{Config, QueryConfig};
 use super::measure::{Machine, PencilError, Speed, Versus};
+use crate::query::ClassCounts;
 use crate::stats::Confusion;
 
 /// What one build cost and produced.
@@ -22,6 +23,8 @@ pub struct BuildResult {
     pub wall_seconds: f64,
     /// Bytes of the archive file.
     pub archive_bytes: u64,
+    /// Whether it holds the proof layers (built only for a mode).
+    pub proofs: bool,
 }
 
 impl BuildResult {
@@ -75,6 +78,9 @@ pub struct Row {
     /// Embree's speed on the same items and this row's disagreements with
     /// its answers (feature `embree`; segment rows).
     pub embree: Option<Versus>,
+    /// How many segments the archive proved free or occluded, for the
+    /// segment rows of a configuration with a mode.
+    pub classes: Option<ClassCounts>,
     /// Resident set size while querying, bytes.
     pub resident_bytes: u64,
 }
@@ -113,6 +119,14 @@ impl Row {
         }
     }
 
+    /// The [`ClassCounts`] as shares of the items: free, free but for the
+    /// ends, occluded, unsure.
+    pub fn class_shares(&self) -> Option<[f64; 4]> {
+        let c = self.classes?;
+        let n = self.items.max(1) as f64;
+        Some([c.free, c.free_but_ends, c.occluded, c.unsure].map(|k| k as f64 / n))
+    }
+
     /// The columns of `bench.csv`, named, in order.
     pub fn fields(&self) -> Vec<(&'static str, String)> {
         let opt = |v: Option<String>| v.unwrap_or_default();
@@ -129,6 +143,7 @@ impl Row {
             opt(s.map(|s| num(pick(self.speed.ratio(&s)))))
         };
         let embree_speed = embree.map(|e| e.speed);
+        let share = |k: usize| opt(self.class_shares().map(|s| num(s[k])));
         vec![
             ("scene", self.scene.clone()),
             ("triangles", self.triangles.to_string()),
@@ -155,6 +170,7 @@ impl Row {
                 "direction_mode",
                 opt(config.map(|c| c.query.directions_name().to_owned())),
             ),
+            ("mode", opt(config.map(|c| c.query.mode_name().to_owned()))),
             (
                 "slicing_cpu_s",
                 opt(build.map(|b| num(b.slicing_cpu_seconds))),
@@ -172,6 +188,7 @@ impl Row {
                 "bytes_per_direction",
                 opt(build.map(|b| format!("{:.0}", b.bytes_per_direction()))),
             ),
+            ("proofs", opt(build.map(|b| b.proofs.to_string()))),
             (
                 "kind",
                 match self.measured {
@@ -230,6 +247,10 @@ impl Row {
                 "false_free_rate",
                 opt(confusion.map(|c| num(c.false_free_rate()))),
             ),
+            ("free_share", share(0)),
+            ("free_but_ends_share", share(1)),
+            ("occluded_share", share(2)),
+            ("unsure_share", share(3)),
             (
                 "mean_abs_error",
                 opt(pencil.map(|(_, e)| num(e.mean_absolute))),
@@ -376,6 +397,7 @@ pub fn summary(rows: &[Row], ctx: &Context<'_>) -> String {
         );
         builds_table(&mut out, &of_scene);
         segments_table(&mut out, &of_scene);
+        modes_table(&mut out, &of_scene);
         casters_table(&mut out, &of_scene);
         pencils_table(&mut out, &of_scene);
         fronts(&mut out, &of_scene);
@@ -395,6 +417,7 @@ fn builds_table(out: &mut String, rows: &[&Row]) {
         "archive MB",
         "KB / direction",
         "RSS MB querying",
+        "proof layers",
     ]
     .map(String::from);
     let body: Vec<Vec<String>> = builds
@@ -416,6 +439,7 @@ fn builds_table(out: &mut String, rows: &[&Row]) {
                 format!("{:.1}", b.archive_bytes as f64 / 1e6),
                 format!("{:.1}", b.bytes_per_direction() / 1024.0),
                 format!("{:.0}", rss as f64 / 1e6),
+                if b.proofs { "yes" } else { "no" }.to_owned(),
             ]
         })
         .collect();
@@ -460,6 +484,79 @@ fn segments_table(out: &mut String, rows: &[&Row]) {
             cells
         })
         .collect();
+    table(out, &header, &body);
+}
+
+/// Per workload, each build's configurations with a mode beside the same
+/// build's traced columns: what a mode's proofs cost or buy, and how much of
+/// the batch they settle.
+fn modes_table(out: &mut String, rows: &[&Row]) {
+    let moded_builds = distinct(rows, |r| {
+        r.config
+            .filter(|(c, _)| c.query.mode.is_some())
+            .map(|(c, _)| c.build)
+    });
+    let compared = |r: &Row| {
+        r.confusion().is_some()
+            && r.config.is_some_and(|(c, _)| {
+                moded_builds.contains(&Some(c.build))
+                    && (c.query.mode.is_some() || c.query == QueryConfig::TRACED)
+            })
+    };
+    let seg: Vec<&Row> = rows.iter().copied().filter(|r| compared(r)).collect();
+    if !seg.iter().any(|r| r.classes.is_some()) {
+        return;
+    }
+    out.push_str(
+        "### Modes: speed against error\n\nPer workload, each mode beside the same build's \
+         columns alone (traced): M segments/s on 1 / all threads, × obvhs on 1 thread (timed in \
+         the same passes), wrong % (false occluded / false free, of all segments), and the share \
+         of segments the proof layers found free, free but for their ends (answered exactly \
+         there), occluded, or were unsure of (certified: answered by obvhs; approximate: \
+         guessed from the columns between the stretches touched from each end).\n\n",
+    );
+    let header = [
+        "workload",
+        "build",
+        "mode",
+        "M segments/s",
+        "× obvhs",
+        "wrong %",
+        "false occluded %",
+        "false free %",
+        "free %",
+        "free but ends %",
+        "occluded %",
+        "unsure %",
+    ]
+    .map(String::from);
+    let fine = |v: f64| format!("{:.3}", 100.0 * v);
+    let mut body = Vec::new();
+    for w in distinct(&seg, |r| r.workload()) {
+        for r in seg.iter().filter(|r| r.workload() == w) {
+            let Some((config, _)) = r.config else {
+                continue;
+            };
+            let c = r.confusion().unwrap_or_default();
+            let mode = match config.query.mode {
+                Some(m) => m.name().to_owned(),
+                None => format!("— (columns, {})", config.query),
+            };
+            let mut cells = vec![
+                w.clone(),
+                config.build.to_string(),
+                mode,
+                format!("{} / {}", mega(r.speed.single), mega(r.speed.all)),
+                format!("{:.2}×", r.speed.ratio(&r.exact).single),
+                fine(c.rate()),
+                fine(c.false_occluded_rate()),
+                fine(c.false_free_rate()),
+            ];
+            let shares = r.class_shares();
+            cells.extend((0..4).map(|k| shares.map_or_else(String::new, |s| percent(s[k]))));
+            body.push(cells);
+        }
+    }
     table(out, &header, &body);
 }
 

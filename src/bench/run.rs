@@ -1,5 +1,5 @@
 //! One scene's benchmark: the exact side once, then every build of the
-//! sweep and every query mode against it.
+//! sweep and every query against it.
 //!
 //! The exact reference's answers, speeds and dense pencil answers do not
 //! depend on the configuration, so [`Exact::prepare`] computes them once per
@@ -11,13 +11,15 @@ use std::path::{Path, PathBuf};
 use glam::DVec3;
 
 use super::BenchError;
-use super::config::{BuildConfig, Config, QueryMode, Sweep};
+use super::config::{BuildConfig, Config, QueryConfig, Sweep};
 use super::measure::{self, PencilError, Pools, Speed, Versus};
 use super::report::{BuildResult, Measured, Row};
 use crate::archive::{self, Archive, BuildParams, Verify};
 use crate::encoding::{Columns, FrameColumns};
 use crate::query::pencil::{self, PencilAnswer, PencilQuery, shape::Shape};
-use crate::query::{Answerer, DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment, QueryOptions};
+use crate::query::{
+    Answerer, DEFAULT_ENDPOINT_TOLERANCE, Hybrid, Index, LocalSegment, QueryOptions,
+};
 use crate::reference::Reference;
 use crate::scene::Scene;
 use crate::workload::{self, AreaLight};
@@ -169,13 +171,13 @@ impl<'a> Exact<'a> {
             pencils: Vec::new(),
             truth: Vec::new(),
         };
-        let dense = exact.queries(sweep.truth_samples, QueryMode::TRACED);
+        let dense = exact.queries(sweep.truth_samples, QueryConfig::TRACED);
         exact.truth = pools
             .all
             .install(|| exact.answer_exact(&dense))
             .map_err(BenchError::Pencil)?;
         for &samples in &sweep.samples {
-            let queries = exact.queries(samples, QueryMode::TRACED);
+            let queries = exact.queries(samples, QueryConfig::TRACED);
             let (answers, speed) = measure::throughput(pools, sweep.passes, queries.len(), || {
                 exact.answer_exact(&queries)
             });
@@ -190,7 +192,7 @@ impl<'a> Exact<'a> {
     }
 
     /// The point → light pencils at `samples` segments each, answered in `mode`.
-    pub fn queries(&self, samples: u32, mode: QueryMode) -> Vec<PencilQuery> {
+    pub fn queries(&self, samples: u32, mode: QueryConfig) -> Vec<PencilQuery> {
         let origin = self.scene.origin;
         let world = |p: DVec3| (p + origin).to_array();
         let to = Shape::Parallelogram {
@@ -304,16 +306,19 @@ impl<'a> Exact<'a> {
             per_segment: None,
             exact,
             embree: None,
+            classes: None,
             resident_bytes,
         }
     }
 }
 
-/// Build `build`'s archive at `path` and open it: the archive the server
-/// would serve, read in place from the mapped file.
+/// Build `build`'s archive at `path`, with the proof layers when `proofs`,
+/// and open it: the archive the server would serve, read in place from the
+/// mapped file.
 pub fn build_archive(
     scene: &Scene,
     build: &BuildConfig,
+    proofs: bool,
     path: &Path,
 ) -> Result<(Archive, BuildResult), BenchError> {
     let params = BuildParams {
@@ -321,8 +326,7 @@ pub fn build_archive(
         sizing: Some(build.sizing.for_scene(scene)),
         encoding: build.encoding,
         slicing: build.slicing,
-        // The bench answers from the columns alone.
-        proofs: false,
+        proofs,
     };
     let report = archive::build(scene, &params, path, |_| ControlFlow::Continue(()))?;
     let archive = Archive::open(path, Verify::AtOpen)?;
@@ -332,6 +336,7 @@ pub fn build_archive(
         encoding_cpu_seconds: report.encoding.as_secs_f64(),
         wall_seconds: report.total.as_secs_f64(),
         archive_bytes: report.bytes,
+        proofs,
     };
     Ok((archive, result))
 }
@@ -339,6 +344,10 @@ pub fn build_archive(
 /// One configuration's rows: every workload, then every sample count, each
 /// timed pass by pass against the exact reference on the same items (the
 /// exact speed in a row is the one measured beside it, not the scene's).
+/// A configuration with a mode answers the segments with
+/// [`Hybrid`]; its pencils would be those of the columns (a pencil is
+/// answered from them alone), measured already by the build's other
+/// configurations, so it has segment rows only.
 pub fn measure_config<C: Columns>(
     exact: &Exact<'_>,
     index: &Index<C>,
@@ -347,71 +356,108 @@ pub fn measure_config<C: Columns>(
     sweep: &Sweep,
     pools: &Pools,
 ) -> Result<Vec<Row>, BenchError> {
+    let measuring = Measuring {
+        exact,
+        config,
+        build,
+        sweep,
+        pools,
+    };
+    if let Some(mode) = config.query.mode {
+        let hybrid = Hybrid::new(index, &exact.reference, mode, DEFAULT_ENDPOINT_TOLERANCE)?;
+        return Ok(measuring.segments(&hybrid));
+    }
     let options = QueryOptions {
         variant: config.query.variant,
         endpoint_tolerance: DEFAULT_ENDPOINT_TOLERANCE,
     };
-    let answerer = index.answerer(options, config.query.directions);
-    let mut rows = Vec::new();
-    for e in &exact.segments {
-        let result = measure::segments(
-            pools,
-            sweep.passes,
-            &e.segments,
-            &e.occluded,
-            &answerer,
-            &exact.reference,
-            exact.embree.as_ref(),
-        );
-        rows.push(Row {
-            measured: Measured::Segments {
-                workload: e.workload.name(),
-                confusion: result.confusion,
-            },
-            items: e.segments.len(),
-            speed: result.speed,
-            per_segment: Some(result.per_segment),
-            embree: result.embree,
-            ..exact.row(
-                Some((config, build)),
-                pools,
-                result.exact,
-                measure::resident_bytes(),
-            )
-        });
-    }
-    for e in &exact.pencils {
-        let queries = exact.queries(e.samples, config.query);
-        let (answers, speed, exact_speed) = measure::paired(
-            pools,
-            sweep.passes,
-            queries.len(),
-            || {
-                pencil::answer_all(&queries, index.origin, |p| {
-                    pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
-                })
-                .into_iter()
-                .collect::<Result<Vec<_>, _>>()
-            },
-            || exact.answer_exact(&queries),
-        );
-        let error = PencilError::of(&answers.map_err(BenchError::Pencil)?, &exact.truth);
-        rows.push(Row {
-            measured: Measured::Pencils {
-                samples: e.samples,
-                error,
-            },
-            items: queries.len(),
-            speed,
-            ..exact.row(
-                Some((config, build)),
-                pools,
-                exact_speed,
-                measure::resident_bytes(),
-            )
-        });
-    }
+    let mut rows = measuring.segments(&index.answerer(options, config.query.directions));
+    rows.extend(measuring.pencils(index)?);
     Ok(rows)
+}
+
+/// One configuration being measured: what its rows are compared with and
+/// filed under.
+struct Measuring<'e, 's> {
+    exact: &'e Exact<'s>,
+    config: Config,
+    build: BuildResult,
+    sweep: &'e Sweep,
+    pools: &'e Pools,
+}
+
+impl Measuring<'_, '_> {
+    /// A row of this configuration, the exact speed measured beside it.
+    fn row(&self, exact_speed: Speed) -> Row {
+        let config = Some((self.config, self.build));
+        let rss = measure::resident_bytes();
+        self.exact.row(config, self.pools, exact_speed, rss)
+    }
+
+    /// `answerer`'s rows, one per segment workload.
+    fn segments(&self, answerer: &impl Answerer) -> Vec<Row> {
+        let exact = self.exact;
+        exact
+            .segments
+            .iter()
+            .map(|e| {
+                let result = measure::segments(
+                    self.pools,
+                    self.sweep.passes,
+                    &e.segments,
+                    &e.occluded,
+                    answerer,
+                    &exact.reference,
+                    exact.embree.as_ref(),
+                );
+                Row {
+                    measured: Measured::Segments {
+                        workload: e.workload.name(),
+                        confusion: result.confusion,
+                    },
+                    items: e.segments.len(),
+                    speed: result.speed,
+                    per_segment: Some(result.per_segment),
+                    embree: result.embree,
+                    classes: result.classes,
+                    ..self.row(result.exact)
+                }
+            })
+            .collect()
+    }
+
+    /// The pencil rows of a configuration of the columns, one per sample count.
+    fn pencils<C: Columns>(&self, index: &Index<C>) -> Result<Vec<Row>, BenchError> {
+        let exact = self.exact;
+        let mut rows = Vec::new();
+        for e in &exact.pencils {
+            let queries = exact.queries(e.samples, self.config.query);
+            let (answers, speed, exact_speed) = measure::paired(
+                self.pools,
+                self.sweep.passes,
+                queries.len(),
+                || {
+                    pencil::answer_all(&queries, index.origin, |p| {
+                        pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
+                    })
+                    .into_iter()
+                    .collect::<Result<Vec<_>, _>>()
+                },
+                || exact.answer_exact(&queries),
+            );
+            let error = PencilError::of(&answers.map_err(BenchError::Pencil)?, &exact.truth);
+            rows.push(Row {
+                measured: Measured::Pencils {
+                    samples: e.samples,
+                    error,
+                },
+                items: queries.len(),
+                speed,
+                ..self.row(exact_speed)
+            });
+        }
+        Ok(rows)
+    }
 }
 
 /// The whole benchmark of one scene. Archives are written under `scratch`
@@ -428,11 +474,12 @@ pub fn bench_scene(
     let exact = Exact::prepare(scene, sweep, pools)?;
     let mut rows = Vec::new();
     std::fs::create_dir_all(scratch).map_err(|e| BenchError::io(scratch, e))?;
-    for (build, modes) in &sweep.builds {
+    for (build, queries) in &sweep.builds {
         progress(&format!("{}: build {build}", scene.name));
         let path = scratch.join(format!("{}.qvis", sanitize(&scene.name)));
-        let (archive, result) = build_archive(scene, build, &path)?;
-        for &query in modes {
+        let proofs = Sweep::needs_proofs(queries);
+        let (archive, result) = build_archive(scene, build, proofs, &path)?;
+        for &query in queries {
             let config = Config {
                 build: *build,
                 query,
@@ -474,7 +521,9 @@ mod tests {
     use crate::slice::SliceRule;
 
     /// A whole (tiny) run on a sample scene: every row is there, the exact
-    /// reference agrees with itself, and the CSV, summary and plots are written.
+    /// reference agrees with itself, the certified mode with it too, every
+    /// moded row's classes cover its segments, and the CSV, summary and
+    /// plots are written.
     #[test]
     fn a_tiny_sweep_runs_end_to_end() {
         let world: Vec<[DVec3; 3]> = samples::sample_triangles("ground_box")
@@ -490,7 +539,14 @@ mod tests {
             slicing: SliceRule::Sampled,
         };
         let sweep = Sweep {
-            builds: vec![(build, vec![QueryMode::TRACED, QueryMode::MIDPOINT])],
+            builds: vec![(
+                build,
+                [
+                    [QueryConfig::TRACED, QueryConfig::MIDPOINT],
+                    QueryConfig::MODES,
+                ]
+                .concat(),
+            )],
             segments: 2000,
             pencils: 20,
             samples: vec![16],
@@ -510,8 +566,10 @@ mod tests {
         )
         .unwrap();
         assert_eq!(steps, sweep.steps());
-        // (exact + 2 configurations) × (4 workloads + 1 sample count).
-        assert_eq!(rows.len(), 3 * 5);
+        // (exact + 2 configurations) × (4 workloads + 1 sample count), and
+        // the 2 modes × 4 workloads (their pencils are the columns').
+        assert_eq!(rows.len(), 3 * 5 + 2 * 4);
+        assert!(rows.iter().all(|r| r.config.is_none_or(|(_, b)| b.proofs)));
         for r in rows.iter().filter(|r| r.config.is_none()) {
             if let Some(c) = r.confusion() {
                 assert_eq!(c.rate(), 0.0);
@@ -527,8 +585,33 @@ mod tests {
                 assert!(c.rate() < 0.5, "{}: {c:?}", r.workload());
             }
         }
+        let moded: Vec<&Row> = rows
+            .iter()
+            .filter(|r| r.config.is_some_and(|(c, _)| c.query.mode.is_some()))
+            .collect();
+        assert_eq!(moded.len(), 2 * 4);
+        for r in &moded {
+            let c = r.confusion().unwrap();
+            let shares = r.class_shares().unwrap();
+            assert!((shares.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{r:?}");
+            assert_eq!(r.classes.unwrap().total() as usize, r.items);
+            if r.config.unwrap().0.query.mode == Some(crate::query::Mode::Certified) {
+                assert_eq!(c.rate(), 0.0, "{}: {c:?}", r.workload());
+            }
+        }
+        assert!(
+            rows.iter()
+                .all(|r| r.classes.is_some() == moded.contains(&r))
+        );
         let csv = report::csv(&rows);
         assert_eq!(csv.lines().count(), 1 + rows.len());
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        for column in ["mode", "proofs", "free_share", "free_but_ends_share"] {
+            assert!(header.contains(&column), "{column}");
+        }
+        for column in ["occluded_share", "unsure_share", "wrong_rate"] {
+            assert!(header.contains(&column), "{column}");
+        }
         let ctx = report::Context {
             date: "2000-01-01",
             machine: &measure::Machine::detect(),
@@ -541,6 +624,8 @@ mod tests {
         let summary = report::summary(&rows, &ctx);
         assert!(summary.contains("## ground_box") && summary.contains("Pareto"));
         assert!(summary.contains("Engine beside the ray casters"));
+        assert!(summary.contains("### Modes: speed against error"));
+        assert!(summary.contains("| certified |") && summary.contains("| approximate |"));
         let refs: Vec<&Row> = rows.iter().collect();
         plot::segments(&refs, &dir.path().join("s.svg")).unwrap();
         plot::pencils(&refs, &dir.path().join("p.svg")).unwrap();

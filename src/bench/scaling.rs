@@ -17,7 +17,7 @@ use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
 use super::BenchError;
-use super::config::{BuildConfig, Config, QueryMode, Sweep};
+use super::config::{BuildConfig, Config, QueryConfig, Sweep};
 use super::measure::{self, Pools};
 use super::report::{Measured, Row};
 use super::run::{Workload, build_archive};
@@ -112,10 +112,10 @@ pub fn run(
         let exact = reference.answer_batch(&segments).occluded;
         progress(&format!("{}: build {BUILD}", scene.name));
         let path = scratch.join(format!("{}.qvis", scene.name));
-        let (archive, build) = build_archive(&scene, &BUILD, &path)?;
+        let (archive, build) = build_archive(&scene, &BUILD, false, &path)?;
         progress(&format!("{}: query", scene.name));
         let index = archive.index();
-        let mode = QueryMode::TRACED;
+        let mode = QueryConfig::TRACED;
         let options = QueryOptions {
             variant: mode.variant,
             ..QueryOptions::default()
@@ -150,6 +150,7 @@ pub fn run(
             per_segment: Some(result.per_segment),
             exact: result.exact,
             embree: result.embree,
+            classes: result.classes,
             resident_bytes: measure::resident_bytes(),
         });
         drop(archive);
