@@ -191,8 +191,9 @@ impl<'a> Exact<'a> {
         Ok(exact)
     }
 
-    /// The point → light pencils at `samples` segments each, answered in `mode`.
-    pub fn queries(&self, samples: u32, mode: QueryConfig) -> Vec<PencilQuery> {
+    /// The point → light pencils at `samples` segments each, asked as `query`
+    /// (its variant and directions).
+    pub fn queries(&self, samples: u32, query: QueryConfig) -> Vec<PencilQuery> {
         let origin = self.scene.origin;
         let world = |p: DVec3| (p + origin).to_array();
         let to = Shape::Parallelogram {
@@ -212,8 +213,8 @@ impl<'a> Exact<'a> {
                 tolerance: None,
                 max_samples: None,
                 seed: k as u32,
-                directions: mode.directions,
-                variant: Some(mode.variant),
+                directions: query.directions,
+                variant: Some(query.variant),
             })
             .collect()
     }
