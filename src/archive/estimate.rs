@@ -39,6 +39,15 @@ const SECONDS_PER_COLUMN: f64 = 20e-9;
 const SECONDS_PER_SET_WORD: f64 = 5e-9;
 const SECONDS_PER_GRID_WORD: f64 = 80e-9;
 
+/// With proof layers, the build's CPU time over the columns' alone: the
+/// conservative pass (for a sampled rule) and the opaque stretches of 1 and
+/// 4 slabs, whose clipping per (triangle, slab, pixel) dominates. Measured
+/// on the defaults, CPU seconds with proofs over the estimate without: fern
+/// 95 / 4, breakfast room 433 / 28, Sponza 935 / 33 (README, "Modes on the
+/// real scenes"); 30 keeps the guard an overestimate on all three (Sponza:
+/// 990 against 935).
+const PROOFS_COST_FACTOR: f64 = 30.0;
+
 /// Bytes per triangle: the scene's f32 copy, the loader's f64 world copy
 /// (freed before slicing, but its peak counts), and per frame in flight the
 /// slicer's f64 voxel copy and its row bins.
@@ -96,13 +105,19 @@ pub fn estimate(scene: &Scene, params: &BuildParams, threads: usize) -> Option<B
     }
     let scale = count as f64 / sampled.max(1) as f64;
     let triangles = scene.triangles.len() as f64;
-    let cpu_seconds = scale * (work_seconds + grid_words * SECONDS_PER_GRID_WORD)
+    let columns_seconds = scale * (work_seconds + grid_words * SECONDS_PER_GRID_WORD)
         + triangles * count as f64 * SECONDS_PER_TRIANGLE_FRAME;
+    let cpu_seconds = match params.proofs {
+        true => columns_seconds * PROOFS_COST_FACTOR,
+        false => columns_seconds,
+    };
     let in_flight = (2 * threads.max(1)).min(count) as f64;
     let grid_bytes = largest_grid_words(scene, sizing) * 8.0;
-    // A grid, and an encoding no larger than it, per direction in flight.
+    // A grid, and an encoding no larger than it, per direction in flight;
+    // with proofs, a conservative grid and two stretch grids beside them.
+    let grids = if params.proofs { 5.0 } else { 2.0 };
     let peak = triangles * SCENE_BYTES_PER_TRIANGLE
-        + in_flight * (2.0 * grid_bytes + triangles * FRAME_BYTES_PER_TRIANGLE);
+        + in_flight * (grids * grid_bytes + triangles * FRAME_BYTES_PER_TRIANGLE);
     Some(BuildEstimate {
         peak_memory_bytes: saturate(peak),
         cpu_seconds,
