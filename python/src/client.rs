@@ -312,6 +312,7 @@ impl Client {
                 variant: Some(options.variant),
                 tolerance: Some(options.endpoint_tolerance),
                 layout: None,
+                mode: None,
             },
             ..forms.request()?
         })
