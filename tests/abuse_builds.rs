@@ -173,7 +173,8 @@ fn finding4_a_build_that_keeps_crashing_the_server_is_failed_not_requeued() {
 /// build worker for a projected 2.6 hours.
 #[test]
 fn finding6_an_upload_whose_build_would_take_hours_is_refused() {
-    let folders = Folders::with(&["ground_box"]);
+    // No scene of its own: at 507 directions it would build for a minute first.
+    let folders = Folders::with(&[]);
     let corners: Vec<u32> = [0, 1, 2].repeat(200_000);
     let coincident = Doc::default()
         .prim(
