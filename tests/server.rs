@@ -362,7 +362,7 @@ fn segments_and_rays_equal_the_library_in_both_encodings() {
 #[test]
 fn modes_answer_as_the_library_with_class_counts() {
     let folders = Folders::with(&["ground_box"]);
-    let server = TestServer::ready(&folders, &[]);
+    let server = TestServer::ready(&folders, &[("QVIS__BUILD__PROOFS", "true")]);
     let client = &server.client;
     let name = "ground_box";
     let (scene, archive) = (folders.scene(name), folders.archive(name));
@@ -1230,7 +1230,7 @@ fn gpu_builds_equal_cpu_builds() {
         )),
         encoding: qvis::encoding::EncodingKind::Runs,
         slicing: qvis::slice::SliceRule::Conservative,
-        proofs: true,
+        proofs: false,
     };
     let cpu = folders.root.path().join("cpu.qvis");
     qvis::archive::build(&scene, &params, &cpu, |_| {

@@ -90,6 +90,8 @@ pub struct BuildConfig {
     pub encoding: EncodingKind,
     /// Which voxels a triangle occupies.
     pub slicing: SliceRule,
+    /// Store the proof layers that segment queries in a `mode` need.
+    pub proofs: bool,
 }
 
 /// `[limits]`: what one request or build may spend, so no client can exhaust the host.

@@ -84,6 +84,10 @@ pub struct BuildRequest {
     /// Which voxels a triangle occupies.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub slicing: Option<SliceRule>,
+    /// Store the proof layers that segment queries in a `mode` need (the
+    /// build takes 10–30× longer); default `build.proofs`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub proofs: Option<bool>,
 }
 
 /// What the API reports of a job (and what is stored on disk).

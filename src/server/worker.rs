@@ -438,7 +438,7 @@ fn resolve(
         sizing,
         encoding: r.encoding.unwrap_or(defaults.encoding),
         slicing: r.slicing.unwrap_or(defaults.slicing),
-        proofs: true,
+        proofs: r.proofs.unwrap_or(defaults.proofs),
     })
 }
 
