@@ -21,7 +21,7 @@
 //! its depth range and its direction is within the cone. So, in the walk's
 //! [`Flags`]: occluded (an opaque stretch), free (nothing touched), free but
 //! for its ends (an end zone touched: a ray leaving a surface), or unsure
-//! (the middle touched, no slab proven).
+//! (the middle touched, no stretch proven).
 //!
 //! **Exact ends.** A touched end zone — a shadow ray's own surface, an
 //! ambient-occlusion ray's short reach — is answered by the exact reference
@@ -31,11 +31,11 @@
 //!
 //! **Modes.** [`Mode::Certified`] answers an unsure segment with the exact
 //! reference (so every answer equals it, the proofs being sound);
-//! [`Mode::Approximate`] walks it again: the stretches touched from each
-//! end on — the surface a grazing ray leaves stays in its voxels far beyond
-//! the end zone — go to the reference, and what lies between the first and
-//! the last pixel clear of conservative voxels is guessed from the guess
-//! columns.
+//! [`Mode::Approximate`] sends the reference only the stretches touched
+//! from each end on, up to the first and from the last pixel clear of
+//! conservative voxels (the surface a grazing ray leaves stays in its
+//! voxels far beyond the end zone), and guesses from the guess columns
+//! what lies between: the same walk records both.
 
 use serde::{Deserialize, Serialize};
 
@@ -549,10 +549,10 @@ impl<'a, C: Columns> Hybrid<'a, C> {
             return flags.has(Flags::FIRST_END)
                 && self.reference.occluded_span(p0, p1, ENDPOINT_TRIM, last);
         }
-        let end = self.zone / (p1 - p0).length();
         if flags.has(Flags::MIDDLE) {
             return self.approximate_unsure(segment, flags);
         }
+        let end = self.zone / (p1 - p0).length();
         let first = flags.has(Flags::FIRST_END)
             && self
                 .reference
