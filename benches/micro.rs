@@ -144,6 +144,7 @@ fn pencil(c: &mut Criterion) {
             seed: 7,
             directions: Default::default(),
             variant: None,
+            method: None,
         };
         let pencil = query.validate(DVec3::ZERO).expect("a valid pencil");
         group.throughput(Throughput::Elements(u64::from(samples)));

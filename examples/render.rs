@@ -237,6 +237,7 @@ fn pencil_of(hit: &Hit, seed: u32, samples: u32) -> PencilQuery {
         seed,
         directions: Default::default(),
         variant: None,
+        method: None,
     }
 }
 

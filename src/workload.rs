@@ -5,6 +5,7 @@ use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
 use crate::query::LocalSegment;
+use crate::query::pencil::{PencilQuery, shape::Shape};
 use crate::scene::Bounds;
 
 /// `n` segments with both ends uniform in `bounds` enlarged by 10% (the paper's test).
@@ -48,6 +49,34 @@ impl AreaLight {
                 DVec3::new(size.x / 2.0, 0.0, 0.0),
                 DVec3::new(0.0, 0.0, size.z / 2.0),
             ],
+        }
+    }
+
+    /// A light inside the scene, for a y-up scene: a quarter of the box's
+    /// width and depth, centred over it at 80% of its height, facing down —
+    /// above the floor of a room, under its ceiling.
+    pub fn overhead(bounds: &Bounds) -> Self {
+        let size = bounds.size();
+        let c = bounds.centre();
+        Self {
+            corner: DVec3::new(
+                c.x - size.x / 8.0,
+                bounds.min.y + 0.8 * size.y,
+                c.z - size.z / 8.0,
+            ),
+            edges: [
+                DVec3::new(size.x / 4.0, 0.0, 0.0),
+                DVec3::new(0.0, 0.0, size.z / 4.0),
+            ],
+        }
+    }
+
+    /// The light as a pencil end, in world coordinates (`origin`: the
+    /// scene's local zero).
+    pub fn shape(&self, origin: DVec3) -> Shape {
+        Shape::Parallelogram {
+            corner: (self.corner + origin).to_array(),
+            edges: self.edges.map(|e| e.to_array()),
         }
     }
 
@@ -129,6 +158,61 @@ pub fn lit_surface_points(
         .map(|_| sampler.sample([rng.random(), rng.random(), rng.random()]))
         .filter(|(p, normal)| normal.dot(target - *p) > 0.0)
         .take(n)
+        .collect()
+}
+
+/// What a generated pencil joins to its light.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+pub enum PencilEnds {
+    /// A lit surface point with its normal.
+    Point,
+    /// A disk on a lit surface (radius 1% of the scene's diagonal), facing
+    /// the light.
+    Area,
+}
+
+/// Pencils from `n` lit surface points ([`lit_surface_points`]) to `light`,
+/// `samples` segments each, seed k for the k-th: the receivers of
+/// [`PencilEnds`], in world coordinates (`origin`: the scene's local zero).
+pub fn pencils(
+    scene: &crate::scene::Scene,
+    light: &AreaLight,
+    ends: PencilEnds,
+    n: usize,
+    samples: u32,
+    seed: u64,
+) -> Vec<PencilQuery> {
+    let origin = scene.origin;
+    let radius = 0.01 * scene.local_bounds.diagonal();
+    lit_surface_points(&scene.triangles, light, n, seed)
+        .into_iter()
+        .enumerate()
+        .map(|(k, (position, normal))| {
+            let (centre, normal) = ((position + origin).to_array(), normal.to_array());
+            let from = match ends {
+                PencilEnds::Point => Shape::Point {
+                    position: centre,
+                    normal: Some(normal),
+                },
+                PencilEnds::Area => Shape::Disk {
+                    centre,
+                    normal,
+                    radius,
+                },
+            };
+            PencilQuery {
+                from,
+                to: light.shape(origin),
+                samples: Some(samples),
+                tolerance: None,
+                max_samples: None,
+                seed: k as u32,
+                directions: Default::default(),
+                variant: None,
+                method: None,
+            }
+        })
         .collect()
 }
 

@@ -33,6 +33,7 @@ fn pine_pencil(samples: Option<u32>) -> PencilQuery {
         seed: 0,
         directions: Default::default(),
         variant: None,
+        method: None,
     }
 }
 

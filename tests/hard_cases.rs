@@ -1456,6 +1456,7 @@ fn pencil_query(from: Shape, to: Shape) -> PencilQuery {
         seed: 3,
         directions: Default::default(),
         variant: None,
+        method: None,
     }
 }
 

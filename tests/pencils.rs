@@ -10,10 +10,11 @@ use glam::{DVec3, Vec3};
 use qvis::direction::DirectionSet;
 use qvis::encoding::{EncodingKind, FrameColumns};
 use qvis::frame::FrameSizing;
+use qvis::query::coarse::Pyramids;
 use qvis::query::pencil::form_factor::{kernel, point_to_polygon};
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{
-    self, Pencil, PencilAnswer, PencilError, PencilQuery, SegmentAnswer, Stop,
+    self, Method, Pencil, PencilAnswer, PencilError, PencilQuery, SegmentAnswer, Stop,
 };
 use qvis::query::{Cancel, Cancelled, DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment};
 use qvis::reference::Reference;
@@ -50,12 +51,33 @@ fn query(from: Shape, to: Shape, samples: u32) -> PencilQuery {
         seed: 1,
         directions: Default::default(),
         variant: None,
+        method: None,
     }
 }
 
 fn answer(index: &Index<FrameColumns>, q: &PencilQuery) -> PencilAnswer {
     let p = q.validate(index.origin).unwrap();
     p.estimate(pencil::approximate(index, &p, DEFAULT_ENDPOINT_TOLERANCE))
+}
+
+/// The answers to `queries` by coarse rays.
+fn coarse_all(index: &Index<FrameColumns>, queries: &[PencilQuery]) -> Vec<PencilAnswer> {
+    let pyramids = Pyramids::build(index);
+    let coarse: Vec<PencilQuery> = queries
+        .iter()
+        .map(|q| PencilQuery {
+            method: Some(Method::Coarse),
+            ..q.clone()
+        })
+        .collect();
+    pencil::approximate_all(index, &pyramids, &coarse, DEFAULT_ENDPOINT_TOLERANCE)
+        .into_iter()
+        .map(Result::unwrap)
+        .collect()
+}
+
+fn coarse(index: &Index<FrameColumns>, q: &PencilQuery) -> PencilAnswer {
+    coarse_all(index, std::slice::from_ref(q)).remove(0)
 }
 
 /// A wall in the plane z = 0 spanning x ∈ [x0, x1], y ∈ [-10, 10].
@@ -101,6 +123,43 @@ fn an_unoccluded_pencil_is_exactly_visible() {
             (ff.weighted - ff.unoccluded).abs() < 1e-12,
             "nothing occludes: weighted = unoccluded"
         );
+    }
+}
+
+/// Coarse rays see the whole pencil free at once: no segment drawn, no
+/// error, the closed-form factor.
+#[test]
+fn coarse_rays_decide_an_unoccluded_pencil_without_samples() {
+    let scene = scene_of(&[[
+        Vec3::new(50.0, 50.0, 50.0),
+        Vec3::new(51.0, 50.0, 50.0),
+        Vec3::new(50.0, 51.0, 50.0),
+    ]]);
+    let index = index_of(&scene, 4, 64.0);
+    let disk = Shape::Disk {
+        centre: [0.0, 0.0, -5.0],
+        normal: [0.0, 0.0, 1.0],
+        radius: 0.5,
+    };
+    for from in [below(), disk] {
+        for samples in [8, 64, 1000] {
+            let q = query(from.clone(), light(), samples);
+            let a = coarse(&index, &q);
+            assert_eq!(a.visibility, 1.0, "{a:?}");
+            assert_eq!((a.segments, a.ci95, a.discretization), (0, [1.0, 1.0], 0.0));
+            let report = a.coarse.unwrap();
+            assert_eq!(
+                (report.confidence, report.sub_pencils),
+                (1.0, 1),
+                "{report:?}"
+            );
+            let ff = a.form_factors.unwrap();
+            assert!((ff.weighted - ff.unoccluded).abs() < 1e-12, "{ff:?}");
+            let sampled = answer(&index, &q).form_factors.unwrap();
+            if matches!(from, Shape::Point { .. }) {
+                assert_eq!(ff.unoccluded, sampled.unoccluded, "the closed form");
+            }
+        }
     }
 }
 
@@ -184,6 +243,21 @@ fn a_wall_blocks_all_and_a_wall_edge_half() {
     assert!((a.visibility - 0.5).abs() < 0.03, "{a:?}");
 }
 
+/// The same walls by coarse rays: the wall decided blocked without a
+/// sample, the edge answered by samples near it.
+#[test]
+fn coarse_rays_see_a_wall_and_a_wall_edge() {
+    let full = scene_of(&wall(-10.0, 10.0));
+    let a = coarse(&index_of(&full, 8, 128.0), &query(below(), light(), 256));
+    assert_eq!(a.visibility, 0.0, "{a:?}");
+    assert_eq!(a.segments, 0, "{a:?}");
+    let half = scene_of(&wall(-10.0, 0.0));
+    let a = coarse(&index_of(&half, 8, 512.0), &query(below(), light(), 1024));
+    assert!((a.visibility - 0.5).abs() < 0.03, "{a:?}");
+    let report = a.coarse.unwrap();
+    assert!(report.confidence > 0.5 && a.segments < 1024, "{a:?}");
+}
+
 #[test]
 fn a_point_on_a_surface_facing_the_light_is_not_self_shadowed() {
     let ground = [
@@ -206,7 +280,19 @@ fn a_point_on_a_surface_facing_the_light_is_not_self_shadowed() {
             position,
             normal: Some([0.0, 1.0, 0.0]),
         };
-        let a = answer(&index, &query(point, light.clone(), 256));
+        let q = query(point, light.clone(), 256);
+        let a = answer(&index, &q);
+        assert_eq!(a.visibility, 1.0, "{position:?}: {a:?}");
+        // Coarse rays leave out the ground's own voxels next to the point.
+        let a = coarse(&index, &q);
+        assert_eq!(a.visibility, 1.0, "{position:?}: {a:?}");
+        assert_eq!(a.coarse.unwrap().confidence, 1.0, "{position:?}: {a:?}");
+        let disk = Shape::Disk {
+            centre: position,
+            normal: [0.0, 1.0, 0.0],
+            radius: 0.3,
+        };
+        let a = coarse(&index, &query(disk, light.clone(), 256));
         assert_eq!(a.visibility, 1.0, "{position:?}: {a:?}");
     }
 }
@@ -229,6 +315,14 @@ fn answers_are_deterministic_across_threads() {
     };
     assert_eq!(run(1), run(2));
     assert_eq!(run(2), run(2));
+    let coarse_on = |threads| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| coarse_all(&index, &queries))
+    };
+    assert_eq!(coarse_on(1), coarse_on(2));
 }
 
 /// Points on the lowest tenth of the scene's box, lit by a square light
@@ -266,12 +360,15 @@ fn light_queries(scene: &Scene, n: usize, samples: u32) -> Vec<PencilQuery> {
 
 /// Mean absolute error against the exact answer with 4,096 segments, and the
 /// coverage of both intervals, for 1,000 point→light queries at S = 64.
-fn accuracy(scene: &Scene, index: &Index<FrameColumns>) -> (f64, f64, f64) {
+fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64, f64, f64) {
     let reference = Reference::new(scene);
     let queries = light_queries(scene, 1000, 64);
-    let approx = pencil::answer_all(&queries, index.origin, |p| {
-        pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
-    });
+    let approx: Vec<Result<PencilAnswer, PencilError>> = match method {
+        Method::Samples => pencil::answer_all(&queries, index.origin, |p| {
+            pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
+        }),
+        Method::Coarse => coarse_all(index, &queries).into_iter().map(Ok).collect(),
+    };
     let truth_queries: Vec<_> = queries
         .iter()
         .map(|q| PencilQuery {
@@ -306,9 +403,26 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>) -> (f64, f64, f64) {
 fn five_trees_point_to_light_accuracy() {
     let scene = sample("5trees");
     let index = index_of(&scene, 13, 256.0);
-    let (mae, coverage, widened) = accuracy(&scene, &index);
+    let (mae, coverage, widened) = accuracy(&scene, &index, Method::Samples);
     println!(
         "5trees: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
+        100.0 * coverage,
+        100.0 * widened
+    );
+    assert!(mae < 0.03, "mean absolute error {mae}");
+    assert!(coverage > 0.55, "coverage {coverage}");
+    assert!(widened > 0.65, "widened coverage {widened}");
+}
+
+/// The same pencils by coarse rays. Measured: MAE 0.012, coverage 67.8%
+/// (95% CI) and 74.4% (widened); the bounds as for samples.
+#[test]
+fn five_trees_point_to_light_accuracy_by_coarse_rays() {
+    let scene = sample("5trees");
+    let index = index_of(&scene, 13, 256.0);
+    let (mae, coverage, widened) = accuracy(&scene, &index, Method::Coarse);
+    println!(
+        "5trees by coarse rays: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
         100.0 * coverage,
         100.0 * widened
     );
@@ -331,7 +445,7 @@ fn real_scenes_point_to_light_accuracy() {
     for (model, path) in real_models(&models) {
         let scene = Scene::load(&path).unwrap();
         let index = index_of(&scene, 8, 128.0);
-        let (mae, coverage, widened) = accuracy(&scene, &index);
+        let (mae, coverage, widened) = accuracy(&scene, &index, Method::Samples);
         println!(
             "{model}: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
             100.0 * coverage,
@@ -437,6 +551,35 @@ fn max_segments_bounds_the_segments_drawn() {
     }
     let refused = query(below(), light(), pencil::MAX_SAMPLES + 1);
     assert_eq!(refused.max_segments(), 0);
+}
+
+/// Coarse rays draw no more segments than the budget's S where every
+/// refined piece of the pencil runs near an edge.
+#[test]
+fn coarse_rays_draw_at_most_the_budget() {
+    let half = scene_of(&wall(-10.0, 0.0));
+    let index = index_of(&half, 8, 128.0);
+    for samples in [8, 64, 500, 4096] {
+        let a = coarse(&index, &query(below(), light(), samples));
+        assert!(a.segments <= samples, "{samples}: {a:?}");
+        assert!(a.segments > 0, "{samples}: the edge is sampled: {a:?}");
+    }
+}
+
+/// A cancelled batch answered by coarse rays stops too.
+#[test]
+fn a_cancelled_coarse_batch_stops() {
+    let scene = scene_of(&wall(-10.0, 0.0));
+    let index = index_of(&scene, 8, 128.0);
+    let pyramids = Pyramids::build(&index);
+    let q = PencilQuery {
+        method: Some(Method::Coarse),
+        ..query(below(), light(), pencil::MAX_SAMPLES)
+    };
+    let cancel = Cancel::new();
+    cancel.cancel();
+    let run = pencil::approximate_all_until(&index, &pyramids, &[q], 3.0, &cancel);
+    assert_eq!(run, Err(Cancelled));
 }
 
 /// Form factors never come back NaN or infinite (JSON would say `null`):

@@ -500,6 +500,7 @@ fn pine_pencils() -> Vec<PencilQuery> {
                 seed: k,
                 directions: Default::default(),
                 variant: None,
+                method: None,
             }
         })
         .collect();

@@ -29,6 +29,7 @@ use super::format::{
 use crate::direction::DirectionSet;
 use crate::encoding::{EncodingKind, FrameColumns, FrameShape, OwnedBytes, SectionKind, Sections};
 use crate::frame::{Frame, MAX_RESOLUTION, MAX_SLICES};
+use crate::query::coarse::Pyramids;
 use crate::query::{Index, LocalSegment, Proofs, Stretches};
 use crate::scene::{Bounds, Scene};
 use crate::slice::SliceRule;
@@ -67,6 +68,8 @@ pub struct Archive {
     checked: Vec<OnceLock<Result<(), String>>>,
     /// Its encodings share `bytes`.
     index: Index<FrameColumns>,
+    /// Built from `index` on first use (about a second per 100 MB of columns).
+    pyramids: OnceLock<Pyramids>,
     bytes: OwnedBytes,
 }
 
@@ -128,6 +131,7 @@ impl Archive {
             by_direction: layout.by_direction,
             checked,
             index,
+            pyramids: OnceLock::new(),
             bytes,
         })
     }
@@ -165,6 +169,12 @@ impl Archive {
     /// The discretization, reading the mapped file in place.
     pub fn index(&self) -> &Index<FrameColumns> {
         &self.index
+    }
+
+    /// The coarse-ray pyramids of the index, built in memory on first use
+    /// (in parallel on the current rayon pool).
+    pub fn pyramids(&self) -> &Pyramids {
+        self.pyramids.get_or_init(|| Pyramids::build(&self.index))
     }
 
     /// Bytes of direction `k`'s sections.

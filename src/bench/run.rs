@@ -215,6 +215,7 @@ impl<'a> Exact<'a> {
                 seed: k as u32,
                 directions: query.directions,
                 variant: Some(query.variant),
+                method: Some(pencil::Method::Samples),
             })
             .collect()
     }

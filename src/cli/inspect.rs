@@ -49,6 +49,7 @@ pub fn run(args: &InspectArgs) -> Result<()> {
         archive.slicing()
     );
     print_layers(&archive);
+    print_pyramids(&archive);
     print_sections(&archive);
     print_directions(&archive, args.all);
     archive.verify_all()?;
@@ -57,6 +58,21 @@ pub fn run(args: &InspectArgs) -> Result<()> {
         archive.sections().len()
     );
     Ok(())
+}
+
+/// The coarse-ray pyramids (built in memory, not stored), level by level.
+fn print_pyramids(archive: &Archive) {
+    let levels = archive.pyramids().level_bytes();
+    let list: Vec<String> = levels
+        .iter()
+        .zip(qvis::query::coarse::FIRST_LEVEL..)
+        .map(|(bytes, level)| format!("{}²: {bytes}", 1u32 << level))
+        .collect();
+    println!(
+        "pyramids        {} bytes in memory (coarse rays; blocks of {})",
+        levels.iter().sum::<usize>(),
+        list.join(", ")
+    );
 }
 
 /// The bytes of each layer: the columns, and the proof layers if any.

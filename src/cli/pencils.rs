@@ -1,16 +1,22 @@
-//! `qvis query --pencils`: answer a JSON file of pencil queries.
+//! `qvis query --pencils FILE | --random-pencils N`: answer pencil queries,
+//! optionally beside the exact reference on the same samples and a dense
+//! exact truth.
 
-use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use qvis::archive::Archive;
-use qvis::query::pencil::{self, PencilAnswer, PencilQuery};
+use qvis::bench::measure::cpu_seconds;
+use qvis::query::pencil::{self, PencilAnswer, PencilError, PencilQuery};
 use qvis::reference::Reference;
+use qvis::scene::Scene;
 use qvis::wire::PencilOutcome;
+use qvis::workload;
 use serde::Serialize;
 
-/// Segments of the exact answer that coverage is judged against.
+use super::query::QueryArgs;
+
+/// Segments of the exact answer that errors and coverage are judged against.
 const TRUTH_SAMPLES: u32 = 4096;
 
 /// One output entry.
@@ -32,17 +38,50 @@ struct Entry {
     covered_with_discretization: Option<bool>,
 }
 
-pub fn run(path: &Path, archive: &Archive, tolerance: f64, exact: Option<&Path>) -> Result<()> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let queries: Vec<PencilQuery> = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a JSON array of pencil queries", path.display()))?;
+/// Wall and CPU seconds of `work`.
+fn timed<T>(work: impl FnOnce() -> T) -> (T, f64, Option<f64>) {
+    let (start, cpu) = (Instant::now(), cpu_seconds());
+    let out = work();
+    let cpu = cpu.zip(cpu_seconds()).map(|(a, b)| b - a);
+    (out, start.elapsed().as_secs_f64(), cpu)
+}
+
+/// "N/s (wall), N/s (CPU)" for `n` items.
+fn rates(n: usize, wall: f64, cpu: Option<f64>) -> String {
+    let per = |s: f64| n as f64 / s.max(1e-9);
+    match cpu {
+        Some(cpu) => format!("{:.0}/s wall, {:.0}/s per CPU second", per(wall), per(cpu)),
+        None => format!("{:.0}/s wall", per(wall)),
+    }
+}
+
+pub fn run(args: &QueryArgs, archive: &Archive) -> Result<()> {
+    let scene = match &args.exact {
+        Some(path) => Some(super::scene_of_archive(archive, path)?),
+        None => None,
+    };
+    let mut queries = load_queries(args, scene.as_ref())?;
+    if let Some(method) = args.method {
+        queries.iter_mut().for_each(|q| q.method = Some(method));
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()?;
     let index = archive.index();
-    let start = Instant::now();
-    let answers = pencil::answer_all(&queries, index.origin, |p| {
-        pencil::approximate(index, p, tolerance)
+    let (pyramids, seconds, _) = timed(|| pool.install(|| archive.pyramids()));
+    eprintln!(
+        "coarse-ray pyramids: {:.1} MB, built in {seconds:.2} s",
+        pyramids.size_bytes() as f64 / 1e6
+    );
+    let (answers, wall, cpu) = timed(|| {
+        pool.install(|| pencil::approximate_all(index, pyramids, &queries, args.tolerance))
     });
-    let seconds = start.elapsed().as_secs_f64();
+    eprintln!(
+        "{} pencils: {}",
+        queries.len(),
+        rates(queries.len(), wall, cpu)
+    );
+    print_coarse_summary(&answers);
     let mut entries: Vec<Entry> = answers
         .into_iter()
         .map(|a| Entry {
@@ -54,34 +93,64 @@ pub fn run(path: &Path, archive: &Archive, tolerance: f64, exact: Option<&Path>)
             covered_with_discretization: None,
         })
         .collect();
-    eprintln!(
-        "{} pencils in {:.3} s: {:.0} pencils/s",
-        queries.len(),
-        seconds,
-        queries.len() as f64 / seconds
-    );
-    if let Some(scene) = exact {
-        add_exact(scene, archive, &queries, &mut entries)?;
+    if let Some(scene) = &scene {
+        pool.install(|| add_exact(scene, &queries, &mut entries));
     }
     println!("{}", serde_json::to_string_pretty(&entries)?);
     Ok(())
 }
 
-/// Exact answers on the same samples, and on 4,096 samples for coverage.
-fn add_exact(
-    scene_path: &Path,
-    archive: &Archive,
-    queries: &[PencilQuery],
-    entries: &mut [Entry],
-) -> Result<()> {
-    let scene = super::scene_of_archive(archive, scene_path)?;
-    let reference = Reference::new(&scene);
-    let start = Instant::now();
-    let same = pencil::answer_all(queries, scene.origin, |_| pencil::exact(&reference));
+/// The queries of `--pencils FILE`, or `--random-pencils N` generated.
+fn load_queries(args: &QueryArgs, scene: Option<&Scene>) -> Result<Vec<PencilQuery>> {
+    if let (Some(n), Some(scene)) = (args.random_pencils, scene) {
+        let light = workload::AreaLight::overhead(&scene.local_bounds);
+        let queries =
+            workload::pencils(scene, &light, args.pencil_ends, n, args.samples, args.seed);
+        anyhow::ensure!(
+            !queries.is_empty(),
+            "no surface of the scene faces the light"
+        );
+        return Ok(queries);
+    }
+    let path = args
+        .pencils
+        .as_ref()
+        .context("give --pencils FILE, or --random-pencils N with --exact SCENE")?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a JSON array of pencil queries", path.display()))
+}
+
+/// Means of what coarse rays did, over the pencils they answered.
+fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
+    let reports: Vec<_> = answers
+        .iter()
+        .filter_map(|a| Some((a.as_ref().ok()?.coarse?, a.as_ref().ok()?.segments)))
+        .collect();
+    if reports.is_empty() {
+        return;
+    }
+    let n = reports.len() as f64;
+    let mean =
+        |f: &dyn Fn(&(pencil::CoarseReport, u32)) -> f64| reports.iter().map(f).sum::<f64>() / n;
     eprintln!(
-        "exact, same samples: {:.0} pencils/s",
-        queries.len() as f64 / start.elapsed().as_secs_f64()
+        "coarse rays: {} pencils, decided by coarse rays {:.1}% of each on average, \
+         {:.1} sub-pencils and {:.1} sampled segments per pencil",
+        reports.len(),
+        100.0 * mean(&|(r, _)| r.confidence),
+        mean(&|(r, _)| f64::from(r.sub_pencils)),
+        mean(&|(_, s)| f64::from(*s)),
     );
+}
+
+/// Exact answers on the same samples (timed), and on 4,096 samples: the
+/// truth that errors and coverage are measured against.
+fn add_exact(scene: &Scene, queries: &[PencilQuery], entries: &mut [Entry]) {
+    let reference = Reference::new(scene);
+    let (same, wall, cpu) =
+        timed(|| pencil::answer_all(queries, scene.origin, |_| pencil::exact(&reference)));
+    eprintln!("exact, same samples: {}", rates(queries.len(), wall, cpu));
     let dense: Vec<PencilQuery> = queries
         .iter()
         .map(|q| PencilQuery {
@@ -93,6 +162,7 @@ fn add_exact(
         .collect();
     let truth = pencil::answer_all(&dense, scene.origin, |_| pencil::exact(&reference));
     let (mut covered, mut widened, mut counted) = (0, 0, 0);
+    let (mut error, mut exact_error) = (0.0, 0.0);
     for ((entry, same), truth) in entries.iter_mut().zip(same).zip(truth) {
         let (PencilOutcome::Answer(answer), Ok(same), Ok(truth)) = (&entry.answer, same, truth)
         else {
@@ -103,16 +173,22 @@ fn add_exact(
         entry.covered = Some(inside(answer.ci95));
         entry.covered_with_discretization = Some(inside(answer.ci95_with_discretization));
         entry.truth = Some(truth.visibility);
-        entry.exact = Some(same);
         counted += 1;
         covered += usize::from(inside(answer.ci95));
         widened += usize::from(inside(answer.ci95_with_discretization));
+        error += (answer.visibility - truth.visibility).abs();
+        exact_error += (same.visibility - truth.visibility).abs();
+        entry.exact = Some(same);
     }
-    let share = |n: usize| 100.0 * n as f64 / counted.max(1) as f64;
+    let n = counted.max(1) as f64;
+    let share = |k: usize| 100.0 * k as f64 / n;
     eprintln!(
-        "coverage of the exact {TRUTH_SAMPLES}-segment answer: 95% CI {:.1}%, widened by the discretization term {:.1}% ({counted} pencils)",
+        "mean absolute error against the exact {TRUTH_SAMPLES}-segment answer: {:.4} \
+         (the exact reference on the same samples: {:.4}); coverage: 95% CI {:.1}%, \
+         widened by the discretization term {:.1}% ({counted} pencils)",
+        error / n,
+        exact_error / n,
         share(covered),
         share(widened)
     );
-    Ok(())
 }

@@ -19,9 +19,9 @@ use qvis::workload;
 #[derive(clap::Args)]
 pub struct QueryArgs {
     /// The archive to query.
-    archive: PathBuf,
+    pub(super) archive: PathBuf,
     /// File of segments: 24-byte records of six little-endian f32 (p0, p1), no header.
-    #[arg(long, conflicts_with_all = ["random", "pencils"], required_unless_present_any = ["random", "pencils"])]
+    #[arg(long, conflicts_with_all = ["random", "pencils"], required_unless_present_any = ["random", "pencils", "random_pencils"])]
     segments: Option<PathBuf>,
     /// Generate this many segments of --workload.
     #[arg(long, conflicts_with = "pencils")]
@@ -33,11 +33,27 @@ pub struct QueryArgs {
     #[arg(long, value_enum, default_value_t = Workload::Uniform, requires = "random")]
     workload: Workload,
     /// A JSON array of pencil queries (the HTTP API's); prints a JSON array of answers.
-    #[arg(long)]
-    pencils: Option<PathBuf>,
+    #[arg(long, conflicts_with = "random_pencils")]
+    pub(super) pencils: Option<PathBuf>,
+    /// Generate this many pencils from lit surface points (--pencil-ends)
+    /// to a light under the scene's top (a quarter of its width and depth,
+    /// at 80% of its height); needs --exact SCENE, which has the surfaces.
+    #[arg(long, requires = "exact", conflicts_with_all = ["segments", "random"])]
+    pub(super) random_pencils: Option<usize>,
+    /// What generated pencils start from: a surface point or a small disk.
+    #[arg(long, value_enum, default_value_t = workload::PencilEnds::Point, requires = "random_pencils")]
+    pub(super) pencil_ends: workload::PencilEnds,
+    /// Segments per generated pencil (S).
+    #[arg(long, default_value_t = qvis::query::pencil::DEFAULT_SAMPLES, requires = "random_pencils")]
+    pub(super) samples: u32,
+    /// Answer every pencil by coarse rays or by samples alone, whatever the
+    /// queries say (default: as they say; a query that names no method is
+    /// answered by samples).
+    #[arg(long, value_enum)]
+    pub(super) method: Option<qvis::query::pencil::Method>,
     /// Seed of --random.
     #[arg(long, default_value_t = 1)]
-    seed: u64,
+    pub(super) seed: u64,
     /// Write the answers here: one byte per segment (1 = occluded), or with
     /// --interpolate one little-endian f32 visibility per segment.
     #[arg(long)]
@@ -52,7 +68,7 @@ pub struct QueryArgs {
     /// length of each end zone that the reference answers where it is not
     /// proven free.
     #[arg(long, default_value_t = qvis::query::DEFAULT_ENDPOINT_TOLERANCE)]
-    tolerance: f64,
+    pub(super) tolerance: f64,
     /// Classify each segment from the archive's proof layers (free,
     /// occluded or unsure, the ends answered exactly) and answer the unsure
     /// ones by the best guess (approximate) or the exact reference
@@ -62,10 +78,10 @@ pub struct QueryArgs {
     mode: Option<Mode>,
     /// Query threads (default: all cores).
     #[arg(long)]
-    threads: Option<usize>,
+    pub(super) threads: Option<usize>,
     /// Also run the exact reference on this scene file, in the same process.
     #[arg(long)]
-    exact: Option<PathBuf>,
+    pub(super) exact: Option<PathBuf>,
     /// Verify each direction's checksums on first use instead of all at open.
     #[arg(long)]
     lazy: bool,
@@ -82,9 +98,9 @@ pub fn run(args: &QueryArgs) -> Result<()> {
         Verify::AtOpen
     };
     let archive = Archive::open_in(&args.archive, verify, Residence::preloading(args.preload))?;
-    if let Some(path) = &args.pencils {
+    if args.pencils.is_some() || args.random_pencils.is_some() {
         archive.verify_all()?;
-        return super::pencils::run(path, &archive, args.tolerance, args.exact.as_deref());
+        return super::pencils::run(args, &archive);
     }
     // The scene and its reference are built before the clock starts.
     let exact = match &args.exact {

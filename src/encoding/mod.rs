@@ -45,6 +45,38 @@ pub trait Columns: Send + Sync {
 
     /// Bytes of the encoding's arrays.
     fn size_bytes(&self) -> usize;
+
+    /// Pixel (i, j) at a coarser depth: bit c set when any slice in
+    /// `c·cell..(c+1)·cell` is occupied (`cell` slices per bit, at most 64
+    /// bits). Builds the [coarse-ray pyramids](crate::query::coarse); by
+    /// default from [`occluded`](Self::occluded) by halving the slice range,
+    /// so a free column costs one look-up.
+    fn occupied_cells(&self, i: u32, j: u32, cell: u32) -> u64 {
+        fn mark<C: Columns + ?Sized>(c: &C, i: u32, j: u32, cell: u32, cells: [u32; 2]) -> u64 {
+            let [a, b] = cells;
+            if !c.occluded(i, j, a * cell, (b + 1) * cell - 1) {
+                return 0;
+            }
+            if a == b {
+                return 1 << a;
+            }
+            let m = (a + b) / 2;
+            mark(c, i, j, cell, [a, m]) | mark(c, i, j, cell, [m + 1, b])
+        }
+        mark(self, i, j, cell.max(1), [0, 63])
+    }
+}
+
+/// [`Columns::occupied_cells`] of a column given as sorted runs of occupied
+/// slices `[first, last]`.
+pub(crate) fn cells_of_runs(runs: impl IntoIterator<Item = [u32; 2]>, cell: u32) -> u64 {
+    let cell = cell.max(1);
+    runs.into_iter()
+        .filter(|&[first, _]| first / cell < 64)
+        .fold(0, |cells, [first, last]| {
+            let (a, b) = (first / cell, (last / cell).min(63));
+            cells | (u64::MAX >> (63 - b + a)) << a
+        })
 }
 
 /// How far along a column's chain of dependent loads a [`Columns::prefetch`]
@@ -253,6 +285,10 @@ impl Columns for FrameColumns {
 
     fn size_bytes(&self) -> usize {
         with_columns!(self, c => c.size_bytes())
+    }
+
+    fn occupied_cells(&self, i: u32, j: u32, cell: u32) -> u64 {
+        with_columns!(self, c => c.occupied_cells(i, j, cell))
     }
 }
 

@@ -292,6 +292,14 @@ impl Columns for RunTiles {
             .is_some_and(|r| u32::from(r[0]) <= s2)
     }
 
+    fn occupied_cells(&self, i: u32, j: u32, cell: u32) -> u64 {
+        if i >= self.nu || j >= self.nv {
+            return 0;
+        }
+        let runs = self.column(i, j).iter();
+        super::cells_of_runs(runs.map(|r| r.map(u32::from)), cell)
+    }
+
     /// Index: the pixel's run offset (its tile entry is small and cached);
     /// data: the pixel's first run.
     #[inline]

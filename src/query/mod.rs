@@ -46,6 +46,7 @@
 mod answer;
 mod cancel;
 mod classify;
+pub mod coarse;
 mod engine;
 pub mod pencil;
 

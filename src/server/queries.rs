@@ -212,12 +212,8 @@ pub async fn pencils(
                     cancel,
                 )?
             } else {
-                pencil::answer_all_until(
-                    &request.pencils,
-                    index.origin,
-                    |p| pencil::approximate(index, p, tolerance),
-                    cancel,
-                )?
+                let pyramids = loaded.archive.pyramids();
+                pencil::approximate_all_until(index, pyramids, &request.pencils, tolerance, cancel)?
             })
         })
         .await??;

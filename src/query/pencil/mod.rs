@@ -36,6 +36,7 @@
 //! times the kernel-weighted visibility of the samples (a ratio estimator,
 //! exact when nothing occludes); between two areas, both from the samples.
 
+pub mod coarse;
 pub mod form_factor;
 pub mod shape;
 
@@ -44,10 +45,12 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::encoding::Columns;
+use crate::query::coarse::Pyramids;
 use crate::query::{
     Answerer, Checkpoint, DirectionMode, Index, LocalSegment, Never, QueryOptions, Variant,
 };
 use crate::reference::Reference;
+pub use coarse::{CoarseAnswerer, CoarseReport, Method};
 use shape::{Region, Shape};
 
 /// Independent scrambles behind every interval.
@@ -104,6 +107,9 @@ pub struct PencilQuery {
     /// The segment query (default: traced).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub variant: Option<Variant>,
+    /// Samples alone (the default) or coarse rays.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<Method>,
 }
 
 /// How many segments to draw.
@@ -177,6 +183,9 @@ pub struct PencilAnswer {
     /// With normals on both ends: the form factors.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub form_factors: Option<FormFactors>,
+    /// Answered by coarse rays: what they decided.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coarse: Option<CoarseReport>,
 }
 
 /// One segment's answer: visibility in [0, 1], and in the runner-up grid.
@@ -203,6 +212,8 @@ pub struct Pencil {
     pub directions: DirectionMode,
     /// The segment query.
     pub variant: Variant,
+    /// Coarse rays or samples alone.
+    pub method: Method,
 }
 
 impl PencilQuery {
@@ -215,6 +226,7 @@ impl PencilQuery {
             seed: self.seed,
             directions: self.directions,
             variant: self.variant.unwrap_or(Variant::Traced),
+            method: self.method.unwrap_or_default(),
         })
     }
 
@@ -351,6 +363,7 @@ impl Pencil {
             ci95_with_discretization: ci(discretization),
             stop,
             form_factors: self.form_factors(sums),
+            coarse: None,
         }
     }
 
@@ -413,15 +426,59 @@ pub fn answer_all_until<F, K: Checkpoint>(
 where
     F: Fn(&LocalSegment) -> SegmentAnswer,
 {
+    estimate_all_until(queries, origin, checkpoint, |pencil| {
+        pencil.estimate_until(answers_for(pencil), checkpoint)
+    })
+}
+
+/// Answer many queries from an index as each one asks: by coarse rays
+/// (`pyramids`, the index's) or by samples alone. In parallel, each query
+/// sequentially, stopping early when `checkpoint` says so.
+pub fn approximate_all_until<C: Columns, K: Checkpoint>(
+    index: &Index<C>,
+    pyramids: &Pyramids,
+    queries: &[PencilQuery],
+    tolerance: f64,
+    checkpoint: &K,
+) -> Result<Vec<Result<PencilAnswer, PencilError>>, K::Stopped> {
+    let coarse = CoarseAnswerer::new(index, pyramids, tolerance);
+    estimate_all_until(queries, index.origin, checkpoint, |pencil| {
+        match pencil.method {
+            Method::Coarse => coarse.estimate_until(pencil, checkpoint),
+            Method::Samples => {
+                pencil.estimate_until(approximate(index, pencil, tolerance), checkpoint)
+            }
+        }
+    })
+}
+
+/// [`approximate_all_until`] without a checkpoint.
+pub fn approximate_all<C: Columns>(
+    index: &Index<C>,
+    pyramids: &Pyramids,
+    queries: &[PencilQuery],
+    tolerance: f64,
+) -> Vec<Result<PencilAnswer, PencilError>> {
+    let Ok(answers) = approximate_all_until(index, pyramids, queries, tolerance, &Never);
+    answers
+}
+
+/// Validate each query and answer it with `estimate`, in parallel.
+fn estimate_all_until<K: Checkpoint>(
+    queries: &[PencilQuery],
+    origin: DVec3,
+    checkpoint: &K,
+    estimate: impl Fn(&Pencil) -> Result<PencilAnswer, K::Stopped> + Sync,
+) -> Result<Vec<Result<PencilAnswer, PencilError>>, K::Stopped> {
     queries
         .par_iter()
         .map(|q| {
+            checkpoint.check()?;
             let pencil = match q.validate(origin) {
                 Ok(pencil) => pencil,
                 Err(e) => return Ok(Err(e)),
             };
-            let answer = pencil.estimate_until(answers_for(&pencil), checkpoint)?;
-            Ok(answer.check_finite())
+            Ok(estimate(&pencil)?.check_finite())
         })
         .collect()
 }

@@ -1,0 +1,531 @@
+//! Coarse rays (the paper's §6): a pyramid per direction over the image, so
+//! that one look-up answers a whole bundle of the direction's parallel fine
+//! rays.
+//!
+//! A *coarse ray* is a box of a frame: pixels `i0..=i1` × `j0..=j1`, slices
+//! `s0..=s1` — the columns of a block of fine rays between two depths. The
+//! pyramid answers it with a [`Verdict`]: **free** when no voxel of the box is
+//! occupied (every fine ray through it is free), **blocked** when every
+//! column of the box holds an occupied voxel within a short *window* of its
+//! depths (every fine ray that stays in its column across the window is
+//! blocked), else **mixed**. Those are the two certain cases of the fraction
+//! of free fine rays (1 and 0); a mixed box is refined by whoever asked
+//! ([`pencil::coarse`](super::pencil::coarse) splits its pencil).
+//!
+//! **Layout.** Depth is kept at *cells* of `cell` slices, at most 64 per
+//! column (so a column is one `u64`). Level L holds one [`Block`] per
+//! 2^L × 2^L pixels, from [`FIRST_LEVEL`] up to the level of a single block:
+//! the union of its columns' occupied cells, and for each window length of
+//! [`WINDOW_CELLS`] the cells x whose window `x..x+w` is occupied in *every*
+//! column. A parent is its children's union and intersection. Below the
+//! first level, a box's columns are read from the encoding itself
+//! ([`Columns::occupied_cells`]). Pixels outside the frame are free.
+//!
+//! **Exactness.** For a box whose pixels are whole blocks and whose slices
+//! are whole cells, *free* is exactly "every fine column is free over those
+//! slices" (tested against the columns); otherwise the covering blocks and
+//! cells hold the box, so *free* and *blocked* stay true of the box and only
+//! *mixed* grows. The pyramids are built in memory from any encoding
+//! (about 2.7 bytes per pixel of every frame; [`Pyramids::size_bytes`]).
+
+use rayon::prelude::*;
+
+use super::Index;
+use crate::encoding::Columns;
+
+/// The finest stored level: blocks of 4 × 4 pixels (finer boxes read the
+/// columns, at most 3 × 3 of them).
+pub const FIRST_LEVEL: u32 = 2;
+
+/// Window lengths, in cells, of a block's "occupied in every column" masks.
+pub const WINDOW_CELLS: [u32; 3] = [1, 2, 4];
+
+/// Most cells per column.
+const CELLS: u32 = 64;
+
+/// Boxes at most this many pixels wide read the columns rather than a level.
+const FINE: u32 = 3;
+
+/// The same, for boxes next to a surface ([`Pyramid::verdict_near`]).
+pub const NEAR_FINE: u32 = 8;
+
+/// One block of a level, or one column.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Block {
+    /// Cells occupied in some column of the block.
+    occupied: u64,
+    /// Per window length: cells x with an occupied cell in `x..x+w` of every column.
+    filled: [u64; WINDOW_CELLS.len()],
+}
+
+impl Block {
+    /// The neutral element of [`merge`](Self::merge).
+    const NONE: Block = Block {
+        occupied: 0,
+        filled: [u64::MAX; WINDOW_CELLS.len()],
+    };
+
+    /// One column of occupied `cells`.
+    fn column(cells: u64) -> Block {
+        Block {
+            occupied: cells,
+            filled: WINDOW_CELLS.map(|w| (0..w).fold(0, |acc, k| acc | cells >> k)),
+        }
+    }
+
+    fn merge(self, other: Block) -> Block {
+        Block {
+            occupied: self.occupied | other.occupied,
+            filled: std::array::from_fn(|w| self.filled[w] & other.filled[w]),
+        }
+    }
+}
+
+/// One level: blocks of 2^shift pixels on a side, row-major.
+#[derive(Clone, Debug)]
+struct Level {
+    shift: u32,
+    blocks_u: u32,
+    blocks: Vec<Block>,
+}
+
+impl Level {
+    fn block(&self, bi: u32, bj: u32) -> Block {
+        self.blocks[(bj * self.blocks_u + bi) as usize]
+    }
+
+    /// The next coarser level.
+    fn parent(&self, blocks_v: u32) -> (Level, u32) {
+        let (pu, pv) = (self.blocks_u.div_ceil(2), blocks_v.div_ceil(2));
+        let child = |bi: u32, bj: u32| {
+            if bi < self.blocks_u && bj < blocks_v {
+                self.block(bi, bj)
+            } else {
+                Block::column(0)
+            }
+        };
+        let blocks = (0..pv)
+            .flat_map(|bj| (0..pu).map(move |bi| (bi, bj)))
+            .map(|(bi, bj)| {
+                let [a, b, c, d] = [(0, 0), (1, 0), (0, 1), (1, 1)]
+                    .map(|(di, dj)| child(2 * bi + di, 2 * bj + dj));
+                a.merge(b).merge(c).merge(d)
+            })
+            .collect();
+        let level = Level {
+            shift: self.shift + 1,
+            blocks_u: pu,
+            blocks,
+        };
+        (level, pv)
+    }
+}
+
+/// A box of a frame: pixels `i0..=i1` × `j0..=j1`, slices `s0..=s1`, in the
+/// frame's voxel coordinates (possibly reaching outside the frame).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CoarseRay {
+    /// Lowest and highest pixel column.
+    pub i: [i64; 2],
+    /// Lowest and highest pixel row.
+    pub j: [i64; 2],
+    /// Lowest and highest slice.
+    pub s: [i64; 2],
+}
+
+/// What a coarse ray's box holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// No voxel of the box is occupied.
+    Free,
+    /// Every column of the box is occupied within one allowed window.
+    Blocked,
+    /// Neither is known.
+    Mixed,
+}
+
+/// One direction's pyramid.
+#[derive(Clone, Debug)]
+pub struct Pyramid {
+    nu: u32,
+    nv: u32,
+    slices: u32,
+    /// Slices per cell.
+    cell: u32,
+    /// Levels from [`FIRST_LEVEL`] up to a single block.
+    levels: Vec<Level>,
+}
+
+impl Pyramid {
+    /// The pyramid over a frame of `nu` × `nv` pixels and `slices` slices.
+    pub fn build<C: Columns>(columns: &C, [nu, nv, slices]: [u32; 3]) -> Self {
+        let cell = slices.div_ceil(CELLS).max(1);
+        let side = 1u32 << FIRST_LEVEL;
+        let (bu, bv) = (nu.div_ceil(side).max(1), nv.div_ceil(side).max(1));
+        let pixel = |i: u32, j: u32| match i < nu && j < nv {
+            true => Block::column(columns.occupied_cells(i, j, cell)),
+            false => Block::column(0),
+        };
+        let blocks = (0..bv)
+            .flat_map(|bj| (0..bu).map(move |bi| (bi, bj)))
+            .map(|(bi, bj)| {
+                let pixels = (0..side).flat_map(|dj| (0..side).map(move |di| (di, dj)));
+                pixels.fold(Block::NONE, |acc, (di, dj)| {
+                    acc.merge(pixel(bi * side + di, bj * side + dj))
+                })
+            })
+            .collect();
+        let mut levels = vec![Level {
+            shift: FIRST_LEVEL,
+            blocks_u: bu,
+            blocks,
+        }];
+        let mut blocks_v = bv;
+        while levels
+            .last()
+            .is_some_and(|l| l.blocks_u > 1 || blocks_v > 1)
+        {
+            let (next, v) = levels[levels.len() - 1].parent(blocks_v);
+            levels.push(next);
+            blocks_v = v;
+        }
+        Self {
+            nu,
+            nv,
+            slices,
+            cell,
+            levels,
+        }
+    }
+
+    /// Slices per depth cell.
+    pub fn cell(&self) -> u32 {
+        self.cell
+    }
+
+    /// Bytes of each level, finest first.
+    pub fn level_bytes(&self) -> Vec<usize> {
+        let block = std::mem::size_of::<Block>();
+        self.levels.iter().map(|l| l.blocks.len() * block).collect()
+    }
+
+    /// The verdict on `ray`, reading `columns` (this pyramid's frame's)
+    /// for boxes of at most [`FINE`] pixels; only windows of at most
+    /// `window_slices` slices may prove it blocked.
+    pub fn verdict<C: Columns>(&self, columns: &C, ray: &CoarseRay, window_slices: u32) -> Verdict {
+        self.judge(columns, ray, window_slices, FINE, |_, _| None)
+    }
+
+    /// [`verdict`](Self::verdict) for a box next to a surface: each column
+    /// (i, j) counts as free when its slices in `counted(i, j)` are (the
+    /// others belong to the surface); boxes of up to [`NEAR_FINE`] pixels
+    /// read the columns, wider ones are judged as [`verdict`](Self::verdict) does.
+    pub fn verdict_near<C: Columns>(
+        &self,
+        columns: &C,
+        ray: &CoarseRay,
+        window_slices: u32,
+        counted: impl Fn(u32, u32) -> [i64; 2],
+    ) -> Verdict {
+        match self.verdict(columns, ray, window_slices) {
+            Verdict::Mixed => self.judge(columns, ray, window_slices, NEAR_FINE, |i, j| {
+                Some(counted(i, j))
+            }),
+            decided => decided,
+        }
+    }
+
+    fn judge<C: Columns>(
+        &self,
+        columns: &C,
+        ray: &CoarseRay,
+        window_slices: u32,
+        fine: u32,
+        counted: impl Fn(u32, u32) -> Option<[i64; 2]>,
+    ) -> Verdict {
+        let clamp = |[lo, hi]: [i64; 2], n: u32| {
+            let top = i64::from(n) - 1;
+            (hi >= 0 && lo <= top).then(|| {
+                let inside = lo >= 0 && hi <= top;
+                ([lo.max(0) as u32, hi.min(top) as u32], inside)
+            })
+        };
+        let (Some((i, i_in)), Some((j, j_in)), Some((s, _))) = (
+            clamp(ray.i, self.nu),
+            clamp(ray.j, self.nv),
+            clamp(ray.s, self.slices),
+        ) else {
+            return Verdict::Free;
+        };
+        let (cells, windows) = self.depth_masks(s, window_slices);
+        // A box reaching out of the frame has free columns there.
+        let may_block = i_in && j_in && windows.iter().any(|&w| w != 0);
+        let (mut free, mut blocked) = (true, may_block);
+        let blocks = |block: &Block| (0..windows.len()).any(|w| block.filled[w] & windows[w] != 0);
+        let extent = (i[1] - i[0]).max(j[1] - j[0]) + 1;
+        if extent <= fine {
+            let cell = self.cell;
+            let mut pixels = (j[0]..=j[1]).flat_map(|pj| (i[0]..=i[1]).map(move |pi| (pi, pj)));
+            pixels.all(|(pi, pj)| {
+                let [lo, hi] = counted(pi, pj).unwrap_or([0, i64::MAX]);
+                let (lo, hi) = (lo.max(i64::from(s[0])), hi.min(i64::from(s[1])));
+                free &= lo > hi || !columns.occluded(pi, pj, lo as u32, hi as u32);
+                if blocked {
+                    blocked = blocks(&Block::column(columns.occupied_cells(pi, pj, cell)));
+                }
+                free || blocked
+            });
+        } else {
+            let level = self.level_for(extent);
+            let sh = level.shift;
+            let mut covering = (j[0] >> sh..=j[1] >> sh)
+                .flat_map(|bj| (i[0] >> sh..=i[1] >> sh).map(move |bi| (bi, bj)));
+            covering.all(|(bi, bj)| {
+                let block = level.block(bi, bj);
+                free &= block.occupied & cells == 0;
+                blocked &= blocks(&block);
+                free || blocked
+            });
+        }
+        match (free, blocked) {
+            (true, _) => Verdict::Free,
+            (false, true) => Verdict::Blocked,
+            (false, false) => Verdict::Mixed,
+        }
+    }
+
+    /// The finest level at which a box `extent` pixels wide spans at most
+    /// 5 blocks per axis (a cover at most half again as wide as the box,
+    /// so that little beside the box can make it mixed).
+    fn level_for(&self, extent: u32) -> &Level {
+        let wanted = extent.div_ceil(4).next_power_of_two().trailing_zeros();
+        let k = wanted.saturating_sub(FIRST_LEVEL) as usize;
+        &self.levels[k.min(self.levels.len() - 1)]
+    }
+
+    /// For slices `s0..=s1`: the cells that hold any of them, and per
+    /// window length the window starts whose slices lie within them (none
+    /// for windows longer than `window_slices`).
+    fn depth_masks(&self, [s0, s1]: [u32; 2], window_slices: u32) -> (u64, [u64; 3]) {
+        let range = |a: u32, b: u32| match a <= b {
+            true => (u64::MAX >> (63 - (b - a))) << a,
+            false => 0,
+        };
+        let c = self.cell;
+        let cells = range(s0 / c, (s1 / c).min(CELLS - 1));
+        let windows = WINDOW_CELLS.map(|w| {
+            let first = s0.div_ceil(c);
+            let ends = (s1 + 1) / c; // cells wholly inside end before this one
+            match w * c <= window_slices && first + w <= ends.min(CELLS) {
+                true => range(first, ends.min(CELLS) - w),
+                false => 0,
+            }
+        });
+        (cells, windows)
+    }
+}
+
+/// One [`Pyramid`] per direction of an index.
+#[derive(Clone, Debug)]
+pub struct Pyramids {
+    /// Member k's pyramid, over `frames[k]`.
+    pub frames: Vec<Pyramid>,
+}
+
+impl Pyramids {
+    /// Build every direction's pyramid (in parallel on the current rayon pool).
+    pub fn build<C: Columns>(index: &Index<C>) -> Self {
+        let frames = index
+            .frames
+            .par_iter()
+            .zip(&index.columns)
+            .map(|(f, c)| Pyramid::build(c, [f.nu, f.nv, f.slices]))
+            .collect();
+        Self { frames }
+    }
+
+    /// Bytes of all levels of all directions, by level, finest first.
+    pub fn level_bytes(&self) -> Vec<usize> {
+        let mut total = Vec::new();
+        for pyramid in &self.frames {
+            for (k, bytes) in pyramid.level_bytes().into_iter().enumerate() {
+                if k == total.len() {
+                    total.push(0);
+                }
+                total[k] += bytes;
+            }
+        }
+        total
+    }
+
+    /// Bytes of all levels of all directions.
+    pub fn size_bytes(&self) -> usize {
+        self.level_bytes().iter().sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::encoding::{Codec, RunTiles};
+    use crate::slice::Occupancy;
+    use rand::{RngExt, SeedableRng};
+    use rand_pcg::Pcg64;
+
+    /// Walls, a floor and scattered voxels over 37 × 29 pixels, 127 slices.
+    fn grid(seed: u64) -> Occupancy {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut grid = Occupancy::new(37, 29, 127);
+        for i in 0..37 {
+            for j in 0..29 {
+                grid.set(i, j, 100 + (i / 4)); // a tilted floor
+                if i < 20 {
+                    grid.set(i, j, 30); // a wall over part of the image
+                }
+                if rng.random_bool(0.05) {
+                    grid.set(i, j, rng.random_range(0..127));
+                }
+            }
+        }
+        grid
+    }
+
+    fn brute(grid: &Occupancy, ray: &CoarseRay) -> (bool, bool) {
+        let (mut free, mut all_columns) = (true, true);
+        for i in ray.i[0]..=ray.i[1] {
+            for j in ray.j[0]..=ray.j[1] {
+                let inside = (0..37).contains(&i)
+                    && (0..29).contains(&j)
+                    && ray.s[1] >= 0
+                    && ray.s[0] <= 126;
+                let s = (ray.s[0].max(0) as u32, ray.s[1].min(126) as u32);
+                let hit = inside && grid.occluded(i as u32, j as u32, s.0, s.1);
+                free &= !hit;
+                all_columns &= hit;
+            }
+        }
+        (free, all_columns)
+    }
+
+    #[test]
+    fn occupied_cells_agree_between_encodings_and_the_default() {
+        struct Plain<'a>(&'a Occupancy);
+        impl Columns for Plain<'_> {
+            fn occluded(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool {
+                self.0.occluded(i, j, s1, s2)
+            }
+            fn size_bytes(&self) -> usize {
+                0
+            }
+        }
+        let grid = grid(1);
+        let runs = RunTiles::build(&grid);
+        for cell in [1, 2, 3] {
+            for (i, j) in (0..37).flat_map(|i| (0..29).map(move |j| (i, j))) {
+                let plain = Plain(&grid).occupied_cells(i, j, cell);
+                assert_eq!(
+                    plain,
+                    runs.occupied_cells(i, j, cell),
+                    "({i}, {j}) cell {cell}"
+                );
+                let want = (0..64u32.min(127u32.div_ceil(cell)))
+                    .filter(|&c| {
+                        let s2 = ((c + 1) * cell - 1).min(126);
+                        grid.occluded(i, j, c * cell, s2)
+                    })
+                    .fold(0u64, |m, c| m | 1 << c);
+                assert_eq!(plain, want, "({i}, {j}) cell {cell}");
+            }
+        }
+    }
+
+    /// Boxes of whole blocks and whole cells: free exactly when every fine
+    /// column is free; blocked only when every column is occupied.
+    #[test]
+    fn aligned_boxes_are_free_exactly_when_every_column_is() {
+        let grid = grid(2);
+        let runs = RunTiles::build(&grid);
+        let pyramid = Pyramid::build(&runs, [37, 29, 127]);
+        assert_eq!(pyramid.cell(), 2);
+        let mut rng = Pcg64::seed_from_u64(3);
+        let (mut free_seen, mut blocked_seen) = (0, 0);
+        for _ in 0..20_000 {
+            let shift = rng.random_range(FIRST_LEVEL..6);
+            let side = 1i64 << shift;
+            let (bi, bj) = (
+                rng.random_range(0..40 / side),
+                rng.random_range(0..32 / side),
+            );
+            let (c0, c1) = {
+                let a = rng.random_range(0..64);
+                (a, rng.random_range(a..64))
+            };
+            let ray = CoarseRay {
+                i: [bi * side, bi * side + side - 1],
+                j: [bj * side, bj * side + side - 1],
+                s: [2 * c0, 2 * c1 + 1],
+            };
+            let verdict = pyramid.verdict(&runs, &ray, 8);
+            let (free, all_columns) = brute(&grid, &ray);
+            assert_eq!(verdict == Verdict::Free, free, "{ray:?}");
+            if verdict == Verdict::Blocked {
+                assert!(all_columns, "{ray:?}");
+                blocked_seen += 1;
+            }
+            free_seen += usize::from(free);
+        }
+        assert!(
+            free_seen > 1000 && blocked_seen > 1000,
+            "{free_seen} {blocked_seen}"
+        );
+    }
+
+    /// Any box, fine or coarse, inside or reaching out of the frame:
+    /// free and blocked are never wrong (mixed may be too cautious).
+    #[test]
+    fn verdicts_hold_for_any_box() {
+        let grid = grid(4);
+        let runs = RunTiles::build(&grid);
+        let pyramid = Pyramid::build(&runs, [37, 29, 127]);
+        let mut rng = Pcg64::seed_from_u64(5);
+        let mut seen = [0; 3];
+        for _ in 0..50_000 {
+            let mut pair = |lo: i64, hi: i64, width: i64| {
+                let a = rng.random_range(lo..hi);
+                [a, a + rng.random_range(0..width)]
+            };
+            let ray = CoarseRay {
+                i: pair(-5, 40, 20),
+                j: pair(-5, 32, 20),
+                s: pair(-10, 130, 60),
+            };
+            let verdict = pyramid.verdict(&runs, &ray, 6);
+            let (free, all_columns) = brute(&grid, &ray);
+            match verdict {
+                Verdict::Free => assert!(free, "{ray:?}"),
+                Verdict::Blocked => assert!(all_columns && !free, "{ray:?}"),
+                Verdict::Mixed => {} // the covering blocks may hold more than the box
+            }
+            seen[verdict as usize] += 1;
+        }
+        assert!(seen.iter().all(|&n| n > 1000), "{seen:?}");
+    }
+
+    #[test]
+    fn a_parent_is_its_childrens_union_and_intersection() {
+        let grid = grid(6);
+        let pyramid = Pyramid::build(&RunTiles::build(&grid), [37, 29, 127]);
+        let top = pyramid.levels.last().unwrap();
+        assert_eq!((top.blocks_u, top.blocks.len()), (1, 1));
+        let union = (0..37)
+            .flat_map(|i| (0..29).map(move |j| (i, j)))
+            .fold(0, |m, (i, j)| m | grid_cells(&grid, i, j));
+        assert_eq!(top.blocks[0].occupied, union);
+        // The top block overhangs the frame, so no window is filled everywhere.
+        assert_eq!(top.blocks[0].filled, [0; 3]);
+    }
+
+    fn grid_cells(grid: &Occupancy, i: u32, j: u32) -> u64 {
+        grid.occupied_cells(i, j, 2)
+    }
+}

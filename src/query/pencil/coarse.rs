@@ -1,0 +1,634 @@
+//! Pencils answered by coarse rays ([`Method::Coarse`]).
+//!
+//! A pencil is the set of segments joining its two ends; its visibility is
+//! the share of those segments (uniform by area on both ends) that are free.
+//! Each end is cut into triangles (a polygon into its fan, a disk into a
+//! 16-gon of the same area), so a *sub-pencil* — a piece of one end against
+//! a piece of the other — is the convex bundle of segments between two
+//! triangles (or a point). Its segments at parameter t lie in the box
+//! `(1 − t)·box(from) + t·box(to)` of a direction frame, so a run of t maps
+//! to one [coarse ray](crate::query::coarse) of that frame (pieces grow with
+//! the bundle's footprint, each about twice as wide as the last).
+//!
+//! A sub-pencil is answered in the frame of the direction nearest to its
+//! axis: **free** when every one of its coarse rays is free (every segment
+//! passes through free voxels only), **blocked** when one of them is blocked
+//! (every column across the bundle is occupied within a window so short that
+//! no segment leaves its column there), and otherwise split in four (the end
+//! with the longer edge) until it stands for at most [`LEAF_SEGMENTS`] of the
+//! budget's S segments. Such a leaf draws that many segments (Sobol points on
+//! its two pieces) and answers them one by one, as [`Method::Samples`] would.
+//!
+//! **Error.** Free and blocked sub-pencils carry no sampling error; the leaves
+//! are strata of a stratified sample, each with its own variance (the
+//! Bernoulli variance of its draws; ¼ for a single draw), so the standard
+//! error is theirs alone and the interval uses the normal quantile. The
+//! `confidence` is the share of the pencil that coarse rays decided; the
+//! discretization term is measured on the leaves' segments only (their
+//! answers in the runner-up direction's grid), the part of the pencil that
+//! runs near geometry, so it costs a second look-up for those alone.
+//! Form factors come from the sub-pencils' centres (a midpoint rule), their
+//! errors from the visibility's.
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+use super::form_factor;
+use super::shape::Region;
+use super::{FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop, approximate, scramble_seed};
+use crate::encoding::Columns;
+use crate::frame::Frame;
+use crate::query::coarse::{CoarseRay, Pyramids, Verdict};
+use crate::query::{Checkpoint, Index, LocalSegment};
+
+/// How a pencil is answered.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// S sampled segments, each answered alone (the default: coarse rays
+    /// are not yet faster on every scene).
+    #[default]
+    Samples,
+    /// Coarse rays decide what they can; sampled leaves answer the rest.
+    Coarse,
+}
+
+/// What answering by coarse rays did, beside the answer.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
+pub struct CoarseReport {
+    /// Share of the pencil that coarse rays decided (free or blocked), in [0, 1].
+    pub confidence: f64,
+    /// Sub-pencils tested with coarse rays.
+    pub sub_pencils: u32,
+    /// Deepest refinement level reached (0: the whole pencil).
+    pub levels: u32,
+}
+
+/// A leaf stands for at most this many of the budget's segments.
+pub const LEAF_SEGMENTS: f64 = 2.0;
+
+/// Normal 97.5% quantile: the leaves are many strata, not 8 replicates.
+const Z_975: f64 = 1.959_964;
+
+/// Boxes within this many trims of an end on a surface leave out the
+/// surface's own voxels.
+const NEAR_ZONE: f64 = 2.0;
+
+/// Sub-pencils tested between two checkpoints.
+const CHECK_EVERY: u32 = 256;
+
+/// One end of a sub-pencil: a triangle, or a point (three equal corners).
+#[derive(Clone, Copy, Debug)]
+struct Piece {
+    corners: [DVec3; 3],
+}
+
+impl Piece {
+    fn point(p: DVec3) -> Self {
+        Self { corners: [p; 3] }
+    }
+
+    /// Longest edge (0 for a point).
+    fn size(&self) -> f64 {
+        let [a, b, c] = self.corners;
+        (a - b).length().max((b - c).length()).max((c - a).length())
+    }
+
+    fn centre(&self) -> DVec3 {
+        self.corners.iter().sum::<DVec3>() / 3.0
+    }
+
+    /// The four halves-by-edge (equal areas).
+    fn split(&self) -> [Piece; 4] {
+        let [a, b, c] = self.corners;
+        let (ab, bc, ca) = ((a + b) * 0.5, (b + c) * 0.5, (c + a) * 0.5);
+        [[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]].map(|corners| Piece { corners })
+    }
+
+    /// The point at unit-square `u`, uniform by area.
+    fn sample(&self, u: [f64; 2]) -> DVec3 {
+        let [a, b, c] = self.corners;
+        let s = u[0].sqrt();
+        a * (1.0 - s) + b * (s * (1.0 - u[1])) + c * (s * u[1])
+    }
+}
+
+/// A region's corners: a point, a polygon's vertices, or for a disk the
+/// regular octagon of the same area.
+fn outline(region: &Region) -> Vec<DVec3> {
+    match region {
+        Region::Point { position, .. } => vec![*position],
+        Region::Polygon { vertices, .. } => vertices.clone(),
+        Region::Disk {
+            centre,
+            radius,
+            basis: (x, y),
+            ..
+        } => {
+            const SIDES: u32 = 8;
+            let angle = std::f64::consts::TAU / f64::from(SIDES);
+            let r = radius * (std::f64::consts::PI / (0.5 * f64::from(SIDES) * angle.sin())).sqrt();
+            (0..SIDES)
+                .map(|k| {
+                    let a = angle * f64::from(k);
+                    *centre + (*x * a.cos() + *y * a.sin()) * r
+                })
+                .collect()
+        }
+    }
+}
+
+/// A region's outline as pieces (a point, or the fan of triangles from its
+/// first corner) with their shares of its area.
+fn pieces(outline: &[DVec3]) -> Vec<(Piece, f64)> {
+    let v0 = outline[0];
+    if outline.len() < 3 {
+        return vec![(Piece::point(v0), 1.0)];
+    }
+    let area = |k: usize| (outline[k] - v0).cross(outline[k + 1] - v0).length();
+    let total: f64 = (1..outline.len() - 1).map(area).sum();
+    (1..outline.len() - 1)
+        .map(|k| {
+            let corners = [v0, outline[k], outline[k + 1]];
+            (Piece { corners }, area(k) / total)
+        })
+        .collect()
+}
+
+/// A sub-pencil: a piece of each end, and its share of the pencil.
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    from: Piece,
+    to: Piece,
+    weight: f64,
+    level: u32,
+}
+
+/// Running sums of an estimate by coarse rays.
+#[derive(Default)]
+struct Tally {
+    /// Σ weight over the answered sub-pencils (1 but for rounding).
+    weight: f64,
+    visibility: f64,
+    variance: f64,
+    decided: f64,
+    changed: f64,
+    segments: u32,
+    sub_pencils: u32,
+    levels: u32,
+    leaves: u32,
+    /// Σ weight · kernel at the sub-pencils' centres, and weighted by visibility.
+    kernel: f64,
+    weighted_kernel: f64,
+}
+
+/// Pencils of one index, answered by coarse rays.
+pub struct CoarseAnswerer<'a, C> {
+    index: &'a Index<C>,
+    pyramids: &'a Pyramids,
+    /// Endpoint tolerance, voxel edges.
+    tolerance: f64,
+}
+
+impl<'a, C: Columns> CoarseAnswerer<'a, C> {
+    /// `pyramids` must be the index's ([`Pyramids::build`]).
+    pub fn new(index: &'a Index<C>, pyramids: &'a Pyramids, tolerance: f64) -> Self {
+        assert_eq!(
+            index.frames.len(),
+            pyramids.frames.len(),
+            "another index's pyramids"
+        );
+        Self {
+            index,
+            pyramids,
+            tolerance,
+        }
+    }
+
+    /// The pencil's answer, passing `checkpoint` every [`CHECK_EVERY`] sub-pencils.
+    pub fn estimate_until<K: Checkpoint>(
+        &self,
+        pencil: &Pencil,
+        checkpoint: &K,
+    ) -> Result<PencilAnswer, K::Stopped> {
+        let budget = f64::from(pencil.budget.max_segments());
+        let sampled = approximate(self.index, pencil, self.tolerance);
+        let normals = (pencil.from.normal(), pencil.to.normal());
+        let surfaces = [surface(&pencil.from), surface(&pencil.to)];
+        let outlines = [outline(&pencil.from), outline(&pencil.to)];
+        let to_pieces = pieces(&outlines[1]);
+        let mut stack: Vec<Node> = pieces(&outlines[0])
+            .into_iter()
+            .flat_map(|(from, a)| {
+                to_pieces.iter().map(move |&(to, b)| Node {
+                    from,
+                    to,
+                    weight: a * b,
+                    level: 1,
+                })
+            })
+            .collect();
+        let mut tally = Tally::default();
+        // The whole pencil first: when it is decided, so is every piece.
+        let whole = match stack.len() {
+            1 => None,
+            _ => {
+                tally.sub_pencils += 1;
+                Some(self.verdict(&outlines[0], &outlines[1], &surfaces))
+                    .filter(|&v| v != Verdict::Mixed)
+            }
+        };
+        while let Some(node) = stack.pop() {
+            if tally.sub_pencils % CHECK_EVERY == 0 {
+                checkpoint.check()?;
+            }
+            let points = node.from.size() == 0.0 && node.to.size() == 0.0;
+            let verdict = match (whole, points) {
+                (Some(decided), _) => decided,
+                (None, true) => Verdict::Mixed,
+                (None, false) => {
+                    tally.sub_pencils += 1;
+                    tally.levels = tally.levels.max(node.level);
+                    self.verdict(&node.from.corners, &node.to.corners, &surfaces)
+                }
+            };
+            let visible = match verdict {
+                Verdict::Free => 1.0,
+                Verdict::Blocked => 0.0,
+                Verdict::Mixed if !points && node.weight * budget > LEAF_SEGMENTS => {
+                    stack.extend(split(&node));
+                    continue;
+                }
+                Verdict::Mixed => {
+                    let draws = if points {
+                        1.0
+                    } else {
+                        (node.weight * budget).floor()
+                    };
+                    let leaf = self.leaf(
+                        &node,
+                        draws.max(1.0) as u32,
+                        pencil.seed,
+                        &sampled,
+                        &mut tally,
+                    );
+                    tally.leaves += 1;
+                    leaf
+                }
+            };
+            if verdict != Verdict::Mixed {
+                tally.decided += node.weight;
+            }
+            tally.weight += node.weight;
+            tally.visibility += node.weight * visible;
+            if let (Some(nx), Some(ny)) = normals {
+                let k =
+                    node.weight * form_factor::kernel(node.from.centre(), nx, node.to.centre(), ny);
+                tally.kernel += k;
+                tally.weighted_kernel += k * visible;
+            }
+        }
+        Ok(answer(pencil, &tally))
+    }
+
+    /// Draw `draws` segments between the node's pieces and answer each;
+    /// the node's mean visibility.
+    fn leaf(
+        &self,
+        node: &Node,
+        draws: u32,
+        seed: u32,
+        sampled: &impl Fn(&LocalSegment) -> SegmentAnswer,
+        tally: &mut Tally,
+    ) -> f64 {
+        let scramble = scramble_seed(seed, tally.leaves);
+        let (mut sum, mut changed) = (0.0, 0.0);
+        for i in 0..draws {
+            let [a, b, c, d] = sobol_burley::sample_4d(i, 0, scramble).map(f64::from);
+            let seg = LocalSegment {
+                p0: node.from.sample([a, b]),
+                p1: node.to.sample([c, d]),
+            };
+            let reply = sampled(&seg);
+            sum += reply.visibility;
+            changed += (reply.visibility - reply.alternative).abs();
+        }
+        let n = f64::from(draws);
+        let mean = sum / n;
+        let spread = match draws {
+            1 => 0.25,
+            _ => mean * (1.0 - mean) / (n - 1.0),
+        };
+        tally.variance += node.weight * node.weight * spread;
+        tally.changed += node.weight * changed / n;
+        tally.segments += draws;
+        mean
+    }
+
+    /// The node's coarse rays in the frame nearest to its axis; the boxes
+    /// near an end on a `surface` do not count the voxels it fills.
+    fn verdict(&self, from: &[DVec3], to: &[DVec3], surfaces: &[Option<Surface>; 2]) -> Verdict {
+        let centre = |points: &[DVec3]| points.iter().sum::<DVec3>() / points.len() as f64;
+        let axis = centre(to) - centre(from);
+        if !(axis.length_squared() > 0.0 && axis.is_finite()) {
+            return Verdict::Mixed;
+        }
+        let k = self.index.directions.nearest(axis);
+        let frame = &self.index.frames[k];
+        let (mut a, mut b) = (Corners::mapped(from, frame), Corners::mapped(to, frame));
+        let (a_all, b_all) = (a.all(), b.all());
+        let depths = a_all
+            .iter()
+            .flat_map(|p| b_all.iter().map(move |q| q.z - p.z));
+        let (near, far) = depths.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), dz| {
+            (lo.min(dz), hi.max(dz))
+        });
+        let tolerance = frame.slices_per_edge() * self.tolerance;
+        // Every segment must run the same way along the frame, longer than both trims.
+        let shortest = if near > 0.0 { near } else { -far };
+        let long_enough = shortest > 2.0 * tolerance; // false for NaN too
+        if !long_enough {
+            return Verdict::Mixed;
+        }
+        let slope = a_all
+            .iter()
+            .flat_map(|p| b_all.iter().map(move |q| *q - *p))
+            .map(|d| d.x.abs().max(d.y.abs()) / d.z.abs())
+            .fold(0.0, f64::max);
+        let window_slices = (1.0 / slope).min(f64::from(u32::MAX)) as u32;
+        let margin = self.tolerance * frame.voxel.max_element();
+        let centres = [centre(from), centre(to)].map(|c| frame.to_voxel(c));
+        let mut planes =
+            [0, 1].map(|e| surfaces[e].and_then(|s| s.plane(frame, centres[1 - e], margin)));
+        // Pieces grow from the smaller end.
+        if lateral(b.bounds()) < lateral(a.bounds()) {
+            std::mem::swap(&mut a, &mut b);
+            planes.swap(0, 1);
+        }
+        let trim = tolerance / shortest;
+        let near = NEAR_ZONE * trim;
+        let bundle = Bundle {
+            from: a.bounds(),
+            to: b.bounds(),
+        };
+        let (pyramid, columns) = (&self.pyramids.frames[k], &self.index.columns[k]);
+        let mut all_free = true;
+        for (t, ray) in bundle.coarse_rays(trim, 1.0 - trim) {
+            let plane = match t {
+                [t0, _] if t0 < near => planes[0].as_ref(),
+                [_, t1] if t1 > 1.0 - near => planes[1].as_ref(),
+                _ => None,
+            };
+            let verdict = match plane {
+                Some(plane) => {
+                    pyramid.verdict_near(columns, &ray, window_slices, |i, j| plane.counted(i, j))
+                }
+                None => pyramid.verdict(columns, &ray, window_slices),
+            };
+            match verdict {
+                Verdict::Blocked => return Verdict::Blocked,
+                Verdict::Mixed => all_free = false,
+                Verdict::Free => {}
+            }
+        }
+        match all_free {
+            true => Verdict::Free,
+            false => Verdict::Mixed,
+        }
+    }
+}
+
+/// The node's four children: the end with the longer edge split.
+fn split(node: &Node) -> [Node; 4] {
+    let level = node.level + 1;
+    let weight = node.weight / 4.0;
+    if node.from.size() >= node.to.size() {
+        node.from.split().map(|from| Node {
+            from,
+            weight,
+            level,
+            ..*node
+        })
+    } else {
+        node.to.split().map(|to| Node {
+            to,
+            weight,
+            level,
+            ..*node
+        })
+    }
+}
+
+/// A pencil end's surface: a point of it and its unit normal (local).
+#[derive(Clone, Copy, Debug)]
+struct Surface {
+    point: DVec3,
+    normal: DVec3,
+}
+
+/// The surface a region lies on, if its normal is known.
+fn surface(region: &Region) -> Option<Surface> {
+    let point = match region {
+        Region::Point { position, .. } => *position,
+        Region::Polygon { vertices, .. } => vertices[0],
+        Region::Disk { centre, .. } => *centre,
+    };
+    region.normal().map(|normal| Surface { point, normal })
+}
+
+/// A surface's plane in a frame's voxel coordinates: `m·q − offset` is
+/// the signed distance of voxel point q from it (local units), positive on
+/// the side the pencil leaves to, less the margin: voxels with no corner
+/// more than the margin in front of the plane are the surface's own.
+struct Plane {
+    m: DVec3,
+    offset: f64,
+}
+
+impl Surface {
+    /// The plane in `frame`, facing `towards` (voxel coordinates); `None`
+    /// when that point is on the plane.
+    fn plane(&self, frame: &Frame, towards: DVec3, margin: f64) -> Option<Plane> {
+        let n = self.normal;
+        let m = DVec3::new(n.dot(frame.u), n.dot(frame.v), n.dot(frame.w)) * frame.voxel;
+        let offset = m.dot(frame.to_voxel(self.point));
+        let sign = match m.dot(towards) - offset {
+            d if d > 0.0 => 1.0,
+            d if d < 0.0 => -1.0,
+            _ => return None,
+        };
+        Some(Plane {
+            m: m * sign,
+            offset: offset * sign + margin,
+        })
+    }
+}
+
+impl Plane {
+    /// The slices of column (i, j) whose voxels reach in front of the plane
+    /// by more than the margin.
+    fn counted(&self, i: u32, j: u32) -> [i64; 2] {
+        let m = self.m;
+        let lateral = m.x * f64::from(i) + m.x.max(0.0) + m.y * f64::from(j) + m.y.max(0.0);
+        // Voxel s counts when m.z·s > r.
+        let r = self.offset - lateral - m.z.max(0.0);
+        let clamp = |x: f64| x.clamp(-1e9, 1e9) as i64;
+        match m.z {
+            z if z > 0.0 => [clamp((r / z).floor()) + 1, i64::MAX],
+            z if z < 0.0 => [i64::MIN, clamp((r / z).ceil()) - 1],
+            _ if r < 0.0 => [i64::MIN, i64::MAX],
+            _ => [1, 0],
+        }
+    }
+}
+
+/// Lowest and highest corner of points, in voxel coordinates.
+type Bounds = [DVec3; 2];
+
+/// Most corners of a pencil end: a polygon's.
+const MAX_CORNERS: usize = super::shape::MAX_VERTICES;
+
+/// An end's corners in a frame's voxel coordinates.
+struct Corners {
+    points: [DVec3; MAX_CORNERS],
+    len: usize,
+}
+
+impl Corners {
+    fn mapped(points: &[DVec3], frame: &Frame) -> Self {
+        let mut mapped = [DVec3::ZERO; MAX_CORNERS];
+        for (m, p) in mapped.iter_mut().zip(points) {
+            *m = frame.to_voxel(*p);
+        }
+        Self {
+            points: mapped,
+            len: points.len().min(MAX_CORNERS),
+        }
+    }
+
+    fn all(&self) -> &[DVec3] {
+        &self.points[..self.len]
+    }
+
+    fn bounds(&self) -> Bounds {
+        let all = self.all();
+        let lo = all.iter().fold(DVec3::INFINITY, |m, p| m.min(*p));
+        let hi = all.iter().fold(DVec3::NEG_INFINITY, |m, p| m.max(*p));
+        [lo, hi]
+    }
+}
+
+/// The wider side of a box's image.
+fn lateral([lo, hi]: Bounds) -> f64 {
+    (hi.x - lo.x).max(hi.y - lo.y)
+}
+
+/// The segments between two boxes: at parameter t they lie in
+/// `(1 − t)·from + t·to`.
+struct Bundle {
+    from: Bounds,
+    to: Bounds,
+}
+
+impl Bundle {
+    fn at(&self, t: f64) -> Bounds {
+        let lerp = |a: DVec3, b: DVec3| a + (b - a) * t;
+        [
+            lerp(self.from[0], self.to[0]),
+            lerp(self.from[1], self.to[1]),
+        ]
+    }
+
+    /// Coarse rays over t ∈ [t0, t1], each with its piece of t: each piece
+    /// at most twice as wide (in pixels) as where it starts, or one pixel.
+    fn coarse_rays(&self, t0: f64, t1: f64) -> impl Iterator<Item = ([f64; 2], CoarseRay)> + '_ {
+        // Per image axis, how fast the hull of a piece widens with its length.
+        let growth = |axis: usize| {
+            let high = (self.to[1][axis] - self.from[1][axis]).max(0.0);
+            let low = (self.to[0][axis] - self.from[0][axis]).min(0.0);
+            high - low
+        };
+        let rates = [growth(0), growth(1)];
+        let mut start = t0;
+        std::iter::from_fn(move || {
+            if start >= t1 {
+                return None;
+            }
+            let [lo, hi] = self.at(start);
+            let widths = [hi.x - lo.x, hi.y - lo.y];
+            let limit = (2.0 * widths[0].max(widths[1])).max(1.0);
+            let step = (0..2)
+                .filter(|&a| rates[a] > 0.0)
+                .map(|a| (limit - widths[a]) / rates[a])
+                .fold(f64::INFINITY, f64::min);
+            let end = (start + step).min(t1);
+            let ([a0, a1], [b0, b1]) = (self.at(start), self.at(end));
+            let (lo, hi) = (a0.min(b0), a1.max(b1));
+            let piece = [start, end];
+            start = if end > start { end } else { t1 };
+            let cells = |l: f64, h: f64| [l.floor() as i64, h.floor() as i64];
+            let ray = CoarseRay {
+                i: cells(lo.x, hi.x),
+                j: cells(lo.y, hi.y),
+                s: cells(lo.z, hi.z),
+            };
+            Some((piece, ray))
+        })
+    }
+}
+
+/// The answer from the tally.
+fn answer(pencil: &Pencil, tally: &Tally) -> PencilAnswer {
+    // Shares of the weight answered, so that a pencil all free is exactly 1.
+    let share = |x: f64| (x / tally.weight).clamp(0.0, 1.0);
+    let visibility = share(tally.visibility);
+    let std_error = tally.variance.sqrt();
+    let ci = |widen: f64| {
+        [
+            (visibility - Z_975 * std_error - widen).max(0.0),
+            (visibility + Z_975 * std_error + widen).min(1.0),
+        ]
+    };
+    PencilAnswer {
+        visibility,
+        segments: tally.segments,
+        std_error,
+        ci95: ci(0.0),
+        discretization: tally.changed,
+        ci95_with_discretization: ci(tally.changed),
+        stop: Stop::Samples,
+        form_factors: form_factors(pencil, tally, std_error),
+        coarse: Some(CoarseReport {
+            confidence: share(tally.decided),
+            sub_pencils: tally.sub_pencils,
+            levels: tally.levels,
+        }),
+    }
+}
+
+/// Form factors by the midpoint rule over the sub-pencils (the closed form
+/// for the unoccluded factor from a point).
+fn form_factors(pencil: &Pencil, tally: &Tally, std_error: f64) -> Option<FormFactors> {
+    let (Some(nx), Some(_)) = (pencil.from.normal(), pencil.to.normal()) else {
+        return None;
+    };
+    let unoccluded = match pencil.from {
+        Region::Point { position, .. } => {
+            form_factor::point_to_polygon(position, nx, &pencil.to.outline())
+        }
+        _ => pencil.to.area() * tally.kernel,
+    };
+    let ratio = match tally.kernel > 0.0 {
+        true => tally.weighted_kernel / tally.kernel,
+        false => 1.0,
+    };
+    Some(FormFactors {
+        unoccluded,
+        unoccluded_std_error: 0.0,
+        weighted: unoccluded * ratio,
+        weighted_std_error: unoccluded * std_error,
+    })
+}
