@@ -536,6 +536,7 @@ fn assert_same_answer(got: &PencilAnswer, want: &PencilAnswer) {
         close(g.unoccluded, w.unoccluded) && close(g.weighted, w.weighted),
         "{g:?} vs {w:?}"
     );
+    assert_eq!(got.coarse, want.coarse);
 }
 
 #[test]
@@ -550,11 +551,21 @@ fn pencils_equal_the_library() {
         pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
     });
     let exact = pencil::answer_all(&pencils, index.origin, |_| pencil::exact(&reference));
-    for (is_exact, expected) in [(false, approximate), (true, exact)] {
-        let got = server
-            .client
-            .pencils("pinetree", &pencils, is_exact)
-            .unwrap();
+    let coarse: Vec<PencilQuery> = pencils
+        .iter()
+        .map(|q| PencilQuery {
+            method: Some(pencil::Method::Coarse),
+            ..q.clone()
+        })
+        .collect();
+    let by_coarse_rays =
+        pencil::approximate_all(index, archive.pyramids(), &coarse, DEFAULT_ENDPOINT_TOLERANCE);
+    for (queries, is_exact, expected) in [
+        (&pencils, false, approximate),
+        (&pencils, true, exact),
+        (&coarse, false, by_coarse_rays),
+    ] {
+        let got = server.client.pencils("pinetree", queries, is_exact).unwrap();
         assert_eq!(got.len(), expected.len());
         for (g, e) in got.iter().zip(&expected) {
             match (g, e) {
