@@ -564,6 +564,19 @@ fn coarse_rays_draw_at_most_the_budget() {
         assert!(a.segments <= samples, "{samples}: {a:?}");
         assert!(a.segments > 0, "{samples}: the edge is sampled: {a:?}");
     }
+    // A tolerance budget refines as its maximum does and says whether the
+    // interval met the tolerance.
+    for (tolerance, stop) in [(0.5, Stop::ToleranceMet), (1e-9, Stop::MaxSamples)] {
+        let q = PencilQuery {
+            samples: None,
+            tolerance: Some(tolerance),
+            max_samples: Some(256),
+            ..query(below(), light(), 1)
+        };
+        let a = coarse(&index, &q);
+        assert_eq!(a.stop, stop, "{a:?}");
+        assert!(a.segments <= 256, "{a:?}");
+    }
 }
 
 /// A cancelled batch answered by coarse rays stops too.

@@ -558,14 +558,21 @@ fn pencils_equal_the_library() {
             ..q.clone()
         })
         .collect();
-    let by_coarse_rays =
-        pencil::approximate_all(index, archive.pyramids(), &coarse, DEFAULT_ENDPOINT_TOLERANCE);
+    let by_coarse_rays = pencil::approximate_all(
+        index,
+        archive.pyramids(),
+        &coarse,
+        DEFAULT_ENDPOINT_TOLERANCE,
+    );
     for (queries, is_exact, expected) in [
         (&pencils, false, approximate),
         (&pencils, true, exact),
         (&coarse, false, by_coarse_rays),
     ] {
-        let got = server.client.pencils("pinetree", queries, is_exact).unwrap();
+        let got = server
+            .client
+            .pencils("pinetree", queries, is_exact)
+            .unwrap();
         assert_eq!(got.len(), expected.len());
         for (g, e) in got.iter().zip(&expected) {
             match (g, e) {

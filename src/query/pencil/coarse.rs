@@ -19,6 +19,10 @@
 //! budget's S segments. Such a leaf draws that many segments (Sobol points on
 //! its two pieces) and answers them one by one, as [`Method::Samples`] would.
 //!
+//! **Budgets.** S is the budget's sample count, or a tolerance budget's
+//! maximum: refinement is by the sample budget alone, and a tolerance
+//! budget reports whether the final interval met it.
+//!
 //! **Error.** Free and blocked sub-pencils carry no sampling error; the leaves
 //! are strata of a stratified sample, each with its own variance (the
 //! Bernoulli variance of its draws; ¼ for a single draw), so the standard
@@ -35,7 +39,9 @@ use serde::{Deserialize, Serialize};
 
 use super::form_factor;
 use super::shape::Region;
-use super::{FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop, approximate, scramble_seed};
+use super::{
+    Budget, FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop, approximate, scramble_seed,
+};
 use crate::encoding::Columns;
 use crate::frame::Frame;
 use crate::query::coarse::{CoarseRay, Pyramids, Verdict};
@@ -599,7 +605,13 @@ fn answer(pencil: &Pencil, tally: &Tally) -> PencilAnswer {
         ci95: ci(0.0),
         discretization: tally.changed,
         ci95_with_discretization: ci(tally.changed),
-        stop: Stop::Samples,
+        stop: match pencil.budget {
+            Budget::Samples(_) => Stop::Samples,
+            Budget::Tolerance { half_width, .. } if Z_975 * std_error <= half_width => {
+                Stop::ToleranceMet
+            }
+            Budget::Tolerance { .. } => Stop::MaxSamples,
+        },
         form_factors: form_factors(pencil, tally, std_error),
         coarse: Some(CoarseReport {
             confidence: share(tally.decided),
