@@ -10,7 +10,11 @@
 //!   direction, on the run-tile index at the default sizing, one thread;
 //! * `pencil/S` — the pencil estimator's own cost (Sobol sampling, region
 //!   mapping, replicate sums, interval) with a trivial segment oracle, so
-//!   what is left in a real pencil is the segment queries.
+//!   what is left in a real pencil is the segment queries;
+//! * `pencils/<method>` — 256 point → light pencils at S = 64 from lit
+//!   surface points to the light under the scene's top, answered by samples
+//!   and by coarse rays on the run-tile index at the default sizing, one
+//!   thread (the pyramids built once, outside the timing).
 //!
 //! Run with `cargo bench --bench micro`; the scene is the sample `5trees`,
 //! built in memory.
@@ -23,10 +27,13 @@ use glam::DVec3;
 use qvis::direction::DirectionSet;
 use qvis::encoding::{Codec, Columns, EncodingKind, FrameColumns, RunTiles};
 use qvis::frame::{Frame, FrameSizing};
+use qvis::query::coarse::Pyramids;
 use qvis::query::pencil::shape::Shape;
-use qvis::query::pencil::{PencilQuery, SegmentAnswer};
+use qvis::query::pencil::{self, Method, PencilQuery, SegmentAnswer};
 use qvis::query::per_segment;
-use qvis::query::{Answerer, DirectionMode, Index, Never, QueryOptions, Variant};
+use qvis::query::{
+    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Index, Never, QueryOptions, Variant,
+};
 use qvis::scene::{LoadStats, Scene, samples};
 use qvis::slice::{SliceRule, cpu};
 use qvis::workload;
@@ -126,6 +133,44 @@ fn batch(c: &mut Criterion) {
     group.finish();
 }
 
+fn pencils(c: &mut Criterion) {
+    let scene = five_trees();
+    let index = Index::build_with(
+        &scene,
+        DirectionSet::new(13).expect("valid resolution"),
+        FrameSizing::default_for(&scene),
+        SliceRule::Sampled,
+    )
+    .map_columns(RunTiles::build);
+    let pyramids = Pyramids::build(&index);
+    let light = workload::AreaLight::overhead(&scene.local_bounds);
+    let queries = workload::pencils(&scene, &light, workload::PencilEnds::Point, 256, 64, 1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a thread pool");
+    let mut group = c.benchmark_group("pencils");
+    group.throughput(Throughput::Elements(queries.len() as u64));
+    for method in [Method::Samples, Method::Coarse] {
+        let asked: Vec<PencilQuery> = queries
+            .iter()
+            .map(|q| PencilQuery {
+                method: Some(method),
+                ..q.clone()
+            })
+            .collect();
+        let name = format!("{method:?}").to_lowercase();
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                pool.install(|| {
+                    pencil::approximate_all(&index, &pyramids, &asked, DEFAULT_ENDPOINT_TOLERANCE)
+                })
+            })
+        });
+    }
+    group.finish();
+}
+
 fn pencil(c: &mut Criterion) {
     let mut group = c.benchmark_group("pencil");
     for samples in [16u32, 64, 256] {
@@ -165,6 +210,6 @@ criterion_group! {
     config = Criterion::default()
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
-    targets = mapping, columns, batch, pencil
+    targets = mapping, columns, batch, pencil, pencils
 }
 criterion_main!(benches);
