@@ -1,7 +1,7 @@
 //! Soft shadows of `5trees` under an area light, through the pencil endpoint.
 //!
 //! ```text
-//! cargo run --release --example render -- [--width 320 --height 240 --samples 64 --out results/render]
+//! cargo run --release --example render -- [--width 320 --height 240 --samples 64 --method samples|coarse --out results/render]
 //! ```
 //!
 //! A pinhole camera finds each pixel's primary hit with the exact reference's
@@ -30,7 +30,7 @@ use qvis::client::Client;
 use qvis::query::Never;
 use qvis::query::pencil::form_factor::point_to_polygon;
 use qvis::query::pencil::shape::Shape;
-use qvis::query::pencil::{PencilAnswer, PencilQuery};
+use qvis::query::pencil::{Method, PencilAnswer, PencilQuery};
 use qvis::reference::Reference;
 use qvis::render::{self, Camera};
 use qvis::scene::Scene;
@@ -61,6 +61,9 @@ struct Args {
     /// Pencils per request (the server's default limit is 4096).
     #[arg(long, default_value_t = 4096)]
     batch: usize,
+    /// How qvis answers each pencil: by samples or by coarse rays.
+    #[arg(long, value_enum, default_value_t = Method::Samples)]
+    method: Method,
 }
 
 /// The area light: a 6 m square 18 m up over the scene's left side, so the
@@ -120,7 +123,7 @@ fn main() -> Result<()> {
         .collect();
     let pencils: Vec<PencilQuery> = shaded
         .iter()
-        .map(|&(k, h)| pencil_of(h, k as u32, args.samples))
+        .map(|&(k, h)| pencil_of(h, k as u32, args.samples, args.method))
         .collect();
     println!(
         "primary hits: {:.3} s for {} pixels, {} pencils of {} segments",
@@ -221,7 +224,7 @@ fn light_polygon() -> [DVec3; 4] {
 
 /// One pencil from a hit to the light; the pixel index seeds its samples, so
 /// both passes draw the same segments.
-fn pencil_of(hit: &Hit, seed: u32, samples: u32) -> PencilQuery {
+fn pencil_of(hit: &Hit, seed: u32, samples: u32, method: Method) -> PencilQuery {
     PencilQuery {
         from: Shape::Point {
             position: (hit.position + hit.normal * 1e-3).to_array(),
@@ -237,7 +240,7 @@ fn pencil_of(hit: &Hit, seed: u32, samples: u32) -> PencilQuery {
         seed,
         directions: Default::default(),
         variant: None,
-        method: None,
+        method: Some(method),
     }
 }
 

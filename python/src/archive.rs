@@ -129,10 +129,10 @@ impl Archive {
     }
 
     /// Answer pencil queries: a list of dicts as the HTTP API's `pencils`
-    /// (`{"from": {...}, "to": {...}, "samples": 64}`), a list of dicts back
-    /// as its `answers` (visibility, std_error, ci95, ..., or `{"error":
-    /// ...}` for a refused pencil). Raises `ValueError` for a query that is
-    /// not one.
+    /// (`{"from": {...}, "to": {...}, "samples": 64}`, `"method": "coarse"`
+    /// for coarse rays), a list of dicts back as its `answers` (visibility,
+    /// std_error, ci95, ..., or `{"error": ...}` for a refused pencil).
+    /// Raises `ValueError` for a query that is not one.
     #[pyo3(signature = (queries, *, tolerance = DEFAULT_ENDPOINT_TOLERANCE, threads = None))]
     fn pencils<'py>(
         &self,
@@ -148,9 +148,7 @@ impl Archive {
             archive.verify_all().map_err(errors::archive)?;
             let index = archive.index();
             let answer_all = || {
-                pencil::answer_all(&queries, index.origin, |p| {
-                    pencil::approximate(index, p, tolerance)
-                })
+                pencil::approximate_all(index, archive.pyramids(), &queries, tolerance)
             };
             Ok::<_, PyErr>(match pool(threads)? {
                 Some(pool) => pool.install(answer_all),

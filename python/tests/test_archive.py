@@ -63,6 +63,20 @@ def test_pencils_equal_the_cli(qvis_bin, archive_path, archive):
     assert 0 < answers[0]["visibility"] < 1 and "ci95" in answers[0]
 
 
+def test_coarse_pencils_equal_the_cli(qvis_bin, archive_path, archive):
+    path = REPO / "proto" / "examples" / "pencils.json"
+    printed = subprocess.run(
+        [str(qvis_bin), "query", str(archive_path), "--pencils", str(path), "--method", "coarse"],
+        check=True,
+        capture_output=True,
+    ).stdout
+    expected = [entry["answer"] for entry in json.loads(printed)]
+    queries = [dict(q, method="coarse") for q in json.loads(path.read_text())]
+    answers = archive.pencils(queries)
+    assert answers == expected
+    assert all(0 <= a["coarse"]["confidence"] <= 1 for a in answers)
+
+
 def test_every_form_gives_the_same_answers(archive, segments):
     expected = archive.occluded(segments)
     p0, p1 = segments[:, :3], segments[:, 3:]

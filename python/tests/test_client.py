@@ -61,6 +61,8 @@ def test_pencils_equal_the_archive(server, five_trees):
     archive, _ = five_trees
     queries = json.loads((REPO / "proto" / "examples" / "pencils.json").read_text())
     assert server.client.pencils("5trees", queries) == archive.pencils(queries)
+    coarse = [dict(q, method="coarse") for q in queries]
+    assert server.client.pencils("5trees", coarse) == archive.pencils(coarse)
     exact = server.client.pencils("5trees", queries[:1], exact=True)
     assert 0 <= exact[0]["visibility"] <= 1
 
