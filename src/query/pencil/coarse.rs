@@ -55,6 +55,16 @@ pub enum Method {
     Coarse,
 }
 
+impl Method {
+    /// The name on the wire and in the CLI.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Samples => "samples",
+            Self::Coarse => "coarse",
+        }
+    }
+}
+
 /// What answering by coarse rays did, beside the answer.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
