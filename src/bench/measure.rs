@@ -13,6 +13,7 @@ use std::time::Instant;
 use rayon::ThreadPool;
 
 use super::run::Caster;
+use crate::query::coarse::Pyramids;
 use crate::query::pencil::PencilAnswer;
 use crate::query::{Answerer, ClassCounts, LocalSegment, Never, per_segment};
 use crate::stats::Confusion;
@@ -314,6 +315,32 @@ impl PencilError {
         e.coverage_widened /= n;
         e.discretization /= n;
         e
+    }
+}
+
+/// What coarse rays did over a row's pencils, and what they needed.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CoarseFigures {
+    /// Mean share of a pencil that coarse rays decided
+    /// ([`crate::query::pencil::CoarseReport::confidence`]): the rest was sampled.
+    pub confidence: f64,
+    /// Bytes of the configuration's pyramids, built in memory beside the
+    /// mapped archive (not part of its file).
+    pub pyramid_bytes: usize,
+}
+
+impl CoarseFigures {
+    /// The mean confidence of `answers` (those answered by coarse rays) and
+    /// the size of `pyramids`.
+    pub fn of(answers: &[PencilAnswer], pyramids: &Pyramids) -> Self {
+        let confidences: Vec<f64> = answers
+            .iter()
+            .filter_map(|a| Some(a.coarse?.confidence))
+            .collect();
+        Self {
+            confidence: confidences.iter().sum::<f64>() / confidences.len().max(1) as f64,
+            pyramid_bytes: pyramids.size_bytes(),
+        }
     }
 }
 

@@ -10,12 +10,15 @@
 //! archive and opened (what the server serves, read in place from the mapped
 //! file), and each query is measured against it ([`run::measure_config`]):
 //! from the columns alone, or in a [`crate::query::Mode`] over the proof
-//! layers (built only where a mode is asked).
+//! layers (built only where a mode is asked). The columns' pencils are
+//! answered twice, by samples and by coarse rays (over pyramids built once
+//! per configuration), each beside the exact reference on the same samples.
 //!
 //! * [`config`] — what is swept ([`Config`] = build × query, [`Sweep`]);
 //! * [`measure`] — one function per measurement (median timing on one and
 //!   all threads, segment confusion via [`crate::stats::Confusion`], pencil
-//!   error and coverage, resident memory, machine, date);
+//!   error and coverage, coarse rays' confidence, resident memory, machine,
+//!   date);
 //! * [`run`] — the per-scene driver and the workloads;
 //! * [`report`] — [`Row`], `bench.csv`, `summary.md`, Pareto fronts;
 //! * [`plot`] — the SVG plots;

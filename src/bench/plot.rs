@@ -11,6 +11,7 @@ use plotters::prelude::*;
 
 use super::BenchError;
 use super::report::{Measured, Row};
+use crate::query::pencil::Method;
 
 type PlotResult = Result<(), Box<dyn std::error::Error + Send + Sync>>;
 
@@ -55,6 +56,8 @@ enum Mark {
     Line(RGBColor),
     /// A dot: qvis configurations.
     Dot(RGBColor),
+    /// A triangle: qvis configurations answering pencils by coarse rays.
+    Triangle(RGBColor),
 }
 
 /// Draw the key in `area`: the marks first, then one line per configuration.
@@ -82,6 +85,7 @@ where
                 ))?;
             }
             Mark::Dot(c) => area.draw(&Circle::new((24, y + 6), 4, c.filled()))?,
+            Mark::Triangle(c) => area.draw(&TriangleMarker::new((24, y + 6), 5, c.filled()))?,
         }
         area.draw(&Text::new(text.clone(), (46, y), font.clone()))?;
         y += 18;
@@ -187,9 +191,9 @@ fn draw_segments(rows: &[&Row], path: &Path) -> PlotResult {
 }
 
 /// Pencils per second (all threads, log scale) against the mean absolute
-/// error, one colour per sample count, the exact reference's speed at each
-/// count as a dashed line of the same colour (a cross at its own sampling
-/// error).
+/// error, one colour per sample count, dots by samples and triangles by
+/// coarse rays, the exact reference's speed at each count as a dashed line
+/// of the same colour (a cross at its own sampling error).
 pub fn pencils(rows: &[&Row], path: &Path) -> Result<(), BenchError> {
     draw_pencils(rows, path).map_err(plot_error(path))
 }
@@ -199,7 +203,7 @@ fn draw_pencils(rows: &[&Row], path: &Path) -> PlotResult {
     let pen: Vec<(&Row, u32, f64)> = rows
         .iter()
         .filter_map(|r| match r.measured {
-            Measured::Pencils { samples, error } => Some((*r, samples, error.mean_absolute)),
+            Measured::Pencils { samples, error, .. } => Some((*r, samples, error.mean_absolute)),
             Measured::Segments { .. } => None,
         })
         .collect();
@@ -251,16 +255,27 @@ fn draw_pencils(rows: &[&Row], path: &Path) -> PlotResult {
             )))?;
             marks.push((format!("exact (obvhs), S = {s}"), Mark::Line(colour)));
         }
-        chart.draw_series(
+        let of = |method| {
             pen.iter()
-                .filter(|p| p.1 == s && p.0.config.is_some())
-                .map(|p| {
-                    EmptyElement::at((p.2, p.0.speed.all))
-                        + Circle::new((0, 0), 4, colour.filled())
-                        + Text::new(number(&key, p.0).to_string(), (5, -14), ("sans-serif", 12))
-                }),
-        )?;
+                .filter(move |p| p.1 == s && p.0.config.is_some() && p.0.method() == Some(method))
+        };
+        let label = |p: &(&Row, u32, f64)| {
+            Text::new(number(&key, p.0).to_string(), (5, -14), ("sans-serif", 12))
+        };
+        chart.draw_series(of(Method::Samples).map(|p| {
+            EmptyElement::at((p.2, p.0.speed.all))
+                + Circle::new((0, 0), 4, colour.filled())
+                + label(p)
+        }))?;
+        chart.draw_series(of(Method::Coarse).map(|p| {
+            EmptyElement::at((p.2, p.0.speed.all))
+                + TriangleMarker::new((0, 0), 5, colour.filled())
+                + label(p)
+        }))?;
         marks.push((format!("qvis, S = {s}"), Mark::Dot(colour)));
+        if of(Method::Coarse).next().is_some() {
+            marks.push((format!("qvis coarse rays, S = {s}"), Mark::Triangle(colour)));
+        }
     }
     draw_key(&side, &marks, &key)?;
     root.present()?;

@@ -1,13 +1,14 @@
 //! Rows of results and what is written from them: `bench.csv` (every
 //! figure, one row per scene × configuration × workload or pencil sample
-//! count) and `summary.md` (Markdown tables and Pareto fronts), both made
-//! from the rows alone so that the two can never disagree.
+//! count and method) and `summary.md` (Markdown tables and Pareto fronts),
+//! both made from the rows alone so that the two can never disagree.
 
 use std::fmt::Write as _;
 
 use super::config::{Config, QueryConfig};
-use super::measure::{Machine, PencilError, Speed, Versus};
+use super::measure::{CoarseFigures, Machine, PencilError, Speed, Versus};
 use crate::query::ClassCounts;
+use crate::query::pencil::Method;
 use crate::stats::Confusion;
 
 /// What one build cost and produced.
@@ -50,6 +51,9 @@ pub enum Measured {
         samples: u32,
         /// The error against the dense answer.
         error: PencilError,
+        /// Answered by coarse rays: what they did. `None`: by the S samples
+        /// alone, as the exact reference answers.
+        coarse: Option<CoarseFigures>,
     },
 }
 
@@ -95,11 +99,46 @@ impl Row {
             .map_or_else(|| EXACT.to_owned(), |(c, _)| c.to_string())
     }
 
-    /// "uniform", "shadow", ... or "pencils S=64".
+    /// "uniform", "shadow", ... or "pencils S=64", "pencils S=64 coarse".
     pub fn workload(&self) -> String {
+        format!("{}{}", self.exact_workload(), self.by_coarse())
+    }
+
+    /// " coarse" for a pencil row answered by coarse rays, else nothing:
+    /// the default method goes unnamed, as in the reports before coarse rays.
+    fn by_coarse(&self) -> String {
+        match self.method() {
+            Some(Method::Coarse) => format!(" {}", Method::Coarse.name()),
+            _ => String::new(),
+        }
+    }
+
+    /// The workload of the exact reference's row on the same items: the
+    /// [`Row::workload`] but for the method, since the exact reference
+    /// answers a pencil's S samples whichever method the row used.
+    pub fn exact_workload(&self) -> String {
         match self.measured {
             Measured::Segments { workload, .. } => workload.to_owned(),
             Measured::Pencils { samples, .. } => format!("pencils S={samples}"),
+        }
+    }
+
+    /// How the pencils were answered, for a pencil row.
+    pub fn method(&self) -> Option<Method> {
+        match self.measured {
+            Measured::Pencils {
+                coarse: Some(_), ..
+            } => Some(Method::Coarse),
+            Measured::Pencils { coarse: None, .. } => Some(Method::Samples),
+            Measured::Segments { .. } => None,
+        }
+    }
+
+    /// What coarse rays did, for a pencil row answered by them.
+    pub fn coarse(&self) -> Option<CoarseFigures> {
+        match self.measured {
+            Measured::Pencils { coarse, .. } => coarse,
+            Measured::Segments { .. } => None,
         }
     }
 
@@ -114,7 +153,7 @@ impl Row {
     /// The sample count and error, for a pencil row.
     pub fn pencil_error(&self) -> Option<(u32, PencilError)> {
         match self.measured {
-            Measured::Pencils { samples, error } => Some((samples, error)),
+            Measured::Pencils { samples, error, .. } => Some((samples, error)),
             Measured::Segments { .. } => None,
         }
     }
@@ -135,6 +174,7 @@ impl Row {
         let build = self.config.map(|(_, b)| b);
         let confusion = self.confusion();
         let pencil = self.pencil_error();
+        let coarse = self.coarse();
         let ratio = self.speed.ratio(&self.exact);
         let per_segment = self.per_segment;
         let embree = self.embree;
@@ -198,6 +238,7 @@ impl Row {
             ),
             ("workload", self.workload()),
             ("samples", opt(pencil.map(|(s, _)| s.to_string()))),
+            ("method", opt(self.method().map(|m| m.name().to_owned()))),
             ("items", self.items.to_string()),
             ("threads", self.threads.to_string()),
             ("per_s_1_thread", num(self.speed.single)),
@@ -264,6 +305,11 @@ impl Row {
             (
                 "discretization",
                 opt(pencil.map(|(_, e)| num(e.discretization))),
+            ),
+            ("confidence", opt(coarse.map(|c| num(c.confidence)))),
+            (
+                "pyramid_bytes",
+                opt(coarse.map(|c| c.pyramid_bytes.to_string())),
             ),
             ("rss_bytes", self.resident_bytes.to_string()),
         ]
@@ -400,6 +446,7 @@ pub fn summary(rows: &[Row], ctx: &Context<'_>) -> String {
         modes_table(&mut out, &of_scene);
         casters_table(&mut out, &of_scene);
         pencils_table(&mut out, &of_scene);
+        coarse_table(&mut out, &of_scene);
         fronts(&mut out, &of_scene);
     }
     out
@@ -631,8 +678,9 @@ fn pencils_table(out: &mut String, rows: &[&Row]) {
     }
     let workloads = distinct(&pen, |r| r.workload());
     out.push_str(
-        "### Pencils\n\nPer sample count S: pencils/s on all threads (× exact) · mean absolute / \
-         RMS error · 95% interval coverage % (plain / widened by the discretization term).\n\n",
+        "### Pencils\n\nPer sample count S, by samples and by coarse rays (`coarse`): pencils/s \
+         on all threads (× exact) · mean absolute / RMS error · 95% interval coverage % (plain / \
+         widened by the discretization term).\n\n",
     );
     let mut header = vec!["config".to_owned()];
     header.extend(workloads.iter().cloned());
@@ -663,9 +711,85 @@ fn pencils_table(out: &mut String, rows: &[&Row]) {
     table(out, &header, &body);
 }
 
+/// Per sample count, each configuration's pencils by coarse rays beside
+/// the same configuration's by samples and the exact reference on the same
+/// samples: what coarse rays buy in speed and what they cost in error.
+fn coarse_table(out: &mut String, rows: &[&Row]) {
+    let coarse: Vec<&Row> = rows
+        .iter()
+        .copied()
+        .filter(|r| r.coarse().is_some())
+        .collect();
+    if coarse.is_empty() {
+        return;
+    }
+    out.push_str(
+        "### Pencils: coarse rays against samples and the exact reference\n\nPer sample count S \
+         and configuration: pencils/s on 1 thread by samples, by coarse rays and by the exact \
+         reference (timed in the coarse rays' passes, on the same S samples), the speed-ups of \
+         coarse rays, the mean absolute error of each against the dense exact answer, the 95% \
+         interval coverage, the mean share of a pencil that coarse rays decided (the rest was \
+         sampled), and the pyramids' size in memory.\n\n",
+    );
+    let header = [
+        "S",
+        "config",
+        "samples /s",
+        "coarse /s",
+        "exact /s",
+        "coarse ÷ exact",
+        "coarse ÷ samples",
+        "MAE samples",
+        "MAE coarse",
+        "MAE exact",
+        "coverage % samples / coarse",
+        "confidence %",
+        "pyramids MB",
+    ]
+    .map(String::from);
+    let beside = |r: &Row, exact: bool| {
+        rows.iter().copied().find(|o| {
+            o.workload() == r.exact_workload()
+                && o.config.is_none() == exact
+                && (exact || o.label() == r.label())
+        })
+    };
+    let error = |r: Option<&Row>| r.and_then(Row::pencil_error).map(|(_, e)| e);
+    let mae =
+        |r: Option<&Row>| error(r).map_or_else(String::new, |e| format!("{:.4}", e.mean_absolute));
+    let coverage = |r: Option<&Row>| error(r).map_or_else(String::new, |e| percent(e.coverage));
+    let mut body = Vec::new();
+    for w in distinct(&coarse, |r| r.exact_workload()) {
+        for &r in coarse.iter().filter(|r| r.exact_workload() == w) {
+            let (samples, exact) = (beside(r, false), beside(r, true));
+            let figures = r.coarse().unwrap_or_default();
+            let times = |o: Option<Speed>| {
+                o.map_or_else(String::new, |o| format!("{:.2}×", r.speed.ratio(&o).single))
+            };
+            body.push(vec![
+                r.pencil_error().map_or(0, |(s, _)| s).to_string(),
+                r.label(),
+                samples.map_or_else(String::new, |s| count(s.speed.single)),
+                count(r.speed.single),
+                count(r.exact.single),
+                times(Some(r.exact)),
+                times(samples.map(|s| s.speed)),
+                mae(samples),
+                mae(Some(r)),
+                mae(exact),
+                format!("{} / {}", coverage(samples), coverage(Some(r))),
+                percent(figures.confidence),
+                format!("{:.1}", figures.pyramid_bytes as f64 / 1e6),
+            ]);
+        }
+    }
+    table(out, &header, &body);
+}
+
 /// The Pareto front of every workload: segments on (1-thread speed, wrong
-/// rate), pencils on (all-threads speed, mean absolute error). The exact
-/// reference takes part: with no segment error, it beats every
+/// rate), pencils on (all-threads speed, mean absolute error), by samples
+/// and by coarse rays on one front per S (the same pencils, answered two
+/// ways). The exact reference takes part: with no segment error, it beats every
 /// configuration slower than itself (its pencils do have an error, the
 /// sampling error at S, measured the same way); `with_exact` false leaves
 /// it out, for the trade-offs among configurations.
@@ -675,10 +799,14 @@ pub fn fronts_of<'a>(rows: &[&'a Row], with_exact: bool) -> Vec<(String, Vec<&'a
         .copied()
         .filter(|r| with_exact || r.config.is_some())
         .collect();
-    distinct(&rows, |r| r.workload())
+    distinct(&rows, |r| r.exact_workload())
         .into_iter()
         .map(|w| {
-            let of: Vec<&Row> = rows.iter().copied().filter(|r| r.workload() == w).collect();
+            let of: Vec<&Row> = rows
+                .iter()
+                .copied()
+                .filter(|r| r.exact_workload() == w)
+                .collect();
             let points: Vec<(f64, f64)> = of.iter().map(|r| speed_and_error(r)).collect();
             let front = pareto_front(&points).into_iter().map(|i| of[i]).collect();
             (w, front)
@@ -709,9 +837,13 @@ fn fronts(out: &mut String, rows: &[&Row]) {
                     Measured::Segments { .. } => {
                         format!("{} ({} M/s, {}%)", r.label(), mega(speed), percent(error))
                     }
-                    Measured::Pencils { .. } => {
-                        format!("{} ({}/s, {:.3})", r.label(), count(speed), error)
-                    }
+                    Measured::Pencils { .. } => format!(
+                        "{}{} ({}/s, {:.3})",
+                        r.label(),
+                        r.by_coarse(),
+                        count(speed),
+                        error
+                    ),
                 }
             })
             .collect::<Vec<_>>()

@@ -12,11 +12,12 @@ use glam::DVec3;
 
 use super::BenchError;
 use super::config::{BuildConfig, Config, QueryConfig, Sweep};
-use super::measure::{self, PencilError, Pools, Speed, Versus};
+use super::measure::{self, CoarseFigures, PencilError, Pools, Speed, Versus};
 use super::report::{BuildResult, Measured, Row};
 use crate::archive::{self, Archive, BuildParams, Verify};
 use crate::encoding::{Columns, FrameColumns};
-use crate::query::pencil::{self, PencilAnswer, PencilQuery, shape::Shape};
+use crate::query::coarse::Pyramids;
+use crate::query::pencil::{self, Method, PencilAnswer, PencilQuery, shape::Shape};
 use crate::query::{
     Answerer, DEFAULT_ENDPOINT_TOLERANCE, Hybrid, Index, LocalSegment, QueryOptions,
 };
@@ -120,7 +121,9 @@ pub struct Exact<'a> {
     pub segments: Vec<ExactSegments>,
     /// Receivers (point, normal) of the pencils, local coordinates.
     pub receivers: Vec<(DVec3, DVec3)>,
-    /// The area light the pencils aim at.
+    /// The area light the pencils aim at: [`AreaLight::overhead`], above a
+    /// room's floor and under its ceiling, where [`AreaLight::above`] would
+    /// leave a closed room's inside in the dark.
     pub light: AreaLight,
     /// Each sample count, answered exactly.
     pub pencils: Vec<ExactPencils>,
@@ -158,7 +161,7 @@ impl<'a> Exact<'a> {
                 }
             })
             .collect();
-        let light = AreaLight::above(&scene.local_bounds);
+        let light = AreaLight::overhead(&scene.local_bounds);
         let receivers =
             workload::lit_surface_points(&scene.triangles, &light, sweep.pencils, sweep.seed + 100);
         let mut exact = Self {
@@ -171,13 +174,13 @@ impl<'a> Exact<'a> {
             pencils: Vec::new(),
             truth: Vec::new(),
         };
-        let dense = exact.queries(sweep.truth_samples, QueryConfig::TRACED);
+        let dense = exact.queries(sweep.truth_samples, QueryConfig::TRACED, Method::Samples);
         exact.truth = pools
             .all
             .install(|| exact.answer_exact(&dense))
             .map_err(BenchError::Pencil)?;
         for &samples in &sweep.samples {
-            let queries = exact.queries(samples, QueryConfig::TRACED);
+            let queries = exact.queries(samples, QueryConfig::TRACED, Method::Samples);
             let (answers, speed) = measure::throughput(pools, sweep.passes, queries.len(), || {
                 exact.answer_exact(&queries)
             });
@@ -192,14 +195,11 @@ impl<'a> Exact<'a> {
     }
 
     /// The point → light pencils at `samples` segments each, asked as `query`
-    /// (its variant and directions).
-    pub fn queries(&self, samples: u32, query: QueryConfig) -> Vec<PencilQuery> {
+    /// (its variant and directions) and answered by `method`.
+    pub fn queries(&self, samples: u32, query: QueryConfig, method: Method) -> Vec<PencilQuery> {
         let origin = self.scene.origin;
         let world = |p: DVec3| (p + origin).to_array();
-        let to = Shape::Parallelogram {
-            corner: world(self.light.corner),
-            edges: self.light.edges.map(|e| e.to_array()),
-        };
+        let to = self.light.shape(origin);
         self.receivers
             .iter()
             .enumerate()
@@ -215,7 +215,7 @@ impl<'a> Exact<'a> {
                 seed: k as u32,
                 directions: query.directions,
                 variant: Some(query.variant),
-                method: Some(pencil::Method::Samples),
+                method: Some(method),
             })
             .collect()
     }
@@ -234,13 +234,13 @@ impl<'a> Exact<'a> {
     /// The exact reference's rows: one per workload and per sample count.
     /// Its speed is the median of every time it was measured: once here in
     /// [`Exact::prepare`], and once beside each configuration in `measured`
-    /// (the rows of [`measure_config`]), so the one figure that every
-    /// configuration is compared with rests on the most passes. Embree's
-    /// speed, where measured, is taken the same way.
+    /// (the rows of [`measure_config`], pencils of either method), so the
+    /// one figure that every configuration is compared with rests on the
+    /// most passes. Embree's speed, where measured, is taken the same way.
     pub fn rows(&self, pools: &Pools, measured: &[Row]) -> Vec<Row> {
         let rss = measure::resident_bytes();
         let median_of = |own: Speed, workload: &str, of: fn(&Row) -> Option<Speed>| {
-            let beside = measured.iter().filter(|r| r.workload() == workload);
+            let beside = measured.iter().filter(|r| r.exact_workload() == workload);
             let (mut single, mut all): (Vec<f64>, Vec<f64>) = std::iter::once(own)
                 .chain(beside.filter_map(of))
                 .map(|s| (s.single, s.all))
@@ -273,6 +273,7 @@ impl<'a> Exact<'a> {
             let measured = Measured::Pencils {
                 samples: p.samples,
                 error: p.error,
+                coarse: None,
             };
             let mut row = Row {
                 measured,
@@ -343,9 +344,10 @@ pub fn build_archive(
     Ok((archive, result))
 }
 
-/// One configuration's rows: every workload, then every sample count, each
-/// timed pass by pass against the exact reference on the same items (the
-/// exact speed in a row is the one measured beside it, not the scene's).
+/// One configuration's rows: every workload, then every sample count by
+/// samples and by coarse rays, each timed pass by pass against the exact
+/// reference on the same items (the exact speed in a row is the one
+/// measured beside it, not the scene's).
 /// A configuration with a mode answers the segments with
 /// [`Hybrid`]; its pencils would be those of the columns (a pencil is
 /// answered from them alone), measured already by the build's other
@@ -428,37 +430,56 @@ impl Measuring<'_, '_> {
             .collect()
     }
 
-    /// The pencil rows of a configuration of the columns, one per sample count.
+    /// The pencil rows of a configuration of the columns: per sample count,
+    /// one by samples and one by coarse rays. The pyramids are built once,
+    /// untimed, as an archive builds them on first use and keeps them.
     fn pencils<C: Columns>(&self, index: &Index<C>) -> Result<Vec<Row>, BenchError> {
-        let exact = self.exact;
+        let pyramids = self.pools.all.install(|| Pyramids::build(index));
         let mut rows = Vec::new();
-        for e in &exact.pencils {
-            let queries = exact.queries(e.samples, self.config.query);
-            let (answers, speed, exact_speed) = measure::paired(
-                self.pools,
-                self.sweep.passes,
-                queries.len(),
-                || {
-                    pencil::answer_all(&queries, index.origin, |p| {
-                        pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
-                    })
-                    .into_iter()
-                    .collect::<Result<Vec<_>, _>>()
-                },
-                || exact.answer_exact(&queries),
-            );
-            let error = PencilError::of(&answers.map_err(BenchError::Pencil)?, &exact.truth);
-            rows.push(Row {
-                measured: Measured::Pencils {
-                    samples: e.samples,
-                    error,
-                },
-                items: queries.len(),
-                speed,
-                ..self.row(exact_speed)
-            });
+        for e in &self.exact.pencils {
+            for method in [Method::Samples, Method::Coarse] {
+                rows.push(self.pencil_row(index, &pyramids, e.samples, method)?);
+            }
         }
         Ok(rows)
+    }
+
+    /// The pencils at `samples` segments answered by `method`
+    /// ([`pencil::approximate_all`]), timed pass by pass against the exact
+    /// reference on the same samples, with their error against the dense
+    /// exact answer.
+    fn pencil_row<C: Columns>(
+        &self,
+        index: &Index<C>,
+        pyramids: &Pyramids,
+        samples: u32,
+        method: Method,
+    ) -> Result<Row, BenchError> {
+        let exact = self.exact;
+        let queries = exact.queries(samples, self.config.query, method);
+        let (answers, speed, exact_speed) = measure::paired(
+            self.pools,
+            self.sweep.passes,
+            queries.len(),
+            || {
+                pencil::approximate_all(index, pyramids, &queries, DEFAULT_ENDPOINT_TOLERANCE)
+                    .into_iter()
+                    .collect::<Result<Vec<_>, _>>()
+            },
+            || exact.answer_exact(&queries),
+        );
+        let answers = answers.map_err(BenchError::Pencil)?;
+        let coarse = (method == Method::Coarse).then(|| CoarseFigures::of(&answers, pyramids));
+        Ok(Row {
+            measured: Measured::Pencils {
+                samples,
+                error: PencilError::of(&answers, &exact.truth),
+                coarse,
+            },
+            items: queries.len(),
+            speed,
+            ..self.row(exact_speed)
+        })
     }
 }
 
@@ -524,8 +545,9 @@ mod tests {
 
     /// A whole (tiny) run on a sample scene: every row is there, the exact
     /// reference agrees with itself, the certified mode with it too, every
-    /// moded row's classes cover its segments, and the CSV, summary and
-    /// plots are written.
+    /// moded row's classes cover its segments, each configuration of the
+    /// columns answers pencils by coarse rays beside samples, and the CSV,
+    /// summary and plots are written.
     #[test]
     fn a_tiny_sweep_runs_end_to_end() {
         let world: Vec<[DVec3; 3]> = samples::sample_triangles("ground_box")
@@ -568,9 +590,10 @@ mod tests {
         )
         .unwrap();
         assert_eq!(steps, sweep.steps());
-        // (exact + 2 configurations) × (4 workloads + 1 sample count), and
-        // the 2 modes × 4 workloads (their pencils are the columns').
-        assert_eq!(rows.len(), 3 * 5 + 2 * 4);
+        // exact × (4 workloads + 1 sample count), 2 configurations × (4
+        // workloads + 1 sample count × 2 methods), and the 2 modes × 4
+        // workloads (their pencils are the columns').
+        assert_eq!(rows.len(), 5 + 2 * 6 + 2 * 4);
         assert!(rows.iter().all(|r| r.config.is_none_or(|(_, b)| b.proofs)));
         for r in rows.iter().filter(|r| r.config.is_none()) {
             if let Some(c) = r.confusion() {
@@ -586,6 +609,22 @@ mod tests {
             if let Some(c) = r.confusion() {
                 assert!(c.rate() < 0.5, "{}: {c:?}", r.workload());
             }
+        }
+        let coarse: Vec<&Row> = rows.iter().filter(|r| r.coarse().is_some()).collect();
+        assert_eq!(coarse.len(), 2);
+        for r in &coarse {
+            let (_, e) = r.pencil_error().unwrap();
+            let c = r.coarse().unwrap();
+            assert!(r.items > 0 && r.speed.single > 0.0, "{r:?}");
+            assert!(
+                e.mean_absolute.is_finite() && e.mean_absolute <= 1.0,
+                "{r:?}"
+            );
+            assert!(
+                (0.0..=1.0).contains(&c.confidence) && c.pyramid_bytes > 0,
+                "{r:?}"
+            );
+            assert_eq!(r.workload(), "pencils S=16 coarse");
         }
         let moded: Vec<&Row> = rows
             .iter()
@@ -611,6 +650,9 @@ mod tests {
         for column in ["mode", "proofs", "free_share", "free_but_ends_share"] {
             assert!(header.contains(&column), "{column}");
         }
+        for column in ["method", "confidence", "pyramid_bytes", "coverage"] {
+            assert!(header.contains(&column), "{column}");
+        }
         for column in ["occluded_share", "unsure_share", "wrong_rate"] {
             assert!(header.contains(&column), "{column}");
         }
@@ -628,6 +670,9 @@ mod tests {
         assert!(summary.contains("Engine beside the ray casters"));
         assert!(summary.contains("### Modes: speed against error"));
         assert!(summary.contains("| certified |") && summary.contains("| approximate |"));
+        assert!(
+            summary.contains("### Pencils: coarse rays against samples and the exact reference")
+        );
         let refs: Vec<&Row> = rows.iter().collect();
         plot::segments(&refs, &dir.path().join("s.svg")).unwrap();
         plot::pencils(&refs, &dir.path().join("p.svg")).unwrap();
