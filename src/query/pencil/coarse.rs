@@ -18,6 +18,8 @@
 //! with the longer edge) until it stands for at most [`LEAF_SEGMENTS`] of the
 //! budget's S segments. Such a leaf draws that many segments (Sobol points on
 //! its two pieces) and answers them one by one, as [`Method::Samples`] would.
+//! A child's segments are some of its parent's at the same t, so it tests
+//! only the run of t where its parent's coarse rays were not free.
 //!
 //! **Budgets.** S is the budget's sample count, or a tolerance budget's
 //! maximum: refinement is by the sample budget alone, and a tolerance
@@ -181,6 +183,24 @@ struct Node {
     to: Piece,
     weight: f64,
     level: u32,
+    /// The parameters t (from `from` to `to`) of its segments not yet
+    /// proven free: its parent's coarse rays over the rest were free, and
+    /// its segments are some of its parent's, at the same t.
+    open: Span,
+}
+
+/// A range [t0, t1] of segment parameters; empty when t0 > t1.
+type Span = [f64; 2];
+
+/// Every parameter.
+const WHOLE: Span = [0.0, 1.0];
+
+fn overlaps(a: Span, b: Span) -> bool {
+    a[0] <= b[1] && b[0] <= a[1]
+}
+
+fn hull(a: Span, b: Span) -> Span {
+    [a[0].min(b[0]), a[1].max(b[1])]
 }
 
 /// Running sums of an estimate by coarse rays.
@@ -235,15 +255,18 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         let normals = (pencil.from.normal(), pencil.to.normal());
         let surfaces = [surface(&pencil.from), surface(&pencil.to)];
         let outlines = [outline(&pencil.from), outline(&pencil.to)];
-        let to_pieces = pieces(&outlines[1]);
-        let mut stack: Vec<Node> = pieces(&outlines[0])
+        let (from_pieces, to_pieces) = (pieces(&outlines[0]), pieces(&outlines[1]));
+        // Level 0 is the whole pencil, tested first when it is more than one piece.
+        let level = u32::from(from_pieces.len() * to_pieces.len() > 1);
+        let mut stack: Vec<Node> = from_pieces
             .into_iter()
             .flat_map(|(from, a)| {
                 to_pieces.iter().map(move |&(to, b)| Node {
                     from,
                     to,
                     weight: a * b,
-                    level: 1,
+                    level,
+                    open: WHOLE,
                 })
             })
             .collect();
@@ -253,8 +276,9 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             1 => None,
             _ => {
                 tally.sub_pencils += 1;
-                Some(self.verdict(&outlines[0], &outlines[1], &surfaces))
-                    .filter(|&v| v != Verdict::Mixed)
+                let (verdict, open) = self.verdict(&outlines[0], &outlines[1], &surfaces, WHOLE);
+                stack.iter_mut().for_each(|node| node.open = open);
+                Some(verdict).filter(|&v| v != Verdict::Mixed)
             }
         };
         while let Some(node) = stack.pop() {
@@ -262,20 +286,21 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                 checkpoint.check()?;
             }
             let points = node.from.size() == 0.0 && node.to.size() == 0.0;
-            let verdict = match (whole, points) {
-                (Some(decided), _) => decided,
-                (None, true) => Verdict::Mixed,
+            let (verdict, open) = match (whole, points) {
+                (Some(decided), _) => (decided, node.open),
+                (None, true) => (Verdict::Mixed, node.open),
                 (None, false) => {
                     tally.sub_pencils += 1;
                     tally.levels = tally.levels.max(node.level);
-                    self.verdict(&node.from.corners, &node.to.corners, &surfaces)
+                    let (from, to) = (&node.from.corners, &node.to.corners);
+                    self.verdict(from, to, &surfaces, node.open)
                 }
             };
             let visible = match verdict {
                 Verdict::Free => 1.0,
                 Verdict::Blocked => 0.0,
                 Verdict::Mixed if !points && node.weight * budget > LEAF_SEGMENTS => {
-                    stack.extend(split(&node));
+                    stack.extend(split(&node, open));
                     continue;
                 }
                 Verdict::Mixed => {
@@ -346,11 +371,18 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
 
     /// The node's coarse rays in the frame nearest to its axis; the boxes
     /// near an end on a `surface` do not count the voxels it fills.
-    fn verdict(&self, from: &[DVec3], to: &[DVec3], surfaces: &[Option<Surface>; 2]) -> Verdict {
+    fn verdict(
+        &self,
+        from: &[DVec3],
+        to: &[DVec3],
+        surfaces: &[Option<Surface>; 2],
+        open: Span,
+    ) -> (Verdict, Span) {
+        let mixed = (Verdict::Mixed, open);
         let centre = |points: &[DVec3]| points.iter().sum::<DVec3>() / points.len() as f64;
         let axis = centre(to) - centre(from);
         if !(axis.length_squared() > 0.0 && axis.is_finite()) {
-            return Verdict::Mixed;
+            return mixed;
         }
         let k = self.index.directions.nearest(axis);
         let frame = &self.index.frames[k];
@@ -367,7 +399,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         let shortest = if near > 0.0 { near } else { -far };
         let long_enough = shortest > 2.0 * tolerance; // false for NaN too
         if !long_enough {
-            return Verdict::Mixed;
+            return mixed;
         }
         let slope = a_all
             .iter()
@@ -380,7 +412,8 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         let mut planes =
             [0, 1].map(|e| surfaces[e].and_then(|s| s.plane(frame, centres[1 - e], margin)));
         // Pieces grow from the smaller end.
-        if lateral(b.bounds()) < lateral(a.bounds()) {
+        let swapped = lateral(b.bounds()) < lateral(a.bounds());
+        if swapped {
             std::mem::swap(&mut a, &mut b);
             planes.swap(0, 1);
         }
@@ -391,8 +424,12 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             to: b.bounds(),
         };
         let (pyramid, columns) = (&self.pyramids.frames[k], &self.index.columns[k]);
-        let mut all_free = true;
+        let mut untested: Span = [1.0, 0.0];
         for (t, ray) in bundle.coarse_rays(trim, 1.0 - trim) {
+            let span = if swapped { [1.0 - t[1], 1.0 - t[0]] } else { t };
+            if !overlaps(span, open) {
+                continue; // proven free by the parent
+            }
             let plane = match t {
                 [t0, _] if t0 < near => planes[0].as_ref(),
                 [_, t1] if t1 > 1.0 - near => planes[1].as_ref(),
@@ -405,20 +442,21 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                 None => pyramid.verdict(columns, &ray, window_slices),
             };
             match verdict {
-                Verdict::Blocked => return Verdict::Blocked,
-                Verdict::Mixed => all_free = false,
+                Verdict::Blocked => return (Verdict::Blocked, open),
+                Verdict::Mixed => untested = hull(untested, span),
                 Verdict::Free => {}
             }
         }
-        match all_free {
-            true => Verdict::Free,
-            false => Verdict::Mixed,
+        match untested[0] > untested[1] {
+            true => (Verdict::Free, untested),
+            false => (Verdict::Mixed, untested),
         }
     }
 }
 
-/// The node's four children: the end with the longer edge split.
-fn split(node: &Node) -> [Node; 4] {
+/// The node's four children, the end with the longer edge split; `open`
+/// where their parent's coarse rays were not free.
+fn split(node: &Node, open: Span) -> [Node; 4] {
     let level = node.level + 1;
     let weight = node.weight / 4.0;
     if node.from.size() >= node.to.size() {
@@ -426,6 +464,7 @@ fn split(node: &Node) -> [Node; 4] {
             from,
             weight,
             level,
+            open,
             ..*node
         })
     } else {
@@ -433,6 +472,7 @@ fn split(node: &Node) -> [Node; 4] {
             to,
             weight,
             level,
+            open,
             ..*node
         })
     }
