@@ -414,8 +414,8 @@ fn five_trees_point_to_light_accuracy() {
     assert!(widened > 0.65, "widened coverage {widened}");
 }
 
-/// The same pencils by coarse rays. Measured: MAE 0.012, coverage 67.8%
-/// (95% CI) and 74.4% (widened); the bounds as for samples.
+/// The same pencils by coarse rays. Measured: MAE 0.012, coverage 66.9%
+/// (95% CI) and 73.8% (widened); the bounds as for samples.
 #[test]
 fn five_trees_point_to_light_accuracy_by_coarse_rays() {
     let scene = sample("5trees");

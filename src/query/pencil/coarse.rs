@@ -19,7 +19,8 @@
 //! budget's S segments. Such a leaf draws that many segments (Sobol points on
 //! its two pieces) and answers them one by one, as [`Method::Samples`] would.
 //! A child's segments are some of its parent's at the same t, so it tests
-//! only the run of t where its parent's coarse rays were not free.
+//! only the run of t where its parent's coarse rays were not free, and a
+//! leaf's segments are answered over that run alone.
 //!
 //! **Budgets.** S is the budget's sample count, or a tolerance budget's
 //! maximum: refinement is by the sample budget alone, and a tolerance
@@ -227,6 +228,8 @@ pub struct CoarseAnswerer<'a, C> {
     pyramids: &'a Pyramids,
     /// Endpoint tolerance, voxel edges.
     tolerance: f64,
+    /// The longest voxel edge of any frame (local units).
+    voxel_edge: f64,
 }
 
 impl<'a, C: Columns> CoarseAnswerer<'a, C> {
@@ -237,10 +240,16 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             pyramids.frames.len(),
             "another index's pyramids"
         );
+        let voxel_edge = index
+            .frames
+            .iter()
+            .map(|f| f.voxel.max_element())
+            .fold(0.0, f64::max);
         Self {
             index,
             pyramids,
             tolerance,
+            voxel_edge,
         }
     }
 
@@ -311,6 +320,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                     };
                     let leaf = self.leaf(
                         &node,
+                        open,
                         draws.max(1.0) as u32,
                         pencil.seed,
                         &sampled,
@@ -340,6 +350,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
     fn leaf(
         &self,
         node: &Node,
+        open: Span,
         draws: u32,
         seed: u32,
         sampled: &impl Fn(&LocalSegment) -> SegmentAnswer,
@@ -353,7 +364,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                 p0: node.from.sample([a, b]),
                 p1: node.to.sample([c, d]),
             };
-            let reply = sampled(&seg);
+            let reply = sampled(&self.unproven_part(&seg, open));
             sum += reply.visibility;
             changed += (reply.visibility - reply.alternative).abs();
         }
@@ -367,6 +378,23 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         tally.changed += node.weight * changed / n;
         tally.segments += draws;
         mean
+    }
+
+    /// The part of a leaf's segment over `open` (where its coarse rays were
+    /// mixed), grown by the endpoint tolerance at a cut so that the cut's
+    /// trim drops nothing of it: the rest was proven free.
+    fn unproven_part(&self, seg: &LocalSegment, open: Span) -> LocalSegment {
+        let length = (seg.p1 - seg.p0).length();
+        let grow = self.tolerance * self.voxel_edge / length;
+        let (t0, t1) = (open[0] - grow, open[1] + grow);
+        if !(t0 > 0.0 || t1 < 1.0) || t0 >= t1 {
+            return *seg;
+        }
+        let at = |t: f64| seg.p0 + (seg.p1 - seg.p0) * t.clamp(0.0, 1.0);
+        LocalSegment {
+            p0: if t0 > 0.0 { at(t0) } else { seg.p0 },
+            p1: if t1 < 1.0 { at(t1) } else { seg.p1 },
+        }
     }
 
     /// The node's coarse rays in the frame nearest to its axis; the boxes
