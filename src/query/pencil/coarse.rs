@@ -19,8 +19,9 @@
 //! budget's S segments. Such a leaf draws that many segments (Sobol points on
 //! its two pieces) and answers them one by one, as [`Method::Samples`] would.
 //! A child's segments are some of its parent's at the same t, so it tests
-//! only the run of t where its parent's coarse rays were not free, and a
-//! leaf's segments are answered over that run alone.
+//! only the run of t where its parent's coarse rays were not free (a leaf's
+//! segments are still answered whole: answered over that run alone, they
+//! were measured faster but less accurate on Sponza).
 //!
 //! **Budgets.** S is the budget's sample count, or a tolerance budget's
 //! maximum: refinement is by the sample budget alone, and a tolerance
@@ -228,8 +229,6 @@ pub struct CoarseAnswerer<'a, C> {
     pyramids: &'a Pyramids,
     /// Endpoint tolerance, voxel edges.
     tolerance: f64,
-    /// The longest voxel edge of any frame (local units).
-    voxel_edge: f64,
 }
 
 impl<'a, C: Columns> CoarseAnswerer<'a, C> {
@@ -240,16 +239,10 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             pyramids.frames.len(),
             "another index's pyramids"
         );
-        let voxel_edge = index
-            .frames
-            .iter()
-            .map(|f| f.voxel.max_element())
-            .fold(0.0, f64::max);
         Self {
             index,
             pyramids,
             tolerance,
-            voxel_edge,
         }
     }
 
@@ -320,7 +313,6 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                     };
                     let leaf = self.leaf(
                         &node,
-                        open,
                         draws.max(1.0) as u32,
                         pencil.seed,
                         &sampled,
@@ -350,7 +342,6 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
     fn leaf(
         &self,
         node: &Node,
-        open: Span,
         draws: u32,
         seed: u32,
         sampled: &impl Fn(&LocalSegment) -> SegmentAnswer,
@@ -364,7 +355,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                 p0: node.from.sample([a, b]),
                 p1: node.to.sample([c, d]),
             };
-            let reply = sampled(&self.unproven_part(&seg, open));
+            let reply = sampled(&seg);
             sum += reply.visibility;
             changed += (reply.visibility - reply.alternative).abs();
         }
@@ -378,23 +369,6 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         tally.changed += node.weight * changed / n;
         tally.segments += draws;
         mean
-    }
-
-    /// The part of a leaf's segment over `open` (where its coarse rays were
-    /// mixed), grown by the endpoint tolerance at a cut so that the cut's
-    /// trim drops nothing of it: the rest was proven free.
-    fn unproven_part(&self, seg: &LocalSegment, open: Span) -> LocalSegment {
-        let length = (seg.p1 - seg.p0).length();
-        let grow = self.tolerance * self.voxel_edge / length;
-        let (t0, t1) = (open[0] - grow, open[1] + grow);
-        if !(t0 > 0.0 || t1 < 1.0) || t0 >= t1 {
-            return *seg;
-        }
-        let at = |t: f64| seg.p0 + (seg.p1 - seg.p0) * t.clamp(0.0, 1.0);
-        LocalSegment {
-            p0: if t0 > 0.0 { at(t0) } else { seg.p0 },
-            p1: if t1 < 1.0 { at(t1) } else { seg.p1 },
-        }
     }
 
     /// The node's coarse rays in the frame nearest to its axis; the boxes
@@ -452,7 +426,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             to: b.bounds(),
         };
         let (pyramid, columns) = (&self.pyramids.frames[k], &self.index.columns[k]);
-        let mut untested: Span = [1.0, 0.0];
+        let (mut all_free, mut untested): (bool, Span) = (true, [1.0, 0.0]);
         for (t, ray) in bundle.coarse_rays(trim, 1.0 - trim) {
             let span = if swapped { [1.0 - t[1], 1.0 - t[0]] } else { t };
             if !overlaps(span, open) {
@@ -471,11 +445,16 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             };
             match verdict {
                 Verdict::Blocked => return (Verdict::Blocked, open),
-                Verdict::Mixed => untested = hull(untested, span),
+                Verdict::Mixed => all_free = false,
                 Verdict::Free => {}
             }
+            // Free but for a surface's voxels is not proof enough for the
+            // segments of a child or a leaf: they look again.
+            if verdict == Verdict::Mixed || plane.is_some() {
+                untested = hull(untested, span);
+            }
         }
-        match untested[0] > untested[1] {
+        match all_free {
             true => (Verdict::Free, untested),
             false => (Verdict::Mixed, untested),
         }
