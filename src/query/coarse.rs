@@ -13,7 +13,7 @@
 //! ([`pencil::coarse`](super::pencil::coarse) splits its pencil).
 //!
 //! **Layout.** Depth is kept at *cells* of `cell` slices, at most 64 per
-//! column (so a column is one `u64`). Level L holds one [`Block`] per
+//! column (so a column is one `u64`). Level L holds one block per
 //! 2^L × 2^L pixels, from [`FIRST_LEVEL`] up to the level of a single block:
 //! the union of its columns' occupied cells, and for each window length of
 //! [`WINDOW_CELLS`] the cells x whose window `x..x+w` is occupied in *every*
@@ -210,7 +210,7 @@ impl Pyramid {
     }
 
     /// The verdict on `ray`, reading `columns` (this pyramid's frame's)
-    /// for boxes of at most [`FINE`] pixels; only windows of at most
+    /// for boxes of at most 3 pixels; only windows of at most
     /// `window_slices` slices may prove it blocked.
     pub fn verdict<C: Columns>(&self, columns: &C, ray: &CoarseRay, window_slices: u32) -> Verdict {
         self.judge(columns, ray, window_slices, FINE, |_, _| None)

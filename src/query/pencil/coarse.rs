@@ -2,8 +2,8 @@
 //!
 //! A pencil is the set of segments joining its two ends; its visibility is
 //! the share of those segments (uniform by area on both ends) that are free.
-//! Each end is cut into triangles (a polygon into its fan, a disk into a
-//! 16-gon of the same area), so a *sub-pencil* — a piece of one end against
+//! Each end is cut into triangles (a polygon into its fan, a disk into the
+//! regular octagon of the same area), so a *sub-pencil* — a piece of one end against
 //! a piece of the other — is the convex bundle of segments between two
 //! triangles (or a point). Its segments at parameter t lie in the box
 //! `(1 − t)·box(from) + t·box(to)` of a direction frame, so a run of t maps
@@ -22,6 +22,13 @@
 //! only the run of t where its parent's coarse rays were not free (a leaf's
 //! segments are still answered whole: answered over that run alone, they
 //! were measured faster but less accurate on Sponza).
+//!
+//! **Surfaces.** An end on a surface (a point with a normal, a polygon, a
+//! disk) lies in voxels of that surface, which would make every coarse ray
+//! next to it mixed. Within two endpoint tolerances of such an end, the
+//! voxels with no corner more than the tolerance in front of its tangent
+//! plane do not count ([`verdict_near`](crate::query::coarse::Pyramid::verdict_near)): a surface does not
+//! shadow its own pencils, as the endpoint tolerance promises for segments.
 //!
 //! **Budgets.** S is the budget's sample count, or a tolerance budget's
 //! maximum: refinement is by the sample budget alone, and a tolerance
@@ -246,7 +253,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         }
     }
 
-    /// The pencil's answer, passing `checkpoint` every [`CHECK_EVERY`] sub-pencils.
+    /// The pencil's answer, passing `checkpoint` every 256 sub-pencils.
     pub fn estimate_until<K: Checkpoint>(
         &self,
         pencil: &Pencil,
