@@ -68,7 +68,7 @@ pub struct Archive {
     checked: Vec<OnceLock<Result<(), String>>>,
     /// Its encodings share `bytes`.
     index: Index<FrameColumns>,
-    /// Built from `index` on first use (about a second per 100 MB of columns).
+    /// Built from `index` on first use (0.3–0.6 s for the real scenes on 2 cores).
     pyramids: OnceLock<Pyramids>,
     bytes: OwnedBytes,
 }
