@@ -25,8 +25,9 @@
 //! are whole cells, *free* is exactly "every fine column is free over those
 //! slices" (tested against the columns); otherwise the covering blocks and
 //! cells hold the box, so *free* and *blocked* stay true of the box and only
-//! *mixed* grows. The pyramids are built in memory from any encoding
-//! (about 2.7 bytes per pixel of every frame; [`Pyramids::size_bytes`]).
+//! *mixed* grows. The pyramids are built in memory from any encoding,
+//! the window masks stored only for blocks with some window filled
+//! (12 bytes per block and 24 more for those; [`Pyramids::size_bytes`]).
 
 use rayon::prelude::*;
 
@@ -83,15 +84,62 @@ impl Block {
 
 /// One level: blocks of 2^shift pixels on a side, row-major.
 #[derive(Clone, Debug)]
+/// Stored sparsely: every block's union, and window masks only for the
+/// blocks with some window filled (few but behind walls and floors).
 struct Level {
     shift: u32,
     blocks_u: u32,
-    blocks: Vec<Block>,
+    /// Per block (row-major), its [`Block::occupied`].
+    occupied: Vec<u64>,
+    /// Per block, its index in `filled`, or [`NO_WINDOWS`].
+    windows: Vec<u32>,
+    /// The [`Block::filled`] masks that are not all zero.
+    filled: Vec<[u64; WINDOW_CELLS.len()]>,
 }
 
+/// A block none of whose windows is filled in every column.
+const NO_WINDOWS: u32 = u32::MAX;
+
 impl Level {
+    /// A level of `blocks_u` blocks per row, row-major.
+    fn new(shift: u32, blocks_u: u32, blocks: impl Iterator<Item = Block>) -> Self {
+        let (mut occupied, mut windows, mut filled) = (Vec::new(), Vec::new(), Vec::new());
+        for block in blocks {
+            occupied.push(block.occupied);
+            windows.push(match block.filled == [0; WINDOW_CELLS.len()] {
+                true => NO_WINDOWS,
+                false => {
+                    filled.push(block.filled);
+                    (filled.len() - 1) as u32
+                }
+            });
+        }
+        Self {
+            shift,
+            blocks_u,
+            occupied,
+            windows,
+            filled,
+        }
+    }
+
     fn block(&self, bi: u32, bj: u32) -> Block {
-        self.blocks[(bj * self.blocks_u + bi) as usize]
+        let k = (bj * self.blocks_u + bi) as usize;
+        let filled = match self.windows[k] {
+            NO_WINDOWS => [0; WINDOW_CELLS.len()],
+            w => self.filled[w as usize],
+        };
+        Block {
+            occupied: self.occupied[k],
+            filled,
+        }
+    }
+
+    fn size_bytes(&self) -> usize {
+        use std::mem::size_of_val;
+        size_of_val(&self.occupied[..])
+            + size_of_val(&self.windows[..])
+            + size_of_val(&self.filled[..])
     }
 
     /// The next coarser level.
@@ -110,14 +158,8 @@ impl Level {
                 let [a, b, c, d] = [(0, 0), (1, 0), (0, 1), (1, 1)]
                     .map(|(di, dj)| child(2 * bi + di, 2 * bj + dj));
                 a.merge(b).merge(c).merge(d)
-            })
-            .collect();
-        let level = Level {
-            shift: self.shift + 1,
-            blocks_u: pu,
-            blocks,
-        };
-        (level, pv)
+            });
+        (Level::new(self.shift + 1, pu, blocks), pv)
     }
 }
 
@@ -173,13 +215,8 @@ impl Pyramid {
                 pixels.fold(Block::NONE, |acc, (di, dj)| {
                     acc.merge(pixel(bi * side + di, bj * side + dj))
                 })
-            })
-            .collect();
-        let mut levels = vec![Level {
-            shift: FIRST_LEVEL,
-            blocks_u: bu,
-            blocks,
-        }];
+            });
+        let mut levels = vec![Level::new(FIRST_LEVEL, bu, blocks)];
         let mut blocks_v = bv;
         while levels
             .last()
@@ -205,8 +242,7 @@ impl Pyramid {
 
     /// Bytes of each level, finest first.
     pub fn level_bytes(&self) -> Vec<usize> {
-        let block = std::mem::size_of::<Block>();
-        self.levels.iter().map(|l| l.blocks.len() * block).collect()
+        self.levels.iter().map(Level::size_bytes).collect()
     }
 
     /// The verdict on `ray`, reading `columns` (this pyramid's frame's)
@@ -516,13 +552,13 @@ mod tests {
         let grid = grid(6);
         let pyramid = Pyramid::build(&RunTiles::build(&grid), [37, 29, 127]);
         let top = pyramid.levels.last().unwrap();
-        assert_eq!((top.blocks_u, top.blocks.len()), (1, 1));
+        assert_eq!((top.blocks_u, top.occupied.len()), (1, 1));
         let union = (0..37)
             .flat_map(|i| (0..29).map(move |j| (i, j)))
             .fold(0, |m, (i, j)| m | grid_cells(&grid, i, j));
-        assert_eq!(top.blocks[0].occupied, union);
+        assert_eq!(top.block(0, 0).occupied, union);
         // The top block overhangs the frame, so no window is filled everywhere.
-        assert_eq!(top.blocks[0].filled, [0; 3]);
+        assert_eq!(top.block(0, 0).filled, [0; 3]);
     }
 
     fn grid_cells(grid: &Occupancy, i: u32, j: u32) -> u64 {
