@@ -50,6 +50,14 @@ fn five_trees() -> Scene {
     Scene::from_world("5trees", &world, LoadStats::default())
 }
 
+/// The pool the batch benchmarks run on: one thread.
+fn one_thread() -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a thread pool")
+}
+
 fn mapping(c: &mut Criterion) {
     let scene = five_trees();
     let set = DirectionSet::new(13).expect("valid resolution");
@@ -111,10 +119,7 @@ fn batch(c: &mut Criterion) {
     )
     .map_columns(RunTiles::build);
     let segments = workload::uniform_in_box(&scene.local_bounds, 1 << 16, 1);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .expect("a thread pool");
+    let pool = one_thread();
     let mut group = c.benchmark_group("batch");
     group.throughput(Throughput::Elements(segments.len() as u64));
     for variant in [Variant::Midpoint, Variant::Traced] {
@@ -145,10 +150,7 @@ fn pencils(c: &mut Criterion) {
     let pyramids = Pyramids::build(&index);
     let light = workload::AreaLight::overhead(&scene.local_bounds);
     let queries = workload::pencils(&scene, &light, workload::PencilEnds::Point, 256, 64, 1);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .expect("a thread pool");
+    let pool = one_thread();
     let mut group = c.benchmark_group("pencils");
     group.throughput(Throughput::Elements(queries.len() as u64));
     for method in [Method::Samples, Method::Coarse] {

@@ -302,27 +302,23 @@ fn answers_are_deterministic_across_threads() {
     let scene = sample("5trees");
     let index = index_of(&scene, 6, 128.0);
     let queries = light_queries(&scene, 64, 64);
-    let run = |threads| {
-        let pool = rayon::ThreadPoolBuilder::new()
+    let on_threads = |threads| {
+        rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
-            .unwrap();
-        pool.install(|| {
+            .unwrap()
+    };
+    let sampled = |threads| {
+        on_threads(threads).install(|| {
             pencil::answer_all(&queries, index.origin, |p| {
                 pencil::approximate(&index, p, DEFAULT_ENDPOINT_TOLERANCE)
             })
         })
     };
-    assert_eq!(run(1), run(2));
-    assert_eq!(run(2), run(2));
-    let coarse_on = |threads| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| coarse_all(&index, &queries))
-    };
-    assert_eq!(coarse_on(1), coarse_on(2));
+    assert_eq!(sampled(1), sampled(2));
+    assert_eq!(sampled(2), sampled(2));
+    let coarse = |threads| on_threads(threads).install(|| coarse_all(&index, &queries));
+    assert_eq!(coarse(1), coarse(2));
 }
 
 /// Points on the lowest tenth of the scene's box, lit by a square light
@@ -390,45 +386,32 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64,
 }
 
 /// On 5trees (archive-like defaults: 507 directions, voxels of 1/256 of the
-/// diagonal, sampled slicing), point→light accuracy at S = 64.
+/// diagonal, sampled slicing), point→light accuracy at S = 64, by samples
+/// and by coarse rays.
 ///
 /// The bounds: the sampling error alone at S = 64 is about 0.5/√64 ≈ 0.06 at
 /// worst and far less for mostly lit or shadowed points; the discretization
 /// adds a bias near foliage that the sampling interval does not cover.
-/// Measured: MAE 0.014, coverage 67.7% (95% CI) and 73.8% (widened by the
-/// discretization term). The floors leave room for seeds and platforms but
-/// catch a broken interval (coverage would collapse towards the share of
-/// fully lit points) or a broken estimator (MAE of 0.1 and more).
+/// Measured: by samples MAE 0.014, coverage 67.7% (95% CI) and 73.8%
+/// (widened by the discretization term); by coarse rays MAE 0.012, 66.9% and
+/// 73.8%. The floors leave room for seeds and platforms but catch a broken
+/// interval (coverage would collapse towards the share of fully lit points)
+/// or a broken estimator (MAE of 0.1 and more).
 #[test]
 fn five_trees_point_to_light_accuracy() {
     let scene = sample("5trees");
     let index = index_of(&scene, 13, 256.0);
-    let (mae, coverage, widened) = accuracy(&scene, &index, Method::Samples);
-    println!(
-        "5trees: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
-        100.0 * coverage,
-        100.0 * widened
-    );
-    assert!(mae < 0.03, "mean absolute error {mae}");
-    assert!(coverage > 0.55, "coverage {coverage}");
-    assert!(widened > 0.65, "widened coverage {widened}");
-}
-
-/// The same pencils by coarse rays. Measured: MAE 0.012, coverage 66.9%
-/// (95% CI) and 73.8% (widened); the bounds as for samples.
-#[test]
-fn five_trees_point_to_light_accuracy_by_coarse_rays() {
-    let scene = sample("5trees");
-    let index = index_of(&scene, 13, 256.0);
-    let (mae, coverage, widened) = accuracy(&scene, &index, Method::Coarse);
-    println!(
-        "5trees by coarse rays: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
-        100.0 * coverage,
-        100.0 * widened
-    );
-    assert!(mae < 0.03, "mean absolute error {mae}");
-    assert!(coverage > 0.55, "coverage {coverage}");
-    assert!(widened > 0.65, "widened coverage {widened}");
+    for method in [Method::Samples, Method::Coarse] {
+        let (mae, coverage, widened) = accuracy(&scene, &index, method);
+        println!(
+            "5trees by {method:?}: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
+            100.0 * coverage,
+            100.0 * widened
+        );
+        assert!(mae < 0.03, "{method:?}: mean absolute error {mae}");
+        assert!(coverage > 0.55, "{method:?}: coverage {coverage}");
+        assert!(widened > 0.65, "{method:?}: widened coverage {widened}");
+    }
 }
 
 /// The same on the real models present in `../shared/scenes-real/`, at a

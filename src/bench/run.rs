@@ -355,6 +355,7 @@ pub fn build_archive(
 pub fn measure_config<C: Columns>(
     exact: &Exact<'_>,
     index: &Index<C>,
+    pyramids: &Pyramids,
     config: Config,
     build: BuildResult,
     sweep: &Sweep,
@@ -376,7 +377,7 @@ pub fn measure_config<C: Columns>(
         endpoint_tolerance: DEFAULT_ENDPOINT_TOLERANCE,
     };
     let mut rows = measuring.segments(&index.answerer(options, config.query.directions));
-    rows.extend(measuring.pencils(index)?);
+    rows.extend(measuring.pencils(index, pyramids)?);
     Ok(rows)
 }
 
@@ -431,14 +432,16 @@ impl Measuring<'_, '_> {
     }
 
     /// The pencil rows of a configuration of the columns: per sample count,
-    /// one by samples and one by coarse rays. The pyramids are built once,
-    /// untimed, as an archive builds them on first use and keeps them.
-    fn pencils<C: Columns>(&self, index: &Index<C>) -> Result<Vec<Row>, BenchError> {
-        let pyramids = self.pools.all.install(|| Pyramids::build(index));
+    /// one by samples and one by coarse rays (`pyramids`: the index's).
+    fn pencils<C: Columns>(
+        &self,
+        index: &Index<C>,
+        pyramids: &Pyramids,
+    ) -> Result<Vec<Row>, BenchError> {
         let mut rows = Vec::new();
         for e in &self.exact.pencils {
             for method in [Method::Samples, Method::Coarse] {
-                rows.push(self.pencil_row(index, &pyramids, e.samples, method)?);
+                rows.push(self.pencil_row(index, pyramids, e.samples, method)?);
             }
         }
         Ok(rows)
@@ -502,6 +505,8 @@ pub fn bench_scene(
         let path = scratch.join(format!("{}.qvis", sanitize(&scene.name)));
         let proofs = Sweep::needs_proofs(queries);
         let (archive, result) = build_archive(scene, build, proofs, &path)?;
+        // Built once per build, untimed, as a served archive keeps them.
+        let pyramids = pools.all.install(|| archive.pyramids());
         for &query in queries {
             let config = Config {
                 build: *build,
@@ -509,7 +514,9 @@ pub fn bench_scene(
             };
             progress(&format!("{}: {config}", scene.name));
             let index: &Index<FrameColumns> = archive.index();
-            rows.extend(measure_config(&exact, index, config, result, sweep, pools)?);
+            rows.extend(measure_config(
+                &exact, index, pyramids, config, result, sweep, pools,
+            )?);
         }
         drop(archive);
         std::fs::remove_file(&path).map_err(|e| BenchError::io(&path, e))?;

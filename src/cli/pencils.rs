@@ -126,7 +126,8 @@ fn load_queries(args: &QueryArgs, scene: Option<&Scene>) -> Result<Vec<PencilQue
 fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
     let reports: Vec<_> = answers
         .iter()
-        .filter_map(|a| Some((a.as_ref().ok()?.coarse?, a.as_ref().ok()?.segments)))
+        .flatten()
+        .filter_map(|a| Some((a.coarse?, a.segments)))
         .collect();
     if reports.is_empty() {
         return;

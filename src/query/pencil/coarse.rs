@@ -146,26 +146,10 @@ impl Piece {
 /// A region's corners: a point, a polygon's vertices, or for a disk the
 /// regular octagon of the same area.
 fn outline(region: &Region) -> Vec<DVec3> {
-    match region {
-        Region::Point { position, .. } => vec![*position],
-        Region::Polygon { vertices, .. } => vertices.clone(),
-        Region::Disk {
-            centre,
-            radius,
-            basis: (x, y),
-            ..
-        } => {
-            const SIDES: u32 = 8;
-            let angle = std::f64::consts::TAU / f64::from(SIDES);
-            let r = radius * (std::f64::consts::PI / (0.5 * f64::from(SIDES) * angle.sin())).sqrt();
-            (0..SIDES)
-                .map(|k| {
-                    let a = angle * f64::from(k);
-                    *centre + (*x * a.cos() + *y * a.sin()) * r
-                })
-                .collect()
-        }
-    }
+    const SIDES: f64 = 8.0;
+    let same_area =
+        (std::f64::consts::PI / (0.5 * SIDES * (std::f64::consts::TAU / SIDES).sin())).sqrt();
+    region.outline_with(SIDES as u32, same_area)
 }
 
 /// A region's outline as pieces (a point, or the fan of triangles from its

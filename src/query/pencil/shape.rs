@@ -257,6 +257,12 @@ impl Region {
     /// A polygon approximating the region, for the closed-form form factor
     /// (a disk becomes a regular 256-gon, of area within 0.01% of the disk's).
     pub fn outline(&self) -> Vec<DVec3> {
+        self.outline_with(256, 1.0)
+    }
+
+    /// The region's corners: a point, a polygon's vertices, or a disk as the
+    /// regular polygon of `sides` corners at `scale` times its radius.
+    pub(crate) fn outline_with(&self, sides: u32, scale: f64) -> Vec<DVec3> {
         match self {
             Region::Point { position, .. } => vec![*position],
             Region::Polygon { vertices, .. } => vertices.clone(),
@@ -265,10 +271,10 @@ impl Region {
                 radius,
                 basis: (x, y),
                 ..
-            } => (0..256)
+            } => (0..sides)
                 .map(|k| {
-                    let a = std::f64::consts::TAU * f64::from(k) / 256.0;
-                    *centre + (*x * a.cos() + *y * a.sin()) * *radius
+                    let a = std::f64::consts::TAU * f64::from(k) / f64::from(sides);
+                    *centre + (*x * a.cos() + *y * a.sin()) * (*radius * scale)
                 })
                 .collect(),
         }
