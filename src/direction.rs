@@ -16,8 +16,9 @@
 //!   absolute components, and a coordinate exactly on a cell boundary belongs
 //!   to the upper cell (the last cell keeps the face's edge).
 //! * [`DirectionSet::nearest`] is O(1): the cell containing the direction is
-//!   the answer when the direction lies within half the smallest spacing of
-//!   its centre (then no other centre can be nearer); otherwise the 3 × 3
+//!   the answer when the direction lies within half the angle from its
+//!   centre to the nearest neighbouring centre (then, by the triangle
+//!   inequality, no other centre can be nearer); otherwise the 3 × 3
 //!   neighbourhood of that cell, across face edges where needed, is searched.
 //! * [`DirectionSet::interpolate`] returns four directions with bilinear
 //!   weights over the warped face grid (the cube-map analogue of the paper's
@@ -41,8 +42,10 @@ pub struct DirectionSet {
     centres: Vec<DVec3>,
     /// For each member: the members of its 3 × 3 cell neighbourhood (itself included).
     neighbours: Vec<[u32; 9]>,
-    /// A direction whose |cos| to its cell's centre exceeds this is nearest to that centre.
-    safe_cos: f64,
+    /// Per cell, squared: a direction whose |cos| to its cell's centre
+    /// exceeds the cosine of half the angle to the nearest neighbouring
+    /// centre is nearest to that centre (no neighbour can be nearer).
+    safe_cos2: Vec<f64>,
     worst_angle: f64,
 }
 
@@ -77,11 +80,13 @@ impl DirectionSet {
             resolution,
             centres,
             neighbours: Vec::new(),
-            safe_cos: 2.0,
+            safe_cos2: Vec::new(),
             worst_angle: 0.0,
         };
         set.neighbours = (0..set.len()).map(|k| set.neighbourhood(k)).collect();
-        set.safe_cos = (set.min_spacing() * 0.5).cos();
+        set.safe_cos2 = (0..set.len())
+            .map(|k| (set.spacing(k) * 0.5).cos().powi(2))
+            .collect();
         set.worst_angle = set.measure_worst_angle();
         Ok(set)
     }
@@ -118,9 +123,9 @@ impl DirectionSet {
         // overflows (a division: the reciprocal of a subnormal overflows).
         let d = d / d.abs().max_element();
         let cell = self.containing_cell(d);
-        // |d̂ · c| > safe_cos, without normalizing d: both sides squared.
+        // |d̂ · c| > the cell's safe cosine, without normalizing d: both sides squared.
         let dot = d.dot(self.centres[cell]);
-        if dot * dot > self.safe_cos * self.safe_cos * d.length_squared() {
+        if dot * dot > self.safe_cos2[cell] * d.length_squared() {
             return cell;
         }
         self.best_of(d.normalize(), &self.neighbours[cell])
@@ -203,15 +208,13 @@ impl DirectionSet {
         (k / (r * r), k % r, (k / r) % r)
     }
 
-    /// Smallest angle between a member and any of its neighbours.
-    fn min_spacing(&self) -> f64 {
-        let mut min = std::f64::consts::FRAC_PI_2;
-        for (k, hood) in self.neighbours.iter().enumerate() {
-            for &n in hood.iter().filter(|&&n| n as usize != k) {
-                min = min.min(line_angle(self.centres[k], self.centres[n as usize]));
-            }
-        }
-        min
+    /// Smallest angle between member `k` and any of its neighbours.
+    fn spacing(&self, k: usize) -> f64 {
+        self.neighbours[k]
+            .iter()
+            .filter(|&&n| n as usize != k)
+            .map(|&n| line_angle(self.centres[k], self.centres[n as usize]))
+            .fold(std::f64::consts::FRAC_PI_2, f64::min)
     }
 
     /// The worst angle: the covering radius of the centres, which is attained
@@ -258,6 +261,7 @@ fn cell_centre(resolution: u32, k: usize) -> DVec3 {
 }
 
 /// The face and warped coordinates of the line of `d`.
+#[inline]
 fn face_point(d: DVec3) -> FacePoint {
     let a = d.abs();
     // The face's axis, then the next two axes in cyclic order.
@@ -275,6 +279,7 @@ fn face_point(d: DVec3) -> FacePoint {
 }
 
 /// S2's quadratic transform from the face coordinate to the warped one.
+#[inline]
 fn warp(a: f64) -> f64 {
     ((1.0 + 3.0 * a.abs()).sqrt() - 1.0).copysign(a)
 }

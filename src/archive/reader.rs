@@ -398,12 +398,14 @@ impl Layout {
             frames.push(frame);
         }
         let h = &self.header;
+        let local_bounds = Bounds {
+            min: DVec3::from_array(h.bounds_min),
+            max: DVec3::from_array(h.bounds_max),
+        };
         Ok(Index {
             origin: DVec3::from_array(h.origin),
-            local_bounds: Bounds {
-                min: DVec3::from_array(h.bounds_min),
-                max: DVec3::from_array(h.bounds_max),
-            },
+            local_bounds,
+            cut: crate::query::cut_area(&local_bounds),
             directions: self.directions.clone(),
             frames,
             columns,

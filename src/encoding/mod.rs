@@ -35,6 +35,17 @@ pub trait Columns: Send + Sync {
     /// Is any slice in `s1..=s2` of pixel (i, j) occupied?
     fn occluded(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool;
 
+    /// Is any of `cells` occupied: pixels (i, j) inside the frame, each with
+    /// its slices `s1..=s2`? A walk's look-ups in one call, so that
+    /// [`FrameColumns`] picks its encoding once per walk, not once per pixel.
+    #[inline]
+    fn any_occluded(&self, mut cells: impl Iterator<Item = (u32, u32, u32, u32)>) -> bool
+    where
+        Self: Sized,
+    {
+        cells.any(|(i, j, s1, s2)| self.occluded(i, j, s1, s2))
+    }
+
     /// Hint that pixel (i, j) will be looked up soon, so that its memory is
     /// on its way by then. Ignored for pixels outside the frame; by default
     /// it does nothing.
@@ -276,6 +287,11 @@ impl Columns for FrameColumns {
     #[inline]
     fn occluded(&self, i: u32, j: u32, s1: u32, s2: u32) -> bool {
         with_columns!(self, c => c.occluded(i, j, s1, s2))
+    }
+
+    #[inline]
+    fn any_occluded(&self, cells: impl Iterator<Item = (u32, u32, u32, u32)>) -> bool {
+        with_columns!(self, c => c.any_occluded(cells))
     }
 
     #[inline]

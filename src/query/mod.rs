@@ -201,8 +201,10 @@ impl Default for QueryOptions {
 pub struct Index<C> {
     /// World position of local zero (the scene's origin).
     pub origin: DVec3,
-    /// The scene's local bounds, where far segment ends are cut.
+    /// The scene's local bounds.
     pub local_bounds: Bounds,
+    /// [`cut_area`] of the local bounds, where far segment ends are cut.
+    pub(crate) cut: Bounds,
     /// The direction set; member k owns `frames[k]` and `columns[k]`.
     pub directions: DirectionSet,
     /// Member k's voxel grid.
@@ -241,6 +243,7 @@ impl Index<Occupancy> {
         Self {
             origin: scene.origin,
             local_bounds: scene.local_bounds,
+            cut: cut_area(&scene.local_bounds),
             directions,
             frames,
             columns,
@@ -296,6 +299,7 @@ impl<C> Index<C> {
         Index {
             origin: self.origin,
             local_bounds: self.local_bounds,
+            cut: self.cut,
             directions: self.directions.clone(),
             frames: self.frames.clone(),
             columns: self.columns.par_iter().map(&encode).collect(),
@@ -389,11 +393,7 @@ impl<C: Columns> Index<C> {
         if !has_direction(delta) {
             return None;
         }
-        let margin = DVec3::splat(0.5 * self.local_bounds.diagonal());
-        let area = Bounds {
-            min: self.local_bounds.min - margin,
-            max: self.local_bounds.max + margin,
-        };
+        let area = &self.cut;
         let inside = |p: DVec3| p.cmpge(area.min).all() && p.cmple(area.max).all();
         if inside(seg.p0) && inside(seg.p1) {
             return Some(*seg); // the common case, without a division
@@ -423,6 +423,16 @@ impl<C: Columns> Index<C> {
             }
         };
         has_direction(part.p1 - part.p0).then_some(part)
+    }
+}
+
+/// The scene's local bounds grown by half their diagonal on every side:
+/// what [`Index::near_part`] keeps of a segment.
+pub(crate) fn cut_area(local_bounds: &Bounds) -> Bounds {
+    let margin = DVec3::splat(0.5 * local_bounds.diagonal());
+    Bounds {
+        min: local_bounds.min - margin,
+        max: local_bounds.max + margin,
     }
 }
 
@@ -469,16 +479,12 @@ fn traced<C: Columns>(frame: &Frame, columns: &C, q0: DVec3, q1: DVec3, toleranc
     // the whole segment could not resolve one pixel of a very long segment.
     let a = q0 + delta * start;
     let piece = delta * (end - start);
-    let mut cells = PixelWalk::new(a, piece, frame);
-    while let Some((i, j, t0, t1)) = cells.next(frame) {
+    let mut walk = PixelWalk::new(a, piece, frame);
+    let cells = std::iter::from_fn(|| walk.next(frame)).filter_map(|(i, j, t0, t1)| {
         let (z0, z1) = (a.z + piece.z * t0, a.z + piece.z * t1);
-        if slice_range(z0.min(z1), z0.max(z1), frame.slices)
-            .is_some_and(|(s1, s2)| columns.occluded(i, j, s1, s2))
-        {
-            return true;
-        }
-    }
-    false
+        slice_range(z0.min(z1), z0.max(z1), frame.slices).map(|(s1, s2)| (i, j, s1, s2))
+    });
+    columns.any_occluded(cells)
 }
 
 /// The pixel containing image point (x, y), if it is inside the frame.
@@ -509,6 +515,13 @@ fn clip_to_image(frame: &Frame, q0: DVec3, delta: DVec3, t0: f64, t1: f64) -> Op
         f64::from(frame.nv),
         f64::from(frame.slices),
     );
+    let inside = |p: DVec3| p.cmpge(DVec3::ZERO).all() && p.cmple(size).all();
+    if inside(q0) && inside(q0 + delta) {
+        // The common case, without six divisions: on every axis, one exit
+        // parameter is ≤ 0 and the other ≥ 1 (up to an ulp, which the walk's
+        // own frame test absorbs), so [t0, t1] is left as it is.
+        return (t0 <= t1).then_some((t0, t1));
+    }
     let (mut lo, mut hi) = (t0, t1);
     for axis in 0..3 {
         let (p, d, n) = (q0[axis], delta[axis], size[axis]);
