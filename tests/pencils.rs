@@ -636,3 +636,33 @@ fn form_factors_are_finite_or_the_pencil_is_refused() {
     assert!(matches!(&answers[4], Err(PencilError::Shape(e)) if e.contains("radius")));
     assert!(matches!(&answers[5], Err(PencilError::Shape(e)) if e.contains("radius")));
 }
+
+/// Sampled pencils answered together through the batch engine equal the
+/// same pencils answered one at a time, to the last bit: fixed and
+/// tolerance budgets, both variants, interpolated directions (answered
+/// alone), a refused query in between, and more samples than one batch.
+#[test]
+fn batched_pencils_equal_pencils_answered_alone() {
+    let scene = sample("5trees");
+    let index = index_of(&scene, 6, 128.0);
+    let pyramids = Pyramids::build(&index);
+    let mut queries = light_queries(&scene, 700, 512);
+    for (k, q) in queries.iter_mut().enumerate() {
+        match k % 5 {
+            1 => q.variant = Some(qvis::query::Variant::Midpoint),
+            2 => (q.samples, q.tolerance) = (None, Some(0.02)),
+            3 => q.directions = qvis::query::DirectionMode::Interpolated,
+            4 => q.samples = Some(8 + k as u32 % 64),
+            _ => {}
+        }
+    }
+    queries[7].samples = Some(0);
+    let batched = pencil::approximate_all(&index, &pyramids, &queries, DEFAULT_ENDPOINT_TOLERANCE);
+    let alone = pencil::answer_all(&queries, index.origin, |p| {
+        pencil::approximate(&index, p, DEFAULT_ENDPOINT_TOLERANCE)
+    });
+    assert!(matches!(batched[7], Err(PencilError::Budget(_))));
+    let tolerated = batched.iter().flatten().filter(|a| a.stop == Stop::ToleranceMet);
+    assert!(tolerated.count() > 10, "some tolerance budgets settle early");
+    assert_eq!(batched, alone);
+}

@@ -36,6 +36,7 @@
 //! times the kernel-weighted visibility of the samples (a ratio estimator,
 //! exact when nothing occludes); between two areas, both from the samples.
 
+mod batch;
 pub mod coarse;
 pub mod form_factor;
 pub mod shape;
@@ -268,80 +269,138 @@ struct Sums {
     weighted_kernel: f64,
 }
 
+impl Sums {
+    /// Count one sample: segment `seg`, answered `reply`, between ends
+    /// with these normals (where both have one).
+    fn add(&mut self, seg: &LocalSegment, reply: SegmentAnswer, normals: Normals) {
+        self.visibility += reply.visibility;
+        self.changed += (reply.visibility - reply.alternative).abs();
+        if let (Some(nx), Some(ny)) = normals {
+            let k = form_factor::kernel(seg.p0, nx, seg.p1, ny);
+            self.kernel += k;
+            self.weighted_kernel += k * reply.visibility;
+        }
+    }
+}
+
+/// The normals of a pencil's two ends.
+type Normals = (Option<DVec3>, Option<DVec3>);
+
+/// A pencil's sampling, round by round: each round asks every replicate
+/// for its samples up to a count, and after the answers the budget either
+/// settles the pencil or doubles the count. One sequence whoever answers
+/// the samples: [`Pencil::estimate_until`] one at a time, [`batch`] many
+/// pencils' rounds together.
+struct Rounds<'a> {
+    pencil: &'a Pencil,
+    sums: [Sums; REPLICATES as usize],
+    scrambles: [u32; REPLICATES as usize],
+    normals: Normals,
+    /// Samples per replicate once this round is drawn.
+    per_replicate: u32,
+    /// Why sampling stops once the count reaches the budget's end.
+    stop: Stop,
+}
+
+impl<'a> Rounds<'a> {
+    fn new(pencil: &'a Pencil) -> Self {
+        let (per_replicate, stop) = match pencil.budget {
+            Budget::Samples(n) => (n.div_ceil(REPLICATES), Stop::Samples),
+            Budget::Tolerance { max_samples, .. } => {
+                (4.min(max_samples.div_ceil(REPLICATES)), Stop::MaxSamples)
+            }
+        };
+        Self {
+            pencil,
+            sums: [Sums::default(); REPLICATES as usize],
+            scrambles: std::array::from_fn(|r| scramble_seed(pencil.seed, r as u32)),
+            normals: (pencil.from.normal(), pencil.to.normal()),
+            per_replicate,
+            stop,
+        }
+    }
+
+    /// The samples this round still needs: per replicate, the indices.
+    fn wanted(&self) -> impl Iterator<Item = (usize, std::ops::Range<u32>)> + '_ {
+        (self.sums.iter().enumerate()).map(|(r, s)| (r, s.n..self.per_replicate.max(s.n)))
+    }
+
+    /// Sample `i` of replicate `r`: one 4D Sobol point, two coordinates per end.
+    fn segment(&self, r: usize, i: u32) -> LocalSegment {
+        let [a, b, c, d] = sobol_burley::sample_4d(i, 0, self.scrambles[r]).map(f64::from);
+        LocalSegment {
+            p0: self.pencil.from.sample([a, b]),
+            p1: self.pencil.to.sample([c, d]),
+        }
+    }
+
+    /// Count sample `seg` of replicate `r`, answered `reply`.
+    fn add(&mut self, r: usize, seg: &LocalSegment, reply: SegmentAnswer) {
+        self.sums[r].add(seg, reply, self.normals);
+    }
+
+    /// After a round is drawn: the answer, or `None` when the budget asks
+    /// for another round (and the count per replicate is doubled for it).
+    fn settle(&mut self) -> Option<PencilAnswer> {
+        for s in &mut self.sums {
+            s.n = s.n.max(self.per_replicate);
+        }
+        let pencil = self.pencil;
+        let Budget::Tolerance {
+            half_width,
+            max_samples,
+        } = pencil.budget
+        else {
+            return Some(pencil.answer(&self.sums, self.stop));
+        };
+        let (_, se) = mean_and_error(self.sums.map(|s| s.visibility / f64::from(s.n)));
+        if T_975 * se <= half_width {
+            return Some(pencil.answer(&self.sums, Stop::ToleranceMet));
+        }
+        if self.per_replicate * REPLICATES >= max_samples {
+            return Some(pencil.answer(&self.sums, Stop::MaxSamples));
+        }
+        self.per_replicate = (2 * self.per_replicate).min(max_samples.div_ceil(REPLICATES));
+        None
+    }
+}
+
 impl Pencil {
+    /// Whether [`approximate_all_until`] answers this pencil in batches:
+    /// sampled, nearest direction (graded answers are answered alone).
+    fn batched(&self) -> bool {
+        self.method == Method::Samples && self.directions == DirectionMode::Nearest
+    }
+
     /// Estimate the pencil, answering each segment with `answer`.
     pub fn estimate(&self, answer: impl Fn(&LocalSegment) -> SegmentAnswer) -> PencilAnswer {
         let Ok(estimate) = self.estimate_until(answer, &Never);
         estimate
     }
 
-    /// [`estimate`](Self::estimate), stopping early when `checkpoint` says so.
+    /// [`estimate`](Self::estimate), stopping early when `checkpoint` says
+    /// so: it is passed every [`CHECK_EVERY`] samples of a replicate.
     pub fn estimate_until<K: Checkpoint>(
         &self,
         answer: impl Fn(&LocalSegment) -> SegmentAnswer,
         checkpoint: &K,
     ) -> Result<PencilAnswer, K::Stopped> {
-        let mut sums = [Sums::default(); REPLICATES as usize];
-        let (mut per_replicate, stop) = match self.budget {
-            Budget::Samples(n) => (n.div_ceil(REPLICATES), Stop::Samples),
-            Budget::Tolerance { max_samples, .. } => {
-                (4.min(max_samples.div_ceil(REPLICATES)), Stop::MaxSamples)
-            }
-        };
+        let mut rounds = Rounds::new(self);
         loop {
-            for (r, s) in sums.iter_mut().enumerate() {
-                self.draw(r as u32, s, per_replicate, &answer, checkpoint)?;
-            }
-            let Budget::Tolerance {
-                half_width,
-                max_samples,
-            } = self.budget
-            else {
-                return Ok(self.answer(&sums, stop));
-            };
-            let (_, se) = mean_and_error(sums.map(|s| s.visibility / f64::from(s.n)));
-            if T_975 * se <= half_width {
-                return Ok(self.answer(&sums, Stop::ToleranceMet));
-            }
-            if per_replicate * REPLICATES >= max_samples {
-                return Ok(self.answer(&sums, Stop::MaxSamples));
-            }
-            per_replicate = (2 * per_replicate).min(max_samples.div_ceil(REPLICATES));
-        }
-    }
-
-    /// Draw replicate `r`'s samples up to `until`, passing `checkpoint`
-    /// every [`CHECK_EVERY`] samples.
-    fn draw<K: Checkpoint>(
-        &self,
-        r: u32,
-        s: &mut Sums,
-        until: u32,
-        answer: &impl Fn(&LocalSegment) -> SegmentAnswer,
-        checkpoint: &K,
-    ) -> Result<(), K::Stopped> {
-        let scramble = scramble_seed(self.seed, r);
-        let normals = (self.from.normal(), self.to.normal());
-        for block in (s.n..until).step_by(CHECK_EVERY as usize) {
-            checkpoint.check()?;
-            for i in block..until.min(block + CHECK_EVERY) {
-                let [a, b, c, d] = sobol_burley::sample_4d(i, 0, scramble).map(f64::from);
-                let seg = LocalSegment {
-                    p0: self.from.sample([a, b]),
-                    p1: self.to.sample([c, d]),
-                };
-                let reply = answer(&seg);
-                s.visibility += reply.visibility;
-                s.changed += (reply.visibility - reply.alternative).abs();
-                if let (Some(nx), Some(ny)) = normals {
-                    let k = form_factor::kernel(seg.p0, nx, seg.p1, ny);
-                    s.kernel += k;
-                    s.weighted_kernel += k * reply.visibility;
+            let wanted: Vec<_> = rounds.wanted().collect();
+            for (r, range) in wanted {
+                for block in range.clone().step_by(CHECK_EVERY as usize) {
+                    checkpoint.check()?;
+                    for i in block..range.end.min(block + CHECK_EVERY) {
+                        let seg = rounds.segment(r, i);
+                        rounds.add(r, &seg, answer(&seg));
+                    }
                 }
             }
+            if let Some(answer) = rounds.settle() {
+                return Ok(answer);
+            }
         }
-        s.n = s.n.max(until);
-        Ok(())
     }
 
     fn answer(&self, sums: &[Sums; REPLICATES as usize], stop: Stop) -> PencilAnswer {
@@ -432,8 +491,10 @@ where
 }
 
 /// Answer many queries from an index as each one asks: by coarse rays
-/// (`pyramids`, the index's) or by samples alone. In parallel, each query
-/// sequentially, stopping early when `checkpoint` says so.
+/// (`pyramids`, the index's) or by samples alone. Sampled nearest-direction
+/// pencils of one variant go through the batch engine together
+/// ([`batch`]); every other pencil is answered alone, in parallel. Stops
+/// early when `checkpoint` says so.
 pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     index: &Index<C>,
     pyramids: &Pyramids,
@@ -441,15 +502,44 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     tolerance: f64,
     checkpoint: &K,
 ) -> Result<Vec<Result<PencilAnswer, PencilError>>, K::Stopped> {
-    let coarse = CoarseAnswerer::new(index, pyramids, tolerance);
-    estimate_all_until(queries, index.origin, checkpoint, |pencil| {
-        match pencil.method {
-            Method::Coarse => coarse.estimate_until(pencil, checkpoint),
-            Method::Samples => {
-                pencil.estimate_until(approximate(index, pencil, tolerance), checkpoint)
-            }
+    checkpoint.check()?;
+    let pencils: Vec<_> = queries.par_iter().map(|q| q.validate(index.origin)).collect();
+    let mut answers: Vec<Option<Result<PencilAnswer, PencilError>>> =
+        pencils.iter().map(|_| None).collect();
+    for variant in [Variant::Midpoint, Variant::Traced] {
+        let (places, batched): (Vec<usize>, Vec<&Pencil>) = (pencils.iter().enumerate())
+            .filter_map(|(n, p)| Some((n, p.as_ref().ok()?)))
+            .filter(|(_, p)| p.batched() && p.variant == variant)
+            .unzip();
+        let options = QueryOptions {
+            variant,
+            endpoint_tolerance: tolerance,
+        };
+        let estimates = batch::estimate_all_until(index, &batched, options, checkpoint)?;
+        for (n, estimate) in places.into_iter().zip(estimates) {
+            answers[n] = Some(estimate.check_finite());
         }
-    })
+    }
+    let coarse = CoarseAnswerer::new(index, pyramids, tolerance);
+    let alone = (pencils.into_par_iter().zip(answers))
+        .map(|(pencil, batched)| {
+            if let Some(answer) = batched {
+                return Ok(answer);
+            }
+            checkpoint.check()?;
+            let pencil = match pencil {
+                Ok(pencil) => pencil,
+                Err(e) => return Ok(Err(e)),
+            };
+            let estimate = match pencil.method {
+                Method::Coarse => coarse.estimate_until(&pencil, checkpoint)?,
+                Method::Samples => {
+                    pencil.estimate_until(approximate(index, &pencil, tolerance), checkpoint)?
+                }
+            };
+            Ok(estimate.check_finite())
+        });
+    alone.collect()
 }
 
 /// [`approximate_all_until`] without a checkpoint.

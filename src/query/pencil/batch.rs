@@ -1,0 +1,162 @@
+//! Sampled pencils through the batch engine.
+//!
+//! Answered one pencil at a time, a pencil's S samples are S lone segments
+//! (and S more in the runner-up grid), each paying its column look-ups
+//! cold. Here many pencils draw each round together: every sample of the
+//! round goes through the [batch engine](crate::query::engine) once in its
+//! nearest grid and once in its runner-up grid, so that look-ups of one
+//! direction run side by side. Samples, their order and their answers are
+//! those of [`Pencil::estimate_until`] with [`approximate`](super::approximate),
+//! so the estimates are equal to the last bit (tests/pencils.rs).
+
+use rayon::prelude::*;
+
+use super::{PencilAnswer, Rounds, SegmentAnswer, runner_up};
+use crate::encoding::{Columns, PrefetchStage};
+use crate::query::engine::{self, LookUp};
+use crate::query::{Answerer, Checkpoint, Index, LocalSegment, Mapped, QueryOptions};
+
+use super::Pencil;
+
+/// Most samples answered in one batch: their segments, entries and answers
+/// (~130 bytes each, 32 MiB) stay a bounded cost however many pencils a
+/// request holds.
+const BATCH_SAMPLES: usize = 1 << 18;
+
+/// Nearest-direction pencils sampled with `options`, answered in batches of
+/// rounds, in `pencils`' order. `checkpoint` is passed by every chunk of the
+/// engine's work.
+pub(super) fn estimate_all_until<C: Columns, K: Checkpoint>(
+    index: &Index<C>,
+    pencils: &[&Pencil],
+    options: QueryOptions,
+    checkpoint: &K,
+) -> Result<Vec<PencilAnswer>, K::Stopped> {
+    let mut answers = Vec::with_capacity(pencils.len());
+    let mut start = 0;
+    while start < pencils.len() {
+        // Pencils whose whole budgets fit one batch (at least one pencil).
+        let mut end = start + 1;
+        let mut samples = pencils[start].budget.max_segments() as usize;
+        while end < pencils.len() {
+            samples += pencils[end].budget.max_segments() as usize;
+            if samples > BATCH_SAMPLES {
+                break;
+            }
+            end += 1;
+        }
+        answers.extend(rounds_until(index, &pencils[start..end], options, checkpoint)?);
+        start = end;
+    }
+    Ok(answers)
+}
+
+/// Every pencil's rounds until each is settled, each round of all pencils
+/// still sampling answered as one batch.
+fn rounds_until<C: Columns, K: Checkpoint>(
+    index: &Index<C>,
+    pencils: &[&Pencil],
+    options: QueryOptions,
+    checkpoint: &K,
+) -> Result<Vec<PencilAnswer>, K::Stopped> {
+    let nearest = index.answerer(options, crate::query::DirectionMode::Nearest);
+    let runner_up = RunnerUp { index, options };
+    let mut sampling: Vec<Rounds> = pencils.iter().map(|p| Rounds::new(p)).collect();
+    let mut answers: Vec<Option<PencilAnswer>> = vec![None; pencils.len()];
+    let mut open: Vec<usize> = (0..pencils.len()).collect();
+    while !open.is_empty() {
+        let segments: Vec<Vec<LocalSegment>> = open
+            .par_iter()
+            .map(|&p| round_segments(&sampling[p]))
+            .collect();
+        let flat: Vec<LocalSegment> = segments.concat();
+        let occluded = nearest.answer_batch_until(&flat, checkpoint)?.occluded;
+        let occluded_runner_up = engine::look_up_until(&runner_up, &flat, checkpoint)?;
+        let mut at = 0;
+        let mut still = Vec::with_capacity(open.len());
+        for (&p, drawn) in open.iter().zip(&segments) {
+            let range = at..at + drawn.len();
+            at = range.end;
+            let replies = occluded[range.clone()]
+                .iter()
+                .zip(&occluded_runner_up[range])
+                .map(|(&o, &alt)| SegmentAnswer {
+                    visibility: visibility(o),
+                    alternative: visibility(alt != 0),
+                });
+            let rounds = &mut sampling[p];
+            add_round(rounds, drawn, replies);
+            match rounds.settle() {
+                Some(answer) => answers[p] = Some(answer),
+                None => still.push(p),
+            }
+        }
+        open = still;
+    }
+    Ok(answers.into_iter().flatten().collect())
+}
+
+/// 1 for a free answer, 0 for an occluded one.
+fn visibility(occluded: bool) -> f64 {
+    if occluded { 0.0 } else { 1.0 }
+}
+
+/// The segments a pencil's round still needs, replicate by replicate.
+fn round_segments(rounds: &Rounds) -> Vec<LocalSegment> {
+    rounds
+        .wanted()
+        .flat_map(|(r, range)| range.map(move |i| rounds.segment(r, i)))
+        .collect()
+}
+
+/// Count a round's answers, in the order [`round_segments`] drew them.
+fn add_round(
+    rounds: &mut Rounds,
+    drawn: &[LocalSegment],
+    mut replies: impl Iterator<Item = SegmentAnswer>,
+) {
+    let wanted: Vec<_> = rounds.wanted().collect();
+    let mut drawn = drawn.iter();
+    for (r, range) in wanted {
+        for _ in range {
+            let (Some(seg), Some(reply)) = (drawn.next(), replies.next()) else {
+                unreachable!("one answer per drawn segment");
+            };
+            rounds.add(r, seg, reply);
+        }
+    }
+}
+
+/// A segment's answer in the grid of its runner-up direction, for the
+/// engine: [`approximate`](super::approximate)'s alternative.
+struct RunnerUp<'a, C> {
+    index: &'a Index<C>,
+    options: QueryOptions,
+}
+
+impl<C: Columns> LookUp for RunnerUp<'_, C> {
+    fn directions(&self) -> usize {
+        self.index.frames.len()
+    }
+
+    /// The cut part in the runner-up's frame (or, where every interpolation
+    /// member is the nearest, in the nearest's: the answer itself).
+    #[inline]
+    fn map(&self, segment: &LocalSegment) -> Option<Mapped> {
+        let part = self.index.near_part(segment)?;
+        match runner_up(self.index, segment.p1 - segment.p0) {
+            Some(k) => Some(self.index.map_in(k, &part)),
+            None => self.index.map_nearest(segment),
+        }
+    }
+
+    #[inline]
+    fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
+        self.index.columns[k].prefetch(i, j, stage);
+    }
+
+    #[inline]
+    fn look_up(&self, mapped: &Mapped) -> u64 {
+        u64::from(self.index.occluded_mapped(mapped, &self.options))
+    }
+}
