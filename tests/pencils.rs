@@ -578,6 +578,42 @@ fn a_cancelled_coarse_batch_stops() {
     assert_eq!(run, Err(Cancelled));
 }
 
+/// Stops at its `n`th check.
+struct StopsAt {
+    n: usize,
+    checks: AtomicUsize,
+}
+
+impl qvis::query::Checkpoint for StopsAt {
+    type Stopped = Cancelled;
+    fn check(&self) -> Result<(), Cancelled> {
+        match self.checks.fetch_add(1, Ordering::Relaxed) + 1 >= self.n {
+            true => Err(Cancelled),
+            false => Ok(()),
+        }
+    }
+}
+
+/// Sampled pencils answered in batches stop inside the batch when
+/// cancelled, not only before it.
+#[test]
+fn a_cancelled_sampled_batch_stops_inside_the_batch() {
+    let scene = scene_of(&wall(-10.0, 0.0));
+    let index = index_of(&scene, 8, 128.0);
+    let pyramids = Pyramids::build(&index);
+    let queries = vec![query(below(), light(), 4096); 64];
+    let stops = StopsAt {
+        n: 3,
+        checks: AtomicUsize::new(0),
+    };
+    let run = pencil::approximate_all_until(&index, &pyramids, &queries, 3.0, &stops);
+    assert_eq!(run, Err(Cancelled));
+    // A whole run checks hundreds of times (every chunk and direction of
+    // both engine passes); stopping leaves at most a few checks in flight.
+    let checks = stops.checks.load(Ordering::Relaxed);
+    assert!((3..20).contains(&checks), "{checks} checks");
+}
+
 /// Form factors never come back NaN or infinite (JSON would say `null`):
 /// shapes so small and close that the kernel overflows are refused, like
 /// disks larger than any coordinate; ordinary ones are answered.
@@ -662,7 +698,13 @@ fn batched_pencils_equal_pencils_answered_alone() {
         pencil::approximate(&index, p, DEFAULT_ENDPOINT_TOLERANCE)
     });
     assert!(matches!(batched[7], Err(PencilError::Budget(_))));
-    let tolerated = batched.iter().flatten().filter(|a| a.stop == Stop::ToleranceMet);
-    assert!(tolerated.count() > 10, "some tolerance budgets settle early");
+    let tolerated = batched
+        .iter()
+        .flatten()
+        .filter(|a| a.stop == Stop::ToleranceMet);
+    assert!(
+        tolerated.count() > 10,
+        "some tolerance budgets settle early"
+    );
     assert_eq!(batched, alone);
 }

@@ -3,9 +3,9 @@
 //! Answered one pencil at a time, a pencil's S samples are S lone segments
 //! (and S more in the runner-up grid), each paying its column look-ups
 //! cold. Here many pencils draw each round together: every sample of the
-//! round goes through the [batch engine](crate::query::engine) once in its
-//! nearest grid and once in its runner-up grid, so that look-ups of one
-//! direction run side by side. Samples, their order and their answers are
+//! round goes through the [batch engine](crate::query::engine) in its
+//! nearest grid, and every [compared](super::COMPARED_EVERY) one in its
+//! runner-up grid too, so that look-ups of one direction run side by side. Samples, their order and their answers are
 //! those of [`Pencil::estimate_until`] with [`approximate`](super::approximate),
 //! so the estimates are equal to the last bit (tests/pencils.rs).
 
@@ -45,7 +45,12 @@ pub(super) fn estimate_all_until<C: Columns, K: Checkpoint>(
             }
             end += 1;
         }
-        answers.extend(rounds_until(index, &pencils[start..end], options, checkpoint)?);
+        answers.extend(rounds_until(
+            index,
+            &pencils[start..end],
+            options,
+            checkpoint,
+        )?);
         start = end;
     }
     Ok(answers)
@@ -65,27 +70,41 @@ fn rounds_until<C: Columns, K: Checkpoint>(
     let mut answers: Vec<Option<PencilAnswer>> = vec![None; pencils.len()];
     let mut open: Vec<usize> = (0..pencils.len()).collect();
     while !open.is_empty() {
-        let segments: Vec<Vec<LocalSegment>> = open
+        let drawn: Vec<Vec<(u32, LocalSegment)>> = open
             .par_iter()
-            .map(|&p| round_segments(&sampling[p]))
+            .map(|&p| round_samples(&sampling[p]))
             .collect();
-        let flat: Vec<LocalSegment> = segments.concat();
-        let occluded = nearest.answer_batch_until(&flat, checkpoint)?.occluded;
-        let occluded_runner_up = engine::look_up_until(&runner_up, &flat, checkpoint)?;
-        let mut at = 0;
+        let every: Vec<LocalSegment> = drawn.iter().flatten().map(|&(_, seg)| seg).collect();
+        let compared: Vec<LocalSegment> = (drawn.iter().flatten())
+            .filter(|&&(i, _)| super::compared(i))
+            .map(|&(_, seg)| seg)
+            .collect();
+        let occluded = nearest.answer_batch_until(&every, checkpoint)?.occluded;
+        let occluded_runner_up = engine::look_up_until(&runner_up, &compared, checkpoint)?;
+        let (mut occluded, mut occluded_runner_up) = (occluded.iter(), occluded_runner_up.iter());
         let mut still = Vec::with_capacity(open.len());
-        for (&p, drawn) in open.iter().zip(&segments) {
-            let range = at..at + drawn.len();
-            at = range.end;
-            let replies = occluded[range.clone()]
-                .iter()
-                .zip(&occluded_runner_up[range])
-                .map(|(&o, &alt)| SegmentAnswer {
-                    visibility: visibility(o),
-                    alternative: visibility(alt != 0),
-                });
+        for (&p, drawn) in open.iter().zip(&drawn) {
             let rounds = &mut sampling[p];
-            add_round(rounds, drawn, replies);
+            let wanted: Vec<_> = rounds.wanted().collect();
+            let mut drawn = drawn.iter();
+            for (r, range) in wanted {
+                for (&(i, seg), &o) in drawn.by_ref().take(range.len()).zip(occluded.by_ref()) {
+                    let visibility = visibility(o);
+                    let alternative = match super::compared(i) {
+                        true => visibility_of(
+                            *occluded_runner_up
+                                .next()
+                                .expect("an answer per compared sample"),
+                        ),
+                        false => visibility,
+                    };
+                    let reply = SegmentAnswer {
+                        visibility,
+                        alternative,
+                    };
+                    rounds.add(r, i, &seg, reply);
+                }
+            }
             match rounds.settle() {
                 Some(answer) => answers[p] = Some(answer),
                 None => still.push(p),
@@ -101,30 +120,18 @@ fn visibility(occluded: bool) -> f64 {
     if occluded { 0.0 } else { 1.0 }
 }
 
-/// The segments a pencil's round still needs, replicate by replicate.
-fn round_segments(rounds: &Rounds) -> Vec<LocalSegment> {
-    rounds
-        .wanted()
-        .flat_map(|(r, range)| range.map(move |i| rounds.segment(r, i)))
-        .collect()
+/// [`visibility`] of an engine's answer word.
+fn visibility_of(word: u64) -> f64 {
+    visibility(word != 0)
 }
 
-/// Count a round's answers, in the order [`round_segments`] drew them.
-fn add_round(
-    rounds: &mut Rounds,
-    drawn: &[LocalSegment],
-    mut replies: impl Iterator<Item = SegmentAnswer>,
-) {
-    let wanted: Vec<_> = rounds.wanted().collect();
-    let mut drawn = drawn.iter();
-    for (r, range) in wanted {
-        for _ in range {
-            let (Some(seg), Some(reply)) = (drawn.next(), replies.next()) else {
-                unreachable!("one answer per drawn segment");
-            };
-            rounds.add(r, seg, reply);
-        }
-    }
+/// The samples a pencil's round still needs, replicate by replicate: each
+/// sample's index in its replicate, and its segment.
+fn round_samples(rounds: &Rounds) -> Vec<(u32, LocalSegment)> {
+    rounds
+        .wanted()
+        .flat_map(|(r, range)| range.map(move |i| (i, rounds.segment(r, i))))
+        .collect()
 }
 
 /// A segment's answer in the grid of its runner-up direction, for the

@@ -14,9 +14,10 @@
 //! unlucky scenes, understate it).
 //!
 //! **Discretization uncertainty.** Sampling noise is not the only error: the
-//! voxel grid itself may misclassify. Each segment is also answered in the
-//! frame of the runner-up direction, a differently oriented grid; the share
-//! of segments whose answer changes, δ, measures how much of the pencil runs
+//! voxel grid itself may misclassify. Every [`COMPARED_EVERY`]th segment of
+//! a replicate is also answered in the frame of the runner-up direction, a
+//! differently oriented grid; the share of those segments whose answer
+//! changes, δ, measures how much of the pencil runs
 //! within about a voxel of geometry, where the discrete answer is fragile.
 //! It is reported beside the interval, and an interval widened by δ on both
 //! sides. (Conservative slicing errs one way — towards occluded — and δ does
@@ -64,6 +65,11 @@ pub const DEFAULT_SAMPLES: u32 = 64;
 pub const DEFAULT_MAX_SAMPLES: u32 = 4096;
 /// Largest sample count (the Sobol sequence holds 2^16 points per replicate).
 pub const MAX_SAMPLES: u32 = REPLICATES * 65_536;
+/// One sample in this many (of each replicate: samples 0, 4, 8, …) is also
+/// answered in the runner-up grid for the discretization term. δ is a mean
+/// over samples, which a quarter of them estimate well, at a quarter of
+/// the second look-up's cost.
+pub const COMPARED_EVERY: u32 = 4;
 /// Samples of one replicate drawn between two checkpoints.
 pub const CHECK_EVERY: u32 = 1024;
 
@@ -265,22 +271,33 @@ struct Sums {
     n: u32,
     visibility: f64,
     changed: f64,
+    /// Samples also answered in the runner-up grid.
+    compared: u32,
     kernel: f64,
     weighted_kernel: f64,
 }
 
 impl Sums {
-    /// Count one sample: segment `seg`, answered `reply`, between ends
-    /// with these normals (where both have one).
-    fn add(&mut self, seg: &LocalSegment, reply: SegmentAnswer, normals: Normals) {
+    /// Count sample `i`: segment `seg`, answered `reply` (whose
+    /// alternative counts only where `i` is [compared](compared)),
+    /// between ends with these normals (where both have one).
+    fn add(&mut self, i: u32, seg: &LocalSegment, reply: SegmentAnswer, normals: Normals) {
         self.visibility += reply.visibility;
-        self.changed += (reply.visibility - reply.alternative).abs();
+        if compared(i) {
+            self.changed += (reply.visibility - reply.alternative).abs();
+            self.compared += 1;
+        }
         if let (Some(nx), Some(ny)) = normals {
             let k = form_factor::kernel(seg.p0, nx, seg.p1, ny);
             self.kernel += k;
             self.weighted_kernel += k * reply.visibility;
         }
     }
+}
+
+/// Whether sample `i` of a replicate is also answered in the runner-up grid.
+fn compared(i: u32) -> bool {
+    i.is_multiple_of(COMPARED_EVERY)
 }
 
 /// The normals of a pencil's two ends.
@@ -334,9 +351,9 @@ impl<'a> Rounds<'a> {
         }
     }
 
-    /// Count sample `seg` of replicate `r`, answered `reply`.
-    fn add(&mut self, r: usize, seg: &LocalSegment, reply: SegmentAnswer) {
-        self.sums[r].add(seg, reply, self.normals);
+    /// Count sample `i` (segment `seg`) of replicate `r`, answered `reply`.
+    fn add(&mut self, r: usize, i: u32, seg: &LocalSegment, reply: SegmentAnswer) {
+        self.sums[r].add(i, seg, reply, self.normals);
     }
 
     /// After a round is drawn: the answer, or `None` when the budget asks
@@ -372,7 +389,8 @@ impl Pencil {
         self.method == Method::Samples && self.directions == DirectionMode::Nearest
     }
 
-    /// Estimate the pencil, answering each segment with `answer`.
+    /// Estimate the pencil, answering each segment with `answer` (whose
+    /// alternative counts for one sample in [`COMPARED_EVERY`] only).
     pub fn estimate(&self, answer: impl Fn(&LocalSegment) -> SegmentAnswer) -> PencilAnswer {
         let Ok(estimate) = self.estimate_until(answer, &Never);
         estimate
@@ -393,7 +411,7 @@ impl Pencil {
                     checkpoint.check()?;
                     for i in block..range.end.min(block + CHECK_EVERY) {
                         let seg = rounds.segment(r, i);
-                        rounds.add(r, &seg, answer(&seg));
+                        rounds.add(r, i, &seg, answer(&seg));
                     }
                 }
             }
@@ -406,7 +424,9 @@ impl Pencil {
     fn answer(&self, sums: &[Sums; REPLICATES as usize], stop: Stop) -> PencilAnswer {
         let (visibility, std_error) = mean_and_error(sums.map(|s| s.visibility / f64::from(s.n)));
         let segments: u32 = sums.iter().map(|s| s.n).sum();
-        let discretization = sums.iter().map(|s| s.changed).sum::<f64>() / f64::from(segments);
+        let compared: u32 = sums.iter().map(|s| s.compared).sum();
+        let discretization =
+            sums.iter().map(|s| s.changed).sum::<f64>() / f64::from(compared.max(1));
         let ci = |widen: f64| {
             [
                 (visibility - T_975 * std_error - widen).max(0.0),
@@ -503,7 +523,10 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     checkpoint: &K,
 ) -> Result<Vec<Result<PencilAnswer, PencilError>>, K::Stopped> {
     checkpoint.check()?;
-    let pencils: Vec<_> = queries.par_iter().map(|q| q.validate(index.origin)).collect();
+    let pencils: Vec<_> = queries
+        .par_iter()
+        .map(|q| q.validate(index.origin))
+        .collect();
     let mut answers: Vec<Option<Result<PencilAnswer, PencilError>>> =
         pencils.iter().map(|_| None).collect();
     for variant in [Variant::Midpoint, Variant::Traced] {
@@ -521,24 +544,23 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
         }
     }
     let coarse = CoarseAnswerer::new(index, pyramids, tolerance);
-    let alone = (pencils.into_par_iter().zip(answers))
-        .map(|(pencil, batched)| {
-            if let Some(answer) = batched {
-                return Ok(answer);
+    let alone = (pencils.into_par_iter().zip(answers)).map(|(pencil, batched)| {
+        if let Some(answer) = batched {
+            return Ok(answer);
+        }
+        checkpoint.check()?;
+        let pencil = match pencil {
+            Ok(pencil) => pencil,
+            Err(e) => return Ok(Err(e)),
+        };
+        let estimate = match pencil.method {
+            Method::Coarse => coarse.estimate_until(&pencil, checkpoint)?,
+            Method::Samples => {
+                pencil.estimate_until(approximate(index, &pencil, tolerance), checkpoint)?
             }
-            checkpoint.check()?;
-            let pencil = match pencil {
-                Ok(pencil) => pencil,
-                Err(e) => return Ok(Err(e)),
-            };
-            let estimate = match pencil.method {
-                Method::Coarse => coarse.estimate_until(&pencil, checkpoint)?,
-                Method::Samples => {
-                    pencil.estimate_until(approximate(index, &pencil, tolerance), checkpoint)?
-                }
-            };
-            Ok(estimate.check_finite())
-        });
+        };
+        Ok(estimate.check_finite())
+    });
     alone.collect()
 }
 
