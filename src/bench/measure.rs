@@ -19,16 +19,24 @@ use crate::query::{Answerer, ClassCounts, LocalSegment, Never, per_segment};
 use crate::stats::Confusion;
 
 /// CPU seconds that this process's threads have run so far, where the
-/// system tells (Linux: `/proc/self/task/*/schedstat`, in nanoseconds).
+/// system tells (`CLOCK_PROCESS_CPUTIME_ID`: exact to the nanosecond, the
+/// running threads' current slices included, where `/proc`'s per-task
+/// counters lag by up to a scheduler tick — 4 ms, a tenth of a short run).
 /// Beside wall time it tells a slow answer from a busy machine: time spent
 /// waiting for a core does not count.
 pub fn cpu_seconds() -> Option<f64> {
-    let tasks = std::fs::read_dir("/proc/self/task").ok()?;
-    let nanoseconds = tasks
-        .filter_map(|task| std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok())
-        .filter_map(|line| line.split_whitespace().next()?.parse::<u64>().ok())
-        .sum::<u64>();
-    Some(nanoseconds as f64 * 1e-9)
+    #[cfg(unix)]
+    {
+        let mut now = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: `now` is a valid, writable timespec for the call's duration.
+        let status = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut now) };
+        (status == 0).then(|| now.tv_sec as f64 + now.tv_nsec as f64 * 1e-9)
+    }
+    #[cfg(not(unix))]
+    None
 }
 
 /// The two pools every throughput is measured on.

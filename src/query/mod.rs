@@ -41,7 +41,7 @@
 //! [`Checkpoint`] (see [`Cancel`]), so that a cancelled batch stops within a
 //! block: [`BLOCK`] segments on the per-segment path, a chunk of at most
 //! 64 Ki segments per thread in the batch engine (`engine.rs`: grouped by
-//! direction, ordered by image position).
+//! direction).
 
 mod answer;
 mod cancel;

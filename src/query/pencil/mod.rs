@@ -29,8 +29,14 @@
 //! in rounds until the tolerance or the maximum is reached. Either way a
 //! pencil draws at most [`Budget::max_segments`] segments, known before any
 //! is drawn (servers cap their sum per request), and passes a
-//! [`Checkpoint`] every [`CHECK_EVERY`] samples, so that a cancelled batch
-//! stops within milliseconds even inside one large pencil.
+//! [`Checkpoint`] every [`CHECK_EVERY`] samples (answered alone) or every
+//! chunk of the batch engine's work (answered in batches), so that a
+//! cancelled batch stops within milliseconds even inside one large pencil.
+//!
+//! **Batches.** [`approximate_all_until`] answers sampled nearest-direction
+//! pencils round by round, every pencil's round in one batch through the
+//! [engine](crate::query::engine) (`batch.rs`); the samples and answers are
+//! those of answering each pencil alone, so the estimates are too.
 //!
 //! **Form factors** ([`form_factor`]): from a point with a normal, the
 //! closed-form unoccluded factor, and the visibility-weighted one as that
