@@ -33,7 +33,7 @@ pub fn cpu_seconds() -> Option<f64> {
         };
         // SAFETY: `now` is a valid, writable timespec for the call's duration.
         let status = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut now) };
-        (status == 0).then(|| now.tv_sec as f64 + now.tv_nsec as f64 * 1e-9)
+        (status == 0).then_some(now.tv_sec as f64 + now.tv_nsec as f64 * 1e-9)
     }
     #[cfg(not(unix))]
     None
