@@ -5,18 +5,19 @@
 //! cold. Here many pencils draw each round together: every sample of the
 //! round goes through the [batch engine](crate::query::engine) in its
 //! nearest grid, and every [compared](super::COMPARED_EVERY) one in its
-//! runner-up grid too, so that look-ups of one direction run side by side. Samples, their order and their answers are
-//! those of [`Pencil::estimate_until`] with [`approximate`](super::approximate),
-//! so the estimates are equal to the last bit (tests/pencils.rs).
+//! runner-up grid too, so that look-ups of one direction run side by side.
+//! Samples, their order and their answers are those of
+//! [`Pencil::estimate_until`] with [`approximate`](super::approximate), so
+//! the estimates are equal to the last bit (tests/pencils.rs).
 
 use rayon::prelude::*;
 
-use super::{PencilAnswer, Rounds, SegmentAnswer, runner_up};
+use super::{Pencil, PencilAnswer, Rounds, SegmentAnswer, compared, runner_up};
 use crate::encoding::{Columns, PrefetchStage};
 use crate::query::engine::{self, LookUp};
-use crate::query::{Answerer, Checkpoint, Index, LocalSegment, Mapped, QueryOptions};
-
-use super::Pencil;
+use crate::query::{
+    Answerer, Checkpoint, DirectionMode, Discrete, Index, LocalSegment, Mapped, QueryOptions,
+};
 
 /// Most samples answered in one batch: their segments, entries and answers
 /// (~130 bytes each, 32 MiB) stay a bounded cost however many pencils a
@@ -64,8 +65,8 @@ fn rounds_until<C: Columns, K: Checkpoint>(
     options: QueryOptions,
     checkpoint: &K,
 ) -> Result<Vec<PencilAnswer>, K::Stopped> {
-    let nearest = index.answerer(options, crate::query::DirectionMode::Nearest);
-    let runner_up = RunnerUp { index, options };
+    let nearest = index.answerer(options, DirectionMode::Nearest);
+    let runner_up = RunnerUp(index.answerer(options, DirectionMode::Nearest));
     let mut sampling: Vec<Rounds> = pencils.iter().map(|p| Rounds::new(p)).collect();
     let mut answers: Vec<Option<PencilAnswer>> = vec![None; pencils.len()];
     let mut open: Vec<usize> = (0..pencils.len()).collect();
@@ -76,7 +77,7 @@ fn rounds_until<C: Columns, K: Checkpoint>(
             .collect();
         let every: Vec<LocalSegment> = drawn.iter().flatten().map(|&(_, seg)| seg).collect();
         let compared: Vec<LocalSegment> = (drawn.iter().flatten())
-            .filter(|&&(i, _)| super::compared(i))
+            .filter(|&&(i, _)| compared(i))
             .map(|&(_, seg)| seg)
             .collect();
         let occluded = nearest.answer_batch_until(&every, checkpoint)?.occluded;
@@ -85,26 +86,7 @@ fn rounds_until<C: Columns, K: Checkpoint>(
         let mut still = Vec::with_capacity(open.len());
         for (&p, drawn) in open.iter().zip(&drawn) {
             let rounds = &mut sampling[p];
-            let wanted: Vec<_> = rounds.wanted().collect();
-            let mut drawn = drawn.iter();
-            for (r, range) in wanted {
-                for (&(i, seg), &o) in drawn.by_ref().take(range.len()).zip(occluded.by_ref()) {
-                    let visibility = visibility(o);
-                    let alternative = match super::compared(i) {
-                        true => visibility_of(
-                            *occluded_runner_up
-                                .next()
-                                .expect("an answer per compared sample"),
-                        ),
-                        false => visibility,
-                    };
-                    let reply = SegmentAnswer {
-                        visibility,
-                        alternative,
-                    };
-                    rounds.add(r, i, &seg, reply);
-                }
-            }
+            count_round(rounds, drawn, &mut occluded, &mut occluded_runner_up);
             match rounds.settle() {
                 Some(answer) => answers[p] = Some(answer),
                 None => still.push(p),
@@ -113,6 +95,33 @@ fn rounds_until<C: Columns, K: Checkpoint>(
         open = still;
     }
     Ok(answers.into_iter().flatten().collect())
+}
+
+/// Count a pencil's round: its `drawn` samples, in the order
+/// [`round_samples`] drew them, with the next answers of the batch in the
+/// nearest grid and, for compared samples, in the runner-up grid.
+fn count_round<'a>(
+    rounds: &mut Rounds,
+    drawn: &[(u32, LocalSegment)],
+    occluded: &mut impl Iterator<Item = &'a bool>,
+    occluded_runner_up: &mut impl Iterator<Item = &'a u64>,
+) {
+    let wanted: Vec<_> = rounds.wanted().collect();
+    let mut drawn = drawn.iter();
+    for (r, range) in wanted {
+        for (&(i, seg), &o) in drawn.by_ref().take(range.len()).zip(occluded.by_ref()) {
+            let visibility = visibility(o);
+            let alternative = match compared(i) {
+                true => visibility_of(*occluded_runner_up.next().expect("one per compared sample")),
+                false => visibility,
+            };
+            let reply = SegmentAnswer {
+                visibility,
+                alternative,
+            };
+            rounds.add(r, i, &seg, reply);
+        }
+    }
 }
 
 /// 1 for a free answer, 0 for an occluded one.
@@ -135,35 +144,34 @@ fn round_samples(rounds: &Rounds) -> Vec<(u32, LocalSegment)> {
 }
 
 /// A segment's answer in the grid of its runner-up direction, for the
-/// engine: [`approximate`](super::approximate)'s alternative.
-struct RunnerUp<'a, C> {
-    index: &'a Index<C>,
-    options: QueryOptions,
-}
+/// engine: [`approximate`](super::approximate)'s alternative. Only the
+/// mapping differs from the nearest direction's look-up.
+struct RunnerUp<'a, C>(Discrete<'a, C>);
 
 impl<C: Columns> LookUp for RunnerUp<'_, C> {
     fn directions(&self) -> usize {
-        self.index.frames.len()
+        self.0.directions()
     }
 
     /// The cut part in the runner-up's frame (or, where every interpolation
     /// member is the nearest, in the nearest's: the answer itself).
     #[inline]
     fn map(&self, segment: &LocalSegment) -> Option<Mapped> {
-        let part = self.index.near_part(segment)?;
-        match runner_up(self.index, segment.p1 - segment.p0) {
-            Some(k) => Some(self.index.map_in(k, &part)),
-            None => self.index.map_nearest(segment),
+        let index = self.0.index;
+        let part = index.near_part(segment)?;
+        match runner_up(index, segment.p1 - segment.p0) {
+            Some(k) => Some(index.map_in(k, &part)),
+            None => index.map_nearest(segment),
         }
     }
 
     #[inline]
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
-        self.index.columns[k].prefetch(i, j, stage);
+        self.0.prefetch(k, i, j, stage);
     }
 
     #[inline]
     fn look_up(&self, mapped: &Mapped) -> u64 {
-        u64::from(self.index.occluded_mapped(mapped, &self.options))
+        self.0.look_up(mapped)
     }
 }
