@@ -67,14 +67,12 @@ fn rounds_until<C: Columns, K: Checkpoint>(
 ) -> Result<Vec<PencilAnswer>, K::Stopped> {
     let nearest = index.answerer(options, DirectionMode::Nearest);
     let runner_up = RunnerUp(index.answerer(options, DirectionMode::Nearest));
-    let mut sampling: Vec<Rounds> = pencils.iter().map(|p| Rounds::new(p)).collect();
     let mut answers: Vec<Option<PencilAnswer>> = vec![None; pencils.len()];
-    let mut open: Vec<usize> = (0..pencils.len()).collect();
+    let mut open: Vec<(usize, Rounds)> =
+        pencils.iter().map(|p| Rounds::new(p)).enumerate().collect();
     while !open.is_empty() {
-        let drawn: Vec<Vec<(u32, LocalSegment)>> = open
-            .par_iter()
-            .map(|&p| round_samples(&sampling[p]))
-            .collect();
+        let drawn: Vec<Vec<(u32, LocalSegment)>> =
+            open.par_iter().map(|(_, r)| round_samples(r)).collect();
         let every: Vec<LocalSegment> = drawn.iter().flatten().map(|&(_, seg)| seg).collect();
         let compared: Vec<LocalSegment> = (drawn.iter().flatten())
             .filter(|&&(i, _)| compared(i))
@@ -82,14 +80,18 @@ fn rounds_until<C: Columns, K: Checkpoint>(
             .collect();
         let occluded = nearest.answer_batch_until(&every, checkpoint)?.occluded;
         let occluded_runner_up = engine::look_up_until(&runner_up, &compared, checkpoint)?;
-        let (mut occluded, mut occluded_runner_up) = (occluded.iter(), occluded_runner_up.iter());
+        let pieces = answer_pieces(&drawn, &occluded, &occluded_runner_up);
+        let settled: Vec<Option<PencilAnswer>> = (open.par_iter_mut().zip(&drawn).zip(pieces))
+            .map(|(((_, rounds), drawn), (occluded, runner_up))| {
+                count_round(rounds, drawn, occluded, runner_up);
+                rounds.settle()
+            })
+            .collect();
         let mut still = Vec::with_capacity(open.len());
-        for (&p, drawn) in open.iter().zip(&drawn) {
-            let rounds = &mut sampling[p];
-            count_round(rounds, drawn, &mut occluded, &mut occluded_runner_up);
-            match rounds.settle() {
+        for ((p, rounds), answer) in open.into_iter().zip(settled) {
+            match answer {
                 Some(answer) => answers[p] = Some(answer),
-                None => still.push(p),
+                None => still.push((p, rounds)),
             }
         }
         open = still;
@@ -97,22 +99,46 @@ fn rounds_until<C: Columns, K: Checkpoint>(
     Ok(answers.into_iter().flatten().collect())
 }
 
+/// Each pencil's share of a round's answers, in the nearest grid and in
+/// the runner-up grid, by the samples it drew.
+fn answer_pieces<'a>(
+    drawn: &[Vec<(u32, LocalSegment)>],
+    occluded: &'a [bool],
+    occluded_runner_up: &'a [u64],
+) -> Vec<(&'a [bool], &'a [u64])> {
+    let (mut at, mut at_compared) = (0, 0);
+    drawn
+        .iter()
+        .map(|samples| {
+            let n = samples.len();
+            let c = samples.iter().filter(|&&(i, _)| compared(i)).count();
+            let piece = (
+                &occluded[at..at + n],
+                &occluded_runner_up[at_compared..at_compared + c],
+            );
+            (at, at_compared) = (at + n, at_compared + c);
+            piece
+        })
+        .collect()
+}
+
 /// Count a pencil's round: its `drawn` samples, in the order
-/// [`round_samples`] drew them, with the next answers of the batch in the
-/// nearest grid and, for compared samples, in the runner-up grid.
-fn count_round<'a>(
+/// [`round_samples`] drew them, with their answers in the nearest grid and,
+/// for the compared samples, in the runner-up grid.
+fn count_round(
     rounds: &mut Rounds,
     drawn: &[(u32, LocalSegment)],
-    occluded: &mut impl Iterator<Item = &'a bool>,
-    occluded_runner_up: &mut impl Iterator<Item = &'a u64>,
+    occluded: &[bool],
+    occluded_runner_up: &[u64],
 ) {
     let wanted: Vec<_> = rounds.wanted().collect();
-    let mut drawn = drawn.iter();
+    let (mut drawn, mut occluded) = (drawn.iter(), occluded.iter());
+    let mut runner_up = occluded_runner_up.iter();
     for (r, range) in wanted {
         for (&(i, seg), &o) in drawn.by_ref().take(range.len()).zip(occluded.by_ref()) {
             let visibility = visibility(o);
             let alternative = match compared(i) {
-                true => visibility_of(*occluded_runner_up.next().expect("one per compared sample")),
+                true => visibility_of(*runner_up.next().expect("one per compared sample")),
                 false => visibility,
             };
             let reply = SegmentAnswer {
