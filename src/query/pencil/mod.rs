@@ -187,7 +187,9 @@ pub struct PencilAnswer {
     pub std_error: f64,
     /// 95% confidence interval of the sampling error, clamped to [0, 1].
     pub ci95: [f64; 2],
-    /// Share of segments whose answer changes in the runner-up direction's grid.
+    /// Share of segments whose answer changes in the runner-up direction's grid
+    /// (measured on every fourth sample of a replicate; by coarse rays, on the
+    /// leaves' samples).
     pub discretization: f64,
     /// `ci95` widened by `discretization` on both sides.
     pub ci95_with_discretization: [f64; 2],
