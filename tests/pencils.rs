@@ -392,9 +392,9 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64,
 /// The bounds: the sampling error alone at S = 64 is about 0.5/√64 ≈ 0.06 at
 /// worst and far less for mostly lit or shadowed points; the discretization
 /// adds a bias near foliage that the sampling interval does not cover.
-/// Measured: by samples MAE 0.014, coverage 67.7% (95% CI) and 73.8%
-/// (widened by the discretization term); by coarse rays MAE 0.012, 66.9% and
-/// 73.8%. The floors leave room for seeds and platforms but catch a broken
+/// Measured: by samples MAE 0.014, coverage 67.7% (95% CI) and 71.2%
+/// (widened by the discretization term, measured on every fourth sample);
+/// by coarse rays MAE 0.012, 67.0% and 73.9%. The floors leave room for seeds and platforms but catch a broken
 /// interval (coverage would collapse towards the share of fully lit points)
 /// or a broken estimator (MAE of 0.1 and more).
 #[test]
@@ -416,7 +416,7 @@ fn five_trees_point_to_light_accuracy() {
 
 /// The same on the real models present in `../shared/scenes-real/`, at a
 /// coarser grid (192 directions, 1/128 of the diagonal) to keep the test
-/// short. Measured: fern MAE 0.038 (coverage 84% / 92%), stool 0.000, fence
+/// short. Measured: fern MAE 0.038 (coverage 84% / 91%), stool 0.000, fence
 /// 0.004 (92% / 92%); the bounds are twice the worst.
 #[test]
 fn real_scenes_point_to_light_accuracy() {
@@ -707,4 +707,48 @@ fn batched_pencils_equal_pencils_answered_alone() {
         "some tolerance budgets settle early"
     );
     assert_eq!(batched, alone);
+}
+
+/// Counts how often its pyramids are asked for.
+struct CountingPyramids {
+    pyramids: Pyramids,
+    asked: AtomicUsize,
+}
+
+impl qvis::query::coarse::PyramidSource for CountingPyramids {
+    fn pyramids(&self) -> &Pyramids {
+        self.asked.fetch_add(1, Ordering::Relaxed);
+        &self.pyramids
+    }
+}
+
+/// Pencils answered by samples alone never ask for the pyramids (an
+/// archive builds them on first use: tens of megabytes); a batch with
+/// coarse pencils asks once, however many there are.
+#[test]
+fn pyramids_are_asked_for_only_by_coarse_pencils() {
+    let scene = scene_of(&wall(-10.0, 0.0));
+    let index = index_of(&scene, 8, 128.0);
+    let source = CountingPyramids {
+        pyramids: Pyramids::build(&index),
+        asked: AtomicUsize::new(0),
+    };
+    let sampled = vec![query(below(), light(), 64); 8];
+    let answers = pencil::approximate_all(&index, &source, &sampled, 3.0);
+    assert!(answers.iter().all(Result::is_ok));
+    assert_eq!(source.asked.load(Ordering::Relaxed), 0);
+    let coarse: Vec<PencilQuery> = (sampled.iter().cloned())
+        .map(|q| PencilQuery {
+            method: Some(Method::Coarse),
+            ..q
+        })
+        .chain(sampled.iter().cloned())
+        .collect();
+    let answers = pencil::approximate_all(&index, &source, &coarse, 3.0);
+    assert!(
+        answers
+            .iter()
+            .all(|a| a.as_ref().is_ok_and(|a| a.visibility.is_finite()))
+    );
+    assert_eq!(source.asked.load(Ordering::Relaxed), 1);
 }

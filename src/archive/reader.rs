@@ -29,7 +29,7 @@ use super::format::{
 use crate::direction::DirectionSet;
 use crate::encoding::{EncodingKind, FrameColumns, FrameShape, OwnedBytes, SectionKind, Sections};
 use crate::frame::{Frame, MAX_RESOLUTION, MAX_SLICES};
-use crate::query::coarse::Pyramids;
+use crate::query::coarse::{PyramidSource, Pyramids};
 use crate::query::{Index, LocalSegment, Proofs, Stretches};
 use crate::scene::{Bounds, Scene};
 use crate::slice::SliceRule;
@@ -588,4 +588,11 @@ fn frame_of(r: &FrameRecord, member: DVec3) -> Result<Frame, String> {
         voxel,
         [r.nu, r.nv, r.slices],
     ))
+}
+
+/// The archive's pyramids, built on first use.
+impl PyramidSource for Archive {
+    fn pyramids(&self) -> &Pyramids {
+        Archive::pyramids(self)
+    }
 }

@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use qvis::archive::Archive;
 use qvis::bench::measure::cpu_seconds;
-use qvis::query::pencil::{self, PencilAnswer, PencilError, PencilQuery};
+use qvis::query::pencil::{self, Method, PencilAnswer, PencilError, PencilQuery};
 use qvis::reference::Reference;
 use qvis::scene::Scene;
 use qvis::wire::PencilOutcome;
@@ -68,13 +68,16 @@ pub fn run(args: &QueryArgs, archive: &Archive) -> Result<()> {
         .num_threads(args.threads.unwrap_or(0))
         .build()?;
     let index = archive.index();
-    let (pyramids, seconds, _) = timed(|| pool.install(|| archive.pyramids()));
-    eprintln!(
-        "coarse-ray pyramids: {:.1} MB, built in {seconds:.2} s",
-        pyramids.size_bytes() as f64 / 1e6
-    );
+    // Built before the timing, where a query asks for coarse rays.
+    if queries.iter().any(|q| q.method == Some(Method::Coarse)) {
+        let (pyramids, seconds, _) = timed(|| pool.install(|| archive.pyramids()));
+        eprintln!(
+            "coarse-ray pyramids: {:.1} MB, built in {seconds:.2} s",
+            pyramids.size_bytes() as f64 / 1e6
+        );
+    }
     let (answers, wall, cpu) = timed(|| {
-        pool.install(|| pencil::approximate_all(index, pyramids, &queries, args.tolerance))
+        pool.install(|| pencil::approximate_all(index, archive, &queries, args.tolerance))
     });
     eprintln!(
         "{} pencils: {}",

@@ -82,10 +82,10 @@ impl Block {
     }
 }
 
-/// One level: blocks of 2^shift pixels on a side, row-major.
+/// One level: blocks of 2^shift pixels on a side, row-major. Stored
+/// sparsely: every block's union, and window masks only for the blocks
+/// with some window filled (few but behind walls and floors).
 #[derive(Clone, Debug)]
-/// Stored sparsely: every block's union, and window masks only for the
-/// blocks with some window filled (few but behind walls and floors).
 struct Level {
     shift: u32,
     blocks_u: u32,
@@ -358,6 +358,21 @@ impl Pyramid {
             }
         });
         (cells, windows)
+    }
+}
+
+/// Where an index's pyramids come from: built already, or built on first
+/// use ([`Archive`](crate::archive::Archive)'s), so that answering pencils
+/// by samples alone never builds them (tens of megabytes, tenths of a
+/// second per scene).
+pub trait PyramidSource: Sync {
+    /// The pyramids, built now if they are not yet.
+    fn pyramids(&self) -> &Pyramids;
+}
+
+impl PyramidSource for Pyramids {
+    fn pyramids(&self) -> &Pyramids {
+        self
     }
 }
 

@@ -212,8 +212,8 @@ pub async fn pencils(
                     cancel,
                 )?
             } else {
-                let pyramids = loaded.archive.pyramids();
-                pencil::approximate_all_until(index, pyramids, &request.pencils, tolerance, cancel)?
+                let archive = &loaded.archive;
+                pencil::approximate_all_until(index, archive, &request.pencils, tolerance, cancel)?
             })
         })
         .await??;

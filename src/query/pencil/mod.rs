@@ -48,12 +48,14 @@ pub mod coarse;
 pub mod form_factor;
 pub mod shape;
 
+use std::sync::OnceLock;
+
 use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::encoding::Columns;
-use crate::query::coarse::Pyramids;
+use crate::query::coarse::PyramidSource;
 use crate::query::{
     Answerer, Checkpoint, DirectionMode, Index, LocalSegment, Never, QueryOptions, Variant,
 };
@@ -519,13 +521,14 @@ where
 }
 
 /// Answer many queries from an index as each one asks: by coarse rays
-/// (`pyramids`, the index's) or by samples alone. Sampled nearest-direction
+/// (over the index's `pyramids`, asked for only when a query needs them)
+/// or by samples alone. Sampled nearest-direction
 /// pencils of one variant go through the batch engine together
 /// ([`batch`]); every other pencil is answered alone, in parallel. Stops
 /// early when `checkpoint` says so.
 pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     index: &Index<C>,
-    pyramids: &Pyramids,
+    pyramids: &impl PyramidSource,
     queries: &[PencilQuery],
     tolerance: f64,
     checkpoint: &K,
@@ -551,31 +554,25 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
             answers[n] = Some(estimate.check_finite());
         }
     }
-    let coarse = CoarseAnswerer::new(index, pyramids, tolerance);
-    let alone = (pencils.into_par_iter().zip(answers)).map(|(pencil, batched)| {
-        if let Some(answer) = batched {
-            return Ok(answer);
-        }
-        checkpoint.check()?;
-        let pencil = match pencil {
-            Ok(pencil) => pencil,
-            Err(e) => return Ok(Err(e)),
-        };
-        let estimate = match pencil.method {
-            Method::Coarse => coarse.estimate_until(&pencil, checkpoint)?,
-            Method::Samples => {
-                pencil.estimate_until(approximate(index, &pencil, tolerance), checkpoint)?
-            }
-        };
-        Ok(estimate.check_finite())
-    });
-    alone.collect()
+    let coarse = OnceLock::new();
+    let coarse =
+        || coarse.get_or_init(|| CoarseAnswerer::new(index, pyramids.pyramids(), tolerance));
+    let alone = |pencil: &Pencil| match pencil.method {
+        Method::Coarse => coarse().estimate_until(pencil, checkpoint),
+        Method::Samples => pencil.estimate_until(approximate(index, pencil, tolerance), checkpoint),
+    };
+    (pencils.into_par_iter().zip(answers))
+        .map(|(pencil, batched)| match batched {
+            Some(answer) => Ok(answer),
+            None => estimate_one(pencil, checkpoint, alone),
+        })
+        .collect()
 }
 
 /// [`approximate_all_until`] without a checkpoint.
 pub fn approximate_all<C: Columns>(
     index: &Index<C>,
-    pyramids: &Pyramids,
+    pyramids: &impl PyramidSource,
     queries: &[PencilQuery],
     tolerance: f64,
 ) -> Vec<Result<PencilAnswer, PencilError>> {
@@ -592,15 +589,23 @@ fn estimate_all_until<K: Checkpoint>(
 ) -> Result<Vec<Result<PencilAnswer, PencilError>>, K::Stopped> {
     queries
         .par_iter()
-        .map(|q| {
-            checkpoint.check()?;
-            let pencil = match q.validate(origin) {
-                Ok(pencil) => pencil,
-                Err(e) => return Ok(Err(e)),
-            };
-            Ok(estimate(&pencil)?.check_finite())
-        })
+        .map(|q| estimate_one(q.validate(origin), checkpoint, &estimate))
         .collect()
+}
+
+/// One validated query answered by `estimate` after passing `checkpoint`;
+/// a query refused for its input, or for form factors that overflow, is
+/// answered with the refusal.
+fn estimate_one<K: Checkpoint>(
+    pencil: Result<Pencil, PencilError>,
+    checkpoint: &K,
+    estimate: impl Fn(&Pencil) -> Result<PencilAnswer, K::Stopped>,
+) -> Result<Result<PencilAnswer, PencilError>, K::Stopped> {
+    checkpoint.check()?;
+    match pencil {
+        Ok(pencil) => Ok(estimate(&pencil)?.check_finite()),
+        Err(e) => Ok(Err(e)),
+    }
 }
 
 impl PencilAnswer {
