@@ -165,7 +165,13 @@ fn pencils(c: &mut Criterion) {
         group.bench_function(name, |b| {
             b.iter(|| {
                 pool.install(|| {
-                    pencil::approximate_all(&index, &pyramids, &asked, DEFAULT_ENDPOINT_TOLERANCE)
+                    pencil::approximate_all(
+                        &index,
+                        &pyramids,
+                        None,
+                        &asked,
+                        DEFAULT_ENDPOINT_TOLERANCE,
+                    )
                 })
             })
         });
@@ -192,6 +198,7 @@ fn pencil(c: &mut Criterion) {
             directions: Default::default(),
             variant: None,
             method: None,
+            mode: None,
         };
         let pencil = query.validate(DVec3::ZERO).expect("a valid pencil");
         group.throughput(Throughput::Elements(u64::from(samples)));

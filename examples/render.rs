@@ -241,6 +241,7 @@ fn pencil_of(hit: &Hit, seed: u32, samples: u32, method: Method) -> PencilQuery 
         directions: Default::default(),
         variant: None,
         method: Some(method),
+        mode: None,
     }
 }
 

@@ -211,6 +211,7 @@ pub fn pencils(
                 directions: Default::default(),
                 variant: None,
                 method: None,
+                mode: None,
             }
         })
         .collect()

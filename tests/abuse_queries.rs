@@ -34,6 +34,7 @@ fn pine_pencil(samples: Option<u32>) -> PencilQuery {
         directions: Default::default(),
         variant: None,
         method: None,
+        mode: None,
     }
 }
 

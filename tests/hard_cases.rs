@@ -1457,6 +1457,7 @@ fn pencil_query(from: Shape, to: Shape) -> PencilQuery {
         directions: Default::default(),
         variant: None,
         method: None,
+        mode: None,
     }
 }
 

@@ -10,13 +10,16 @@ use glam::{DVec3, Vec3};
 use qvis::direction::DirectionSet;
 use qvis::encoding::{Codec, RunTiles};
 use qvis::frame::FrameSizing;
+use qvis::query::coarse::Pyramids;
+use qvis::query::pencil::{self, Method, PencilAnswer, PencilError, PencilQuery};
 use qvis::query::{
-    Answerer, ClassCounts, Hybrid, Index, LocalSegment, Mode, Never, NoProofs, per_segment,
+    Answerer, ClassCounts, DirectionMode, Hybrid, Index, LocalSegment, Mode, Never, NoProofs,
+    Variant, per_segment,
 };
 use qvis::reference::Reference;
 use qvis::scene::Scene;
 use qvis::slice::SliceRule;
-use qvis::workload::{self, AreaLight};
+use qvis::workload::{self, AreaLight, PencilEnds};
 
 const MODES: [Mode; 2] = [Mode::Approximate, Mode::Certified];
 
@@ -350,4 +353,105 @@ fn an_index_without_proofs_refuses_modes() {
     let refused = Hybrid::new(&index, &reference, Mode::Certified, 3.0).err();
     assert_eq!(refused, Some(NoProofs));
     assert!(NoProofs.to_string().contains("rebuild"));
+}
+
+/// Pencils from lit surface points (or disks) of `scene` to the light under
+/// its top, `n` of each end kind, in `mode` (`None`: the columns alone).
+fn lit_pencils(scene: &Scene, n: usize, mode: Option<Mode>) -> Vec<PencilQuery> {
+    let light = AreaLight::overhead(&scene.local_bounds);
+    [PencilEnds::Point, PencilEnds::Area]
+        .into_iter()
+        .flat_map(|ends| workload::pencils(scene, &light, ends, n, 64, 7))
+        .map(|q| PencilQuery { mode, ..q })
+        .collect()
+}
+
+/// Certified pencils are the exact reference's on the same samples, to the
+/// last bit (every sample's answer is), with no discretization term; in
+/// approximate mode they are nearer to it than the columns alone (whose
+/// trimmed ends free rays that leave a surface through its neighbours).
+#[test]
+fn pencils_in_a_mode_are_answered_as_their_samples_are() {
+    let scene = sample("5trees");
+    let index = index_of(&scene, SliceRule::Sampled, 6, 128.0);
+    let reference = Reference::new(&scene);
+    let pyramids = Pyramids::build(&index);
+    let answer = |mode| {
+        let queries = lit_pencils(&scene, 150, mode);
+        let answers = pencil::approximate_all(&index, &pyramids, Some(&reference), &queries, 3.0);
+        answers.into_iter().map(Result::unwrap).collect::<Vec<_>>()
+    };
+    let exact: Vec<_> = pencil::answer_all(&lit_pencils(&scene, 150, None), index.origin, |_| {
+        pencil::exact(&reference)
+    })
+    .into_iter()
+    .map(Result::unwrap)
+    .collect();
+    for (certified, exact) in answer(Some(Mode::Certified)).iter().zip(&exact) {
+        assert_eq!(certified.visibility, exact.visibility);
+        assert_eq!(
+            (certified.std_error, certified.ci95),
+            (exact.std_error, exact.ci95)
+        );
+        assert_eq!(certified.discretization, 0.0);
+    }
+    let error = |answers: &[PencilAnswer]| {
+        let sum: f64 = (answers.iter().zip(&exact))
+            .map(|(a, e)| (a.visibility - e.visibility).abs())
+            .sum();
+        sum / answers.len() as f64
+    };
+    let (approximate, columns) = (answer(Some(Mode::Approximate)), answer(None));
+    let (approximate_error, columns_error) = (error(&approximate), error(&columns));
+    assert!(
+        approximate_error < 0.015 && approximate_error < columns_error,
+        "mean |error|: approximate {approximate_error}, columns alone {columns_error}"
+    );
+}
+
+/// A mode answers samples of traced nearest-direction segments: combined
+/// with anything else, without the reference or without proofs, a pencil
+/// is refused with a reason (the others in its batch are answered).
+#[test]
+fn pencils_in_a_mode_refuse_what_a_mode_cannot_answer() {
+    let scene = sample("pinetree");
+    let index = index_of(&scene, SliceRule::Sampled, 3, 64.0);
+    let reference = Reference::new(&scene);
+    let pyramids = Pyramids::build(&index);
+    let base = lit_pencils(&scene, 1, Some(Mode::Approximate)).remove(0);
+    let queries = [
+        base.clone(),
+        PencilQuery {
+            directions: DirectionMode::Interpolated,
+            ..base.clone()
+        },
+        PencilQuery {
+            method: Some(Method::Coarse),
+            ..base.clone()
+        },
+        PencilQuery {
+            variant: Some(Variant::Midpoint),
+            ..base.clone()
+        },
+    ];
+    let answers = pencil::approximate_all(&index, &pyramids, Some(&reference), &queries, 3.0);
+    assert!(answers[0].is_ok(), "{:?}", answers[0]);
+    for (answer, what) in answers[1..]
+        .iter()
+        .zip(["interpolated", "coarse", "midpoint"])
+    {
+        assert!(
+            matches!(answer, Err(PencilError::Mode(why)) if why.contains(what)),
+            "{what}: {answer:?}"
+        );
+    }
+    let without_reference = pencil::approximate_all(&index, &pyramids, None, &queries[..1], 3.0);
+    assert!(
+        matches!(&without_reference[0], Err(PencilError::Mode(why)) if why.contains("reference"))
+    );
+    let mut unproven = index.map_columns(Clone::clone);
+    unproven.proofs = None;
+    let answers =
+        pencil::approximate_all(&unproven, &pyramids, Some(&reference), &queries[..1], 3.0);
+    assert!(matches!(&answers[0], Err(PencilError::Mode(why)) if why.contains("rebuild")));
 }

@@ -52,6 +52,7 @@ fn query(from: Shape, to: Shape, samples: u32) -> PencilQuery {
         directions: Default::default(),
         variant: None,
         method: None,
+        mode: None,
     }
 }
 
@@ -70,7 +71,7 @@ fn coarse_all(index: &Index<FrameColumns>, queries: &[PencilQuery]) -> Vec<Penci
             ..q.clone()
         })
         .collect();
-    pencil::approximate_all(index, &pyramids, &coarse, DEFAULT_ENDPOINT_TOLERANCE)
+    pencil::approximate_all(index, &pyramids, None, &coarse, DEFAULT_ENDPOINT_TOLERANCE)
         .into_iter()
         .map(Result::unwrap)
         .collect()
@@ -574,7 +575,7 @@ fn a_cancelled_coarse_batch_stops() {
     };
     let cancel = Cancel::new();
     cancel.cancel();
-    let run = pencil::approximate_all_until(&index, &pyramids, &[q], 3.0, &cancel);
+    let run = pencil::approximate_all_until(&index, &pyramids, None, &[q], 3.0, &cancel);
     assert_eq!(run, Err(Cancelled));
 }
 
@@ -606,7 +607,7 @@ fn a_cancelled_sampled_batch_stops_inside_the_batch() {
         n: 3,
         checks: AtomicUsize::new(0),
     };
-    let run = pencil::approximate_all_until(&index, &pyramids, &queries, 3.0, &stops);
+    let run = pencil::approximate_all_until(&index, &pyramids, None, &queries, 3.0, &stops);
     assert_eq!(run, Err(Cancelled));
     // A whole run checks hundreds of times (every chunk and direction of
     // both engine passes); stopping leaves at most a few checks in flight.
@@ -693,7 +694,13 @@ fn batched_pencils_equal_pencils_answered_alone() {
         }
     }
     queries[7].samples = Some(0);
-    let batched = pencil::approximate_all(&index, &pyramids, &queries, DEFAULT_ENDPOINT_TOLERANCE);
+    let batched = pencil::approximate_all(
+        &index,
+        &pyramids,
+        None,
+        &queries,
+        DEFAULT_ENDPOINT_TOLERANCE,
+    );
     let alone = pencil::answer_all(&queries, index.origin, |p| {
         pencil::approximate(&index, p, DEFAULT_ENDPOINT_TOLERANCE)
     });
@@ -734,7 +741,7 @@ fn pyramids_are_asked_for_only_by_coarse_pencils() {
         asked: AtomicUsize::new(0),
     };
     let sampled = vec![query(below(), light(), 64); 8];
-    let answers = pencil::approximate_all(&index, &source, &sampled, 3.0);
+    let answers = pencil::approximate_all(&index, &source, None, &sampled, 3.0);
     assert!(answers.iter().all(Result::is_ok));
     assert_eq!(source.asked.load(Ordering::Relaxed), 0);
     let coarse: Vec<PencilQuery> = (sampled.iter().cloned())
@@ -744,7 +751,7 @@ fn pyramids_are_asked_for_only_by_coarse_pencils() {
         })
         .chain(sampled.iter().cloned())
         .collect();
-    let answers = pencil::approximate_all(&index, &source, &coarse, 3.0);
+    let answers = pencil::approximate_all(&index, &source, None, &coarse, 3.0);
     assert!(
         answers
             .iter()

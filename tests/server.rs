@@ -501,6 +501,7 @@ fn pine_pencils() -> Vec<PencilQuery> {
                 directions: Default::default(),
                 variant: None,
                 method: None,
+                mode: None,
             }
         })
         .collect();
@@ -561,6 +562,7 @@ fn pencils_equal_the_library() {
     let by_coarse_rays = pencil::approximate_all(
         index,
         archive.pyramids(),
+        None,
         &coarse,
         DEFAULT_ENDPOINT_TOLERANCE,
     );

@@ -147,7 +147,7 @@ impl Archive {
         let answers = py.detach(|| {
             archive.verify_all().map_err(errors::archive)?;
             let index = archive.index();
-            let answer_all = || pencil::approximate_all(index, archive, &queries, tolerance);
+            let answer_all = || pencil::approximate_all(index, archive, None, &queries, tolerance);
             Ok::<_, PyErr>(match pool(threads)? {
                 Some(pool) => pool.install(answer_all),
                 None => answer_all(),

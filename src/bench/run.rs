@@ -216,6 +216,7 @@ impl<'a> Exact<'a> {
                 directions: query.directions,
                 variant: Some(query.variant),
                 method: Some(method),
+                mode: None,
             })
             .collect()
     }
@@ -465,7 +466,7 @@ impl Measuring<'_, '_> {
             self.sweep.passes,
             queries.len(),
             || {
-                pencil::approximate_all(index, pyramids, &queries, DEFAULT_ENDPOINT_TOLERANCE)
+                pencil::approximate_all(index, pyramids, None, &queries, DEFAULT_ENDPOINT_TOLERANCE)
                     .into_iter()
                     .collect::<Result<Vec<_>, _>>()
             },

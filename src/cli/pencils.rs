@@ -64,6 +64,11 @@ pub fn run(args: &QueryArgs, archive: &Archive) -> Result<()> {
     if let Some(method) = args.method {
         queries.iter_mut().for_each(|q| q.method = Some(method));
     }
+    if let Some(mode) = args.mode {
+        queries.iter_mut().for_each(|q| q.mode = Some(mode));
+    }
+    // Built before the timing: pencils in a mode answer with it.
+    let reference = scene.as_ref().map(Reference::new);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.unwrap_or(0))
         .build()?;
@@ -77,7 +82,10 @@ pub fn run(args: &QueryArgs, archive: &Archive) -> Result<()> {
         );
     }
     let (answers, wall, cpu) = timed(|| {
-        pool.install(|| pencil::approximate_all(index, archive, &queries, args.tolerance))
+        pool.install(|| {
+            let reference = reference.as_ref();
+            pencil::approximate_all(index, archive, reference, &queries, args.tolerance)
+        })
     });
     eprintln!(
         "{} pencils: {}",
@@ -96,8 +104,8 @@ pub fn run(args: &QueryArgs, archive: &Archive) -> Result<()> {
             covered_with_discretization: None,
         })
         .collect();
-    if let Some(scene) = &scene {
-        pool.install(|| add_exact(scene, &queries, &mut entries));
+    if let (Some(scene), Some(reference)) = (&scene, &reference) {
+        pool.install(|| add_exact(scene, reference, &queries, &mut entries));
     }
     println!("{}", serde_json::to_string_pretty(&entries)?);
     Ok(())
@@ -150,10 +158,9 @@ fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
 
 /// Exact answers on the same samples (timed), and on 4,096 samples: the
 /// truth that errors and coverage are measured against.
-fn add_exact(scene: &Scene, queries: &[PencilQuery], entries: &mut [Entry]) {
-    let reference = Reference::new(scene);
+fn add_exact(scene: &Scene, reference: &Reference, queries: &[PencilQuery], entries: &mut [Entry]) {
     let (same, wall, cpu) =
-        timed(|| pencil::answer_all(queries, scene.origin, |_| pencil::exact(&reference)));
+        timed(|| pencil::answer_all(queries, scene.origin, |_| pencil::exact(reference)));
     eprintln!("exact, same samples: {}", rates(queries.len(), wall, cpu));
     let dense: Vec<PencilQuery> = queries
         .iter()
@@ -164,7 +171,7 @@ fn add_exact(scene: &Scene, queries: &[PencilQuery], entries: &mut [Entry]) {
             ..q.clone()
         })
         .collect();
-    let truth = pencil::answer_all(&dense, scene.origin, |_| pencil::exact(&reference));
+    let truth = pencil::answer_all(&dense, scene.origin, |_| pencil::exact(reference));
     let (mut covered, mut widened, mut counted) = (0, 0, 0);
     let (mut error, mut exact_error) = (0.0, 0.0);
     for ((entry, same), truth) in entries.iter_mut().zip(same).zip(truth) {

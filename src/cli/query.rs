@@ -72,10 +72,11 @@ pub struct QueryArgs {
     /// Classify each segment from the archive's proof layers (free,
     /// occluded or unsure, the ends answered exactly) and answer the unsure
     /// ones by the best guess (approximate) or the exact reference
-    /// (certified, every answer equal to it). Needs --exact SCENE; without
-    /// it, answers come from the columns alone, ends trimmed.
-    #[arg(long, value_enum, requires = "exact", conflicts_with_all = ["interpolate", "pencils"])]
-    mode: Option<Mode>,
+    /// (certified, every answer equal to it). With pencils, every sample
+    /// of every pencil is answered so. Needs --exact SCENE; without it,
+    /// answers come from the columns alone, ends trimmed.
+    #[arg(long, value_enum, requires = "exact", conflicts_with_all = ["interpolate"])]
+    pub(super) mode: Option<Mode>,
     /// Query threads (default: all cores).
     #[arg(long)]
     pub(super) threads: Option<usize>,

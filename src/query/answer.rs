@@ -240,6 +240,11 @@ impl<C: Columns> engine::LookUp for Discrete<'_, C> {
     }
 
     #[inline]
+    fn map_in(&self, k: usize, segment: &LocalSegment) -> Option<Mapped> {
+        self.index.map_part_in(k, segment)
+    }
+
+    #[inline]
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
         self.index.columns[k].prefetch(i, j, stage);
     }
@@ -259,6 +264,12 @@ impl<C: Columns> engine::LookUp for Hybrid<'_, C> {
     #[inline]
     fn map(&self, segment: &LocalSegment) -> Option<Mapped> {
         self.index.map_nearest(&super::classify::trimmed(segment))
+    }
+
+    #[inline]
+    fn map_in(&self, k: usize, segment: &LocalSegment) -> Option<Mapped> {
+        self.index
+            .map_part_in(k, &super::classify::trimmed(segment))
     }
 
     #[inline]
@@ -290,6 +301,23 @@ impl<C: Columns> Answerer for Hybrid<'_, C> {
         } else {
             segments.par_iter().map(|s| self.flags(s)).collect()
         };
+        Ok(Answers {
+            occluded: self.resolve_all(segments, &flags, checkpoint)?,
+            visibility: None,
+            classes: Some(ClassCounts::of(&flags)),
+        })
+    }
+}
+
+impl<C: Columns> Hybrid<'_, C> {
+    /// Each segment [resolved](Hybrid::resolve) from its walk's `flags`, in
+    /// parallel blocks that each pass `checkpoint` first.
+    pub(crate) fn resolve_all<K: Checkpoint>(
+        &self,
+        segments: &[LocalSegment],
+        flags: &[Flags],
+        checkpoint: &K,
+    ) -> Result<Vec<bool>, K::Stopped> {
         let mut occluded = vec![false; segments.len()];
         occluded
             .par_chunks_mut(BLOCK)
@@ -301,10 +329,6 @@ impl<C: Columns> Answerer for Hybrid<'_, C> {
                 }
                 Ok(())
             })?;
-        Ok(Answers {
-            occluded,
-            visibility: None,
-            classes: Some(ClassCounts::of(&flags)),
-        })
+        Ok(occluded)
     }
 }

@@ -74,6 +74,9 @@ pub(crate) trait LookUp: Sync {
     /// The segment mapped into its direction's frame, or `None` when it
     /// needs no look-up (its answer is then 0).
     fn map(&self, segment: &LocalSegment) -> Option<Mapped>;
+    /// The segment mapped as [`map`](Self::map) maps it, but into the
+    /// frame of member `k` (the runner-up grid of pencils).
+    fn map_in(&self, k: usize, segment: &LocalSegment) -> Option<Mapped>;
     /// Hint that pixel (i, j) of direction `k` will be looked up soon.
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage);
     /// The answer of a mapped segment, as a word.

@@ -332,6 +332,13 @@ impl<C: Columns> Index<C> {
         Some((part, self.map_in(k, &part)))
     }
 
+    /// The segment's cut part in the frame of member `k`, or `None` when
+    /// nothing of it is left to look up.
+    #[inline]
+    pub(crate) fn map_part_in(&self, k: usize, seg: &LocalSegment) -> Option<Mapped> {
+        Some(self.map_in(k, &self.near_part(seg)?))
+    }
+
     /// Fraction of the segment's visibility over the interpolated directions:
     /// 1 when every weighted direction sees it free, 0 when every one blocks it.
     pub fn visibility(&self, seg: &LocalSegment, options: &QueryOptions) -> f64 {

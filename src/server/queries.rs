@@ -212,8 +212,22 @@ pub async fn pencils(
                     cancel,
                 )?
             } else {
-                let archive = &loaded.archive;
-                pencil::approximate_all_until(index, archive, &request.pencils, tolerance, cancel)?
+                // Only pencils in a mode need the reference (and the proofs).
+                let reference = match request.pencils.iter().any(|q| q.mode.is_some()) {
+                    true => {
+                        (index.proofs.as_ref()).ok_or(ServiceError::NoProofs(NoProofs))?;
+                        Some(loaded.reference(&source).map_err(ServiceError::Reference)?)
+                    }
+                    false => None,
+                };
+                pencil::approximate_all_until(
+                    index,
+                    &loaded.archive,
+                    reference.as_deref(),
+                    &request.pencils,
+                    tolerance,
+                    cancel,
+                )?
             })
         })
         .await??;

@@ -9,6 +9,12 @@
 //! Samples, their order and their answers are those of
 //! [`Pencil::estimate_until`] with [`approximate`](super::approximate), so
 //! the estimates are equal to the last bit (tests/pencils.rs).
+//!
+//! In a [`Mode`], each sample is answered as a segment query in that mode
+//! is ([`Hybrid`]): proven where the archive proves it, its ends exact. The
+//! runner-up grid answers in the same mode, so that δ counts the samples
+//! whose mode answer depends on the grid: none in certified mode, whose
+//! answers are the exact reference's in every grid (so it is not asked).
 
 use rayon::prelude::*;
 
@@ -16,7 +22,7 @@ use super::{Pencil, PencilAnswer, Rounds, SegmentAnswer, compared, runner_up};
 use crate::encoding::{Columns, PrefetchStage};
 use crate::query::engine::{self, LookUp};
 use crate::query::{
-    Answerer, Checkpoint, DirectionMode, Discrete, Index, LocalSegment, Mapped, QueryOptions,
+    Answerer, Checkpoint, Discrete, Flags, Hybrid, Index, LocalSegment, Mapped, Mode,
 };
 
 /// Most samples answered in one batch: their segments, entries and answers
@@ -24,13 +30,66 @@ use crate::query::{
 /// request holds.
 const BATCH_SAMPLES: usize = 1 << 18;
 
-/// Nearest-direction pencils sampled with `options`, answered in batches of
-/// rounds, in `pencils`' order. `checkpoint` is passed by every chunk of the
-/// engine's work.
+/// What answers a round's samples.
+pub(super) enum Sampler<'a, C> {
+    /// The columns alone, nearest direction, ends trimmed.
+    Columns(Discrete<'a, C>),
+    /// A mode: proven where the archive can, the rest settled in the mode.
+    Mode(Hybrid<'a, C>),
+}
+
+impl<C: Columns> Sampler<'_, C> {
+    /// Whether each segment is occluded, answered in its nearest grid.
+    fn nearest<K: Checkpoint>(
+        &self,
+        segments: &[LocalSegment],
+        checkpoint: &K,
+    ) -> Result<Vec<bool>, K::Stopped> {
+        Ok(match self {
+            Self::Columns(discrete) => discrete.answer_batch_until(segments, checkpoint)?,
+            Self::Mode(hybrid) => hybrid.answer_batch_until(segments, checkpoint)?,
+        }
+        .occluded)
+    }
+
+    /// Whether each segment is occluded, answered in its runner-up grid;
+    /// `None` where those are the nearest grid's answers (certified mode).
+    fn runner_up<K: Checkpoint>(
+        &self,
+        segments: &[LocalSegment],
+        checkpoint: &K,
+    ) -> Result<Option<Vec<bool>>, K::Stopped> {
+        Ok(match self {
+            Self::Columns(discrete) => {
+                let look = RunnerUp {
+                    index: discrete.index,
+                    look: discrete,
+                };
+                let words = engine::look_up_until(&look, segments, checkpoint)?;
+                Some(words.into_iter().map(|word| word != 0).collect())
+            }
+            Self::Mode(hybrid) if hybrid.mode == Mode::Certified => None,
+            Self::Mode(hybrid) => {
+                let look = RunnerUp {
+                    index: hybrid.index,
+                    look: hybrid,
+                };
+                let flags: Vec<Flags> = engine::look_up_until(&look, segments, checkpoint)?
+                    .into_iter()
+                    .map(Flags)
+                    .collect();
+                Some(hybrid.resolve_all(segments, &flags, checkpoint)?)
+            }
+        })
+    }
+}
+
+/// Nearest-direction sampled pencils, answered by `sampler` in batches of
+/// rounds, in `pencils`' order. `checkpoint` is passed by every chunk of
+/// the engine's work.
 pub(super) fn estimate_all_until<C: Columns, K: Checkpoint>(
-    index: &Index<C>,
+    sampler: &Sampler<'_, C>,
     pencils: &[&Pencil],
-    options: QueryOptions,
     checkpoint: &K,
 ) -> Result<Vec<PencilAnswer>, K::Stopped> {
     let mut answers = Vec::with_capacity(pencils.len());
@@ -46,12 +105,7 @@ pub(super) fn estimate_all_until<C: Columns, K: Checkpoint>(
             }
             end += 1;
         }
-        answers.extend(rounds_until(
-            index,
-            &pencils[start..end],
-            options,
-            checkpoint,
-        )?);
+        answers.extend(rounds_until(sampler, &pencils[start..end], checkpoint)?);
         start = end;
     }
     Ok(answers)
@@ -60,13 +114,10 @@ pub(super) fn estimate_all_until<C: Columns, K: Checkpoint>(
 /// Every pencil's rounds until each is settled, each round of all pencils
 /// still sampling answered as one batch.
 fn rounds_until<C: Columns, K: Checkpoint>(
-    index: &Index<C>,
+    sampler: &Sampler<'_, C>,
     pencils: &[&Pencil],
-    options: QueryOptions,
     checkpoint: &K,
 ) -> Result<Vec<PencilAnswer>, K::Stopped> {
-    let nearest = index.answerer(options, DirectionMode::Nearest);
-    let runner_up = RunnerUp(index.answerer(options, DirectionMode::Nearest));
     let mut answers: Vec<Option<PencilAnswer>> = vec![None; pencils.len()];
     let mut open: Vec<(usize, Rounds)> =
         pencils.iter().map(|p| Rounds::new(p)).enumerate().collect();
@@ -78,9 +129,9 @@ fn rounds_until<C: Columns, K: Checkpoint>(
             .filter(|&&(i, _)| compared(i))
             .map(|&(_, seg)| seg)
             .collect();
-        let occluded = nearest.answer_batch_until(&every, checkpoint)?.occluded;
-        let occluded_runner_up = engine::look_up_until(&runner_up, &compared, checkpoint)?;
-        let pieces = answer_pieces(&drawn, &occluded, &occluded_runner_up);
+        let occluded = sampler.nearest(&every, checkpoint)?;
+        let occluded_runner_up = sampler.runner_up(&compared, checkpoint)?;
+        let pieces = answer_pieces(&drawn, &occluded, occluded_runner_up.as_deref());
         let settled: Vec<Option<PencilAnswer>> = (open.par_iter_mut().zip(&drawn).zip(pieces))
             .map(|(((_, rounds), drawn), (occluded, runner_up))| {
                 count_round(rounds, drawn, occluded, runner_up);
@@ -104,8 +155,8 @@ fn rounds_until<C: Columns, K: Checkpoint>(
 fn answer_pieces<'a>(
     drawn: &[Vec<(u32, LocalSegment)>],
     occluded: &'a [bool],
-    occluded_runner_up: &'a [u64],
-) -> Vec<(&'a [bool], &'a [u64])> {
+    occluded_runner_up: Option<&'a [bool]>,
+) -> Vec<(&'a [bool], Option<&'a [bool]>)> {
     let (mut at, mut at_compared) = (0, 0);
     drawn
         .iter()
@@ -114,7 +165,7 @@ fn answer_pieces<'a>(
             let c = samples.iter().filter(|&&(i, _)| compared(i)).count();
             let piece = (
                 &occluded[at..at + n],
-                &occluded_runner_up[at_compared..at_compared + c],
+                occluded_runner_up.map(|o| &o[at_compared..at_compared + c]),
             );
             (at, at_compared) = (at + n, at_compared + c);
             piece
@@ -124,25 +175,27 @@ fn answer_pieces<'a>(
 
 /// Count a pencil's round: its `drawn` samples, in the order
 /// [`round_samples`] drew them, with their answers in the nearest grid and,
-/// for the compared samples, in the runner-up grid.
+/// for the compared samples, in the runner-up grid (`None`: the same).
 fn count_round(
     rounds: &mut Rounds,
     drawn: &[(u32, LocalSegment)],
     occluded: &[bool],
-    occluded_runner_up: &[u64],
+    occluded_runner_up: Option<&[bool]>,
 ) {
     let wanted: Vec<_> = rounds.wanted().collect();
     let (mut drawn, mut occluded) = (drawn.iter(), occluded.iter());
-    let mut runner_up = occluded_runner_up.iter();
+    let mut runner_up = occluded_runner_up.map(|o| o.iter());
     for (r, range) in wanted {
         for (&(i, seg), &o) in drawn.by_ref().take(range.len()).zip(occluded.by_ref()) {
-            let visibility = visibility(o);
-            let alternative = match compared(i) {
-                true => visibility_of(*runner_up.next().expect("one per compared sample")),
-                false => visibility,
+            let seen = visibility(o);
+            let alternative = match (compared(i), runner_up.as_mut()) {
+                (true, Some(runner_up)) => {
+                    visibility(*runner_up.next().expect("one per compared sample"))
+                }
+                _ => seen,
             };
             let reply = SegmentAnswer {
-                visibility,
+                visibility: seen,
                 alternative,
             };
             rounds.add(r, i, &seg, reply);
@@ -155,11 +208,6 @@ fn visibility(occluded: bool) -> f64 {
     if occluded { 0.0 } else { 1.0 }
 }
 
-/// [`visibility`] of an engine's answer word.
-fn visibility_of(word: u64) -> f64 {
-    visibility(word != 0)
-}
-
 /// The samples a pencil's round still needs, replicate by replicate: each
 /// sample's index in its replicate, and its segment.
 fn round_samples(rounds: &Rounds) -> Vec<(u32, LocalSegment)> {
@@ -170,34 +218,41 @@ fn round_samples(rounds: &Rounds) -> Vec<(u32, LocalSegment)> {
 }
 
 /// A segment's answer in the grid of its runner-up direction, for the
-/// engine: [`approximate`](super::approximate)'s alternative. Only the
-/// mapping differs from the nearest direction's look-up.
-struct RunnerUp<'a, C>(Discrete<'a, C>);
+/// engine: [`approximate`](super::approximate)'s alternative, or a mode's.
+/// Only the mapping differs from the nearest direction's look-up `look`.
+struct RunnerUp<'a, C, L> {
+    index: &'a Index<C>,
+    look: &'a L,
+}
 
-impl<C: Columns> LookUp for RunnerUp<'_, C> {
+impl<C: Columns, L: LookUp> LookUp for RunnerUp<'_, C, L> {
     fn directions(&self) -> usize {
-        self.0.directions()
+        self.look.directions()
     }
 
-    /// The cut part in the runner-up's frame (or, where every interpolation
+    /// The segment in the runner-up's frame (or, where every interpolation
     /// member is the nearest, in the nearest's: the answer itself).
     #[inline]
     fn map(&self, segment: &LocalSegment) -> Option<Mapped> {
-        let index = self.0.index;
-        let part = index.near_part(segment)?;
-        match runner_up(index, segment.p1 - segment.p0) {
-            Some(k) => Some(index.map_in(k, &part)),
-            None => index.map_nearest(segment),
+        self.index.near_part(segment)?;
+        match runner_up(self.index, segment.p1 - segment.p0) {
+            Some(k) => self.look.map_in(k, segment),
+            None => self.look.map(segment),
         }
     }
 
     #[inline]
+    fn map_in(&self, k: usize, segment: &LocalSegment) -> Option<Mapped> {
+        self.look.map_in(k, segment)
+    }
+
+    #[inline]
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
-        self.0.prefetch(k, i, j, stage);
+        self.look.prefetch(k, i, j, stage);
     }
 
     #[inline]
     fn look_up(&self, mapped: &Mapped) -> u64 {
-        self.0.look_up(mapped)
+        self.look.look_up(mapped)
     }
 }

@@ -57,9 +57,11 @@ use serde::{Deserialize, Serialize};
 use crate::encoding::Columns;
 use crate::query::coarse::PyramidSource;
 use crate::query::{
-    Answerer, Checkpoint, DirectionMode, Index, LocalSegment, Never, QueryOptions, Variant,
+    Answerer, Checkpoint, DirectionMode, Hybrid, Index, LocalSegment, Mode, Never, QueryOptions,
+    Variant,
 };
 use crate::reference::Reference;
+use batch::Sampler;
 pub use coarse::{CoarseAnswerer, CoarseReport, Method};
 use shape::{Region, Shape};
 
@@ -82,7 +84,7 @@ pub const COMPARED_EVERY: u32 = 4;
 pub const CHECK_EVERY: u32 = 1024;
 
 /// Errors of pencil queries.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Clone, Debug, thiserror::Error, PartialEq)]
 pub enum PencilError {
     /// A shape that is not usable (degenerate, non-finite, ...).
     #[error("bad shape: {0}")]
@@ -93,6 +95,9 @@ pub enum PencilError {
     /// The shapes are so large or so close that a form factor overflows.
     #[error("the form factors of these shapes are not finite")]
     NotFinite,
+    /// A mode that cannot answer this pencil here.
+    #[error("mode: {0}")]
+    Mode(String),
 }
 
 /// A pencil query, as clients send it (JSON).
@@ -125,6 +130,12 @@ pub struct PencilQuery {
     /// Samples alone (the default) or coarse rays.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub method: Option<Method>,
+    /// Answer each sample in a mode (sure or unsure, exact ends; needs an
+    /// archive with proof layers and the scene) instead of from the
+    /// columns alone, its ends trimmed. Samples of nearest-direction traced
+    /// segments only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<Mode>,
 }
 
 /// How many segments to draw.
@@ -231,11 +242,14 @@ pub struct Pencil {
     pub variant: Variant,
     /// Coarse rays or samples alone.
     pub method: Method,
+    /// The mode each sample is answered in, if any.
+    pub mode: Option<Mode>,
 }
 
 impl PencilQuery {
     /// Validate shapes and budget; `origin` is the scene's local origin.
     pub fn validate(&self, origin: DVec3) -> Result<Pencil, PencilError> {
+        self.check_mode()?;
         Ok(Pencil {
             from: self.from.to_region(origin)?,
             to: self.to.to_region(origin)?,
@@ -244,7 +258,34 @@ impl PencilQuery {
             directions: self.directions,
             variant: self.variant.unwrap_or(Variant::Traced),
             method: self.method.unwrap_or_default(),
+            mode: self.mode,
         })
+    }
+
+    /// A mode answers sampled segments in their nearest direction, traced:
+    /// it refuses to be combined with anything else.
+    fn check_mode(&self) -> Result<(), PencilError> {
+        let Some(mode) = self.mode else {
+            return Ok(());
+        };
+        let other = [
+            (
+                self.directions != DirectionMode::Nearest,
+                "interpolated directions",
+            ),
+            (self.method == Some(Method::Coarse), "coarse rays"),
+            (
+                self.variant == Some(Variant::Midpoint),
+                "the midpoint variant",
+            ),
+        ];
+        match other.into_iter().find(|&(asked, _)| asked) {
+            Some((_, what)) => Err(PencilError::Mode(format!(
+                "{} answers samples of traced nearest-direction segments; it does not combine with {what}",
+                mode.name()
+            ))),
+            None => Ok(()),
+        }
     }
 
     /// The most segments answering this query may draw; 0 when it is refused
@@ -521,14 +562,17 @@ where
 }
 
 /// Answer many queries from an index as each one asks: by coarse rays
-/// (over the index's `pyramids`, asked for only when a query needs them)
-/// or by samples alone. Sampled nearest-direction
-/// pencils of one variant go through the batch engine together
-/// ([`batch`]); every other pencil is answered alone, in parallel. Stops
-/// early when `checkpoint` says so.
+/// (over the index's `pyramids`, asked for only when a query needs them),
+/// by samples alone, or by samples in a mode (which needs the scene's
+/// exact `reference` and the index's proofs; without them such a pencil is
+/// refused). Sampled nearest-direction pencils of one variant, or of one
+/// mode, go through the batch engine together ([`batch`]); every other
+/// pencil is answered alone, in parallel. Stops early when `checkpoint`
+/// says so.
 pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     index: &Index<C>,
     pyramids: &impl PyramidSource,
+    reference: Option<&Reference>,
     queries: &[PencilQuery],
     tolerance: f64,
     checkpoint: &K,
@@ -541,18 +585,36 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     let mut answers: Vec<Option<Result<PencilAnswer, PencilError>>> =
         pencils.iter().map(|_| None).collect();
     for variant in [Variant::Midpoint, Variant::Traced] {
-        let (places, batched): (Vec<usize>, Vec<&Pencil>) = (pencils.iter().enumerate())
-            .filter_map(|(n, p)| Some((n, p.as_ref().ok()?)))
-            .filter(|(_, p)| p.batched() && p.variant == variant)
-            .unzip();
         let options = QueryOptions {
             variant,
             endpoint_tolerance: tolerance,
         };
-        let estimates = batch::estimate_all_until(index, &batched, options, checkpoint)?;
-        for (n, estimate) in places.into_iter().zip(estimates) {
-            answers[n] = Some(estimate.check_finite());
-        }
+        let sampler = Sampler::Columns(index.answerer(options, DirectionMode::Nearest));
+        let asks = |p: &Pencil| p.batched() && p.mode.is_none() && p.variant == variant;
+        batch_where(&sampler, &pencils, asks, &mut answers, checkpoint)?;
+    }
+    for mode in [Mode::Approximate, Mode::Certified] {
+        let asks = |p: &Pencil| p.mode == Some(mode);
+        let hybrid = match reference.map(|r| Hybrid::new(index, r, mode, tolerance)) {
+            Some(Ok(hybrid)) => hybrid,
+            refused => {
+                let why = match refused {
+                    Some(Err(no_proofs)) => no_proofs.to_string(),
+                    _ => "answering in a mode needs the scene's exact reference, \
+                          which this caller does not hold"
+                        .to_string(),
+                };
+                refuse_where(&pencils, asks, &PencilError::Mode(why), &mut answers);
+                continue;
+            }
+        };
+        batch_where(
+            &Sampler::Mode(hybrid),
+            &pencils,
+            asks,
+            &mut answers,
+            checkpoint,
+        )?;
     }
     let coarse = OnceLock::new();
     let coarse =
@@ -569,14 +631,49 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
         .collect()
 }
 
+/// The pencils that `asks`, answered in batches by `sampler` into their
+/// places in `answers`.
+fn batch_where<C: Columns, K: Checkpoint>(
+    sampler: &Sampler<'_, C>,
+    pencils: &[Result<Pencil, PencilError>],
+    asks: impl Fn(&Pencil) -> bool,
+    answers: &mut [Option<Result<PencilAnswer, PencilError>>],
+    checkpoint: &K,
+) -> Result<(), K::Stopped> {
+    let (places, batched): (Vec<usize>, Vec<&Pencil>) = (pencils.iter().enumerate())
+        .filter_map(|(n, p)| Some((n, p.as_ref().ok()?)))
+        .filter(|(_, p)| asks(p))
+        .unzip();
+    let estimates = batch::estimate_all_until(sampler, &batched, checkpoint)?;
+    for (n, estimate) in places.into_iter().zip(estimates) {
+        answers[n] = Some(estimate.check_finite());
+    }
+    Ok(())
+}
+
+/// The pencils that `asks`, refused with `error`.
+fn refuse_where(
+    pencils: &[Result<Pencil, PencilError>],
+    asks: impl Fn(&Pencil) -> bool,
+    error: &PencilError,
+    answers: &mut [Option<Result<PencilAnswer, PencilError>>],
+) {
+    for (pencil, answer) in pencils.iter().zip(answers) {
+        if pencil.as_ref().is_ok_and(&asks) {
+            *answer = Some(Err(error.clone()));
+        }
+    }
+}
+
 /// [`approximate_all_until`] without a checkpoint.
 pub fn approximate_all<C: Columns>(
     index: &Index<C>,
     pyramids: &impl PyramidSource,
+    reference: Option<&Reference>,
     queries: &[PencilQuery],
     tolerance: f64,
 ) -> Vec<Result<PencilAnswer, PencilError>> {
-    let Ok(answers) = approximate_all_until(index, pyramids, queries, tolerance, &Never);
+    let Ok(answers) = approximate_all_until(index, pyramids, reference, queries, tolerance, &Never);
     answers
 }
 
