@@ -421,6 +421,42 @@ fn modes_answer_as_the_library_with_class_counts() {
     };
     let (status, message) = status_of(client.visibility_json(name, &segments, &graded));
     assert_eq!(status, 400, "{message}");
+    // Pencils in certified mode: the exact reference's answers on the same samples.
+    let light = qvis::workload::AreaLight::overhead(&scene.local_bounds);
+    let ends = qvis::workload::PencilEnds::Point;
+    let pencils: Vec<PencilQuery> = qvis::workload::pencils(&scene, &light, ends, 20, 64, 3)
+        .into_iter()
+        .map(|q| PencilQuery {
+            mode: Some(Mode::Certified),
+            ..q
+        })
+        .collect();
+    let visibilities = |exact| -> Vec<f64> {
+        let answers = client.pencils(name, &pencils, exact).unwrap();
+        answers.into_iter().map(|a| a.unwrap().visibility).collect()
+    };
+    assert_eq!(visibilities(false), visibilities(true));
+}
+
+/// A pencil in a mode on an archive without proof layers: 409 `no_proofs`,
+/// as for segments.
+#[test]
+fn pencils_in_a_mode_need_proofs() {
+    let folders = Folders::with(&["ground_box"]);
+    let server = TestServer::ready(&folders, &[]);
+    let scene = folders.scene("ground_box");
+    let light = qvis::workload::AreaLight::overhead(&scene.local_bounds);
+    let ends = qvis::workload::PencilEnds::Point;
+    let pencils: Vec<PencilQuery> = qvis::workload::pencils(&scene, &light, ends, 2, 64, 3)
+        .into_iter()
+        .map(|q| PencilQuery {
+            mode: Some(Mode::Approximate),
+            ..q
+        })
+        .collect();
+    let (status, message) = status_of(server.client.pencils("ground_box", &pencils, false));
+    assert_eq!(status, 409, "{message}");
+    assert!(message.contains("proof"), "{message}");
 }
 
 fn beyond_the_scene(ray: &Ray) -> Ray {

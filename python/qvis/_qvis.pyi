@@ -109,7 +109,9 @@ class Archive:
     ) -> List[Dict[str, Any]]:
         """Pencil queries as the HTTP API's ``pencils`` (dicts), answers as
         its ``answers``: visibility, std_error, ci95, discretization,
-        segments, form factors; ``{"error": ...}`` for a refused pencil.
+        segments, form factors; ``{"error": ...}`` for a refused pencil (a
+        pencil with a ``"mode"`` is refused here: the archive alone holds
+        no scene; ``Client.pencils`` answers it on the server).
         Raises ValueError for a dict that is not a pencil query."""
     @property
     def info(self) -> Dict[str, Any]:

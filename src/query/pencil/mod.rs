@@ -38,6 +38,11 @@
 //! [engine](crate::query::engine) (`batch.rs`); the samples and answers are
 //! those of answering each pencil alone, so the estimates are too.
 //!
+//! **Modes.** A pencil with a [`Mode`] answers each sample as a segment query
+//! in that mode ([`Hybrid`]: proven, ends exact, the rest settled in the
+//! mode), in batches too: certified pencils are the exact reference's on
+//! the same samples. The runner-up grid answers in the same mode.
+//!
 //! **Form factors** ([`form_factor`]): from a point with a normal, the
 //! closed-form unoccluded factor, and the visibility-weighted one as that
 //! times the kernel-weighted visibility of the samples (a ratio estimator,
