@@ -1,7 +1,7 @@
 //! Soft shadows of `5trees` under an area light, through the pencil endpoint.
 //!
 //! ```text
-//! cargo run --release --example render -- [--width 320 --height 240 --samples 64 --method samples|coarse --out results/render]
+//! cargo run --release --example render -- [--width 320 --height 240 --samples 64 --method samples|coarse --mode approximate|certified --out results/render]
 //! ```
 //!
 //! A pinhole camera finds each pixel's primary hit with the exact reference's
@@ -27,7 +27,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use glam::DVec3;
 use qvis::client::Client;
-use qvis::query::Never;
+use qvis::query::{Mode, Never};
 use qvis::query::pencil::form_factor::point_to_polygon;
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{Method, PencilAnswer, PencilQuery};
@@ -64,6 +64,11 @@ struct Args {
     /// How qvis answers each pencil: by samples or by coarse rays.
     #[arg(long, value_enum, default_value_t = Method::Samples)]
     method: Method,
+    /// Answer each pencil's samples in a mode (proven, exact ends) instead
+    /// of from the columns alone; the in-process server then builds the
+    /// archive with its proof layers (tens of seconds more).
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
 }
 
 /// The area light: a 6 m square 18 m up over the scene's left side, so the
@@ -84,7 +89,7 @@ fn main() -> Result<()> {
         .to_owned();
     let server = match &args.url {
         Some(_) => None,
-        None => Some(InProcess::start(&args.scene, args.directions)?),
+        None => Some(InProcess::start(&args.scene, args.directions, args.mode.is_some())?),
     };
     let url = args
         .url
@@ -123,7 +128,10 @@ fn main() -> Result<()> {
         .collect();
     let pencils: Vec<PencilQuery> = shaded
         .iter()
-        .map(|&(k, h)| pencil_of(h, k as u32, args.samples, args.method))
+        .map(|&(k, h)| PencilQuery {
+            mode: args.mode,
+            ..pencil_of(h, k as u32, args.samples, args.method)
+        })
         .collect();
     println!(
         "primary hits: {:.3} s for {} pixels, {} pencils of {} segments",
@@ -306,7 +314,7 @@ struct InProcess {
 }
 
 impl InProcess {
-    fn start(scene: &Path, directions: u32) -> Result<Self> {
+    fn start(scene: &Path, directions: u32, proofs: bool) -> Result<Self> {
         let folders = tempfile::tempdir()?;
         let (scenes, archives) = (
             folders.path().join("scenes"),
@@ -321,6 +329,7 @@ impl InProcess {
             ("QVIS__STORAGE__SCENES", text(&scenes)),
             ("QVIS__STORAGE__ARCHIVES", text(&archives)),
             ("QVIS__BUILD__DIRECTIONS", directions.to_string()),
+            ("QVIS__BUILD__PROOFS", proofs.to_string()),
         ];
         let config = Config::load(None, env.map(|(k, v)| (k.to_owned(), v)))?;
         let (addr_tx, addr_rx) = std::sync::mpsc::channel();

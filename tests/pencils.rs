@@ -113,10 +113,15 @@ fn an_unoccluded_pencil_is_exactly_visible() {
         Vec3::new(50.0, 51.0, 50.0),
     ]]);
     let index = index_of(&scene, 4, 64.0);
+    let mut width = 1.0;
     for samples in [8, 64, 1000] {
         let a = answer(&index, &query(below(), light(), samples));
         assert_eq!(a.visibility, 1.0);
-        assert_eq!(a.ci95, [1.0, 1.0], "a zero-width interval");
+        // Every sample free: the binomial interval of that many, not a point.
+        let n = f64::from(a.segments);
+        assert_eq!(a.ci95, [0.025f64.powf(1.0 / n), 1.0], "{samples}");
+        assert!(1.0 - a.ci95[0] < width, "narrower with more samples");
+        width = 1.0 - a.ci95[0];
         assert_eq!(a.discretization, 0.0);
         assert_eq!(a.stop, Stop::Samples);
         let ff = a.form_factors.unwrap();
@@ -125,6 +130,16 @@ fn an_unoccluded_pencil_is_exactly_visible() {
             "nothing occludes: weighted = unoccluded"
         );
     }
+    // A tolerance budget samples until that interval is narrow enough too
+    // (±0.02: 2.5%^(1/n) ≥ 0.96 from n = 91, so rounds of 32, 64, 128),
+    // where the replicates alone would have claimed it met at the first.
+    let tolerant = PencilQuery {
+        samples: None,
+        tolerance: Some(0.02),
+        ..query(below(), light(), 8)
+    };
+    let a = answer(&index, &tolerant);
+    assert_eq!((a.segments, a.stop), (128, Stop::ToleranceMet), "{a:?}");
 }
 
 /// Coarse rays see the whole pencil free at once: no segment drawn, no
@@ -393,9 +408,11 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64,
 /// The bounds: the sampling error alone at S = 64 is about 0.5/√64 ≈ 0.06 at
 /// worst and far less for mostly lit or shadowed points; the discretization
 /// adds a bias near foliage that the sampling interval does not cover.
-/// Measured: by samples MAE 0.014, coverage 67.7% (95% CI) and 71.2%
-/// (widened by the discretization term, measured on every fourth sample);
-/// by coarse rays MAE 0.012, 67.0% and 73.9%. The floors leave room for seeds and platforms but catch a broken
+/// Measured: by samples MAE 0.014, coverage 97.9% (95% CI) and 99.1%
+/// (widened by the discretization term, measured on every fourth sample;
+/// 67.7% and 71.2% while a unanimous pencil's interval was a point); by
+/// coarse rays MAE 0.012, 67.0% and 73.9% (their interval keeps the point).
+/// The floors leave room for seeds and platforms but catch a broken
 /// interval (coverage would collapse towards the share of fully lit points)
 /// or a broken estimator (MAE of 0.1 and more).
 #[test]
@@ -410,15 +427,20 @@ fn five_trees_point_to_light_accuracy() {
             100.0 * widened
         );
         assert!(mae < 0.03, "{method:?}: mean absolute error {mae}");
-        assert!(coverage > 0.55, "{method:?}: coverage {coverage}");
+        // Issue #15 asks ≥ 90% of the 95% interval; coarse rays do not reach it yet.
+        let floor = match method {
+            Method::Samples => 0.9,
+            Method::Coarse => 0.55,
+        };
+        assert!(coverage > floor, "{method:?}: coverage {coverage}");
         assert!(widened > 0.65, "{method:?}: widened coverage {widened}");
     }
 }
 
 /// The same on the real models present in `../shared/scenes-real/`, at a
 /// coarser grid (192 directions, 1/128 of the diagonal) to keep the test
-/// short. Measured: fern MAE 0.038 (coverage 84% / 91%), stool 0.000, fence
-/// 0.004 (92% / 92%); the bounds are twice the worst.
+/// short. Measured: fern MAE 0.038 (coverage 92% / 97%), stool 0.000, fence
+/// 0.004 (96% / 96%); the bounds are twice the worst.
 #[test]
 fn real_scenes_point_to_light_accuracy() {
     let models = [

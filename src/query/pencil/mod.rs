@@ -11,7 +11,11 @@
 //! error their spread over √R, and the 95% interval uses Student's t with
 //! R − 1 degrees of freedom. That is the honest interval for randomized QMC
 //! (the i.i.d. formula would overstate the error of stratified samples or, for
-//! unlucky scenes, understate it).
+//! unlucky scenes, understate it). Where every sample agrees (all free or
+//! all blocked) the replicates carry no spread and that interval would be a
+//! point however few the samples; there the exact binomial interval of that
+//! many equal outcomes is reported instead ([`interval`]), and a tolerance
+//! budget keeps sampling until it is narrow enough too.
 //!
 //! **Discretization uncertainty.** Sampling noise is not the only error: the
 //! voxel grid itself may misclassify. Every [`COMPARED_EVERY`]th segment of
@@ -203,7 +207,9 @@ pub struct PencilAnswer {
     pub segments: u32,
     /// Standard error over the replicates.
     pub std_error: f64,
-    /// 95% confidence interval of the sampling error, clamped to [0, 1].
+    /// 95% confidence interval of the sampling error, clamped to [0, 1]
+    /// (where every sample agreed: the binomial interval of that many
+    /// equal samples, ≈ 3.7/segments wide, not a point).
     pub ci95: [f64; 2],
     /// Share of segments whose answer changes in the runner-up direction's grid
     /// (measured on every fourth sample of a replicate; by coarse rays, on the
@@ -426,8 +432,9 @@ impl<'a> Rounds<'a> {
         else {
             return Some(pencil.answer(&self.sums, self.stop));
         };
-        let (_, se) = mean_and_error(self.sums.map(|s| s.visibility / f64::from(s.n)));
-        if T_975 * se <= half_width {
+        let (mean, se) = mean_and_error(self.sums.map(|s| s.visibility / f64::from(s.n)));
+        let [below, above] = reaches(mean, se, self.per_replicate * REPLICATES);
+        if below + above <= 2.0 * half_width {
             return Some(pencil.answer(&self.sums, Stop::ToleranceMet));
         }
         if self.per_replicate * REPLICATES >= max_samples {
@@ -483,12 +490,7 @@ impl Pencil {
         let compared: u32 = sums.iter().map(|s| s.compared).sum();
         let discretization =
             sums.iter().map(|s| s.changed).sum::<f64>() / f64::from(compared.max(1));
-        let ci = |widen: f64| {
-            [
-                (visibility - T_975 * std_error - widen).max(0.0),
-                (visibility + T_975 * std_error + widen).min(1.0),
-            ]
-        };
+        let ci = |widen: f64| interval(visibility, std_error, segments, widen);
         PencilAnswer {
             visibility,
             segments,
@@ -727,6 +729,35 @@ impl PencilAnswer {
             true => Ok(self),
             false => Err(PencilError::NotFinite),
         }
+    }
+}
+
+/// The 95% interval of a visibility estimated from `segments` samples with
+/// replicate standard error `std_error`, widened by `widen` on both sides
+/// and clamped to [0, 1]: Student's t over the replicates, except where
+/// every sample agreed (visibility 0 or 1, no spread). There the replicate
+/// interval would have no width whatever the sample count, and the exact
+/// binomial (Clopper–Pearson) interval of `segments` equal outcomes is
+/// used: [(2.5%)^(1/n), 1] for n free samples (≈ 1 − 3.7/n), mirrored for
+/// n blocked ones.
+fn interval(visibility: f64, std_error: f64, segments: u32, widen: f64) -> [f64; 2] {
+    let [below, above] = reaches(visibility, std_error, segments);
+    [
+        (visibility - below - widen).max(0.0),
+        (visibility + above + widen).min(1.0),
+    ]
+}
+
+/// How far [`interval`] reaches below and above the visibility, unclamped.
+fn reaches(visibility: f64, std_error: f64, segments: u32) -> [f64; 2] {
+    let unanimous = std_error == 0.0 && (visibility == 0.0 || visibility == 1.0);
+    if !unanimous || segments == 0 {
+        return [T_975 * std_error; 2];
+    }
+    let reach = 1.0 - 0.025f64.powf(1.0 / f64::from(segments));
+    match visibility == 1.0 {
+        true => [reach, 0.0],
+        false => [0.0, reach],
     }
 }
 
