@@ -27,10 +27,10 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use glam::DVec3;
 use qvis::client::Client;
-use qvis::query::{Mode, Never};
 use qvis::query::pencil::form_factor::point_to_polygon;
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{Method, PencilAnswer, PencilQuery};
+use qvis::query::{Mode, Never};
 use qvis::reference::Reference;
 use qvis::render::{self, Camera};
 use qvis::scene::Scene;
@@ -89,7 +89,11 @@ fn main() -> Result<()> {
         .to_owned();
     let server = match &args.url {
         Some(_) => None,
-        None => Some(InProcess::start(&args.scene, args.directions, args.mode.is_some())?),
+        None => Some(InProcess::start(
+            &args.scene,
+            args.directions,
+            args.mode.is_some(),
+        )?),
     };
     let url = args
         .url

@@ -295,12 +295,7 @@ impl<C: Columns> Answerer for Hybrid<'_, C> {
         segments: &[LocalSegment],
         checkpoint: &K,
     ) -> Result<Answers, K::Stopped> {
-        let flags: Vec<Flags> = if (engine::SMALL..=engine::LARGEST).contains(&segments.len()) {
-            let words = engine::look_up_until(self, segments, checkpoint)?;
-            words.into_iter().map(Flags).collect()
-        } else {
-            segments.par_iter().map(|s| self.flags(s)).collect()
-        };
+        let flags = self.flags_all(segments, checkpoint)?;
         Ok(Answers {
             occluded: self.resolve_all(segments, &flags, checkpoint)?,
             visibility: None,
@@ -310,6 +305,23 @@ impl<C: Columns> Answerer for Hybrid<'_, C> {
 }
 
 impl<C: Columns> Hybrid<'_, C> {
+    /// Each segment's walk [flags](Hybrid::flags): through the engine for
+    /// batches of [`engine::SMALL`] or more.
+    pub(crate) fn flags_all<K: Checkpoint>(
+        &self,
+        segments: &[LocalSegment],
+        checkpoint: &K,
+    ) -> Result<Vec<Flags>, K::Stopped> {
+        Ok(
+            if (engine::SMALL..=engine::LARGEST).contains(&segments.len()) {
+                let words = engine::look_up_until(self, segments, checkpoint)?;
+                words.into_iter().map(Flags).collect()
+            } else {
+                segments.par_iter().map(|s| self.flags(s)).collect()
+            },
+        )
+    }
+
     /// Each segment [resolved](Hybrid::resolve) from its walk's `flags`, in
     /// parallel blocks that each pass `checkpoint` first.
     pub(crate) fn resolve_all<K: Checkpoint>(

@@ -11,10 +11,11 @@
 //! the estimates are equal to the last bit (tests/pencils.rs).
 //!
 //! In a [`Mode`], each sample is answered as a segment query in that mode
-//! is ([`Hybrid`]): proven where the archive proves it, its ends exact. The
-//! runner-up grid answers in the same mode, so that δ counts the samples
-//! whose mode answer depends on the grid: none in certified mode, whose
-//! answers are the exact reference's in every grid (so it is not asked).
+//! is ([`Hybrid`]): proven where the archive proves it, its ends exact. A
+//! proven answer, or the reference's, is the same in every grid, so the
+//! runner-up grid (in the same mode) is asked only about the compared
+//! samples that approximate mode guessed: δ counts the guesses that depend
+//! on the grid, and is 0 in certified mode, which guesses none.
 
 use rayon::prelude::*;
 
@@ -22,7 +23,7 @@ use super::{Pencil, PencilAnswer, Rounds, SegmentAnswer, compared, runner_up};
 use crate::encoding::{Columns, PrefetchStage};
 use crate::query::engine::{self, LookUp};
 use crate::query::{
-    Answerer, Checkpoint, Discrete, Flags, Hybrid, Index, LocalSegment, Mapped, Mode,
+    Answerer, Checkpoint, Class, Discrete, Flags, Hybrid, Index, LocalSegment, Mapped, Mode,
 };
 
 /// Most samples answered in one batch: their segments, entries and answers
@@ -38,27 +39,53 @@ pub(super) enum Sampler<'a, C> {
     Mode(Hybrid<'a, C>),
 }
 
+/// A round's answers in the nearest grid.
+struct Answered {
+    /// Whether each sample is occluded.
+    occluded: Vec<bool>,
+    /// Whether each answer is a guess, which another grid might answer
+    /// otherwise: every answer from the columns alone; in a mode, the
+    /// unsure samples of approximate mode (proven answers, and the
+    /// reference's, are the same in every grid).
+    guessed: Option<Vec<bool>>,
+}
+
+impl Answered {
+    fn guessed(&self, at: usize) -> bool {
+        self.guessed.as_ref().is_none_or(|g| g[at])
+    }
+}
+
 impl<C: Columns> Sampler<'_, C> {
-    /// Whether each segment is occluded, answered in its nearest grid.
+    /// Each sample answered in its nearest grid.
     fn nearest<K: Checkpoint>(
         &self,
         segments: &[LocalSegment],
         checkpoint: &K,
-    ) -> Result<Vec<bool>, K::Stopped> {
+    ) -> Result<Answered, K::Stopped> {
         Ok(match self {
-            Self::Columns(discrete) => discrete.answer_batch_until(segments, checkpoint)?,
-            Self::Mode(hybrid) => hybrid.answer_batch_until(segments, checkpoint)?,
-        }
-        .occluded)
+            Self::Columns(discrete) => Answered {
+                occluded: discrete.answer_batch_until(segments, checkpoint)?.occluded,
+                guessed: None,
+            },
+            Self::Mode(hybrid) => {
+                let flags = hybrid.flags_all(segments, checkpoint)?;
+                let guess =
+                    |f: &Flags| hybrid.mode == Mode::Approximate && f.class() == Class::Unsure;
+                Answered {
+                    occluded: hybrid.resolve_all(segments, &flags, checkpoint)?,
+                    guessed: Some(flags.iter().map(guess).collect()),
+                }
+            }
+        })
     }
 
-    /// Whether each segment is occluded, answered in its runner-up grid;
-    /// `None` where those are the nearest grid's answers (certified mode).
+    /// Whether each segment is occluded, answered in its runner-up grid.
     fn runner_up<K: Checkpoint>(
         &self,
         segments: &[LocalSegment],
         checkpoint: &K,
-    ) -> Result<Option<Vec<bool>>, K::Stopped> {
+    ) -> Result<Vec<bool>, K::Stopped> {
         Ok(match self {
             Self::Columns(discrete) => {
                 let look = RunnerUp {
@@ -66,9 +93,8 @@ impl<C: Columns> Sampler<'_, C> {
                     look: discrete,
                 };
                 let words = engine::look_up_until(&look, segments, checkpoint)?;
-                Some(words.into_iter().map(|word| word != 0).collect())
+                words.into_iter().map(|word| word != 0).collect()
             }
-            Self::Mode(hybrid) if hybrid.mode == Mode::Certified => None,
             Self::Mode(hybrid) => {
                 let look = RunnerUp {
                     index: hybrid.index,
@@ -78,9 +104,33 @@ impl<C: Columns> Sampler<'_, C> {
                     .into_iter()
                     .map(Flags)
                     .collect();
-                Some(hybrid.resolve_all(segments, &flags, checkpoint)?)
+                hybrid.resolve_all(segments, &flags, checkpoint)?
             }
         })
+    }
+
+    /// The compared samples' answers in the runner-up grid (`every[at]` for
+    /// each place `at` in `compared`): asked of it only where the nearest
+    /// grid's answer is a guess, the nearest's elsewhere.
+    fn compared<K: Checkpoint>(
+        &self,
+        every: &[LocalSegment],
+        nearest: &Answered,
+        compared: &[usize],
+        checkpoint: &K,
+    ) -> Result<Vec<bool>, K::Stopped> {
+        let asked: Vec<LocalSegment> = (compared.iter())
+            .filter(|&&at| nearest.guessed(at))
+            .map(|&at| every[at])
+            .collect();
+        let mut answers = self.runner_up(&asked, checkpoint)?.into_iter();
+        Ok(compared
+            .iter()
+            .map(|&at| match nearest.guessed(at) {
+                true => answers.next().expect("one per sample asked"),
+                false => nearest.occluded[at],
+            })
+            .collect())
     }
 }
 
@@ -125,13 +175,13 @@ fn rounds_until<C: Columns, K: Checkpoint>(
         let drawn: Vec<Vec<(u32, LocalSegment)>> =
             open.par_iter().map(|(_, r)| round_samples(r)).collect();
         let every: Vec<LocalSegment> = drawn.iter().flatten().map(|&(_, seg)| seg).collect();
-        let compared: Vec<LocalSegment> = (drawn.iter().flatten())
-            .filter(|&&(i, _)| compared(i))
-            .map(|&(_, seg)| seg)
+        let compared: Vec<usize> = (drawn.iter().flatten().enumerate())
+            .filter(|&(_, &(i, _))| compared(i))
+            .map(|(at, _)| at)
             .collect();
-        let occluded = sampler.nearest(&every, checkpoint)?;
-        let occluded_runner_up = sampler.runner_up(&compared, checkpoint)?;
-        let pieces = answer_pieces(&drawn, &occluded, occluded_runner_up.as_deref());
+        let nearest = sampler.nearest(&every, checkpoint)?;
+        let runner_up = sampler.compared(&every, &nearest, &compared, checkpoint)?;
+        let pieces = answer_pieces(&drawn, &nearest.occluded, &runner_up);
         let settled: Vec<Option<PencilAnswer>> = (open.par_iter_mut().zip(&drawn).zip(pieces))
             .map(|(((_, rounds), drawn), (occluded, runner_up))| {
                 count_round(rounds, drawn, occluded, runner_up);
@@ -155,8 +205,8 @@ fn rounds_until<C: Columns, K: Checkpoint>(
 fn answer_pieces<'a>(
     drawn: &[Vec<(u32, LocalSegment)>],
     occluded: &'a [bool],
-    occluded_runner_up: Option<&'a [bool]>,
-) -> Vec<(&'a [bool], Option<&'a [bool]>)> {
+    occluded_runner_up: &'a [bool],
+) -> Vec<(&'a [bool], &'a [bool])> {
     let (mut at, mut at_compared) = (0, 0);
     drawn
         .iter()
@@ -165,7 +215,7 @@ fn answer_pieces<'a>(
             let c = samples.iter().filter(|&&(i, _)| compared(i)).count();
             let piece = (
                 &occluded[at..at + n],
-                occluded_runner_up.map(|o| &o[at_compared..at_compared + c]),
+                &occluded_runner_up[at_compared..at_compared + c],
             );
             (at, at_compared) = (at + n, at_compared + c);
             piece
@@ -175,24 +225,22 @@ fn answer_pieces<'a>(
 
 /// Count a pencil's round: its `drawn` samples, in the order
 /// [`round_samples`] drew them, with their answers in the nearest grid and,
-/// for the compared samples, in the runner-up grid (`None`: the same).
+/// for the compared samples, in the runner-up grid.
 fn count_round(
     rounds: &mut Rounds,
     drawn: &[(u32, LocalSegment)],
     occluded: &[bool],
-    occluded_runner_up: Option<&[bool]>,
+    occluded_runner_up: &[bool],
 ) {
     let wanted: Vec<_> = rounds.wanted().collect();
     let (mut drawn, mut occluded) = (drawn.iter(), occluded.iter());
-    let mut runner_up = occluded_runner_up.map(|o| o.iter());
+    let mut runner_up = occluded_runner_up.iter();
     for (r, range) in wanted {
         for (&(i, seg), &o) in drawn.by_ref().take(range.len()).zip(occluded.by_ref()) {
             let seen = visibility(o);
-            let alternative = match (compared(i), runner_up.as_mut()) {
-                (true, Some(runner_up)) => {
-                    visibility(*runner_up.next().expect("one per compared sample"))
-                }
-                _ => seen,
+            let alternative = match compared(i) {
+                true => visibility(*runner_up.next().expect("one per compared sample")),
+                false => seen,
             };
             let reply = SegmentAnswer {
                 visibility: seen,

@@ -45,7 +45,8 @@
 //! **Modes.** A pencil with a [`Mode`] answers each sample as a segment query
 //! in that mode ([`Hybrid`]: proven, ends exact, the rest settled in the
 //! mode), in batches too: certified pencils are the exact reference's on
-//! the same samples. The runner-up grid answers in the same mode.
+//! the same samples. The runner-up grid answers in the same mode, asked
+//! only about the samples the mode guessed.
 //!
 //! **Form factors** ([`form_factor`]): from a point with a normal, the
 //! closed-form unoccluded factor, and the visibility-weighted one as that
@@ -213,7 +214,7 @@ pub struct PencilAnswer {
     pub ci95: [f64; 2],
     /// Share of segments whose answer changes in the runner-up direction's grid
     /// (measured on every fourth sample of a replicate; by coarse rays, on the
-    /// leaves' samples).
+    /// leaves' samples; in a mode, only its guesses can change: 0 when certified).
     pub discretization: f64,
     /// `ci95` widened by `discretization` on both sides.
     pub ci95_with_discretization: [f64; 2],
