@@ -411,7 +411,8 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64,
 /// Measured: by samples MAE 0.014, coverage 97.9% (95% CI) and 99.1%
 /// (widened by the discretization term, measured on every fourth sample;
 /// 67.7% and 71.2% while a unanimous pencil's interval was a point); by
-/// coarse rays MAE 0.012, 67.0% and 73.9% (their interval keeps the point).
+/// coarse rays MAE 0.012, 99.8% and 99.9% (67.0% and 73.9% while a
+/// unanimous leaf added no variance).
 /// The floors leave room for seeds and platforms but catch a broken
 /// interval (coverage would collapse towards the share of fully lit points)
 /// or a broken estimator (MAE of 0.1 and more).
@@ -427,12 +428,8 @@ fn five_trees_point_to_light_accuracy() {
             100.0 * widened
         );
         assert!(mae < 0.03, "{method:?}: mean absolute error {mae}");
-        // Issue #15 asks ≥ 90% of the 95% interval; coarse rays do not reach it yet.
-        let floor = match method {
-            Method::Samples => 0.9,
-            Method::Coarse => 0.55,
-        };
-        assert!(coverage > floor, "{method:?}: coverage {coverage}");
+        // Issue #15 asks ≥ 90% of the 95% interval.
+        assert!(coverage > 0.9, "{method:?}: coverage {coverage}");
         assert!(widened > 0.65, "{method:?}: widened coverage {widened}");
     }
 }

@@ -52,6 +52,7 @@ use super::form_factor;
 use super::shape::Region;
 use super::{
     Budget, FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop, approximate, scramble_seed,
+    unanimous_reach,
 };
 use crate::encoding::Columns;
 use crate::frame::Frame;
@@ -352,8 +353,12 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         }
         let n = f64::from(draws);
         let mean = sum / n;
+        // A leaf whose samples all agree has no spread, yet its visibility
+        // is not known to be 0 or 1: its variance is that of the binomial
+        // interval of `draws` equal outcomes ([`super::interval`]).
         let spread = match draws {
             1 => 0.25,
+            _ if sum == 0.0 || sum == n => (unanimous_reach(draws) / Z_975).powi(2),
             _ => mean * (1.0 - mean) / (n - 1.0),
         };
         tally.variance += node.weight * node.weight * spread;

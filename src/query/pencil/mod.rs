@@ -755,11 +755,17 @@ fn reaches(visibility: f64, std_error: f64, segments: u32) -> [f64; 2] {
     if !unanimous || segments == 0 {
         return [T_975 * std_error; 2];
     }
-    let reach = 1.0 - 0.025f64.powf(1.0 / f64::from(segments));
+    let reach = unanimous_reach(segments);
     match visibility == 1.0 {
         true => [reach, 0.0],
         false => [0.0, reach],
     }
+}
+
+/// How far the 95% interval of a proportion reaches from 1 (or 0) when all
+/// of `n` samples were free (or blocked): Clopper–Pearson's 1 − 2.5%^(1/n).
+pub(super) fn unanimous_reach(n: u32) -> f64 {
+    1.0 - 0.025f64.powf(1.0 / f64::from(n))
 }
 
 /// Mean and standard error of the mean of replicate values.
