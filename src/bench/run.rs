@@ -195,7 +195,7 @@ impl<'a> Exact<'a> {
     }
 
     /// The point → light pencils at `samples` segments each, asked as `query`
-    /// (its variant and directions) and answered by `method`.
+    /// (its variant, directions and mode) and answered by `method`.
     pub fn queries(&self, samples: u32, query: QueryConfig, method: Method) -> Vec<PencilQuery> {
         let origin = self.scene.origin;
         let world = |p: DVec3| (p + origin).to_array();
@@ -216,7 +216,7 @@ impl<'a> Exact<'a> {
                 directions: query.directions,
                 variant: Some(query.variant),
                 method: Some(method),
-                mode: None,
+                mode: query.mode,
             })
             .collect()
     }
@@ -349,10 +349,9 @@ pub fn build_archive(
 /// samples and by coarse rays, each timed pass by pass against the exact
 /// reference on the same items (the exact speed in a row is the one
 /// measured beside it, not the scene's).
-/// A configuration with a mode answers the segments with
-/// [`Hybrid`]; its pencils would be those of the columns (a pencil is
-/// answered from them alone), measured already by the build's other
-/// configurations, so it has segment rows only.
+/// A configuration with a mode answers the segments with [`Hybrid`], and
+/// its pencils by samples in that mode (coarse rays answer from the columns
+/// alone, measured already by the build's other configurations).
 pub fn measure_config<C: Columns>(
     exact: &Exact<'_>,
     index: &Index<C>,
@@ -371,14 +370,16 @@ pub fn measure_config<C: Columns>(
     };
     if let Some(mode) = config.query.mode {
         let hybrid = Hybrid::new(index, &exact.reference, mode, DEFAULT_ENDPOINT_TOLERANCE)?;
-        return Ok(measuring.segments(&hybrid));
+        let mut rows = measuring.segments(&hybrid);
+        rows.extend(measuring.pencils(index, pyramids, &[Method::Samples])?);
+        return Ok(rows);
     }
     let options = QueryOptions {
         variant: config.query.variant,
         endpoint_tolerance: DEFAULT_ENDPOINT_TOLERANCE,
     };
     let mut rows = measuring.segments(&index.answerer(options, config.query.directions));
-    rows.extend(measuring.pencils(index, pyramids)?);
+    rows.extend(measuring.pencils(index, pyramids, &[Method::Samples, Method::Coarse])?);
     Ok(rows)
 }
 
@@ -432,16 +433,17 @@ impl Measuring<'_, '_> {
             .collect()
     }
 
-    /// The pencil rows of a configuration of the columns: per sample count,
-    /// one by samples and one by coarse rays (`pyramids`: the index's).
+    /// The pencil rows of a configuration: per sample count, one by each
+    /// of `methods` (`pyramids`: the index's).
     fn pencils<C: Columns>(
         &self,
         index: &Index<C>,
         pyramids: &Pyramids,
+        methods: &[Method],
     ) -> Result<Vec<Row>, BenchError> {
         let mut rows = Vec::new();
         for e in &self.exact.pencils {
-            for method in [Method::Samples, Method::Coarse] {
+            for &method in methods {
                 rows.push(self.pencil_row(index, pyramids, e.samples, method)?);
             }
         }
@@ -466,7 +468,9 @@ impl Measuring<'_, '_> {
             self.sweep.passes,
             queries.len(),
             || {
-                pencil::approximate_all(index, pyramids, None, &queries, DEFAULT_ENDPOINT_TOLERANCE)
+                let reference = Some(&exact.reference);
+                let tolerance = DEFAULT_ENDPOINT_TOLERANCE;
+                pencil::approximate_all(index, pyramids, reference, &queries, tolerance)
                     .into_iter()
                     .collect::<Result<Vec<_>, _>>()
             },
@@ -599,9 +603,9 @@ mod tests {
         .unwrap();
         assert_eq!(steps, sweep.steps());
         // exact × (4 workloads + 1 sample count), 2 configurations × (4
-        // workloads + 1 sample count × 2 methods), and the 2 modes × 4
-        // workloads (their pencils are the columns').
-        assert_eq!(rows.len(), 5 + 2 * 6 + 2 * 4);
+        // workloads + 1 sample count × 2 methods), and the 2 modes × (4
+        // workloads + 1 sample count by samples).
+        assert_eq!(rows.len(), 5 + 2 * 6 + 2 * 5);
         assert!(rows.iter().all(|r| r.config.is_none_or(|(_, b)| b.proofs)));
         for r in rows.iter().filter(|r| r.config.is_none()) {
             if let Some(c) = r.confusion() {
@@ -634,9 +638,9 @@ mod tests {
             );
             assert_eq!(r.workload(), "pencils S=16 coarse");
         }
-        let moded: Vec<&Row> = rows
-            .iter()
-            .filter(|r| r.config.is_some_and(|(c, _)| c.query.mode.is_some()))
+        let mode_of = |r: &Row| r.config.and_then(|(c, _)| c.query.mode);
+        let moded: Vec<&Row> = (rows.iter())
+            .filter(|r| mode_of(r).is_some() && r.confusion().is_some())
             .collect();
         assert_eq!(moded.len(), 2 * 4);
         for r in &moded {
@@ -652,6 +656,17 @@ mod tests {
             rows.iter()
                 .all(|r| r.classes.is_some() == moded.contains(&r))
         );
+        // Certified pencils are the exact reference's on the same samples.
+        let pencil_error = |mode| {
+            let row = rows.iter().find(|r| r.pencil_error().is_some() && mode_of(r) == mode);
+            row.and_then(|r| r.pencil_error()).map(|(_, e)| e.mean_absolute)
+        };
+        let exact_error = (rows.iter())
+            .find(|r| r.config.is_none() && r.pencil_error().is_some())
+            .and_then(|r| r.pencil_error())
+            .map(|(_, e)| e.mean_absolute);
+        assert!(exact_error.is_some());
+        assert_eq!(pencil_error(Some(crate::query::Mode::Certified)), exact_error);
         let csv = report::csv(&rows);
         assert_eq!(csv.lines().count(), 1 + rows.len());
         let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
