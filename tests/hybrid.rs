@@ -394,6 +394,8 @@ fn pencils_in_a_mode_are_answered_as_their_samples_are() {
             (exact.std_error, exact.ci95)
         );
         assert_eq!(certified.discretization, 0.0);
+        let classes = certified.classes.expect("class counts in a mode");
+        assert_eq!(classes.total(), u64::from(certified.segments));
     }
     let error = |answers: &[PencilAnswer]| {
         let sum: f64 = (answers.iter().zip(&exact))
@@ -402,6 +404,9 @@ fn pencils_in_a_mode_are_answered_as_their_samples_are() {
         sum / answers.len() as f64
     };
     let (approximate, columns) = (answer(Some(Mode::Approximate)), answer(None));
+    assert!(columns.iter().all(|a| a.classes.is_none()));
+    let unsure: u64 = approximate.iter().map(|a| a.classes.unwrap().unsure).sum();
+    assert!(unsure > 0, "some samples are unsure");
     let (approximate_error, columns_error) = (error(&approximate), error(&columns));
     assert!(
         approximate_error < 0.015 && approximate_error < columns_error,

@@ -658,15 +658,21 @@ mod tests {
         );
         // Certified pencils are the exact reference's on the same samples.
         let pencil_error = |mode| {
-            let row = rows.iter().find(|r| r.pencil_error().is_some() && mode_of(r) == mode);
-            row.and_then(|r| r.pencil_error()).map(|(_, e)| e.mean_absolute)
+            let row = rows
+                .iter()
+                .find(|r| r.pencil_error().is_some() && mode_of(r) == mode);
+            row.and_then(|r| r.pencil_error())
+                .map(|(_, e)| e.mean_absolute)
         };
         let exact_error = (rows.iter())
             .find(|r| r.config.is_none() && r.pencil_error().is_some())
             .and_then(|r| r.pencil_error())
             .map(|(_, e)| e.mean_absolute);
         assert!(exact_error.is_some());
-        assert_eq!(pencil_error(Some(crate::query::Mode::Certified)), exact_error);
+        assert_eq!(
+            pencil_error(Some(crate::query::Mode::Certified)),
+            exact_error
+        );
         let csv = report::csv(&rows);
         assert_eq!(csv.lines().count(), 1 + rows.len());
         let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();

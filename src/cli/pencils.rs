@@ -7,6 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use qvis::archive::Archive;
 use qvis::bench::measure::cpu_seconds;
+use qvis::query::ClassCounts;
 use qvis::query::pencil::{self, Method, PencilAnswer, PencilError, PencilQuery};
 use qvis::reference::Reference;
 use qvis::scene::Scene;
@@ -93,6 +94,7 @@ pub fn run(args: &QueryArgs, archive: &Archive) -> Result<()> {
         rates(queries.len(), wall, cpu)
     );
     print_coarse_summary(&answers);
+    print_class_summary(&answers);
     let mut entries: Vec<Entry> = answers
         .into_iter()
         .map(|a| Entry {
@@ -154,6 +156,19 @@ fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
         mean(&|(r, _)| f64::from(r.sub_pencils)),
         mean(&|(_, s)| f64::from(*s)),
     );
+}
+
+/// The classes of all samples of the pencils answered in a mode.
+fn print_class_summary(answers: &[Result<PencilAnswer, PencilError>]) {
+    let mut counts = answers.iter().flatten().filter_map(|a| a.classes).peekable();
+    if counts.peek().is_none() {
+        return;
+    }
+    let total = counts.fold(ClassCounts::default(), |mut sum, c| {
+        sum += c;
+        sum
+    });
+    eprintln!("samples' {}", super::query::class_shares(&total));
 }
 
 /// Exact answers on the same samples (timed), and on 4,096 samples: the

@@ -172,7 +172,7 @@ enum Workload {
 }
 
 /// `free F%, free but for the ends E%, occluded O%, unsure U%`.
-fn class_shares(c: &ClassCounts) -> String {
+pub(super) fn class_shares(c: &ClassCounts) -> String {
     let share = |n: u64| 100.0 * n as f64 / c.total().max(1) as f64;
     format!(
         "classes: free {:.2}%, free but for the ends {:.2}%, occluded {:.2}%, unsure {:.2}%",

@@ -227,6 +227,15 @@ impl ClassCounts {
     }
 }
 
+impl std::ops::AddAssign for ClassCounts {
+    fn add_assign(&mut self, other: Self) {
+        self.free += other.free;
+        self.free_but_ends += other.free_but_ends;
+        self.occluded += other.occluded;
+        self.unsure += other.unsure;
+    }
+}
+
 /// The ε-trimmed part of a segment that the walk classifies: what the
 /// reference tests of it.
 #[inline]

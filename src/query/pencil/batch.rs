@@ -23,7 +23,8 @@ use super::{Pencil, PencilAnswer, Rounds, SegmentAnswer, compared, runner_up};
 use crate::encoding::{Columns, PrefetchStage};
 use crate::query::engine::{self, LookUp};
 use crate::query::{
-    Answerer, Checkpoint, Class, Discrete, Flags, Hybrid, Index, LocalSegment, Mapped, Mode,
+    Answerer, Checkpoint, Class, ClassCounts, Discrete, Flags, Hybrid, Index, LocalSegment, Mapped,
+    Mode,
 };
 
 /// Most samples answered in one batch: their segments, entries and answers
@@ -43,16 +44,19 @@ pub(super) enum Sampler<'a, C> {
 struct Answered {
     /// Whether each sample is occluded.
     occluded: Vec<bool>,
-    /// Whether each answer is a guess, which another grid might answer
-    /// otherwise: every answer from the columns alone; in a mode, the
-    /// unsure samples of approximate mode (proven answers, and the
-    /// reference's, are the same in every grid).
-    guessed: Option<Vec<bool>>,
+    /// In a mode, the mode and each sample's walk flags.
+    flags: Option<(Mode, Vec<Flags>)>,
 }
 
 impl Answered {
+    /// Whether sample `at`'s answer is a guess, which another grid might
+    /// answer otherwise: every answer from the columns alone; in a mode, the
+    /// unsure samples of approximate mode (proven answers, and the
+    /// reference's, are the same in every grid).
     fn guessed(&self, at: usize) -> bool {
-        self.guessed.as_ref().is_none_or(|g| g[at])
+        self.flags.as_ref().is_none_or(|(mode, flags)| {
+            *mode == Mode::Approximate && flags[at].class() == Class::Unsure
+        })
     }
 }
 
@@ -66,15 +70,13 @@ impl<C: Columns> Sampler<'_, C> {
         Ok(match self {
             Self::Columns(discrete) => Answered {
                 occluded: discrete.answer_batch_until(segments, checkpoint)?.occluded,
-                guessed: None,
+                flags: None,
             },
             Self::Mode(hybrid) => {
                 let flags = hybrid.flags_all(segments, checkpoint)?;
-                let guess =
-                    |f: &Flags| hybrid.mode == Mode::Approximate && f.class() == Class::Unsure;
                 Answered {
                     occluded: hybrid.resolve_all(segments, &flags, checkpoint)?,
-                    guessed: Some(flags.iter().map(guess).collect()),
+                    flags: Some((hybrid.mode, flags)),
                 }
             }
         })
@@ -181,10 +183,10 @@ fn rounds_until<C: Columns, K: Checkpoint>(
             .collect();
         let nearest = sampler.nearest(&every, checkpoint)?;
         let runner_up = sampler.compared(&every, &nearest, &compared, checkpoint)?;
-        let pieces = answer_pieces(&drawn, &nearest.occluded, &runner_up);
+        let pieces = answer_pieces(&drawn, &nearest, &runner_up);
         let settled: Vec<Option<PencilAnswer>> = (open.par_iter_mut().zip(&drawn).zip(pieces))
-            .map(|(((_, rounds), drawn), (occluded, runner_up))| {
-                count_round(rounds, drawn, occluded, runner_up);
+            .map(|(((_, rounds), drawn), piece)| {
+                count_round(rounds, drawn, piece);
                 rounds.settle()
             })
             .collect();
@@ -200,23 +202,33 @@ fn rounds_until<C: Columns, K: Checkpoint>(
     Ok(answers.into_iter().flatten().collect())
 }
 
-/// Each pencil's share of a round's answers, in the nearest grid and in
-/// the runner-up grid, by the samples it drew.
+/// One pencil's share of a round's answers.
+struct Piece<'a> {
+    /// In the nearest grid, a sample each.
+    occluded: &'a [bool],
+    /// In the runner-up grid, a compared sample each.
+    runner_up: &'a [bool],
+    /// The nearest grid's walk flags, a sample each, in a mode.
+    flags: Option<&'a [Flags]>,
+}
+
+/// Each pencil's share of a round's answers, by the samples it drew.
 fn answer_pieces<'a>(
     drawn: &[Vec<(u32, LocalSegment)>],
-    occluded: &'a [bool],
+    nearest: &'a Answered,
     occluded_runner_up: &'a [bool],
-) -> Vec<(&'a [bool], &'a [bool])> {
+) -> Vec<Piece<'a>> {
     let (mut at, mut at_compared) = (0, 0);
     drawn
         .iter()
         .map(|samples| {
             let n = samples.len();
             let c = samples.iter().filter(|&&(i, _)| compared(i)).count();
-            let piece = (
-                &occluded[at..at + n],
-                &occluded_runner_up[at_compared..at_compared + c],
-            );
+            let piece = Piece {
+                occluded: &nearest.occluded[at..at + n],
+                runner_up: &occluded_runner_up[at_compared..at_compared + c],
+                flags: nearest.flags.as_ref().map(|(_, f)| &f[at..at + n]),
+            };
             (at, at_compared) = (at + n, at_compared + c);
             piece
         })
@@ -224,17 +236,11 @@ fn answer_pieces<'a>(
 }
 
 /// Count a pencil's round: its `drawn` samples, in the order
-/// [`round_samples`] drew them, with their answers in the nearest grid and,
-/// for the compared samples, in the runner-up grid.
-fn count_round(
-    rounds: &mut Rounds,
-    drawn: &[(u32, LocalSegment)],
-    occluded: &[bool],
-    occluded_runner_up: &[bool],
-) {
+/// [`round_samples`] drew them, with their answers in `piece`.
+fn count_round(rounds: &mut Rounds, drawn: &[(u32, LocalSegment)], piece: Piece) {
     let wanted: Vec<_> = rounds.wanted().collect();
-    let (mut drawn, mut occluded) = (drawn.iter(), occluded.iter());
-    let mut runner_up = occluded_runner_up.iter();
+    let (mut drawn, mut occluded) = (drawn.iter(), piece.occluded.iter());
+    let mut runner_up = piece.runner_up.iter();
     for (r, range) in wanted {
         for (&(i, seg), &o) in drawn.by_ref().take(range.len()).zip(occluded.by_ref()) {
             let seen = visibility(o);
@@ -248,6 +254,9 @@ fn count_round(
             };
             rounds.add(r, i, &seg, reply);
         }
+    }
+    if let Some(flags) = piece.flags {
+        rounds.add_classes(ClassCounts::of(flags));
     }
 }
 

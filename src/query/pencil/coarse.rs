@@ -671,6 +671,7 @@ fn answer(pencil: &Pencil, tally: &Tally) -> PencilAnswer {
             sub_pencils: tally.sub_pencils,
             levels: tally.levels,
         }),
+        classes: None,
     }
 }
 

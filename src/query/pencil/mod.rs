@@ -67,8 +67,8 @@ use serde::{Deserialize, Serialize};
 use crate::encoding::Columns;
 use crate::query::coarse::PyramidSource;
 use crate::query::{
-    Answerer, Checkpoint, DirectionMode, Hybrid, Index, LocalSegment, Mode, Never, QueryOptions,
-    Variant,
+    Answerer, Checkpoint, ClassCounts, DirectionMode, Hybrid, Index, LocalSegment, Mode, Never,
+    QueryOptions, Variant,
 };
 use crate::reference::Reference;
 use batch::Sampler;
@@ -226,6 +226,11 @@ pub struct PencilAnswer {
     /// Answered by coarse rays: what they decided.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub coarse: Option<CoarseReport>,
+    /// Answered in a mode: how many samples the archive proved free, free
+    /// but for their ends, or occluded, and of how many it was unsure
+    /// (answered by the reference when certified, guessed when approximate).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub classes: Option<ClassCounts>,
 }
 
 /// One segment's answer: visibility in [0, 1], and in the runner-up grid.
@@ -380,6 +385,8 @@ struct Rounds<'a> {
     per_replicate: u32,
     /// Why sampling stops once the count reaches the budget's end.
     stop: Stop,
+    /// The classes of the samples so far, when they are answered in a mode.
+    classes: Option<ClassCounts>,
 }
 
 impl<'a> Rounds<'a> {
@@ -397,6 +404,7 @@ impl<'a> Rounds<'a> {
             normals: (pencil.from.normal(), pencil.to.normal()),
             per_replicate,
             stop,
+            classes: None,
         }
     }
 
@@ -419,27 +427,39 @@ impl<'a> Rounds<'a> {
         self.sums[r].add(i, seg, reply, self.normals);
     }
 
+    /// Count the classes of samples answered in a mode.
+    fn add_classes(&mut self, counts: ClassCounts) {
+        *self.classes.get_or_insert_default() += counts;
+    }
+
+    /// The answer with what is counted so far.
+    fn answer(&self, stop: Stop) -> PencilAnswer {
+        PencilAnswer {
+            classes: self.classes,
+            ..self.pencil.answer(&self.sums, stop)
+        }
+    }
+
     /// After a round is drawn: the answer, or `None` when the budget asks
     /// for another round (and the count per replicate is doubled for it).
     fn settle(&mut self) -> Option<PencilAnswer> {
         for s in &mut self.sums {
             s.n = s.n.max(self.per_replicate);
         }
-        let pencil = self.pencil;
         let Budget::Tolerance {
             half_width,
             max_samples,
-        } = pencil.budget
+        } = self.pencil.budget
         else {
-            return Some(pencil.answer(&self.sums, self.stop));
+            return Some(self.answer(self.stop));
         };
         let (mean, se) = mean_and_error(self.sums.map(|s| s.visibility / f64::from(s.n)));
         let [below, above] = reaches(mean, se, self.per_replicate * REPLICATES);
         if below + above <= 2.0 * half_width {
-            return Some(pencil.answer(&self.sums, Stop::ToleranceMet));
+            return Some(self.answer(Stop::ToleranceMet));
         }
         if self.per_replicate * REPLICATES >= max_samples {
-            return Some(pencil.answer(&self.sums, Stop::MaxSamples));
+            return Some(self.answer(Stop::MaxSamples));
         }
         self.per_replicate = (2 * self.per_replicate).min(max_samples.div_ceil(REPLICATES));
         None
@@ -502,6 +522,7 @@ impl Pencil {
             stop,
             form_factors: self.form_factors(sums),
             coarse: None,
+            classes: None,
         }
     }
 
