@@ -63,6 +63,13 @@ def test_pencils_equal_the_cli(qvis_bin, archive_path, archive):
     assert 0 < answers[0]["visibility"] < 1 and "ci95" in answers[0]
 
 
+def test_pencils_in_a_mode_are_refused_in_process(archive):
+    queries = json.loads((REPO / "proto" / "examples" / "pencils.json").read_text())
+    answers = archive.pencils([dict(queries[0], mode="certified"), queries[0]])
+    assert "reference" in answers[0]["error"]
+    assert 0 < answers[1]["visibility"] < 1
+
+
 def test_coarse_pencils_equal_the_cli(qvis_bin, archive_path, archive):
     path = REPO / "proto" / "examples" / "pencils.json"
     printed = subprocess.run(
