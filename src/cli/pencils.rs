@@ -160,7 +160,11 @@ fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
 
 /// The classes of all samples of the pencils answered in a mode.
 fn print_class_summary(answers: &[Result<PencilAnswer, PencilError>]) {
-    let mut counts = answers.iter().flatten().filter_map(|a| a.classes).peekable();
+    let mut counts = answers
+        .iter()
+        .flatten()
+        .filter_map(|a| a.classes)
+        .peekable();
     if counts.peek().is_none() {
         return;
     }
