@@ -366,16 +366,26 @@ fn lit_pencils(scene: &Scene, n: usize, mode: Option<Mode>) -> Vec<PencilQuery> 
         .collect()
 }
 
+/// A sample scene with its proven index (sampled slicing), reference and pyramids.
+fn pencil_setting(
+    name: &str,
+    r: u32,
+    voxels: f64,
+) -> (Scene, Index<RunTiles>, Reference, Pyramids) {
+    let scene = sample(name);
+    let index = index_of(&scene, SliceRule::Sampled, r, voxels);
+    let reference = Reference::new(&scene);
+    let pyramids = Pyramids::build(&index);
+    (scene, index, reference, pyramids)
+}
+
 /// Certified pencils are the exact reference's on the same samples, to the
 /// last bit (every sample's answer is), with no discretization term; in
 /// approximate mode they are nearer to it than the columns alone (whose
 /// trimmed ends free rays that leave a surface through its neighbours).
 #[test]
 fn pencils_in_a_mode_are_answered_as_their_samples_are() {
-    let scene = sample("5trees");
-    let index = index_of(&scene, SliceRule::Sampled, 6, 128.0);
-    let reference = Reference::new(&scene);
-    let pyramids = Pyramids::build(&index);
+    let (scene, index, reference, pyramids) = pencil_setting("5trees", 6, 128.0);
     let answer = |mode| {
         let queries = lit_pencils(&scene, 150, mode);
         let answers = pencil::approximate_all(&index, &pyramids, Some(&reference), &queries, 3.0);
@@ -419,10 +429,7 @@ fn pencils_in_a_mode_are_answered_as_their_samples_are() {
 /// is refused with a reason (the others in its batch are answered).
 #[test]
 fn pencils_in_a_mode_refuse_what_a_mode_cannot_answer() {
-    let scene = sample("pinetree");
-    let index = index_of(&scene, SliceRule::Sampled, 3, 64.0);
-    let reference = Reference::new(&scene);
-    let pyramids = Pyramids::build(&index);
+    let (scene, index, reference, pyramids) = pencil_setting("pinetree", 3, 64.0);
     let base = lit_pencils(&scene, 1, Some(Mode::Approximate)).remove(0);
     let queries = [
         base.clone(),

@@ -422,20 +422,24 @@ fn modes_answer_as_the_library_with_class_counts() {
     let (status, message) = status_of(client.visibility_json(name, &segments, &graded));
     assert_eq!(status, 400, "{message}");
     // Pencils in certified mode: the exact reference's answers on the same samples.
-    let light = qvis::workload::AreaLight::overhead(&scene.local_bounds);
-    let ends = qvis::workload::PencilEnds::Point;
-    let pencils: Vec<PencilQuery> = qvis::workload::pencils(&scene, &light, ends, 20, 64, 3)
-        .into_iter()
-        .map(|q| PencilQuery {
-            mode: Some(Mode::Certified),
-            ..q
-        })
-        .collect();
+    let pencils = lit_pencils(&scene, 20, Mode::Certified);
     let visibilities = |exact| -> Vec<f64> {
         let answers = client.pencils(name, &pencils, exact).unwrap();
         answers.into_iter().map(|a| a.unwrap().visibility).collect()
     };
     assert_eq!(visibilities(false), visibilities(true));
+}
+
+/// `n` pencils from lit points of `scene` to the light under its top, in `mode`.
+fn lit_pencils(scene: &Scene, n: usize, mode: Mode) -> Vec<PencilQuery> {
+    let light = qvis::workload::AreaLight::overhead(&scene.local_bounds);
+    let ends = qvis::workload::PencilEnds::Point;
+    (qvis::workload::pencils(scene, &light, ends, n, 64, 3).into_iter())
+        .map(|q| PencilQuery {
+            mode: Some(mode),
+            ..q
+        })
+        .collect()
 }
 
 /// A pencil in a mode on an archive without proof layers: 409 `no_proofs`,
@@ -444,16 +448,7 @@ fn modes_answer_as_the_library_with_class_counts() {
 fn pencils_in_a_mode_need_proofs() {
     let folders = Folders::with(&["ground_box"]);
     let server = TestServer::ready(&folders, &[]);
-    let scene = folders.scene("ground_box");
-    let light = qvis::workload::AreaLight::overhead(&scene.local_bounds);
-    let ends = qvis::workload::PencilEnds::Point;
-    let pencils: Vec<PencilQuery> = qvis::workload::pencils(&scene, &light, ends, 2, 64, 3)
-        .into_iter()
-        .map(|q| PencilQuery {
-            mode: Some(Mode::Approximate),
-            ..q
-        })
-        .collect();
+    let pencils = lit_pencils(&folders.scene("ground_box"), 2, Mode::Approximate);
     let (status, message) = status_of(server.client.pencils("ground_box", &pencils, false));
     assert_eq!(status, 409, "{message}");
     assert!(message.contains("proof"), "{message}");
