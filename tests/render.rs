@@ -159,3 +159,27 @@ fn the_page_and_its_assets_are_served_with_their_policy() {
     let missing = ureq::get(&format!("{base}/page/secret.js")).call();
     assert!(matches!(missing, Err(ureq::Error::StatusCode(404))));
 }
+
+/// In an `answer_mode`, qvis answers as a segment batch in that mode does:
+/// certified, its image is the reference's; without proof layers, 409.
+#[test]
+fn renders_answer_in_a_mode() {
+    let folders = Folders::with(&["ground_box"]);
+    let server = TestServer::ready(&folders, &[("QVIS__BUILD__PROOFS", "true")]);
+    let request = |mode: &str| json!({"mode": "shadow", "width": 48, "height": 32, "samples": 8, "answer_mode": mode});
+    let certified = render(&server, "ground_box", request("certified"));
+    assert_eq!(certified.mean_error, 0.0);
+    assert_eq!((certified.false_occluded, certified.false_free), (0.0, 0.0));
+    assert_eq!(certified.images.qvis, certified.images.reference);
+    let classes = certified.classes.expect("classes in a mode");
+    assert_eq!(classes.total() as usize, certified.segments);
+    let approximate = render(&server, "ground_box", request("approximate"));
+    assert!(approximate.classes.is_some() && approximate.mean_error <= 0.05);
+    assert!(render(&server, "ground_box", json!({})).classes.is_none());
+    server.stop();
+
+    let folders = Folders::with(&["ground_box"]);
+    let server = TestServer::ready(&folders, &[]);
+    let (status, message) = refused(&server, "ground_box", request("certified"));
+    assert_eq!(status, 409, "{message}");
+}

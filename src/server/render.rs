@@ -22,7 +22,10 @@ use super::AppState;
 use super::catalog::Loaded;
 use super::error::{ErrorBody, ServiceError, parse_json};
 use super::queries::{ready, scene_source};
-use crate::query::{Answerer, Cancel, DirectionMode, MAX_COORDINATE, QueryOptions};
+use crate::query::{
+    Answerer, Cancel, ClassCounts, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid,
+    MAX_COORDINATE, Mode, NoProofs, QueryOptions,
+};
 use crate::render::{Camera, Lighting, Probes, difference, encode_png, primary_hits_until, shade};
 use crate::scene::Bounds;
 
@@ -58,6 +61,11 @@ pub struct RenderRequest {
     /// The quad light of `shadow`; default a square over the scene.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub light: Option<QuadLight>,
+    /// The mode qvis answers in (`approximate` or `certified`: proven where
+    /// the archive proves it, ends exact; needs its proof layers); default:
+    /// from the columns alone, ends trimmed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub answer_mode: Option<Mode>,
 }
 
 fn default_width() -> u32 {
@@ -134,6 +142,9 @@ pub struct RenderResponse {
     pub false_occluded: f64,
     /// Share of segments qvis calls free that are occluded.
     pub false_free: f64,
+    /// In an `answer_mode`: the classes of qvis's segments.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub classes: Option<ClassCounts>,
     /// The images, PNG in base64.
     pub images: RenderImages,
 }
@@ -168,7 +179,7 @@ pub struct RenderImages {
         (status = 200, description = "Three PNGs, timings and errors", body = RenderResponse),
         (status = 400, description = "Bad input", body = ErrorBody),
         (status = 404, description = "Unknown scene", body = ErrorBody),
-        (status = 409, description = "The scene failed, or its exact reference is unavailable", body = ErrorBody),
+        (status = 409, description = "The scene failed, its exact reference is unavailable, or an `answer_mode` asks for proof layers its archive lacks", body = ErrorBody),
         (status = 413, description = "Pixels × samples over `limits.segments_per_request`", body = ErrorBody),
         (status = 503, description = "Busy, still building, or past the request timeout; see Retry-After", body = ErrorBody),
     ))]
@@ -180,6 +191,9 @@ pub async fn render(
     let request: RenderRequest = parse_json(&body)?;
     check_size(&request, state.config.limits.segments_per_request)?;
     let loaded = ready(&state, &name)?;
+    if request.answer_mode.is_some() && loaded.archive.index().proofs.is_none() {
+        return Err(ServiceError::NoProofs(NoProofs));
+    }
     let source = scene_source(&state, &name)?;
     let view = View::of(
         &request,
@@ -346,11 +360,14 @@ fn draw(
     let primary = start.elapsed().as_secs_f64();
 
     let start = Instant::now();
-    let answerer = loaded
-        .archive
-        .index()
-        .answerer(QueryOptions::default(), DirectionMode::Nearest);
-    let approximate = answerer.answer_batch_until(&probes.segments, cancel)?;
+    let index = loaded.archive.index();
+    let approximate = match request.answer_mode {
+        Some(mode) => Hybrid::new(index, &reference, mode, DEFAULT_ENDPOINT_TOLERANCE)?
+            .answer_batch_until(&probes.segments, cancel)?,
+        None => index
+            .answerer(QueryOptions::default(), DirectionMode::Nearest)
+            .answer_batch_until(&probes.segments, cancel)?,
+    };
     let qvis = start.elapsed().as_secs_f64();
     let start = Instant::now();
     let exact = reference.answer_batch_until(&probes.segments, cancel)?;
@@ -383,6 +400,7 @@ fn draw(
         mean_error: comparison.mean_error,
         false_occluded: comparison.false_occluded,
         false_free: comparison.false_free,
+        classes: approximate.classes,
         images,
     })
 }
