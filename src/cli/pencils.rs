@@ -7,7 +7,6 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use qvis::archive::Archive;
 use qvis::bench::measure::cpu_seconds;
-use qvis::query::ClassCounts;
 use qvis::query::pencil::{self, Method, PencilAnswer, PencilError, PencilQuery};
 use qvis::reference::Reference;
 use qvis::scene::Scene;
@@ -160,19 +159,13 @@ fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
 
 /// The classes of all samples of the pencils answered in a mode.
 fn print_class_summary(answers: &[Result<PencilAnswer, PencilError>]) {
-    let mut counts = answers
-        .iter()
-        .flatten()
-        .filter_map(|a| a.classes)
-        .peekable();
-    if counts.peek().is_none() {
-        return;
-    }
-    let total = counts.fold(ClassCounts::default(), |mut sum, c| {
+    let total = (answers.iter().flatten().filter_map(|a| a.classes)).reduce(|mut sum, c| {
         sum += c;
         sum
     });
-    eprintln!("samples' {}", super::query::class_shares(&total));
+    if let Some(total) = total {
+        eprintln!("samples' {}", super::query::class_shares(&total));
+    }
 }
 
 /// Exact answers on the same samples (timed), and on 4,096 samples: the

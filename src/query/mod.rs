@@ -321,15 +321,9 @@ impl<C: Columns> Index<C> {
     /// look up with [`occluded_mapped`](Self::occluded_mapped), computing it once.
     #[inline]
     pub(crate) fn map_nearest(&self, seg: &LocalSegment) -> Option<Mapped> {
-        self.map_nearest_part(seg).map(|(_, mapped)| mapped)
-    }
-
-    /// [`map_nearest`](Self::map_nearest), with the cut part it mapped.
-    #[inline]
-    pub(crate) fn map_nearest_part(&self, seg: &LocalSegment) -> Option<(LocalSegment, Mapped)> {
         let part = self.near_part(seg)?;
         let k = self.directions.nearest(part.p1 - part.p0);
-        Some((part, self.map_in(k, &part)))
+        Some(self.map_in(k, &part))
     }
 
     /// The segment's cut part in the frame of member `k`, or `None` when

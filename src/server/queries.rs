@@ -16,6 +16,7 @@ use crate::query::{
     Answerer, Answers, Cancel, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, LocalSegment,
     NoProofs, QueryOptions, Variant, check_tolerance,
 };
+use crate::reference::Reference;
 
 use crate::wire::{
     CLASSES_HEADER, PencilOutcome, PencilsResponse, SegmentOptions, SegmentsResponse,
@@ -115,12 +116,7 @@ fn answer_segments(
     }
     let index = loaded.archive.index();
     if let Some(mode) = options.mode {
-        // The proofs are checked first: without them, no reference is built.
-        index
-            .proofs
-            .as_ref()
-            .ok_or(ServiceError::NoProofs(NoProofs))?;
-        let reference = loaded.reference(source).map_err(ServiceError::Reference)?;
+        let reference = mode_reference(loaded, source)?;
         let hybrid = Hybrid::new(index, &reference, mode, tolerance)?;
         return Ok(hybrid.answer_batch_until(segments, cancel)?);
     }
@@ -131,6 +127,25 @@ fn answer_segments(
     let directions = DirectionMode::interpolating(options.interpolate);
     let answerer = index.answerer(query, directions);
     Ok(answerer.answer_batch_until(segments, cancel)?)
+}
+
+/// 409 `no_proofs` unless the scene's archive holds the proof layers that
+/// answering in a mode needs.
+pub(super) fn require_proofs(loaded: &Loaded) -> Result<(), ServiceError> {
+    match loaded.archive.index().proofs {
+        Some(_) => Ok(()),
+        None => Err(ServiceError::NoProofs(NoProofs)),
+    }
+}
+
+/// The scene's exact reference, for answering in a mode: the proofs are
+/// checked first, so that without them no reference is built.
+fn mode_reference(
+    loaded: &Loaded,
+    source: &std::path::Path,
+) -> Result<Arc<Reference>, ServiceError> {
+    require_proofs(loaded)?;
+    loaded.reference(source).map_err(ServiceError::Reference)
 }
 
 /// The endpoint tolerance asked for, or the default; 400 when unusable.
@@ -214,10 +229,7 @@ pub async fn pencils(
             } else {
                 // Only pencils in a mode need the reference (and the proofs).
                 let reference = match request.pencils.iter().any(|q| q.mode.is_some()) {
-                    true => {
-                        (index.proofs.as_ref()).ok_or(ServiceError::NoProofs(NoProofs))?;
-                        Some(loaded.reference(&source).map_err(ServiceError::Reference)?)
-                    }
+                    true => Some(mode_reference(&loaded, &source)?),
                     false => None,
                 };
                 pencil::approximate_all_until(

@@ -21,10 +21,10 @@ use serde::{Deserialize, Serialize};
 use super::AppState;
 use super::catalog::Loaded;
 use super::error::{ErrorBody, ServiceError, parse_json};
-use super::queries::{ready, scene_source};
+use super::queries::{ready, require_proofs, scene_source};
 use crate::query::{
     Answerer, Cancel, ClassCounts, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid,
-    MAX_COORDINATE, Mode, NoProofs, QueryOptions,
+    MAX_COORDINATE, Mode, QueryOptions,
 };
 use crate::render::{Camera, Lighting, Probes, difference, encode_png, primary_hits_until, shade};
 use crate::scene::Bounds;
@@ -191,8 +191,8 @@ pub async fn render(
     let request: RenderRequest = parse_json(&body)?;
     check_size(&request, state.config.limits.segments_per_request)?;
     let loaded = ready(&state, &name)?;
-    if request.answer_mode.is_some() && loaded.archive.index().proofs.is_none() {
-        return Err(ServiceError::NoProofs(NoProofs));
+    if request.answer_mode.is_some() {
+        require_proofs(&loaded)?;
     }
     let source = scene_source(&state, &name)?;
     let view = View::of(

@@ -624,26 +624,19 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     }
     for mode in [Mode::Approximate, Mode::Certified] {
         let asks = |p: &Pencil| p.mode == Some(mode);
-        let hybrid = match reference.map(|r| Hybrid::new(index, r, mode, tolerance)) {
-            Some(Ok(hybrid)) => hybrid,
-            refused => {
-                let why = match refused {
-                    Some(Err(no_proofs)) => no_proofs.to_string(),
-                    _ => "answering in a mode needs the scene's exact reference, \
-                          which this caller does not hold"
-                        .to_string(),
-                };
-                refuse_where(&pencils, asks, &PencilError::Mode(why), &mut answers);
-                continue;
-            }
+        let hybrid = match reference {
+            Some(r) => Hybrid::new(index, r, mode, tolerance).map_err(|e| e.to_string()),
+            None => Err("answering in a mode needs the scene's exact reference, \
+                         which this caller does not hold"
+                .to_string()),
         };
-        batch_where(
-            &Sampler::Mode(hybrid),
-            &pencils,
-            asks,
-            &mut answers,
-            checkpoint,
-        )?;
+        match hybrid {
+            Ok(hybrid) => {
+                let sampler = Sampler::Mode(hybrid);
+                batch_where(&sampler, &pencils, asks, &mut answers, checkpoint)?;
+            }
+            Err(why) => refuse_where(&pencils, asks, &PencilError::Mode(why), &mut answers),
+        }
     }
     let coarse = OnceLock::new();
     let coarse =
