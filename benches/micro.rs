@@ -24,7 +24,7 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use glam::DVec3;
-use qvis::direction::DirectionSet;
+use qvis::direction::{DirectionSet, LANES};
 use qvis::encoding::{Codec, Columns, EncodingKind, FrameColumns, RunTiles};
 use qvis::frame::{Frame, FrameSizing};
 use qvis::query::coarse::Pyramids;
@@ -32,7 +32,8 @@ use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{self, Method, PencilQuery, SegmentAnswer};
 use qvis::query::per_segment;
 use qvis::query::{
-    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Index, Never, QueryOptions, Variant,
+    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Index, LocalSegment, Never, QueryOptions,
+    Variant,
 };
 use qvis::scene::{LoadStats, Scene, samples};
 use qvis::slice::{SliceRule, cpu};
@@ -66,17 +67,32 @@ fn mapping(c: &mut Criterion) {
         .map(|k| Frame::sized(&scene, set.direction(k), sizing))
         .collect();
     let segments = workload::uniform_in_box(&scene.local_bounds, BATCH, 1);
+    let digest = |s: &LocalSegment, k: usize| {
+        let frame = &frames[k];
+        let (q0, q1) = (frame.to_voxel(s.p0), frame.to_voxel(s.p1));
+        let mid = (q0 + q1) * 0.5;
+        k as u64 + mid.x as u64 + q0.z.min(q1.z) as u64
+    };
     let mut group = c.benchmark_group("mapping");
     group.throughput(Throughput::Elements(BATCH as u64));
     group.bench_function("nearest+to_voxel", |b| {
         b.iter(|| {
             let mut acc = 0u64;
             for s in &segments {
-                let k = set.nearest(s.p1 - s.p0);
-                let frame = &frames[k];
-                let (q0, q1) = (frame.to_voxel(s.p0), frame.to_voxel(s.p1));
-                let mid = (q0 + q1) * 0.5;
-                acc = acc.wrapping_add(k as u64 + mid.x as u64 + q0.z.min(q1.z) as u64);
+                acc = acc.wrapping_add(digest(s, set.nearest(s.p1 - s.p0)));
+            }
+            black_box(acc)
+        })
+    });
+    // The engine's way: the nearest directions of LANES segments at once.
+    group.bench_function("nearest_lanes+to_voxel", |b| {
+        b.iter(|| {
+            let mut acc = 0u64;
+            for lane in segments.chunks_exact(LANES) {
+                let lines = std::array::from_fn(|l| lane[l].p1 - lane[l].p0);
+                for (s, k) in lane.iter().zip(set.nearest_lanes(&lines)) {
+                    acc = acc.wrapping_add(digest(s, k));
+                }
             }
             black_box(acc)
         })

@@ -119,10 +119,56 @@ impl DirectionSet {
     /// Index of the member nearest to the line of `d` (any non-zero, finite vector).
     #[inline]
     pub fn nearest(&self, d: DVec3) -> usize {
-        // Scale to a largest component of 1, so no square below under- or
-        // overflows (a division: the reciprocal of a subnormal overflows).
-        let d = d / d.abs().max_element();
-        let cell = self.containing_cell(d);
+        let d = scaled(d);
+        self.settle(self.containing_cell(d), d)
+    }
+
+    /// [`nearest`](Self::nearest) of each of `lines`, bit for bit, in one
+    /// pass of branch-free arithmetic over all of them (which the compiler
+    /// runs in vector lanes, their divisions and square roots overlapping)
+    /// and one pass that settles each cell.
+    #[inline]
+    pub fn nearest_lanes(&self, lines: &[DVec3; LANES]) -> [usize; LANES] {
+        let (cells, scaled_lines) = self.cells_of_lanes(lines);
+        std::array::from_fn(|l| self.settle(cells[l], scaled_lines[l]))
+    }
+
+    /// Each line scaled and the cell it falls in, in the widest vector
+    /// registers this machine has.
+    #[inline]
+    fn cells_of_lanes(&self, lines: &[DVec3; LANES]) -> ([usize; LANES], [DVec3; LANES]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512dq")
+        {
+            // SAFETY: the features it is compiled for were just detected.
+            return unsafe { self.cells_of_lanes_avx512(lines) };
+        }
+        self.cells_of_lanes_portable(lines)
+    }
+
+    /// [`cells_of_lanes_portable`](Self::cells_of_lanes_portable) compiled
+    /// for AVX-512, eight lanes to a register: IEEE arithmetic without
+    /// contraction, so each lane's result is the portable one bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn cells_of_lanes_avx512(&self, lines: &[DVec3; LANES]) -> ([usize; LANES], [DVec3; LANES]) {
+        self.cells_of_lanes_portable(lines)
+    }
+
+    #[inline(always)]
+    fn cells_of_lanes_portable(&self, lines: &[DVec3; LANES]) -> ([usize; LANES], [DVec3; LANES]) {
+        let (mut cells, mut scaled_lines) = ([0usize; LANES], [DVec3::ZERO; LANES]);
+        for ((cell, s), &d) in cells.iter_mut().zip(&mut scaled_lines).zip(lines) {
+            *s = scaled(d);
+            *cell = self.containing_cell(*s);
+        }
+        (cells, scaled_lines)
+    }
+
+    /// The member nearest to the line of `d` (scaled), whose line falls in `cell`.
+    #[inline]
+    fn settle(&self, cell: usize, d: DVec3) -> usize {
         // |d̂ · c| > the cell's safe cosine, without normalizing d: both sides squared.
         let dot = d.dot(self.centres[cell]);
         if dot * dot > self.safe_cos2[cell] * d.length_squared() {
@@ -258,6 +304,17 @@ fn cell_centre(resolution: u32, k: usize) -> DVec3 {
     let (face, i, j) = (k / (r * r), k % r, (k / r) % r);
     let alpha = [i, j].map(|x| (x as f64 + 0.5) / r as f64 * 2.0 - 1.0);
     unwarp(FacePoint { face, alpha })
+}
+
+/// Lines that [`DirectionSet::nearest_lanes`] maps at once: as many f64
+/// lanes as one AVX-512 register holds.
+pub const LANES: usize = 8;
+
+/// `d` scaled to a largest component of 1, so that no square below under-
+/// or overflows (a division: the reciprocal of a subnormal overflows).
+#[inline]
+fn scaled(d: DVec3) -> DVec3 {
+    d / d.abs().max_element()
 }
 
 /// The face and warped coordinates of the line of `d`.

@@ -1,7 +1,7 @@
 //! The direction set against brute force.
 
 use glam::DVec3;
-use qvis::direction::{DirectionSet, line_angle};
+use qvis::direction::{DirectionSet, LANES, line_angle};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -82,6 +82,29 @@ fn nearest_equals_brute_force() {
         }
         for d in boundary_directions(&set) {
             assert_nearest(&set, d);
+        }
+    }
+}
+
+/// Lines mapped together are mapped as each alone, bit for bit: random
+/// lines at every scale (the lane pass scales them as `nearest` does), cell
+/// boundaries, and what a lane without a segment asks.
+#[test]
+fn nearest_lanes_equal_nearest() {
+    for r in RESOLUTIONS {
+        let set = DirectionSet::new(r).unwrap();
+        let scales = [1.0, 1e-300, 1e300, 3.7e-5];
+        let lines: Vec<DVec3> = random_directions(4_000, u64::from(r) + 100)
+            .into_iter()
+            .zip(scales.iter().cycle())
+            .map(|(d, &scale)| d * scale)
+            .chain(boundary_directions(&set))
+            .chain([DVec3::X, -DVec3::Y, DVec3::new(0.0, 0.0, -5e-324)])
+            .collect();
+        for lane in lines.chunks_exact(LANES) {
+            let lane: &[DVec3; LANES] = lane.try_into().unwrap();
+            let alone = lane.map(|d| set.nearest(d));
+            assert_eq!(set.nearest_lanes(lane), alone, "r={r} {lane:?}");
         }
     }
 }

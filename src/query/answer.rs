@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use super::classify::{ClassCounts, Flags, Hybrid};
 use super::{BLOCK, Checkpoint, Index, LocalSegment, Mapped, Never, QueryOptions, engine};
+use crate::direction::LANES;
 use crate::encoding::{Columns, PrefetchStage};
 
 /// How each segment picks its direction(s).
@@ -240,6 +241,11 @@ impl<C: Columns> engine::LookUp for Discrete<'_, C> {
     }
 
     #[inline]
+    fn map_lanes(&self, segments: &[LocalSegment; LANES]) -> [Option<Mapped>; LANES] {
+        self.index.map_nearest_lanes(segments)
+    }
+
+    #[inline]
     fn map_in(&self, k: usize, segment: &LocalSegment) -> Option<Mapped> {
         self.index.map_part_in(k, segment)
     }
@@ -264,6 +270,12 @@ impl<C: Columns> engine::LookUp for Hybrid<'_, C> {
     #[inline]
     fn map(&self, segment: &LocalSegment) -> Option<Mapped> {
         self.index.map_nearest(&super::classify::trimmed(segment))
+    }
+
+    #[inline]
+    fn map_lanes(&self, segments: &[LocalSegment; LANES]) -> [Option<Mapped>; LANES] {
+        self.index
+            .map_nearest_lanes(&segments.map(|segment| super::classify::trimmed(&segment)))
     }
 
     #[inline]

@@ -5,8 +5,10 @@
 //! dependent cache misses. So a batch is answered in two passes:
 //!
 //! 1. **Map** (in parallel, per chunk of the batch): each segment is mapped
-//!    once ([`LookUp::map`]: cut part, nearest direction, voxel ends),
-//!    and the chunk's entries are grouped by direction with a counting sort.
+//!    once ([`LookUp::map`]: cut part, nearest direction, voxel ends;
+//!    [`LookUp::map_lanes`], eight at a time, whose nearest directions are
+//!    found in vector lanes), and the chunk's entries are grouped by
+//!    direction with a counting sort.
 //! 2. **Look up** (in parallel, per direction): a direction's segments from
 //!    every chunk of the *whole* batch are looked up together
 //!    ([`LookUp::look_up`]: an occlusion bit, or a walk's classification
@@ -29,6 +31,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use rayon::prelude::*;
 
 use super::{BLOCK, Checkpoint, LocalSegment, Mapped};
+use crate::direction::LANES;
 use crate::encoding::PrefetchStage;
 
 /// Batches shorter than this take the per-segment path: grouping would share
@@ -74,6 +77,11 @@ pub(crate) trait LookUp: Sync {
     /// The segment mapped into its direction's frame, or `None` when it
     /// needs no look-up (its answer is then 0).
     fn map(&self, segment: &LocalSegment) -> Option<Mapped>;
+    /// [`map`](Self::map) of each of `segments`, bit for bit; overridden
+    /// where mapping them together is faster.
+    fn map_lanes(&self, segments: &[LocalSegment; LANES]) -> [Option<Mapped>; LANES] {
+        std::array::from_fn(|l| self.map(&segments[l]))
+    }
     /// The segment mapped as [`map`](Self::map) maps it, but into the
     /// frame of member `k` (the runner-up grid of pencils).
     fn map_in(&self, k: usize, segment: &LocalSegment) -> Option<Mapped>;
@@ -123,19 +131,25 @@ impl Chunk {
         scratch: &mut Vec<Entry>,
     ) -> Self {
         scratch.clear();
-        scratch.extend(
-            part.iter()
-                .zip(first as u32..)
-                .filter_map(|(segment, slot)| {
-                    let mapped = look.map(segment)?;
-                    let pixel = midpoint_pixel(&mapped);
-                    Some(Entry {
-                        mapped,
-                        slot,
-                        pixel,
-                    })
-                }),
-        );
+        let mut slot = first as u32;
+        let mut push = |mapped: Option<Mapped>| {
+            if let Some(mapped) = mapped {
+                let pixel = midpoint_pixel(&mapped);
+                scratch.push(Entry {
+                    mapped,
+                    slot,
+                    pixel,
+                });
+            }
+            slot += 1;
+        };
+        // Pushed one by one, not chained: an iterator over the lanes' arrays
+        // copies them (+9% instructions).
+        let (lanes, rest) = part.as_chunks::<LANES>();
+        for lane in lanes {
+            look.map_lanes(lane).into_iter().for_each(&mut push);
+        }
+        rest.iter().for_each(|segment| push(look.map(segment)));
         let mut starts = vec![0u32; look.directions() + 1];
         for entry in scratch.iter() {
             starts[entry.mapped.k + 1] += 1;

@@ -59,7 +59,7 @@ pub use classify::{
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
-use crate::direction::DirectionSet;
+use crate::direction::{DirectionSet, LANES};
 use crate::encoding::Columns;
 use crate::frame::{Frame, FrameParams, FrameSizing};
 use crate::scene::{Bounds, Scene};
@@ -324,6 +324,21 @@ impl<C: Columns> Index<C> {
         let part = self.near_part(seg)?;
         let k = self.directions.nearest(part.p1 - part.p0);
         Some(self.map_in(k, &part))
+    }
+
+    /// [`map_nearest`](Self::map_nearest) of each of `segments`, with
+    /// their nearest directions found together
+    /// ([`DirectionSet::nearest_lanes`](crate::direction::DirectionSet::nearest_lanes)).
+    #[inline]
+    pub(crate) fn map_nearest_lanes(
+        &self,
+        segments: &[LocalSegment; LANES],
+    ) -> [Option<Mapped>; LANES] {
+        let parts = segments.map(|segment| self.near_part(&segment));
+        // A lane without a part asks for any line; its answer is dropped.
+        let lines = parts.map(|part| part.map_or(DVec3::X, |part| part.p1 - part.p0));
+        let nearest = self.directions.nearest_lanes(&lines);
+        std::array::from_fn(|l| parts[l].map(|part| self.map_in(nearest[l], &part)))
     }
 
     /// The segment's cut part in the frame of member `k`, or `None` when
