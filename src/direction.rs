@@ -374,6 +374,40 @@ pub fn orthonormal_basis(w: DVec3) -> (DVec3, DVec3) {
 mod tests {
     use super::*;
 
+    /// Both compiled variants of the lane pass give the same cells and
+    /// scaled lines, bit for bit (the AVX-512 one only where this CPU runs
+    /// it; the portable one is what `nearest_lanes` uses elsewhere).
+    #[test]
+    fn lane_variants_agree() {
+        let set = DirectionSet::new(13).unwrap();
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut coordinate = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            let unit = (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            unit * [1.0, 1e-300, 1e300, 0.0][(state >> 3) as usize % 4]
+        };
+        for _ in 0..2_000 {
+            let lines: [DVec3; LANES] = std::array::from_fn(|_| {
+                DVec3::new(coordinate(), coordinate(), coordinate() + 1e-3)
+            });
+            let portable = set.cells_of_lanes_portable(&lines);
+            let one_by_one = lines.map(|d| set.containing_cell(scaled(d)));
+            assert_eq!(portable.0, one_by_one, "{lines:?}");
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+            {
+                // SAFETY: the features were just detected.
+                let wide = unsafe { set.cells_of_lanes_avx512(&lines) };
+                assert_eq!(wide.0, portable.0, "{lines:?}");
+                let bits = |s: &[DVec3; LANES]| s.map(|d| d.to_array().map(f64::to_bits));
+                assert_eq!(bits(&wide.1), bits(&portable.1), "{lines:?}");
+            }
+        }
+    }
+
     #[test]
     fn basis_is_orthonormal_near_every_axis() {
         let ws = [
