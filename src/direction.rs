@@ -380,13 +380,12 @@ mod tests {
     #[test]
     fn lane_variants_agree() {
         let set = DirectionSet::new(13).unwrap();
-        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(13);
+        let scales = [1.0, 1e-300, 1e300, 0.0];
         let mut coordinate = || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1);
-            let unit = (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
-            unit * [1.0, 1e-300, 1e300, 0.0][(state >> 3) as usize % 4]
+            let scale = scales[rng.random_range(0..scales.len())];
+            (rng.random::<f64>() * 2.0 - 1.0) * scale
         };
         for _ in 0..2_000 {
             let lines: [DVec3; LANES] = std::array::from_fn(|_| {
