@@ -133,8 +133,8 @@ impl DirectionSet {
         std::array::from_fn(|l| self.settle(cells[l], scaled_lines[l]))
     }
 
-    /// Each line scaled and the cell it falls in, in the widest vector
-    /// registers this machine has.
+    /// Each line scaled and the cell it falls in: eight lanes to a register
+    /// where the CPU has AVX-512, two (SSE) elsewhere.
     #[inline]
     fn cells_of_lanes(&self, lines: &[DVec3; LANES]) -> ([usize; LANES], [DVec3; LANES]) {
         #[cfg(target_arch = "x86_64")]
@@ -156,6 +156,8 @@ impl DirectionSet {
         self.cells_of_lanes_portable(lines)
     }
 
+    /// The lane pass: [`scaled`] and [`containing_cell`](Self::containing_cell)
+    /// of each line, a loop without branches that the compiler vectorizes.
     #[inline(always)]
     fn cells_of_lanes_portable(&self, lines: &[DVec3; LANES]) -> ([usize; LANES], [DVec3; LANES]) {
         let (mut cells, mut scaled_lines) = ([0usize; LANES], [DVec3::ZERO; LANES]);
@@ -379,8 +381,8 @@ mod tests {
     /// it; the portable one is what `nearest_lanes` uses elsewhere).
     #[test]
     fn lane_variants_agree() {
-        let set = DirectionSet::new(13).unwrap();
         use rand::{RngExt, SeedableRng};
+        let set = DirectionSet::new(13).unwrap();
         let mut rng = rand_pcg::Pcg64::seed_from_u64(13);
         let scales = [1.0, 1e-300, 1e300, 0.0];
         let mut coordinate = || {
