@@ -355,15 +355,11 @@ fn an_index_without_proofs_refuses_modes() {
     assert!(NoProofs.to_string().contains("rebuild"));
 }
 
-/// Pencils from lit surface points (or disks) of `scene` to the light under
-/// its top, `n` of each end kind, in `mode` (`None`: the columns alone).
+/// Pencils from lit surface points and disks of `scene` to the light under
+/// its top, `n` of each, in `mode` (`None`: the columns alone).
 fn lit_pencils(scene: &Scene, n: usize, mode: Option<Mode>) -> Vec<PencilQuery> {
-    let light = AreaLight::overhead(&scene.local_bounds);
-    [PencilEnds::Point, PencilEnds::Area]
-        .into_iter()
-        .flat_map(|ends| workload::pencils(scene, &light, ends, n, 64, 7))
-        .map(|q| PencilQuery { mode, ..q })
-        .collect()
+    let ends = [PencilEnds::Point, PencilEnds::Area];
+    common::scenes::lit_pencils(scene, &ends, n, 7, mode)
 }
 
 /// A sample scene with its proven index (sampled slicing), reference and pyramids.

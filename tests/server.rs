@@ -432,14 +432,8 @@ fn modes_answer_as_the_library_with_class_counts() {
 
 /// `n` pencils from lit points of `scene` to the light under its top, in `mode`.
 fn lit_pencils(scene: &Scene, n: usize, mode: Mode) -> Vec<PencilQuery> {
-    let light = qvis::workload::AreaLight::overhead(&scene.local_bounds);
-    let ends = qvis::workload::PencilEnds::Point;
-    (qvis::workload::pencils(scene, &light, ends, n, 64, 3).into_iter())
-        .map(|q| PencilQuery {
-            mode: Some(mode),
-            ..q
-        })
-        .collect()
+    let ends = [qvis::workload::PencilEnds::Point];
+    common::scenes::lit_pencils(scene, &ends, n, 3, Some(mode))
 }
 
 /// A pencil in a mode on an archive without proof layers: 409 `no_proofs`,

@@ -4,8 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use glam::{DVec3, Vec3};
-use qvis::query::{LocalSegment, Segment};
+use qvis::query::pencil::PencilQuery;
+use qvis::query::{LocalSegment, Mode, Segment};
 use qvis::scene::{LoadStats, Scene};
+use qvis::workload::{self, AreaLight, PencilEnds};
 
 /// A scene of world-space triangles.
 pub fn scene_of(triangles: &[[Vec3; 3]]) -> Scene {
@@ -56,4 +58,21 @@ pub fn real_models<'a>(models: &[&'a str]) -> Vec<(&'a str, PathBuf)> {
         }
     }
     found
+}
+
+/// `n` pencils of each kind of `ends`, 64 samples each (`seed`), from lit
+/// surface points of `scene` to the light under its top, in `mode` (`None`:
+/// the columns alone).
+pub fn lit_pencils(
+    scene: &Scene,
+    ends: &[PencilEnds],
+    n: usize,
+    seed: u64,
+    mode: Option<Mode>,
+) -> Vec<PencilQuery> {
+    let light = AreaLight::overhead(&scene.local_bounds);
+    (ends.iter())
+        .flat_map(|&ends| workload::pencils(scene, &light, ends, n, 64, seed))
+        .map(|q| PencilQuery { mode, ..q })
+        .collect()
 }

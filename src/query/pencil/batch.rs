@@ -291,6 +291,7 @@ impl<C: Columns, L: LookUp> LookUp for RunnerUp<'_, C, L> {
     /// member is the nearest, in the nearest's: the answer itself).
     #[inline]
     fn map(&self, segment: &LocalSegment) -> Option<Mapped> {
+        // Only a segment with a part has a direction to ask the runner-up of.
         self.index.near_part(segment)?;
         match runner_up(self.index, segment.p1 - segment.p0) {
             Some(k) => self.look.map_in(k, segment),
