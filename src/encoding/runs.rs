@@ -146,11 +146,16 @@ impl Codec for RunTiles {
                 }
             }
         }
-        match self
+        // Blocks of runs are checked without an early exit, which
+        // vectorizes (an archive holds hundreds of millions of runs); the
+        // offending run is looked for only in a block that holds one.
+        let outside = |r: &[u16; 2]| (r[0] > r[1]) | (u32::from(r[1]) >= self.slices);
+        let offending = self
             .runs
-            .iter()
-            .find(|r| r[0] > r[1] || u32::from(r[1]) >= self.slices)
-        {
+            .chunks(4096)
+            .find(|block| block.iter().fold(false, |any, r| any | outside(r)))
+            .and_then(|block| block.iter().find(|r| outside(r)));
+        match offending {
             Some(r) => bad(Runs, format!("run {r:?} outside {} slices", self.slices)),
             None => Ok(()),
         }
@@ -354,5 +359,38 @@ fn next_bit(column: &[u64], from: u32, d: u32, set: bool) -> Option<u32> {
             return None;
         }
         word = pick(column[w]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One uniform 1 × 1 tile holding `runs`, over 127 slices.
+    fn one_column(runs: Vec<[u16; 2]>) -> RunTiles {
+        let slices = 127;
+        let tiles = vec![[0, UNIFORM], [runs.len() as u32, 0]];
+        RunTiles::assemble(
+            [1, 1, slices, tile_side(slices)],
+            ArcSlice::from_vec(tiles),
+            ArcSlice::from_vec(Vec::new()),
+            ArcSlice::from_vec(runs),
+        )
+    }
+
+    #[test]
+    fn validation_finds_a_run_outside_the_slices_in_any_block() {
+        assert_eq!(one_column(vec![[0, 126]; 10_000]).validate(), Ok(()));
+        for (at, bad) in [
+            (0, [5, 3]),
+            (4_095, [0, 127]),
+            (4_096, [9, 2]),
+            (9_999, [200, 300]),
+        ] {
+            let mut runs = vec![[0, 126]; 10_000];
+            runs[at] = bad;
+            let error = one_column(runs).validate().unwrap_err().to_string();
+            assert!(error.contains(&format!("{bad:?}")), "run {at}: {error}");
+        }
     }
 }
