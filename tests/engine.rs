@@ -14,13 +14,20 @@ use qvis::encoding::{Codec, RunTiles};
 use qvis::frame::FrameSizing;
 use qvis::query::per_segment;
 use qvis::query::{
-    Answerer, Answers, DirectionMode, Index, LocalSegment, Never, QueryOptions, Variant,
+    Answerer, Answers, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Index, LocalSegment, Never,
+    QueryOptions, Variant,
 };
 use qvis::scene::Scene;
 use qvis::slice::SliceRule;
 use qvis::workload;
 
-const VARIANTS: [Variant; 2] = [Variant::Midpoint, Variant::Traced];
+/// Each variant at the default endpoint tolerance, and the traced one
+/// (whose walks the engine sets up in its first pass) without any.
+const OPTIONS: [(Variant, f64); 3] = [
+    (Variant::Midpoint, DEFAULT_ENDPOINT_TOLERANCE),
+    (Variant::Traced, DEFAULT_ENDPOINT_TOLERANCE),
+    (Variant::Traced, 0.0),
+];
 
 /// The scene's index in run tiles (the archives' default encoding): `r`² cells
 /// per cube face, voxels of 1/`voxels` of the diagonal.
@@ -73,18 +80,18 @@ fn first_difference(expected: &Answers, got: &Answers) -> Option<String> {
 /// The engine's batch against the per-segment oracle, nearest direction,
 /// both variants; returns the share of occluded answers per variant.
 fn check(index: &Index<RunTiles>, segments: &[LocalSegment], what: &str) -> Vec<f64> {
-    VARIANTS
+    OPTIONS
         .iter()
-        .map(|&variant| {
+        .map(|&(variant, endpoint_tolerance)| {
             let options = QueryOptions {
                 variant,
-                ..QueryOptions::default()
+                endpoint_tolerance,
             };
             let answerer = index.answerer(options, DirectionMode::Nearest);
             let Ok(expected) = per_segment(&answerer, segments, &Never);
             let got = answerer.answer_batch(segments);
             if let Some(difference) = first_difference(&expected, &got) {
-                panic!("{what}, {variant:?}: {difference}");
+                panic!("{what}, {variant:?} at tolerance {endpoint_tolerance}: {difference}");
             }
             let occluded = got.occluded.iter().filter(|&&o| o).count();
             occluded as f64 / segments.len().max(1) as f64
