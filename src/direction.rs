@@ -138,9 +138,7 @@ impl DirectionSet {
     #[inline]
     fn cells_of_lanes(&self, lines: &[DVec3; LANES]) -> ([usize; LANES], [DVec3; LANES]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512dq")
-        {
+        if has_avx512() {
             // SAFETY: the features it is compiled for were just detected.
             return unsafe { self.cells_of_lanes_avx512(lines) };
         }
@@ -308,6 +306,15 @@ fn cell_centre(resolution: u32, k: usize) -> DVec3 {
     unwarp(FacePoint { face, alpha })
 }
 
+/// Whether this CPU runs [`DirectionSet::cells_of_lanes_avx512`]: the
+/// features it is compiled for (std caches the answer).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn has_avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512dq")
+}
+
 /// Lines that [`DirectionSet::nearest_lanes`] maps at once: as many f64
 /// lanes as one AVX-512 register holds.
 pub const LANES: usize = 8;
@@ -397,9 +404,7 @@ mod tests {
             let one_by_one = lines.map(|d| set.containing_cell(scaled(d)));
             assert_eq!(portable.0, one_by_one, "{lines:?}");
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("avx512dq")
-            {
+            if has_avx512() {
                 // SAFETY: the features were just detected.
                 let wide = unsafe { set.cells_of_lanes_avx512(&lines) };
                 assert_eq!(wide.0, portable.0, "{lines:?}");

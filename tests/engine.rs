@@ -22,7 +22,7 @@ use qvis::slice::SliceRule;
 use qvis::workload;
 
 /// Each variant at the default endpoint tolerance, and the traced one
-/// (whose walks the engine sets up in its first pass) without any.
+/// without any (no trim: the walk starts at the segment's own ends).
 const OPTIONS: [(Variant, f64); 3] = [
     (Variant::Midpoint, DEFAULT_ENDPOINT_TOLERANCE),
     (Variant::Traced, DEFAULT_ENDPOINT_TOLERANCE),
@@ -78,7 +78,7 @@ fn first_difference(expected: &Answers, got: &Answers) -> Option<String> {
 }
 
 /// The engine's batch against the per-segment oracle, nearest direction,
-/// both variants; returns the share of occluded answers per variant.
+/// with each of [`OPTIONS`]; returns the share of occluded answers for each.
 fn check(index: &Index<RunTiles>, segments: &[LocalSegment], what: &str) -> Vec<f64> {
     OPTIONS
         .iter()
