@@ -460,3 +460,87 @@ fn concurrent_uploads_of_one_name_take_it_once() {
     );
     server.stop();
 }
+
+/// The status of a raw HTTP/1.1 request to `server` with `headers` (lines
+/// `Name: value`, a `Host` among them) and `body`.
+fn raw_status(server: &TestServer, request_line: &str, headers: &[&str], body: &[u8]) -> u16 {
+    use std::io::{Read, Write};
+    let addr = server.client.base().trim_start_matches("http://");
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    let mut head = format!("{request_line}\r\n");
+    for header in headers {
+        head.push_str(&format!("{header}\r\n"));
+    }
+    head.push_str(&format!(
+        "Content-Length: {}\r\nConnection: close\r\n\r\n",
+        body.len()
+    ));
+    stream.write_all(head.as_bytes()).unwrap();
+    stream.write_all(body).unwrap();
+    let mut reply = String::new();
+    let _ = stream.read_to_string(&mut reply);
+    let status = reply.split_whitespace().nth(1).unwrap_or_default();
+    status
+        .parse()
+        .unwrap_or_else(|_| panic!("no status in {reply:?}"))
+}
+
+/// Finding 10 (a review of the server): with no token, a web page of any
+/// origin could upload scenes and start builds with "simple" cross-site
+/// requests (text/plain bodies), and a name rebound to 127.0.0.1 reached
+/// everything. Now uploads and build requests take only their own media
+/// types, and a server without a token answers only requests to and from
+/// loopback.
+#[test]
+fn finding10_cross_site_requests_and_foreign_hosts_are_refused() {
+    let folders = Folders::with(&["ground_box"]);
+    let server = TestServer::ready(&folders, &[]);
+    let local = format!(
+        "Host: {}",
+        server.client.base().trim_start_matches("http://")
+    );
+    let glb = std::fs::read(common::scenes::sample_path("thin_walls")).unwrap();
+    let post = |target: &str, headers: &[&str], body: &[u8]| {
+        let mut all = vec![local.as_str()];
+        all.extend_from_slice(headers);
+        raw_status(&server, &format!("POST {target} HTTP/1.1"), &all, body)
+    };
+    let text = "Content-Type: text/plain";
+    assert_eq!(post("/v1/scenes?name=csrf", &[text], &glb), 415);
+    assert_eq!(
+        post("/v1/scenes/ground_box/jobs", &[text], b"{\"proofs\": true}"),
+        415
+    );
+    let evil = "Origin: http://evil.example";
+    let json = "Content-Type: application/json";
+    assert_eq!(
+        post("/v1/scenes/ground_box/jobs", &[json, evil], b"{}"),
+        403
+    );
+    let rebound = ["Host: attacker.example:8080"];
+    assert_eq!(
+        raw_status(&server, "GET /v1/scenes HTTP/1.1", &rebound, b""),
+        403
+    );
+    let own = format!(
+        "Origin: http://{}",
+        server.client.base().trim_start_matches("http://")
+    );
+    assert_eq!(
+        post("/v1/scenes/ground_box/jobs", &[json, &own], b"{}"),
+        202
+    );
+    // Media types are compared without regard to case.
+    let upper = "Content-Type: Model/GLTF-Binary";
+    assert_eq!(post("/v1/scenes?name=walls", &[upper], &glb), 202);
+    assert_eq!(server.scene_names(), ["ground_box", "walls"]);
+    server.stop();
+
+    // A token guards the server instead: any name may reach it.
+    let server = TestServer::ready(&folders, &[("QVIS__SERVER__TOKEN", "s3cret")]);
+    assert_eq!(
+        raw_status(&server, "GET /v1/scenes HTTP/1.1", &rebound, b""),
+        200
+    );
+    server.stop();
+}

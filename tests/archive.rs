@@ -872,3 +872,83 @@ fn invalid_parameters_are_refused_and_leave_the_target_untouched() {
         );
     }
 }
+
+/// Lazy verification checks the directions a query reads: those of the
+/// segment's cut part (and trimmed part), not of its raw `p1 - p0`, which
+/// rounding in the cut can move to another cell when the ends lie 10¹³ away.
+/// Every direction but `k0` is damaged (words all ones: still well formed);
+/// a segment whose raw direction is `k0` must then either be refused by
+/// `check_segments` or get the clean archive's answer.
+#[test]
+fn lazy_verification_checks_the_directions_a_query_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let clean_path = dir.path().join("clean.qvis");
+    build_archive(
+        &sample("ground_box"),
+        &params(EncodingKind::Bits),
+        &clean_path,
+    );
+    let clean = open(&clean_path, Verify::AtOpen);
+    let (set, bounds) = (&clean.index().directions, clean.index().local_bounds);
+    let options = QueryOptions::default();
+    let mut rng = Pcg64::seed_from_u64(7);
+    let mut moved = 0;
+    for k0 in 0..set.len() {
+        let mut bytes = std::fs::read(&clean_path).unwrap();
+        for s in clean.sections() {
+            if s.direction as usize != k0 && s.kind == SectionKind::BitWords.code() {
+                bytes[s.offset as usize..(s.offset + s.length) as usize].fill(0xff);
+            }
+        }
+        let damaged_path = dir.path().join(format!("damaged{k0}.qvis"));
+        std::fs::write(&damaged_path, &bytes).unwrap();
+        let damaged = open(&damaged_path, Verify::Lazy);
+        for _ in 0..20_000 {
+            let unit =
+                |rng: &mut Pcg64| glam::DVec3::from_array(std::array::from_fn(|_| rng.random()));
+            let p = bounds.min + (bounds.max - bounds.min) * unit(&mut rng);
+            let d = (unit(&mut rng) - 0.5).normalize();
+            if set.nearest(d) != k0 {
+                continue;
+            }
+            let far = |rng: &mut Pcg64| 10f64.powf(rng.random_range(13.0..16.0));
+            let segment = LocalSegment {
+                p0: p - d * far(&mut rng),
+                p1: p + d * far(&mut rng),
+            };
+            let read = clean
+                .index()
+                .directions_read(&segment, false)
+                .collect::<Vec<_>>();
+            moved += usize::from(read.iter().any(|&k| k != k0));
+            if damaged.check_segments(&[segment], false).is_ok() {
+                assert_eq!(
+                    damaged.index().occluded(&segment, &options),
+                    clean.index().occluded(&segment, &options),
+                    "{segment:?} answered from unverified bytes (reads {read:?})"
+                );
+            }
+        }
+    }
+    assert!(
+        moved > 0,
+        "no segment whose cut part moved to another direction"
+    );
+}
+
+/// A scene without triangles has empty bounds (±∞), which no reader opens:
+/// the writer refuses it rather than write an archive nobody can read.
+#[test]
+fn a_scene_without_triangles_is_refused_by_the_writer() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("empty.qvis");
+    let scene = Scene::from_world("empty", &[], qvis::scene::LoadStats::default());
+    let built = archive::build(&scene, &params(EncodingKind::Runs), &path, |_| {
+        ControlFlow::Continue(())
+    });
+    assert!(
+        matches!(built, Err(ArchiveError::InvalidParams { .. })),
+        "{built:?}"
+    );
+    assert!(!path.exists());
+}

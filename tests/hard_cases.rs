@@ -1600,12 +1600,13 @@ fn bad_pencils_are_errors() {
 
 /// Valid pencils at the edges of the domain: a point to itself, two points
 /// 10^-200 apart (a segment far shorter than the tolerance: free), ends at
-/// ±MAX_COORDINATE and a disk of radius 10^-300. No panic, visibility in [0, 1].
+/// ±10¹⁸ (the documented bound, written in f64: a review found it refused)
+/// and disks of radius 10^-300 and 10¹⁸. No panic, visibility in [0, 1].
 #[test]
 fn extreme_valid_pencils_do_not_panic() {
     let scene = scene_of(&ground_box());
     let o = scene.origin.to_array();
-    let m = f64::from(MAX_COORDINATE);
+    let m = 1e18;
     let queries = vec![
         pencil_query(point(o), point(o)),
         pencil_query(point(o), point([o[0] + 1e-200, o[1], o[2]])),
@@ -1620,6 +1621,14 @@ fn extreme_valid_pencils_do_not_panic() {
                 centre: [5.0, 0.5, 5.0],
                 normal: [0.0, 1.0, 0.0],
                 radius: 1e-300,
+            },
+            light(),
+        ),
+        pencil_query(
+            Shape::Disk {
+                centre: [5.0, 0.5, 5.0],
+                normal: [0.0, 1.0, 0.0],
+                radius: m,
             },
             light(),
         ),

@@ -97,11 +97,6 @@ impl Archive {
     ) -> Result<Self, ArchiveError> {
         let mut file = File::open(path).map_err(ArchiveError::io(path))?;
         let length = file.metadata().map_err(ArchiveError::io(path))?.len();
-        let minimum = (size_of::<Header>() + size_of::<Footer>()) as u64;
-        if length < minimum {
-            let what = format!("{length} bytes, shorter than a header and a footer");
-            return Err(ArchiveError::corrupt(path, what));
-        }
         let bytes = match residence {
             Residence::Mapped => OwnedBytes::map(&file),
             Residence::Preloaded => OwnedBytes::preload(&mut file, length as usize),
@@ -215,16 +210,10 @@ impl Archive {
         if self.checked.iter().all(|c| matches!(c.get(), Some(Ok(())))) {
             return Ok(());
         }
-        let set = &self.index.directions;
-        let mut needed = vec![false; set.len()];
-        for s in segments.iter().filter(|s| s.p0 != s.p1) {
-            let d = s.p1 - s.p0;
-            if interpolate {
-                set.interpolate(d)
-                    .iter()
-                    .for_each(|&(k, _)| needed[k] = true);
-            } else {
-                needed[set.nearest(d)] = true;
+        let mut needed = vec![false; self.index.directions.len()];
+        for s in segments {
+            for k in self.index.directions_read(s, interpolate) {
+                needed[k] = true;
             }
         }
         self.check_directions(
@@ -275,6 +264,12 @@ struct Layout {
 impl Layout {
     fn parse(path: &Path, bytes: &[u8]) -> Result<Self, ArchiveError> {
         let corrupt = |what: String| ArchiveError::corrupt(path, what);
+        // The bytes as mapped, not the length read before: the file may
+        // have been cut in between.
+        if bytes.len() < size_of::<Header>() + size_of::<Footer>() {
+            let what = format!("{} bytes, shorter than a header and a footer", bytes.len());
+            return Err(corrupt(what));
+        }
         let header: Header = pod_read_unaligned(&bytes[..size_of::<Header>()]);
         if header.magic != MAGIC {
             return Err(corrupt("not a qvis archive (bad magic)".into()));

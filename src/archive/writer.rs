@@ -84,6 +84,10 @@ pub fn build_with(
         .sizing
         .unwrap_or_else(|| FrameSizing::default_for(scene));
     validate_sizing(sizing).map_err(invalid)?;
+    // Its bounds would be empty (±∞), which no reader opens.
+    if scene.triangles.is_empty() {
+        return Err(invalid("the scene has no triangles".into()));
+    }
 
     let temp = TempFile::create(target)?;
     let mut out = SectionWriter::new(&temp)?;

@@ -71,6 +71,12 @@ pub const DEFAULT_ENDPOINT_TOLERANCE: f64 = 3.0;
 /// Largest absolute coordinate a query accepts (keeps every product finite in f64 and f32).
 pub const MAX_COORDINATE: f32 = 1e18;
 
+/// Is `x` within ±[`MAX_COORDINATE`]? Compared in f32, the precision of a
+/// segment's ends, so that a bound of 1e18 written in f64 passes too.
+pub fn within_max_coordinate(x: f64) -> bool {
+    (x.abs() as f32) <= MAX_COORDINATE
+}
+
 /// Segments answered between two checkpoints of a batch (and the smallest
 /// piece of parallel work): milliseconds of work.
 pub const BLOCK: usize = 4096;
@@ -324,6 +330,32 @@ impl<C: Columns> Index<C> {
         let part = self.near_part(seg)?;
         let k = self.directions.nearest(part.p1 - part.p0);
         Some(self.map_in(k, &part))
+    }
+
+    /// Every direction whose frame a query of `seg` may read: the nearest
+    /// to its cut part and to its trimmed part (a mode's walk), or with
+    /// `interpolate` the four interpolated directions of its cut part.
+    pub fn directions_read(
+        &self,
+        seg: &LocalSegment,
+        interpolate: bool,
+    ) -> impl Iterator<Item = usize> + use<C> {
+        let (nearest, interpolated) = match (self.near_part(seg), interpolate) {
+            (None, _) => ([None; 2], None),
+            (Some(part), true) => (
+                [None; 2],
+                Some(self.directions.interpolate(part.p1 - part.p0)),
+            ),
+            (Some(part), false) => {
+                let trimmed = self.map_nearest(&classify::trimmed(seg)).map(|m| m.k);
+                (
+                    [Some(self.directions.nearest(part.p1 - part.p0)), trimmed],
+                    None,
+                )
+            }
+        };
+        let interpolated = interpolated.into_iter().flatten().map(|(k, _)| k);
+        nearest.into_iter().flatten().chain(interpolated)
     }
 
     /// [`map_nearest`](Self::map_nearest) of each of `segments`, with

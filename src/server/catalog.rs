@@ -117,25 +117,49 @@ impl Catalog {
             found.iter().map(|(n, _)| n.clone()).collect();
     }
 
-    /// Take `name` for a new scene from `source`, or `false` if it is taken.
-    pub fn insert_new(&self, name: &str, source: &Path) -> bool {
+    /// Take `name` for a new scene from `source`: the reservation's id, or
+    /// `None` if the name is taken.
+    pub fn insert_new(&self, name: &str, source: &Path) -> Option<u64> {
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         let mut scenes = self.write();
         if scenes.contains_key(name) {
-            return false;
+            return None;
         }
-        scenes.insert(name.to_owned(), SceneEntry::building(name, source));
-        true
+        let id = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let entry = SceneEntry {
+            reservation: Some(id),
+            ..SceneEntry::building(name, source)
+        };
+        scenes.insert(name.to_owned(), entry);
+        Some(id)
     }
 
-    /// Give back a name taken by [`Self::insert_new`] whose scene was refused.
-    pub fn withdraw_new(&self, name: &str) {
+    /// Give back reservation `id` of [`Self::insert_new`] if `name` still
+    /// holds it: a name deleted and taken again meanwhile is another's.
+    pub fn withdraw_new(&self, name: &str, id: u64) {
         let mut scenes = self.write();
-        if scenes
-            .get(name)
-            .is_some_and(|e| e.job.is_none() && e.loaded.is_none())
-        {
+        if scenes.get(name).is_some_and(|e| e.reservation == Some(id)) {
             scenes.remove(name);
         }
+    }
+
+    /// Put a reserved scene's file in place with `install`, while `name`
+    /// still holds reservation `id` and under the catalog's lock, so a
+    /// deletion comes wholly before (`Ok(false)`: nothing installed) or
+    /// wholly after.
+    pub fn install_new<E>(
+        &self,
+        name: &str,
+        id: u64,
+        install: impl FnOnce() -> Result<(), E>,
+    ) -> Result<bool, E> {
+        let mut scenes = self.write();
+        let Some(entry) = scenes.get_mut(name).filter(|e| e.reservation == Some(id)) else {
+            return Ok(false);
+        };
+        install()?;
+        entry.reservation = None;
+        Ok(true)
     }
 
     /// Forget a scene; its entry as it was.
@@ -289,6 +313,8 @@ pub struct SceneEntry {
     pub loaded: Option<Arc<Loaded>>,
     /// The job building it, if one is queued or running.
     pub job: Option<u64>,
+    /// The request that took the name and checks its file, until installed.
+    pub reservation: Option<u64>,
 }
 
 /// Where a scene stands, as the API reports it.
@@ -361,6 +387,7 @@ impl SceneEntry {
             state: SceneState::Building,
             loaded: None,
             job: None,
+            reservation: None,
         }
     }
 

@@ -112,6 +112,9 @@ pub struct Limits {
     pub request_timeout_seconds: u64,
     /// Query batches waiting for the pool at once; beyond, 503 with `Retry-After`.
     pub pending_batches: usize,
+    /// Scene files loaded at once to check an upload, a registration or a
+    /// rebuild request; beyond, 503 with `Retry-After`.
+    pub scene_checks: usize,
     /// Pencil samples (segments) summed over one request's pencils.
     pub pencil_samples: usize,
     /// Triangles a scene may hold once every instance is expanded.
@@ -234,6 +237,7 @@ impl Config {
                 self.limits.pencils_per_request,
             ),
             ("limits.pending_batches", self.limits.pending_batches),
+            ("limits.scene_checks", self.limits.scene_checks),
             ("limits.pencil_samples", self.limits.pencil_samples),
             ("limits.triangles", self.limits.triangles),
             ("limits.build_memory", self.limits.build_memory as usize),

@@ -73,6 +73,18 @@ pub enum ServiceError {
     Unauthorized,
     #[error("too many query batches pending; retry shortly")]
     Busy,
+    #[error("limits.scene_checks scene files are being checked already; retry shortly")]
+    ChecksBusy,
+    /// The scene was deleted while the request that created it checked its file.
+    #[error("scene {0} was deleted while its file was checked")]
+    Withdrawn(String),
+    /// A body of a content type the endpoint does not take.
+    #[error("{0}")]
+    MediaType(String),
+    /// A request addressed to a name that is not loopback, or sent from a
+    /// web page of another origin, while no token guards the server.
+    #[error("{0}")]
+    Forbidden(String),
     #[error("the request ran past limits.request_timeout_seconds; query work stops with it")]
     TimedOut,
     #[error("building: {}", .0.join(", "))]
@@ -127,6 +139,14 @@ impl From<ServiceError> for ApiError {
             ServiceError::UriTooLong { .. } => (StatusCode::URI_TOO_LONG, "uri_too_long", None),
             ServiceError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized", None),
             ServiceError::Busy => (StatusCode::SERVICE_UNAVAILABLE, "busy", Some(1)),
+            ServiceError::ChecksBusy => (StatusCode::SERVICE_UNAVAILABLE, "busy", Some(5)),
+            ServiceError::Withdrawn(_) => (StatusCode::CONFLICT, "conflict", None),
+            ServiceError::MediaType(_) => (
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "unsupported_media_type",
+                None,
+            ),
+            ServiceError::Forbidden(_) => (StatusCode::FORBIDDEN, "forbidden", None),
             ServiceError::TimedOut => (StatusCode::SERVICE_UNAVAILABLE, "unavailable", Some(1)),
             ServiceError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal", None),
         };
@@ -178,11 +198,16 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, Serv
         .map_err(|e| ServiceError::BadRequest(format!("malformed JSON: {e}")))
 }
 
-/// Does the content type (of a request or a response) start with `prefix`?
-pub fn content_type_is(headers: &axum::http::HeaderMap, prefix: &str) -> bool {
+/// Is the media type (of a request or a response) `essence`, whatever its
+/// parameters (`; charset=...`)? Compared without regard to case (RFC 9110).
+pub fn content_type_is(headers: &axum::http::HeaderMap, essence: &str) -> bool {
     headers
         .get(header::CONTENT_TYPE)
-        .is_some_and(|v| v.as_bytes().starts_with(prefix.as_bytes()))
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| {
+            let given = v.split(';').next().unwrap_or_default().trim();
+            given.eq_ignore_ascii_case(essence)
+        })
 }
 
 /// The code of an error status that no handler produced (body limits,

@@ -177,6 +177,10 @@ impl Job {
     }
 }
 
+/// Finished jobs remembered, in memory and in `jobs/`: creating another
+/// forgets the oldest beyond these, so that records cannot pile up.
+pub const KEPT_FINISHED: usize = 1000;
+
 /// All jobs, and the folder their records live in.
 pub struct Jobs {
     folder: PathBuf,
@@ -253,7 +257,25 @@ impl Jobs {
         self.persist(&info);
         let job = Arc::new(job_of(info));
         self.lock().insert(id, job.clone());
+        self.forget_oldest_finished();
         job
+    }
+
+    /// Forget the finished jobs beyond the newest [`KEPT_FINISHED`].
+    fn forget_oldest_finished(&self) {
+        let mut jobs = self.lock();
+        let finished: Vec<u64> = (jobs.iter())
+            .filter(|(_, job)| job.lock().state.is_finished())
+            .map(|(&id, _)| id)
+            .collect();
+        for id in &finished[..finished.len().saturating_sub(KEPT_FINISHED)] {
+            jobs.remove(id);
+            let _ = std::fs::remove_file(self.record_path(*id));
+        }
+    }
+
+    fn record_path(&self, id: u64) -> PathBuf {
+        self.folder.join(format!("{id:08}.json"))
     }
 
     pub fn get(&self, id: u64) -> Option<Arc<Job>> {
@@ -295,7 +317,7 @@ impl Jobs {
 
     /// Write a record atomically; a failure is logged, not fatal.
     fn persist(&self, info: &JobInfo) {
-        let path = self.folder.join(format!("{:08}.json", info.id));
+        let path = self.record_path(info.id);
         let temp = self.folder.join(format!(".{:08}.json.tmp", info.id));
         let written = serde_json::to_vec_pretty(info)
             .map_err(std::io::Error::other)
@@ -324,4 +346,39 @@ fn now() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Past [`KEPT_FINISHED`] finished jobs, the oldest are forgotten, record
+    /// and all; unfinished ones are kept whatever their age.
+    #[test]
+    fn only_the_newest_finished_jobs_are_kept() {
+        let folder = tempfile::tempdir().unwrap();
+        let (jobs, _) = Jobs::open(folder.path()).unwrap();
+        let queued = jobs.create("s", BuildRequest::default(), 0);
+        let finished_ids: Vec<u64> = (0..KEPT_FINISHED + 5)
+            .map(|_| {
+                let job = jobs.create("s", BuildRequest::default(), 0);
+                jobs.update(&job, |i| i.state = JobState::Succeeded).id
+            })
+            .collect();
+        jobs.create("s", BuildRequest::default(), 0);
+        let all = jobs.all();
+        let finished = all.iter().filter(|j| j.state.is_finished()).count();
+        assert_eq!(finished, KEPT_FINISHED);
+        assert!(
+            jobs.get(queued.info().id).is_some(),
+            "an unfinished job stays"
+        );
+        assert!(
+            jobs.get(finished_ids[0]).is_none(),
+            "the oldest finished job is gone"
+        );
+        assert!(jobs.get(finished_ids[5]).is_some());
+        let records = std::fs::read_dir(folder.path()).unwrap().count();
+        assert_eq!(records, all.len());
+    }
 }

@@ -67,6 +67,8 @@ pub struct AppState {
     jobs: Jobs,
     pool: rayon::ThreadPool,
     pending: Arc<Semaphore>,
+    /// Scene files being loaded by requests to check them (`limits.scene_checks`).
+    checks: Arc<Semaphore>,
     builds: Arc<Semaphore>,
     metrics: Metrics,
     /// Jobs the last stop interrupted, re-queued once the catalog is loaded.
@@ -96,6 +98,7 @@ impl AppState {
             .map_err(|e| ServerError::Pool(e.to_string()))?;
         Ok(Self {
             pending: Arc::new(Semaphore::new(config.limits.pending_batches)),
+            checks: Arc::new(Semaphore::new(config.limits.scene_checks)),
             builds: Arc::new(Semaphore::new(config.workers.build_concurrency)),
             catalog: Catalog::default(),
             jobs,
@@ -141,12 +144,37 @@ impl AppState {
         }
     }
 
+    /// Run a request's scene check (loading a file, estimating its build)
+    /// on the blocking pool, at most `limits.scene_checks` at once: beyond,
+    /// 503 with `Retry-After`. `f` gets a [`Cancel`] that fires when this
+    /// future is dropped (the request timed out, or its client left): work
+    /// that would install something checks it first, so a request answered
+    /// 503 leaves nothing behind.
+    async fn on_checks<T: Send + 'static>(
+        &self,
+        f: impl FnOnce(&Cancel) -> Result<T, ServiceError> + Send + 'static,
+    ) -> Result<T, ServiceError> {
+        let permit = self
+            .checks
+            .clone()
+            .try_acquire_owned()
+            .map_err(|_| ServiceError::ChecksBusy)?;
+        let cancel = Cancel::new();
+        let _on_drop = CancelOnDrop(cancel.clone());
+        tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            f(&cancel)
+        })
+        .await
+        .map_err(|e| ServiceError::Internal(format!("a request's work panicked: {e}")))?
+    }
+
     fn archive_path(&self, name: &str) -> PathBuf {
         self.config.storage.archives.join(format!("{name}.qvis"))
     }
 }
 
-/// Cancels the work of [`AppState::on_pool`] when its future is dropped
+/// Cancels the work of [`AppState::on_pool`] or [`AppState::on_checks`] when its future is dropped
 /// (after the work finished this changes nothing).
 struct CancelOnDrop(Cancel);
 

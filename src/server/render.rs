@@ -24,7 +24,7 @@ use super::error::{ErrorBody, ServiceError, parse_json};
 use super::queries::{ready, require_proofs, scene_source};
 use crate::query::{
     Answerer, Cancel, ClassCounts, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid,
-    MAX_COORDINATE, Mode, QueryOptions,
+    MAX_COORDINATE, Mode, QueryOptions, within_max_coordinate,
 };
 use crate::render::{Camera, Lighting, Probes, difference, encode_png, primary_hits_until, shade};
 use crate::scene::Bounds;
@@ -265,7 +265,7 @@ impl View {
         let lighting = match request.mode {
             RenderMode::AmbientOcclusion => {
                 let radius = request.radius.unwrap_or(diagonal / 10.0);
-                if !(radius > 0.0 && radius <= f64::from(MAX_COORDINATE)) {
+                if !(radius > 0.0 && within_max_coordinate(radius)) {
                     return Err(bad("radius: a positive length"));
                 }
                 Lighting::AmbientOcclusion { radius }
@@ -281,7 +281,7 @@ impl View {
                 ];
                 if edges[0].cross(edges[1]).length() == 0.0 {
                     return Err(bad(
-                        "light.edges: two edges of a parallelogram, not parallel",
+                        "light.edges: two edges of a parallelogram of non-zero area (not parallel, not vanishingly short)",
                     ));
                 }
                 Lighting::QuadLight { corner, edges }
@@ -302,12 +302,11 @@ fn bad(message: &str) -> ServiceError {
 
 /// A finite point within the coordinates queries accept.
 fn point(what: &str, p: [f64; 3]) -> Result<DVec3, ServiceError> {
-    let limit = f64::from(MAX_COORDINATE);
-    if p.iter().all(|c| c.is_finite() && c.abs() <= limit) {
+    if p.iter().all(|&c| within_max_coordinate(c)) {
         Ok(DVec3::from_array(p))
     } else {
         Err(ServiceError::BadRequest(format!(
-            "{what}: finite coordinates within ±{limit:e}"
+            "{what}: finite coordinates within ±{MAX_COORDINATE:e}"
         )))
     }
 }

@@ -21,6 +21,7 @@ use super::catalog::{Unavailable, valid_name};
 use super::error::{ApiError, ErrorBody, ServiceError, code_for, content_type_is, parse_json};
 use super::jobs::{BuildRequest, JobInfo, JobState};
 use super::{AppState, page, plots, queries, registry, render, uploads_folder, worker};
+use crate::query::Cancel;
 
 pub fn router(state: Arc<AppState>) -> Router {
     let limits = &state.config.limits;
@@ -68,6 +69,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         ))
         .layer(middleware::map_response(json_errors))
         .layer(middleware::from_fn(refuse_long_uris))
+        .layer(middleware::from_fn_with_state(state.clone(), loopback_only))
         .layer(middleware::from_fn_with_state(state.clone(), observe))
         .with_state(state)
 }
@@ -124,6 +126,53 @@ async fn refuse_long_uris(request: Request, next: Next) -> Response {
         return ServiceError::UriTooLong { length, limit }.into_response();
     }
     next.run(request).await
+}
+
+/// While no token guards the server (so it listens on loopback only), answer
+/// only requests addressed to a loopback name and, from a web page, only
+/// pages of a loopback origin: a page elsewhere posting to localhost (a
+/// cross-site request) or a name of its own rebound to 127.0.0.1 (DNS
+/// rebinding) gets 403.
+async fn loopback_only(
+    State(state): State<Arc<AppState>>,
+    request: Request,
+    next: Next,
+) -> Response {
+    if state.config.server.token.is_empty() {
+        let host = request
+            .headers()
+            .get(header::HOST)
+            .and_then(|v| v.to_str().ok())
+            .or_else(|| request.uri().authority().map(|a| a.as_str()));
+        let origin = request
+            .headers()
+            .get(header::ORIGIN)
+            .map(|v| v.to_str().unwrap_or("?"));
+        let origin_host = origin.map(|o| o.split_once("://").map_or(o, |(_, authority)| authority));
+        for (what, authority) in [("Host", host), ("Origin", origin_host)] {
+            if let Some(authority) = authority.filter(|a| !is_loopback_authority(a)) {
+                return ServiceError::Forbidden(format!(
+                    "{what} {authority:?} is not a loopback name: without server.token the server answers only requests to and from loopback"
+                ))
+                .into_response();
+            }
+        }
+    }
+    next.run(request).await
+}
+
+/// Is `authority` (`host[:port]`, `[v6]:port`) a loopback address or `localhost`?
+fn is_loopback_authority(authority: &str) -> bool {
+    let host = match authority.strip_prefix('[') {
+        Some(bracketed) => bracketed.split(']').next().unwrap_or_default(),
+        None => authority
+            .rsplit_once(':')
+            .map_or(authority, |(host, _)| host),
+    };
+    host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
 }
 
 /// Error answers that no handler shaped (body limits, timeouts, panics,
@@ -274,8 +323,8 @@ struct CreateFromPath {
 /// Register a scene: a `.glb` body (`?name=`), or `{"path": ...}` inside the scenes folder.
 #[utoipa::path(post, path = "/v1/scenes", tag = "scenes",
     params(("name" = Option<String>, Query, description = "Name of an uploaded scene")),
-    request_body(content((CreateFromPath = "application/json"), (Vec<u8> = "model/gltf-binary"))),
-    responses((status = 202, description = "`{\"job\": JobInfo}`", body = JobResponse), (status = 400, body = ErrorBody), (status = 409, body = ErrorBody), (status = 413, body = ErrorBody)),
+    request_body(content((CreateFromPath = "application/json"), (Vec<u8> = "model/gltf-binary"), (Vec<u8> = "application/octet-stream"))),
+    responses((status = 202, description = "`{\"job\": JobInfo}`", body = JobResponse), (status = 400, body = ErrorBody), (status = 409, body = ErrorBody), (status = 413, body = ErrorBody), (status = 415, body = ErrorBody), (status = 503, description = "`limits.scene_checks` checks running", body = ErrorBody)),
     security((), ("bearer" = [])))]
 async fn create_scene(
     State(state): State<Arc<AppState>>,
@@ -285,8 +334,13 @@ async fn create_scene(
 ) -> Result<Response, ServiceError> {
     let from_path = if content_type_is(&headers, "application/json") {
         Some(parse_json::<CreateFromPath>(&body)?)
-    } else {
+    } else if UPLOAD_TYPES.iter().any(|t| content_type_is(&headers, t)) {
         None
+    } else {
+        return Err(ServiceError::MediaType(format!(
+            "send a .glb as {} (with ?name=), or {{\"path\": ...}} as application/json",
+            UPLOAD_TYPES.join(" or ")
+        )));
     };
     let (name, source) = match &from_path {
         Some(request) => {
@@ -319,93 +373,112 @@ async fn create_scene(
     }
     let reservation = Reservation::take(&state, &name, &source)?;
     let upload = from_path.is_none().then_some(body);
-    on_blocking({
-        let (state, source) = (state.clone(), source.clone());
-        move || admit(&state, &source, upload)
-    })
-    .await?;
-    if from_path.is_some() {
-        registry::remember(&state, &name, &source).map_err(|e| {
-            tracing::error!(scene = name, error = %e, "could not record a registered scene");
-            ServiceError::Internal("could not record the scene".into())
-        })?;
-    }
-    reservation.keep();
-    let job = worker::submit(&state, &name, BuildRequest::default());
+    let job = state
+        .on_checks(move |cancel| admit(reservation, upload, cancel))
+        .await?;
     Ok((StatusCode::ACCEPTED, Json(JobResponse { job })).into_response())
 }
 
-/// Run CPU-heavy request work (loading a scene, estimating a build) off the
-/// async runtime.
-async fn on_blocking<T: Send + 'static>(
-    work: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
-) -> Result<T, ServiceError> {
-    tokio::task::spawn_blocking(work)
-        .await
-        .map_err(|e| ServiceError::Internal(format!("a request's work panicked: {e}")))?
-}
+/// Media types of a scene upload's body.
+const UPLOAD_TYPES: [&str; 2] = ["model/gltf-binary", "application/octet-stream"];
 
 /// A scene name taken in the catalog (as a building scene) while its file
 /// is checked, so two requests cannot both create it; given back on drop
-/// unless kept.
-struct Reservation<'a> {
-    state: &'a AppState,
-    name: &'a str,
-    kept: bool,
+/// unless installed.
+struct Reservation {
+    state: Arc<AppState>,
+    name: String,
+    source: std::path::PathBuf,
+    id: u64,
+    installed: bool,
 }
 
-impl<'a> Reservation<'a> {
+impl Reservation {
     fn take(
-        state: &'a AppState,
-        name: &'a str,
+        state: &Arc<AppState>,
+        name: &str,
         source: &std::path::Path,
     ) -> Result<Self, ServiceError> {
-        if !state.catalog.insert_new(name, source) {
-            return Err(ServiceError::SceneExists(name.to_owned()));
-        }
+        let id = state
+            .catalog
+            .insert_new(name, source)
+            .ok_or_else(|| ServiceError::SceneExists(name.to_owned()))?;
         Ok(Self {
-            state,
-            name,
-            kept: false,
+            state: state.clone(),
+            name: name.to_owned(),
+            source: source.to_owned(),
+            id,
+            installed: false,
         })
     }
 
-    fn keep(mut self) {
-        self.kept = true;
+    /// Put the scene in place with `install` unless the request was
+    /// abandoned (`cancel`) or the scene deleted meanwhile.
+    fn install(
+        &mut self,
+        cancel: &Cancel,
+        install: impl FnOnce() -> Result<(), ServiceError>,
+    ) -> Result<(), ServiceError> {
+        let installed = self.state.catalog.install_new(&self.name, self.id, || {
+            match cancel.is_cancelled() {
+                true => Err(ServiceError::TimedOut),
+                false => install(),
+            }
+        })?;
+        if !installed {
+            return Err(ServiceError::Withdrawn(self.name.clone()));
+        }
+        self.installed = true;
+        Ok(())
     }
 }
 
-impl Drop for Reservation<'_> {
+impl Drop for Reservation {
     fn drop(&mut self) {
-        if !self.kept {
-            self.state.catalog.withdraw_new(self.name);
+        if !self.installed {
+            self.state.catalog.withdraw_new(&self.name, self.id);
         }
     }
 }
 
 /// Check that a new scene loads within the server's limits and that its
-/// default build fits the budget; an upload is written to a hidden file of
-/// its own first and renamed into place only when it passes.
+/// default build fits the budget, install it and queue its build. An
+/// upload is written to a hidden file of its own first and renamed into
+/// place only when it passes; a registration is recorded only then.
 fn admit(
-    state: &AppState,
-    source: &std::path::Path,
+    mut reservation: Reservation,
     upload: Option<Bytes>,
-) -> Result<(), ServiceError> {
-    let Some(body) = upload else {
-        return check_new_scene(state, source);
-    };
-    let stored = |e: std::io::Error| {
-        tracing::error!(error = %e, "could not store an upload");
-        ServiceError::Internal("could not store the upload".into())
-    };
-    let temp = unique_upload_path(source);
-    std::fs::write(&temp, &body).map_err(stored)?;
-    let result =
-        check_new_scene(state, &temp).and_then(|()| std::fs::rename(&temp, source).map_err(stored));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&temp);
+    cancel: &Cancel,
+) -> Result<JobInfo, ServiceError> {
+    let state = reservation.state.clone();
+    let (name, source) = (reservation.name.clone(), reservation.source.clone());
+    match upload {
+        None => {
+            check_new_scene(&state, &source)?;
+            reservation.install(cancel, || {
+                registry::remember(&state, &name, &source).map_err(|e| {
+                    tracing::error!(scene = name, error = %e, "could not record a registered scene");
+                    ServiceError::Internal("could not record the scene".into())
+                })
+            })?;
+        }
+        Some(body) => {
+            let stored = |e: std::io::Error| {
+                tracing::error!(error = %e, "could not store an upload");
+                ServiceError::Internal("could not store the upload".into())
+            };
+            let temp = unique_upload_path(&source);
+            std::fs::write(&temp, &body).map_err(stored)?;
+            let result = check_new_scene(&state, &temp).and_then(|()| {
+                reservation.install(cancel, || std::fs::rename(&temp, &source).map_err(stored))
+            });
+            if result.is_err() {
+                let _ = std::fs::remove_file(&temp);
+            }
+            result?;
+        }
     }
-    result
+    Ok(worker::submit(&state, &name, BuildRequest::default()))
 }
 
 fn check_new_scene(state: &AppState, file: &std::path::Path) -> Result<(), ServiceError> {
@@ -449,31 +522,38 @@ async fn delete_scene(
 
 /// Rebuild a scene's archive with given parameters; the old one serves meanwhile.
 #[utoipa::path(post, path = "/v1/scenes/{name}/jobs", tag = "jobs", params(("name" = String, Path)), request_body = BuildRequest,
-    responses((status = 202, body = JobResponse), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)), security((), ("bearer" = [])))]
+    responses((status = 202, body = JobResponse), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 415, body = ErrorBody), (status = 503, description = "`limits.scene_checks` checks running", body = ErrorBody)), security((), ("bearer" = [])))]
 async fn rebuild(
     State(state): State<Arc<AppState>>,
     Path(name): Path<String>,
+    headers: HeaderMap,
     body: Bytes,
 ) -> Result<Response, ServiceError> {
     let request: BuildRequest = if body.is_empty() {
         BuildRequest::default()
-    } else {
+    } else if content_type_is(&headers, "application/json") {
         parse_json(&body)?
+    } else {
+        return Err(ServiceError::MediaType(
+            "send the build's parameters as application/json".into(),
+        ));
     };
     let source = state
         .catalog
         .source(&name)
         .ok_or_else(|| Unavailable::NoScene(name.clone()))?;
     worker::check_request(&state.config.build, &request)?;
-    on_blocking({
-        let (state, request) = (state.clone(), request.clone());
-        move || {
-            let scene = worker::load_scene(&state, &source).map_err(worker::BuildError::from)?;
-            worker::check_build(&state, &scene, &request)?;
-            Ok(())
-        }
-    })
-    .await?;
+    state
+        .on_checks({
+            let (state, request) = (state.clone(), request.clone());
+            move |_| {
+                let scene =
+                    worker::load_scene(&state, &source).map_err(worker::BuildError::from)?;
+                worker::check_build(&state, &scene, &request)?;
+                Ok(())
+            }
+        })
+        .await?;
     let job = worker::submit(&state, &name, request);
     Ok((StatusCode::ACCEPTED, Json(JobResponse { job })).into_response())
 }
@@ -510,4 +590,132 @@ async fn cancel_job(
 ) -> Result<Response, ServiceError> {
     let job = job_of(&state, &id)?;
     Ok((StatusCode::ACCEPTED, Json(state.jobs.cancel(&job))).into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::server::Config;
+
+    /// A server's state over empty folders in `root`.
+    fn state_in(root: &std::path::Path) -> Arc<AppState> {
+        let folder = |name: &str| {
+            let path = root.join(name);
+            std::fs::create_dir_all(&path).unwrap();
+            path.to_string_lossy().into_owned()
+        };
+        let env = [
+            ("QVIS__STORAGE__SCENES", folder("scenes")),
+            ("QVIS__STORAGE__ARCHIVES", folder("archives")),
+            ("QVIS__BUILD__DIRECTIONS", "4".to_owned()),
+        ];
+        let config = Config::load(None, env.map(|(k, v)| (k.to_owned(), v))).unwrap();
+        Arc::new(AppState::new(config).unwrap())
+    }
+
+    fn ground_box() -> Bytes {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/ground_box.glb");
+        std::fs::read(path).unwrap().into()
+    }
+
+    /// Everything in the uploads folder, hidden files too.
+    fn uploads(state: &AppState) -> Vec<std::path::PathBuf> {
+        let entries = std::fs::read_dir(uploads_folder(&state.config)).unwrap();
+        entries.map(|e| e.unwrap().path()).collect()
+    }
+
+    fn upload_path(state: &AppState, name: &str) -> std::path::PathBuf {
+        uploads_folder(&state.config).join(format!("{name}.glb"))
+    }
+
+    /// A request that timed out (its future dropped) while its upload was
+    /// checked installs nothing: no file, no scene, the name free again.
+    #[test]
+    fn an_abandoned_upload_installs_nothing() {
+        let root = tempfile::tempdir().unwrap();
+        let state = state_in(root.path());
+        let reservation = Reservation::take(&state, "late", &upload_path(&state, "late")).unwrap();
+        let cancel = Cancel::new();
+        cancel.cancel();
+        let result = admit(reservation, Some(ground_box()), &cancel);
+        assert!(matches!(result, Err(ServiceError::TimedOut)), "{result:?}");
+        assert_eq!(uploads(&state), Vec::<std::path::PathBuf>::new());
+        assert!(!state.catalog.contains("late"));
+    }
+
+    /// A scene deleted while its upload was checked stays deleted: the
+    /// upload is refused, leaves no file, and does not withdraw the name
+    /// from a request that took it again meanwhile.
+    #[test]
+    fn a_scene_deleted_during_its_check_stays_deleted() {
+        let root = tempfile::tempdir().unwrap();
+        let state = state_in(root.path());
+        let source = upload_path(&state, "race");
+        let first = Reservation::take(&state, "race", &source).unwrap();
+        state.catalog.remove("race");
+        let second = Reservation::take(&state, "race", &source).unwrap();
+        let result = admit(first, Some(ground_box()), &Cancel::new());
+        assert!(
+            matches!(result, Err(ServiceError::Withdrawn(_))),
+            "{result:?}"
+        );
+        assert_eq!(uploads(&state), Vec::<std::path::PathBuf>::new());
+        assert!(state.catalog.contains("race"), "the second request's name");
+        drop(second);
+        assert!(!state.catalog.contains("race"));
+    }
+
+    /// Past `limits.scene_checks` checks at once, a request is answered 503.
+    #[tokio::test]
+    async fn checks_beyond_the_limit_are_refused_busy() {
+        let root = tempfile::tempdir().unwrap();
+        let state = state_in(root.path());
+        let held = state.checks.clone().try_acquire_many_owned(1).unwrap();
+        let refused = state.on_checks(|_| Ok(())).await;
+        assert!(
+            matches!(refused, Err(ServiceError::ChecksBusy)),
+            "{refused:?}"
+        );
+        drop(held);
+        state.on_checks(|_| Ok(())).await.unwrap();
+    }
+
+    /// An upload that passes is in place, its name kept, its build queued.
+    #[tokio::test]
+    async fn an_upload_that_passes_is_installed_and_built() {
+        let root = tempfile::tempdir().unwrap();
+        let state = state_in(root.path());
+        let source = upload_path(&state, "fine");
+        let reservation = Reservation::take(&state, "fine", &source).unwrap();
+        let job = state
+            .on_checks(move |cancel| admit(reservation, Some(ground_box()), cancel))
+            .await
+            .unwrap();
+        assert_eq!(job.scene, "fine");
+        assert_eq!(uploads(&state), vec![source]);
+        assert!(state.catalog.contains("fine"));
+    }
+
+    #[test]
+    fn loopback_authorities() {
+        for loopback in [
+            "localhost",
+            "LOCALHOST:80",
+            "127.0.0.1",
+            "127.1.2.3:8080",
+            "[::1]:8080",
+        ] {
+            assert!(is_loopback_authority(loopback), "{loopback}");
+        }
+        for foreign in [
+            "example.com",
+            "localhost.example:80",
+            "10.0.0.1:8080",
+            "[::2]:1",
+            "null",
+            "",
+        ] {
+            assert!(!is_loopback_authority(foreign), "{foreign}");
+        }
+    }
 }

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::PencilError;
 use crate::direction::orthonormal_basis;
-use crate::query::MAX_COORDINATE;
+use crate::query::{MAX_COORDINATE, within_max_coordinate};
 
 /// Most vertices of a polygon.
 pub const MAX_VERTICES: usize = 16;
@@ -119,7 +119,7 @@ impl Shape {
                 radius,
             } => {
                 // Bounded like coordinates, so that its area and samples stay finite.
-                if !(*radius > 0.0 && *radius <= f64::from(MAX_COORDINATE)) {
+                if !(*radius > 0.0 && within_max_coordinate(*radius)) {
                     return Err(PencilError::Shape(format!(
                         "disk radius {radius:?} is not in (0, {MAX_COORDINATE:e}]"
                     )));
@@ -138,7 +138,7 @@ impl Shape {
 
 fn finite(p: &[f64; 3]) -> Result<DVec3, PencilError> {
     let v = DVec3::from_array(*p);
-    if v.is_finite() && v.abs().max_element() <= f64::from(MAX_COORDINATE) {
+    if p.iter().all(|&c| within_max_coordinate(c)) {
         Ok(v)
     } else {
         Err(PencilError::Shape(format!(
