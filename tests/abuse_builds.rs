@@ -351,7 +351,8 @@ fn finding9_paths_long_targets_bearer_case_and_the_latest_job() {
 }
 
 /// Finding 9: validating `"directions": 256` blocked the async runtime for
-/// 0.66 s; eight submissions held `/healthz` for 3.6 s.
+/// 0.66 s; eight submissions held `/healthz` for 3.6 s. (Since a later
+/// review, checks beyond `limits.scene_checks` are refused busy instead.)
 #[test]
 fn finding9_validating_builds_does_not_block_the_runtime() {
     let folders = Folders::with(&["pinetree"]);
@@ -373,9 +374,14 @@ fn finding9_validating_builds_does_not_block_the_runtime() {
     let start = Instant::now();
     server.client.health().unwrap();
     let latency = start.elapsed();
-    for submit in submits {
-        assert_eq!(submit.join().unwrap(), 400, "over the time budget");
-    }
+    // Each is over the time budget, or refused busy while another is
+    // checked (`limits.scene_checks`).
+    let statuses: Vec<u16> = submits.into_iter().map(|s| s.join().unwrap()).collect();
+    assert!(
+        statuses.iter().all(|s| [400, 503].contains(s)),
+        "{statuses:?}"
+    );
+    assert!(statuses.contains(&400), "{statuses:?}");
     // Generous for two busy cores: the runtime answered while eight
     // validations ran beside it (before: 3.6 s).
     assert!(
