@@ -952,3 +952,136 @@ fn a_scene_without_triangles_is_refused_by_the_writer() {
     );
     assert!(!path.exists());
 }
+
+/// Archives whose section bytes are mutated and their checksums resealed
+/// (so they pass verification) never make a query panic on any path: single
+/// segments, the batch engine, both modes, sampled and coarse pencils, lazy
+/// checks; mapped and preloaded. (A review's stable stand-in for the fuzz
+/// target, which reaches only single segments.)
+#[test]
+fn resealed_mutations_never_panic_on_any_query_path() {
+    use qvis::query::pencil::{PencilQuery, approximate_all};
+    use qvis::query::{Hybrid, Mode};
+    let dir = tempfile::tempdir().unwrap();
+    let scene = sample("thin_walls");
+    let reference = qvis::reference::Reference::new(&scene);
+    let mut rng = Pcg64::seed_from_u64(1);
+    let (mut opened, mut failures) = (0, Vec::new());
+    for encoding in [
+        EncodingKind::Runs,
+        EncodingKind::DepthTree,
+        EncodingKind::Bits,
+    ] {
+        let seed_path = dir.path().join(format!("{encoding:?}.qvis"));
+        let params = BuildParams {
+            direction_resolution: 1,
+            sizing: Some(FrameSizing::Fixed(FrameParams {
+                resolution: 16,
+                slices: 15,
+            })),
+            encoding,
+            ..BuildParams::default()
+        };
+        build_archive(&scene, &params, &seed_path);
+        let seed = std::fs::read(&seed_path).unwrap();
+        let clean = open(&seed_path, Verify::AtOpen);
+        let (bounds, origin) = (clean.index().local_bounds, clean.index().origin);
+        let size = bounds.max - bounds.min;
+        let mut point = || {
+            let unit = glam::DVec3::from_array(std::array::from_fn(|_| rng.random()));
+            bounds.min + size * (unit * 1.2 - 0.1)
+        };
+        let segments: Vec<LocalSegment> = (0..300)
+            .map(|_| LocalSegment {
+                p0: point(),
+                p1: point(),
+            })
+            .collect();
+        let (lo, hi, c) = (
+            bounds.min + origin,
+            bounds.max + origin,
+            (bounds.min + bounds.max) * 0.5 + origin,
+        );
+        let pencil =
+            |json: serde_json::Value| -> PencilQuery { serde_json::from_value(json).unwrap() };
+        let light = serde_json::json!({"type": "parallelogram", "corner": [lo.x, hi.y, lo.z],
+            "edges": [[hi.x - lo.x, 0, 0], [0, 0, hi.z - lo.z]]});
+        let from =
+            serde_json::json!({"type": "point", "position": [c.x, lo.y, c.z], "normal": [0, 1, 0]});
+        let pencils = ["coarse", "samples"].map(|method| {
+            pencil(serde_json::json!({"from": from, "to": light, "samples": 64, "method": method}))
+        });
+        let certified = pencil(
+            serde_json::json!({"from": from, "to": light, "samples": 64, "mode": "certified"}),
+        );
+        let sections = clean.sections().to_vec();
+        for round in 0..300 {
+            let mut bytes = seed.clone();
+            let s = &sections[rng.random_range(0..sections.len())];
+            if s.length == 0 {
+                continue;
+            }
+            for _ in 0..rng.random_range(1..4) {
+                let at = (s.offset + rng.random_range(0..s.length)) as usize;
+                match rng.random_range(0..3) {
+                    0 => bytes[at] ^= 1 << rng.random_range(0..8),
+                    1 if at.is_multiple_of(4) && at + 4 <= bytes.len() => {
+                        let words = [0, 1, 2, 7, 8, 15, 16, 255, 0xffff, 1 << 31, u32::MAX];
+                        let word: u32 = words[rng.random_range(0..words.len())];
+                        bytes[at..at + 4].copy_from_slice(&word.to_le_bytes());
+                    }
+                    _ => bytes[at] = rng.random(),
+                }
+            }
+            if !reseal(&mut bytes) {
+                continue;
+            }
+            let path = dir.path().join("mutated.qvis");
+            std::fs::write(&path, &bytes).unwrap();
+            for (verify, residence) in [
+                (Verify::AtOpen, Residence::Mapped),
+                (Verify::Lazy, Residence::Preloaded),
+            ] {
+                let Ok(archive) = Archive::open_in(&path, verify, residence) else {
+                    continue;
+                };
+                opened += 1;
+                let queried = catch_unwind(AssertUnwindSafe(|| {
+                    let index = archive.index();
+                    let _ = archive.check_segments(&segments, true);
+                    for variant in [Variant::Midpoint, Variant::Traced] {
+                        let options = QueryOptions {
+                            variant,
+                            ..QueryOptions::default()
+                        };
+                        for s in &segments[..20] {
+                            index.occluded(s, &options);
+                            index.visibility(s, &options);
+                        }
+                        index
+                            .answerer(options, DirectionMode::Nearest)
+                            .answer_batch(&segments);
+                    }
+                    for mode in [Mode::Approximate, Mode::Certified] {
+                        if let Ok(hybrid) = Hybrid::new(index, &reference, mode, 3.0) {
+                            hybrid.answer_batch(&segments);
+                        }
+                    }
+                    let _ = approximate_all(index, &archive, Some(&reference), &pencils, 3.0);
+                    let _ = approximate_all(
+                        index,
+                        &archive,
+                        Some(&reference),
+                        std::slice::from_ref(&certified),
+                        3.0,
+                    );
+                }));
+                if queried.is_err() {
+                    failures.push(format!("{encoding:?}, round {round}, {verify:?}"));
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "queries panicked: {failures:?}");
+    assert!(opened > 300, "only {opened} mutated archives opened");
+}
