@@ -172,7 +172,8 @@ impl Archive {
         self.pyramids.get_or_init(|| Pyramids::build(&self.index))
     }
 
-    /// Bytes of direction `k`'s sections.
+    /// Bytes of direction `k`'s sections. Panics unless `k` is below the
+    /// archive's direction count, like an index.
     pub fn direction_bytes(&self, k: usize) -> u64 {
         self.by_direction[k]
             .iter()
@@ -182,6 +183,7 @@ impl Archive {
 
     /// Verify the checksums of the given directions' sections (each once; a
     /// no-op for directions already checked or opened with [`Verify::AtOpen`]).
+    /// Panics on a direction not below the archive's direction count.
     pub fn check_directions(
         &self,
         directions: impl IntoIterator<Item = usize>,

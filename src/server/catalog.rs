@@ -87,6 +87,15 @@ pub enum Unavailable {
     Building(String),
 }
 
+/// Why a new scene's name was not taken.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Refused {
+    /// A scene of that name exists.
+    Exists,
+    /// The server holds `limits.scenes` scenes.
+    Full,
+}
+
 /// Why a finished build was not installed.
 #[derive(Debug, thiserror::Error)]
 pub enum InstallError {
@@ -117,13 +126,16 @@ impl Catalog {
             found.iter().map(|(n, _)| n.clone()).collect();
     }
 
-    /// Take `name` for a new scene from `source`: the reservation's id, or
-    /// `None` if the name is taken.
-    pub fn insert_new(&self, name: &str, source: &Path) -> Option<u64> {
+    /// Take `name` for a new scene from `source` while fewer than `most`
+    /// scenes are known: the reservation's id.
+    pub fn insert_new(&self, name: &str, source: &Path, most: usize) -> Result<u64, Refused> {
         static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         let mut scenes = self.write();
         if scenes.contains_key(name) {
-            return None;
+            return Err(Refused::Exists);
+        }
+        if scenes.len() >= most {
+            return Err(Refused::Full);
         }
         let id = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let entry = SceneEntry {
@@ -131,7 +143,7 @@ impl Catalog {
             ..SceneEntry::building(name, source)
         };
         scenes.insert(name.to_owned(), entry);
-        Some(id)
+        Ok(id)
     }
 
     /// Give back reservation `id` of [`Self::insert_new`] if `name` still

@@ -115,6 +115,9 @@ pub struct Limits {
     /// Scene files loaded at once to check an upload, a registration or a
     /// rebuild request; beyond, 503 with `Retry-After`.
     pub scene_checks: usize,
+    /// Scenes the server holds (found at start, uploaded, registered):
+    /// each keeps an archive, and its exact reference once asked for.
+    pub scenes: usize,
     /// Pencil samples (segments) summed over one request's pencils.
     pub pencil_samples: usize,
     /// Triangles a scene may hold once every instance is expanded.
@@ -238,6 +241,7 @@ impl Config {
             ),
             ("limits.pending_batches", self.limits.pending_batches),
             ("limits.scene_checks", self.limits.scene_checks),
+            ("limits.scenes", self.limits.scenes),
             ("limits.pencil_samples", self.limits.pencil_samples),
             ("limits.triangles", self.limits.triangles),
             ("limits.build_memory", self.limits.build_memory as usize),

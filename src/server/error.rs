@@ -64,6 +64,8 @@ pub enum ServiceError {
     NoPlot(String),
     #[error("scene {0} exists; delete it or rebuild it")]
     SceneExists(String),
+    #[error("the server holds limits.scenes ({0}) scenes; delete one first")]
+    TooManyScenes(usize),
     /// A count or size over a per-request limit.
     #[error("{0}")]
     TooLarge(String),
@@ -132,7 +134,9 @@ impl From<ServiceError> for ApiError {
             ServiceError::Unavailable(Unavailable::Building(_)) | ServiceError::NotReady(_) => {
                 (StatusCode::SERVICE_UNAVAILABLE, "not_ready", Some(5))
             }
-            ServiceError::SceneExists(_) => (StatusCode::CONFLICT, "conflict", None),
+            ServiceError::SceneExists(_) | ServiceError::TooManyScenes(_) => {
+                (StatusCode::CONFLICT, "conflict", None)
+            }
             ServiceError::Reference(_) => (StatusCode::CONFLICT, "reference_unavailable", None),
             ServiceError::NoProofs(_) => (StatusCode::CONFLICT, "no_proofs", None),
             ServiceError::TooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", None),

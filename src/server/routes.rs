@@ -17,7 +17,7 @@ use tower_http::timeout::TimeoutLayer;
 use tracing::Instrument;
 
 use super::catalog::SceneInfo;
-use super::catalog::{Unavailable, valid_name};
+use super::catalog::{Refused, Unavailable, valid_name};
 use super::error::{ApiError, ErrorBody, ServiceError, code_for, content_type_is, parse_json};
 use super::jobs::{BuildRequest, JobInfo, JobState};
 use super::{AppState, page, plots, queries, registry, render, uploads_folder, worker};
@@ -401,8 +401,11 @@ impl Reservation {
     ) -> Result<Self, ServiceError> {
         let id = state
             .catalog
-            .insert_new(name, source)
-            .ok_or_else(|| ServiceError::SceneExists(name.to_owned()))?;
+            .insert_new(name, source, state.config.limits.scenes)
+            .map_err(|refused| match refused {
+                Refused::Exists => ServiceError::SceneExists(name.to_owned()),
+                Refused::Full => ServiceError::TooManyScenes(state.config.limits.scenes),
+            })?;
         Ok(Self {
             state: state.clone(),
             name: name.to_owned(),
@@ -599,6 +602,11 @@ mod tests {
 
     /// A server's state over empty folders in `root`.
     fn state_in(root: &std::path::Path) -> Arc<AppState> {
+        state_with(root, &[])
+    }
+
+    /// [`state_in`] with configuration `overrides`.
+    fn state_with(root: &std::path::Path, overrides: &[(&str, &str)]) -> Arc<AppState> {
         let folder = |name: &str| {
             let path = root.join(name);
             std::fs::create_dir_all(&path).unwrap();
@@ -609,7 +617,12 @@ mod tests {
             ("QVIS__STORAGE__ARCHIVES", folder("archives")),
             ("QVIS__BUILD__DIRECTIONS", "4".to_owned()),
         ];
-        let config = Config::load(None, env.map(|(k, v)| (k.to_owned(), v))).unwrap();
+        let env = (env.into_iter().map(|(k, v)| (k.to_owned(), v))).chain(
+            overrides
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string())),
+        );
+        let config = Config::load(None, env).unwrap();
         Arc::new(AppState::new(config).unwrap())
     }
 
@@ -694,6 +707,23 @@ mod tests {
         assert_eq!(job.scene, "fine");
         assert_eq!(uploads(&state), vec![source]);
         assert!(state.catalog.contains("fine"));
+    }
+
+    /// Past `limits.scenes` scenes, a new name is refused; a deleted scene
+    /// frees its place.
+    #[test]
+    fn scenes_beyond_the_limit_are_refused() {
+        let root = tempfile::tempdir().unwrap();
+        let state = state_with(root.path(), &[("QVIS__LIMITS__SCENES", "1")]);
+        let first = Reservation::take(&state, "a", &upload_path(&state, "a")).unwrap();
+        let refused = Reservation::take(&state, "b", &upload_path(&state, "b"));
+        assert!(
+            matches!(refused, Err(ServiceError::TooManyScenes(1))),
+            "{:?}",
+            refused.err()
+        );
+        drop(first);
+        Reservation::take(&state, "b", &upload_path(&state, "b")).unwrap();
     }
 
     #[test]
