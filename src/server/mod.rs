@@ -25,7 +25,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use tokio::sync::Semaphore;
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 pub use catalog::{ArchiveInfo, SceneInfo, SceneStatus};
 pub use config::Config;
@@ -119,13 +119,7 @@ impl AppState {
         &self,
         f: impl FnOnce(&Cancel) -> T + Send + 'static,
     ) -> Result<T, ServiceError> {
-        let permit = self
-            .pending
-            .clone()
-            .try_acquire_owned()
-            .map_err(|_| ServiceError::Busy)?;
-        let cancel = Cancel::new();
-        let _on_drop = CancelOnDrop(cancel.clone());
+        let (permit, cancel, _on_drop) = slot(&self.pending, ServiceError::Busy)?;
         let (tx, rx) = tokio::sync::oneshot::channel();
         self.pool.spawn(move || {
             let run = || f(&cancel);
@@ -154,13 +148,7 @@ impl AppState {
         &self,
         f: impl FnOnce(&Cancel) -> Result<T, ServiceError> + Send + 'static,
     ) -> Result<T, ServiceError> {
-        let permit = self
-            .checks
-            .clone()
-            .try_acquire_owned()
-            .map_err(|_| ServiceError::ChecksBusy)?;
-        let cancel = Cancel::new();
-        let _on_drop = CancelOnDrop(cancel.clone());
+        let (permit, cancel, _on_drop) = slot(&self.checks, ServiceError::ChecksBusy)?;
         tokio::task::spawn_blocking(move || {
             let _permit = permit;
             f(&cancel)
@@ -172,6 +160,18 @@ impl AppState {
     fn archive_path(&self, name: &str) -> PathBuf {
         self.config.storage.archives.join(format!("{name}.qvis"))
     }
+}
+
+/// A free permit of `limit` (or `busy` when none is), and the [`Cancel`] of
+/// the work that will hold it, fired when the returned guard is dropped.
+fn slot(
+    limit: &Arc<Semaphore>,
+    busy: ServiceError,
+) -> Result<(OwnedSemaphorePermit, Cancel, CancelOnDrop), ServiceError> {
+    let permit = limit.clone().try_acquire_owned().map_err(|_| busy)?;
+    let cancel = Cancel::new();
+    let on_drop = CancelOnDrop(cancel.clone());
+    Ok((permit, cancel, on_drop))
 }
 
 /// Cancels the work of [`AppState::on_pool`] or [`AppState::on_checks`] when its future is dropped
