@@ -351,13 +351,17 @@ fn finding9_paths_long_targets_bearer_case_and_the_latest_job() {
 }
 
 /// Finding 9: validating `"directions": 256` blocked the async runtime for
-/// 0.66 s; eight submissions held `/healthz` for 3.6 s. (Since a later
-/// review, checks beyond `limits.scene_checks` are refused busy instead.)
+/// 0.66 s; eight submissions held `/healthz` for 3.6 s. (Eight checks at
+/// once need `limits.scene_checks` = 8: beyond it they are refused busy.)
 #[test]
 fn finding9_validating_builds_does_not_block_the_runtime() {
     let folders = Folders::with(&["pinetree"]);
     // 196,608 directions of the pine tree: about 20 minutes, over a minute's budget.
-    let server = TestServer::ready(&folders, &[("QVIS__LIMITS__BUILD_SECONDS", "60")]);
+    let limits = [
+        ("QVIS__LIMITS__BUILD_SECONDS", "60"),
+        ("QVIS__LIMITS__SCENE_CHECKS", "8"),
+    ];
+    let server = TestServer::ready(&folders, &limits);
     let submits: Vec<_> = (0..8)
         .map(|_| {
             let client = server.client.clone();
@@ -374,14 +378,9 @@ fn finding9_validating_builds_does_not_block_the_runtime() {
     let start = Instant::now();
     server.client.health().unwrap();
     let latency = start.elapsed();
-    // Each is over the time budget, or refused busy while another is
-    // checked (`limits.scene_checks`).
-    let statuses: Vec<u16> = submits.into_iter().map(|s| s.join().unwrap()).collect();
-    assert!(
-        statuses.iter().all(|s| [400, 503].contains(s)),
-        "{statuses:?}"
-    );
-    assert!(statuses.contains(&400), "{statuses:?}");
+    for submit in submits {
+        assert_eq!(submit.join().unwrap(), 400, "over the time budget");
+    }
     // Generous for two busy cores: the runtime answered while eight
     // validations ran beside it (before: 3.6 s).
     assert!(

@@ -184,8 +184,12 @@ impl Catalog {
     }
 
     /// The scene file of `name`.
+    /// A scene still being checked for the request that reserved it has none
+    /// yet: nothing may build it before it is installed.
     pub fn source(&self, name: &str) -> Option<PathBuf> {
-        self.read().get(name).map(|e| e.source.clone())
+        let scenes = self.read();
+        let entry = scenes.get(name).filter(|e| e.reservation.is_none())?;
+        Some(entry.source.clone())
     }
 
     /// What the API reports of every scene, or of one.
@@ -242,7 +246,7 @@ impl Catalog {
     /// scene is gone.
     pub fn begin_build(&self, name: &str, job: u64) -> Option<(PathBuf, Option<u64>)> {
         let mut scenes = self.write();
-        let entry = scenes.get_mut(name)?;
+        let entry = scenes.get_mut(name).filter(|e| e.reservation.is_none())?;
         let superseded = entry.job.replace(job);
         if entry.loaded.is_none() {
             entry.state = SceneState::Building;

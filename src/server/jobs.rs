@@ -178,7 +178,8 @@ impl Job {
 }
 
 /// Finished jobs remembered, in memory and in `jobs/`: creating another
-/// forgets the oldest beyond these, so that records cannot pile up.
+/// forgets those that finished first beyond these, so that records cannot
+/// pile up.
 pub const KEPT_FINISHED: usize = 1000;
 
 /// All jobs, and the folder their records live in.
@@ -264,11 +265,13 @@ impl Jobs {
     /// Forget the finished jobs beyond the newest [`KEPT_FINISHED`].
     fn forget_oldest_finished(&self) {
         let mut jobs = self.lock();
-        let finished: Vec<u64> = (jobs.iter())
-            .filter(|(_, job)| job.lock().state.is_finished())
-            .map(|(&id, _)| id)
+        let mut finished: Vec<(f64, u64)> = (jobs.iter())
+            .map(|(&id, job)| (job.lock(), id))
+            .filter(|(info, _)| info.state.is_finished())
+            .map(|(info, id)| (info.finished_at.unwrap_or(0.0), id))
             .collect();
-        for id in &finished[..finished.len().saturating_sub(KEPT_FINISHED)] {
+        finished.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for (_, id) in &finished[..finished.len().saturating_sub(KEPT_FINISHED)] {
             jobs.remove(id);
             let _ = std::fs::remove_file(self.record_path(*id));
         }
@@ -302,7 +305,10 @@ impl Jobs {
             }
             info.clone()
         };
-        self.persist(&info);
+        // A forgotten job's record stays deleted.
+        if self.lock().contains_key(&info.id) {
+            self.persist(&info);
+        }
         info
     }
 

@@ -142,7 +142,7 @@ async fn loopback_only(
         let host = request
             .headers()
             .get(header::HOST)
-            .and_then(|v| v.to_str().ok())
+            .map(|v| v.to_str().unwrap_or("?"))
             .or_else(|| request.uri().authority().map(|a| a.as_str()));
         let origin = request
             .headers()
@@ -693,6 +693,26 @@ mod tests {
         state.on_checks(|_| Ok(())).await.unwrap();
     }
 
+    /// Dropping a check's future (a timeout, a client gone) fires the
+    /// `Cancel` the running check sees.
+    #[tokio::test]
+    async fn a_dropped_check_sees_its_cancel() {
+        let root = tempfile::tempdir().unwrap();
+        let state = state_in(root.path());
+        let (go, wait) = std::sync::mpsc::channel::<()>();
+        let (seen, saw) = std::sync::mpsc::channel();
+        let check = state.on_checks(move |cancel| {
+            wait.recv().unwrap();
+            seen.send(cancel.is_cancelled()).unwrap();
+            Ok(())
+        });
+        let dropped = tokio::time::timeout(std::time::Duration::from_millis(50), check).await;
+        assert!(dropped.is_err(), "the check waits, so the timeout drops it");
+        go.send(()).unwrap();
+        let cancelled = tokio::task::spawn_blocking(move || saw.recv().unwrap());
+        assert!(cancelled.await.unwrap());
+    }
+
     /// An upload that passes is in place, its name kept, its build queued.
     #[tokio::test]
     async fn an_upload_that_passes_is_installed_and_built() {
@@ -707,6 +727,18 @@ mod tests {
         assert_eq!(job.scene, "fine");
         assert_eq!(uploads(&state), vec![source]);
         assert!(state.catalog.contains("fine"));
+    }
+
+    /// A name reserved for a check has no source to build until installed:
+    /// a rebuild (or a re-queued job) cannot start a build a failed check
+    /// would leave behind.
+    #[test]
+    fn a_reserved_scene_cannot_be_built_before_it_is_installed() {
+        let root = tempfile::tempdir().unwrap();
+        let state = state_in(root.path());
+        let _reserved = Reservation::take(&state, "r", &upload_path(&state, "r")).unwrap();
+        assert_eq!(state.catalog.source("r"), None);
+        assert_eq!(state.catalog.begin_build("r", 1), None);
     }
 
     /// Past `limits.scenes` scenes, a new name is refused; a deleted scene
