@@ -15,7 +15,9 @@ use qvis::archive::{Residence, VERSION, Verify};
 use qvis::direction::DirectionSet;
 use qvis::encoding::{Columns, EncodingKind, FrameColumns};
 use qvis::frame::{FrameParams, FrameSizing};
-use qvis::query::{Answerer, DirectionMode, Index, LocalSegment, QueryOptions, Segment, Variant};
+use qvis::query::{
+    Answerer, DirectionMode, Hybrid, Index, LocalSegment, Mode, QueryOptions, Segment, Variant,
+};
 use qvis::scene::Scene;
 use qvis::slice::{Occupancy, SliceRule};
 use qvis::workload;
@@ -874,7 +876,8 @@ fn invalid_parameters_are_refused_and_leave_the_target_untouched() {
 }
 
 /// Lazy verification checks the directions a query reads: those of the
-/// segment's cut part (and trimmed part), not of its raw `p1 - p0`, which
+/// segment's cut part (and trimmed part, in a mode; the interpolated ones,
+/// interpolating), not of its raw `p1 - p0`, which
 /// rounding in the cut can move to another cell when the ends lie 10¹³ away.
 /// Every direction but `k0` is damaged (words all ones: still well formed);
 /// a segment whose raw direction is `k0` must then either be refused by
@@ -889,6 +892,7 @@ fn lazy_verification_checks_the_directions_a_query_reads() {
         &clean_path,
     );
     let clean = open(&clean_path, Verify::AtOpen);
+    let reference = qvis::reference::Reference::new(&sample("ground_box"));
     let (set, bounds) = (&clean.index().directions, clean.index().local_bounds);
     let options = QueryOptions::default();
     let mut rng = Pcg64::seed_from_u64(7);
@@ -903,6 +907,8 @@ fn lazy_verification_checks_the_directions_a_query_reads() {
         let damaged_path = dir.path().join(format!("damaged{k0}.qvis"));
         std::fs::write(&damaged_path, &bytes).unwrap();
         let damaged = open(&damaged_path, Verify::Lazy);
+        let approximate = |index| Hybrid::new(index, &reference, Mode::Approximate, 3.0).unwrap();
+        let (damaged_mode, clean_mode) = (approximate(damaged.index()), approximate(clean.index()));
         for _ in 0..20_000 {
             let unit =
                 |rng: &mut Pcg64| glam::DVec3::from_array(std::array::from_fn(|_| rng.random()));
@@ -926,6 +932,18 @@ fn lazy_verification_checks_the_directions_a_query_reads() {
                     damaged.index().occluded(&segment, &options),
                     clean.index().occluded(&segment, &options),
                     "{segment:?} answered from unverified bytes (reads {read:?})"
+                );
+                assert_eq!(
+                    damaged_mode.answer(&segment),
+                    clean_mode.answer(&segment),
+                    "{segment:?} answered in a mode from unverified bytes"
+                );
+            }
+            if damaged.check_segments(&[segment], true).is_ok() {
+                assert_eq!(
+                    damaged.index().visibility(&segment, &options),
+                    clean.index().visibility(&segment, &options),
+                    "{segment:?} interpolated from unverified bytes"
                 );
             }
         }
