@@ -16,7 +16,8 @@ use qvis::direction::DirectionSet;
 use qvis::encoding::{Columns, EncodingKind, FrameColumns};
 use qvis::frame::{FrameParams, FrameSizing};
 use qvis::query::{
-    Answerer, DirectionMode, Hybrid, Index, LocalSegment, Mode, QueryOptions, Segment, Variant,
+    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, Index, LocalSegment, Mode,
+    QueryOptions, Segment, Variant,
 };
 use qvis::scene::Scene;
 use qvis::slice::{Occupancy, SliceRule};
@@ -907,7 +908,15 @@ fn lazy_verification_checks_the_directions_a_query_reads() {
         let damaged_path = dir.path().join(format!("damaged{k0}.qvis"));
         std::fs::write(&damaged_path, &bytes).unwrap();
         let damaged = open(&damaged_path, Verify::Lazy);
-        let approximate = |index| Hybrid::new(index, &reference, Mode::Approximate, 3.0).unwrap();
+        let approximate = |index| {
+            Hybrid::new(
+                index,
+                &reference,
+                Mode::Approximate,
+                DEFAULT_ENDPOINT_TOLERANCE,
+            )
+            .unwrap()
+        };
         let (damaged_mode, clean_mode) = (approximate(damaged.index()), approximate(clean.index()));
         for _ in 0..20_000 {
             let unit =
@@ -927,16 +936,16 @@ fn lazy_verification_checks_the_directions_a_query_reads() {
                 .directions_read(&segment, false)
                 .collect::<Vec<_>>();
             moved += usize::from(read.iter().any(|&k| k != k0));
+            // Alone and in a mode.
+            let answers = |archive: &Archive, mode: &Hybrid<_>| {
+                let alone = archive.index().occluded(&segment, &options);
+                (alone, mode.answer(&segment))
+            };
             if damaged.check_segments(&[segment], false).is_ok() {
                 assert_eq!(
-                    damaged.index().occluded(&segment, &options),
-                    clean.index().occluded(&segment, &options),
+                    answers(&damaged, &damaged_mode),
+                    answers(&clean, &clean_mode),
                     "{segment:?} answered from unverified bytes (reads {read:?})"
-                );
-                assert_eq!(
-                    damaged_mode.answer(&segment),
-                    clean_mode.answer(&segment),
-                    "{segment:?} answered in a mode from unverified bytes"
                 );
             }
             if damaged.check_segments(&[segment], true).is_ok() {
@@ -1081,18 +1090,17 @@ fn resealed_mutations_never_panic_on_any_query_path() {
                             .answer_batch(&segments);
                     }
                     for mode in [Mode::Approximate, Mode::Certified] {
-                        if let Ok(hybrid) = Hybrid::new(index, &reference, mode, 3.0) {
+                        if let Ok(hybrid) =
+                            Hybrid::new(index, &reference, mode, DEFAULT_ENDPOINT_TOLERANCE)
+                        {
                             hybrid.answer_batch(&segments);
                         }
                     }
-                    let _ = approximate_all(index, &archive, Some(&reference), &pencils, 3.0);
-                    let _ = approximate_all(
-                        index,
-                        &archive,
-                        Some(&reference),
-                        std::slice::from_ref(&certified),
-                        3.0,
-                    );
+                    for queries in [&pencils[..], std::slice::from_ref(&certified)] {
+                        let tolerance = DEFAULT_ENDPOINT_TOLERANCE;
+                        let _ =
+                            approximate_all(index, &archive, Some(&reference), queries, tolerance);
+                    }
                 }));
                 if queried.is_err() {
                     failures.push(format!("{encoding:?}, round {round}, {verify:?}"));

@@ -328,8 +328,13 @@ impl<C: Columns> Index<C> {
     #[inline]
     pub(crate) fn map_nearest(&self, seg: &LocalSegment) -> Option<Mapped> {
         let part = self.near_part(seg)?;
-        let k = self.directions.nearest(part.p1 - part.p0);
-        Some(self.map_in(k, &part))
+        Some(self.map_in(self.nearest_to(&part), &part))
+    }
+
+    /// The member nearest to a cut part's direction.
+    #[inline]
+    fn nearest_to(&self, part: &LocalSegment) -> usize {
+        self.directions.nearest(part.p1 - part.p0)
     }
 
     /// Every direction whose frame a query of `seg` may read: the nearest
@@ -347,11 +352,9 @@ impl<C: Columns> Index<C> {
                 Some(self.directions.interpolate(part.p1 - part.p0)),
             ),
             (Some(part), false) => {
-                let trimmed = self.map_nearest(&classify::trimmed(seg)).map(|m| m.k);
-                (
-                    [Some(self.directions.nearest(part.p1 - part.p0)), trimmed],
-                    None,
-                )
+                let trimmed = self.near_part(&classify::trimmed(seg));
+                let trimmed = trimmed.map(|part| self.nearest_to(&part));
+                ([Some(self.nearest_to(&part)), trimmed], None)
             }
         };
         let interpolated = interpolated.into_iter().flatten().map(|(k, _)| k);

@@ -183,9 +183,8 @@ impl Catalog {
         self.read().contains_key(name)
     }
 
-    /// The scene file of `name`.
-    /// A scene still being checked for the request that reserved it has none
-    /// yet: nothing may build it before it is installed.
+    /// The scene file of `name`; none yet while the request that reserved the
+    /// name checks it, so nothing builds a scene before it is installed.
     pub fn source(&self, name: &str) -> Option<PathBuf> {
         let scenes = self.read();
         let entry = scenes.get(name).filter(|e| e.reservation.is_none())?;

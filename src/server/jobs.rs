@@ -262,7 +262,7 @@ impl Jobs {
         job
     }
 
-    /// Forget the finished jobs beyond the newest [`KEPT_FINISHED`].
+    /// Forget the jobs that finished first, beyond [`KEPT_FINISHED`].
     fn forget_oldest_finished(&self) {
         let mut jobs = self.lock();
         let mut finished: Vec<(f64, u64)> = (jobs.iter())
@@ -365,12 +365,14 @@ mod tests {
         let folder = tempfile::tempdir().unwrap();
         let (jobs, _) = Jobs::open(folder.path()).unwrap();
         let queued = jobs.create("s", BuildRequest::default(), 0);
-        let finished_ids: Vec<u64> = (0..KEPT_FINISHED + 5)
+        let finished_jobs: Vec<Arc<Job>> = (0..KEPT_FINISHED + 5)
             .map(|_| {
                 let job = jobs.create("s", BuildRequest::default(), 0);
-                jobs.update(&job, |i| i.state = JobState::Succeeded).id
+                jobs.update(&job, |i| i.state = JobState::Succeeded);
+                job
             })
             .collect();
+        let finished_ids: Vec<u64> = finished_jobs.iter().map(|j| j.info().id).collect();
         jobs.create("s", BuildRequest::default(), 0);
         let all = jobs.all();
         let finished = all.iter().filter(|j| j.state.is_finished()).count();
@@ -386,5 +388,8 @@ mod tests {
         assert!(jobs.get(finished_ids[5]).is_some());
         let records = std::fs::read_dir(folder.path()).unwrap().count();
         assert_eq!(records, all.len());
+        // A late change to a forgotten job (its build task ending) writes no record.
+        jobs.update(&finished_jobs[0], |i| i.error = Some("late".into()));
+        assert!(!jobs.record_path(finished_ids[0]).exists());
     }
 }
