@@ -81,6 +81,17 @@ fn coarse(index: &Index<FrameColumns>, q: &PencilQuery) -> PencilAnswer {
     coarse_all(index, std::slice::from_ref(q)).remove(0)
 }
 
+/// [`coarse`] at another endpoint tolerance.
+fn coarse_at(index: &Index<FrameColumns>, q: &PencilQuery, tolerance: f64) -> PencilAnswer {
+    let pyramids = Pyramids::build(index);
+    let q = PencilQuery {
+        method: Some(Method::Coarse),
+        ..q.clone()
+    };
+    let mut answers = pencil::approximate_all(index, &pyramids, None, &[q], tolerance);
+    answers.remove(0).unwrap()
+}
+
 /// A wall in the plane z = 0 spanning x ∈ [x0, x1], y ∈ [-10, 10].
 fn wall(x0: f32, x1: f32) -> Vec<[Vec3; 3]> {
     let (a, b, c, d) = (
@@ -244,6 +255,82 @@ fn area_to_area_form_factor_of_parallel_squares() {
     );
 }
 
+/// Coarse rays find the unoccluded form factor between areas as samples do
+/// (the kernel at the same points, with its error), not by the sub-pencils'
+/// centres, which were a third off for the squares one apart (0.2657) and
+/// 397.9 with no error for squares 0.01 apart; the visible share of it is
+/// at most all of it. Exact values: Howell's catalogue, C-11.
+#[test]
+fn coarse_area_form_factors_are_those_samples_find() {
+    let scene = scene_of(&[[
+        Vec3::new(50.0, 50.0, 50.0),
+        Vec3::new(51.0, 50.0, 50.0),
+        Vec3::new(50.0, 51.0, 50.0),
+    ]]);
+    let index = index_of(&scene, 4, 64.0);
+    for (gap, exact) in [(1.0, 0.199_825), (0.01, 0.980_417)] {
+        let from = quad([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let to = quad([0.0, 0.0, gap], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]);
+        let q = query(from, to, 4096);
+        let by_samples = answer(&index, &q).form_factors.unwrap();
+        let by_coarse = coarse(&index, &q).form_factors.unwrap();
+        assert_eq!(by_coarse.unoccluded, by_samples.unoccluded, "gap {gap}");
+        let se = by_coarse.unoccluded_std_error;
+        assert_eq!(se, by_samples.unoccluded_std_error, "gap {gap}");
+        assert!(by_coarse.weighted <= by_coarse.unoccluded, "{by_coarse:?}");
+        // Near squares make the kernel nearly singular: a large error, reported.
+        let off = (by_coarse.unoccluded - exact).abs();
+        assert!(
+            se > 0.0 && off < 4.0 * se.max(2e-4),
+            "gap {gap}: {by_coarse:?}"
+        );
+    }
+}
+
+/// A disk too small for its corners to differ from its centre (radius
+/// below an ulp of it) is answered as that point, not with NaN.
+#[test]
+fn a_disk_too_small_to_sample_is_its_centre() {
+    let scene = scene_of(&[[
+        Vec3::new(50.0, 50.0, 50.0),
+        Vec3::new(51.0, 50.0, 50.0),
+        Vec3::new(50.0, 51.0, 50.0),
+    ]]);
+    let index = index_of(&scene, 4, 64.0);
+    for (centre, radius) in [([0.0, 0.0, 5.0], 1e-20), ([3.0, 1000.0, 5.0], 1e-14)] {
+        let disk = Shape::Disk {
+            centre,
+            normal: [0.0, 0.0, -1.0],
+            radius,
+        };
+        // A point to a point: one segment, drawn.
+        let a = coarse(&index, &query(below(), disk, 64));
+        assert_eq!(
+            (a.visibility, a.segments),
+            (1.0, 1),
+            "{centre:?}, {radius}: {a:?}"
+        );
+    }
+}
+
+/// A budget names samples, or a tolerance with at most max_samples: a
+/// max_samples beside samples (or alone) would be ignored, so it is refused.
+#[test]
+fn max_samples_without_a_tolerance_is_refused() {
+    for (samples, max_samples) in [(Some(64), Some(100)), (None, Some(100))] {
+        let q = PencilQuery {
+            samples,
+            max_samples,
+            ..query(below(), light(), 64)
+        };
+        let refused = q.validate(DVec3::ZERO);
+        assert!(
+            matches!(refused, Err(PencilError::Budget(_))),
+            "{refused:?}"
+        );
+    }
+}
+
 #[test]
 fn a_wall_blocks_all_and_a_wall_edge_half() {
     let full = scene_of(&wall(-10.0, 10.0));
@@ -310,6 +397,13 @@ fn a_point_on_a_surface_facing_the_light_is_not_self_shadowed() {
         };
         let a = coarse(&index, &query(disk, light.clone(), 256));
         assert_eq!(a.visibility, 1.0, "{position:?}: {a:?}");
+        // Below a voxel's diagonal the tolerance no longer covers the
+        // ground's own voxels; they are still left out (they made the
+        // pencil certainly blocked at 0.5).
+        for tolerance in [1.0, 0.5, 0.1, 0.0] {
+            let a = coarse_at(&index, &q, tolerance);
+            assert_eq!(a.visibility, 1.0, "{position:?} at {tolerance}: {a:?}");
+        }
     }
 }
 

@@ -263,11 +263,13 @@ impl Pyramid {
         window_slices: u32,
         counted: impl Fn(u32, u32) -> [i64; 2],
     ) -> Verdict {
+        // Free without leaving anything out is free; blocked may be the
+        // surface's own voxels (at small tolerances it was, with certainty).
         match self.verdict(columns, ray, window_slices) {
-            Verdict::Mixed => self.judge(columns, ray, window_slices, NEAR_FINE, |i, j| {
+            Verdict::Free => Verdict::Free,
+            _ => self.judge(columns, ray, window_slices, NEAR_FINE, |i, j| {
                 Some(counted(i, j))
             }),
-            decided => decided,
         }
     }
 
@@ -304,11 +306,14 @@ impl Pyramid {
             let mut pixels = (j[0]..=j[1]).flat_map(|pj| (i[0]..=i[1]).map(move |pi| (pi, pj)));
             pixels.all(|(pi, pj)| {
                 let [lo, hi] = counted(pi, pj).unwrap_or([0, i64::MAX]);
+                if blocked {
+                    // Only cells wholly counted may block.
+                    let occupied =
+                        columns.occupied_cells(pi, pj, cell) & cells_within(lo, hi, cell);
+                    blocked = blocks(&Block::column(occupied));
+                }
                 let (lo, hi) = (lo.max(i64::from(s[0])), hi.min(i64::from(s[1])));
                 free &= lo > hi || !columns.occluded(pi, pj, lo as u32, hi as u32);
-                if blocked {
-                    blocked = blocks(&Block::column(columns.occupied_cells(pi, pj, cell)));
-                }
                 free || blocked
             });
         } else {
@@ -415,6 +420,18 @@ impl Pyramids {
     }
 }
 
+/// The depth cells (`cell` slices each, at most 64) whose slices all lie
+/// in [lo, hi].
+fn cells_within(lo: i64, hi: i64, cell: u32) -> u64 {
+    let cell = i64::from(cell);
+    let first = (lo.max(0) + cell - 1) / cell; // the first cell starting at or after lo
+    let end = (hi.saturating_add(1) / cell).min(64); // cells ending at or before hi
+    match first < end {
+        true => (u64::MAX >> (64 - (end - first))) << first,
+        false => 0,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -422,6 +439,17 @@ mod tests {
     use crate::slice::Occupancy;
     use rand::{RngExt, SeedableRng};
     use rand_pcg::Pcg64;
+
+    #[test]
+    fn cells_within_keeps_the_cells_wholly_inside() {
+        assert_eq!(cells_within(0, i64::MAX, 4), u64::MAX);
+        assert_eq!(cells_within(0, 7, 4), 0b11);
+        assert_eq!(cells_within(1, 7, 4), 0b10, "cell 0 is cut");
+        assert_eq!(cells_within(4, 10, 4), 0b10, "cell 2 is cut");
+        assert_eq!(cells_within(5, 6, 4), 0);
+        assert_eq!(cells_within(-9, -1, 4), 0);
+        assert_eq!(cells_within(-9, 3, 4), 0b1);
+    }
 
     /// Walls, a floor and scattered voxels over 37 × 29 pixels, 127 slices.
     fn grid(seed: u64) -> Occupancy {

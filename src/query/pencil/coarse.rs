@@ -27,7 +27,8 @@
 //! disk) lies in voxels of that surface, which would make every coarse ray
 //! next to it mixed. Within two endpoint tolerances of such an end, the
 //! voxels with no corner more than the tolerance in front of its tangent
-//! plane do not count ([`verdict_near`](crate::query::coarse::Pyramid::verdict_near)): a surface does not
+//! plane do not count (a tolerance of at least a voxel's diagonal there, so
+//! that the surface's own voxels never count) ([`verdict_near`](crate::query::coarse::Pyramid::verdict_near)): a surface does not
 //! shadow its own pencils, as the endpoint tolerance promises for segments.
 //!
 //! **Budgets.** S is the budget's sample count, or a tolerance budget's
@@ -42,8 +43,9 @@
 //! discretization term is measured on the leaves' segments only (their
 //! answers in the runner-up direction's grid), the part of the pencil that
 //! runs near geometry, so it costs a second look-up for those alone.
-//! Form factors come from the sub-pencils' centres (a midpoint rule), their
-//! errors from the visibility's.
+//! The unoccluded form factor is the one [`Method::Samples`] finds (the kernel
+//! needs no look-ups); the visible share of it comes from the sub-pencils'
+//! centres (a midpoint rule), its error from the visibility's.
 
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
@@ -105,6 +107,11 @@ const Z_975: f64 = 1.959_964;
 /// surface's own voxels.
 const NEAR_ZONE: f64 = 2.0;
 
+/// The least margin, in voxel edges, by which the voxels of an end's
+/// surface are left out: √3, the diagonal of a voxel over its longest edge
+/// (no corner of a voxel that a plane meets lies farther from it).
+const OWN_VOXEL: f64 = 1.732_050_807_568_877_2;
+
 /// Sub-pencils tested between two checkpoints.
 const CHECK_EVERY: u32 = 256;
 
@@ -162,6 +169,11 @@ fn pieces(outline: &[DVec3]) -> Vec<(Piece, f64)> {
     }
     let area = |k: usize| (outline[k] - v0).cross(outline[k + 1] - v0).length();
     let total: f64 = (1..outline.len() - 1).map(area).sum();
+    if total.is_nan() || total <= 0.0 {
+        // Too small for its corners to differ (a disk of radius 1e-20 far
+        // from the origin): a point, as every segment from it sees it.
+        return vec![(Piece::point(v0), 1.0)];
+    }
     (1..outline.len() - 1)
         .map(|k| {
             let corners = [v0, outline[k], outline[k + 1]];
@@ -405,7 +417,12 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             .map(|d| d.x.abs().max(d.y.abs()) / d.z.abs())
             .fold(0.0, f64::max);
         let window_slices = (1.0 / slope).min(f64::from(u32::MAX)) as u32;
-        let margin = self.tolerance * frame.voxel.max_element();
+        // The surface's own voxels reach up to a voxel's diagonal in front
+        // of it, whatever the tolerance: below that, they blocked the
+        // pencils leaving it, with certainty (a fully visible pencil
+        // answered 0 at tolerance 0.5).
+        let own = self.tolerance.max(OWN_VOXEL);
+        let margin = own * frame.voxel.max_element();
         let centres = [centre(from), centre(to)].map(|c| frame.to_voxel(c));
         let mut planes =
             [0, 1].map(|e| surfaces[e].and_then(|s| s.plane(frame, centres[1 - e], margin)));
@@ -416,7 +433,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             planes.swap(0, 1);
         }
         let trim = tolerance / shortest;
-        let near = NEAR_ZONE * trim;
+        let near = NEAR_ZONE * own * frame.slices_per_edge() / shortest;
         let bundle = Bundle {
             from: a.bounds(),
             to: b.bounds(),
@@ -675,26 +692,31 @@ fn answer(pencil: &Pencil, tally: &Tally) -> PencilAnswer {
     }
 }
 
-/// Form factors by the midpoint rule over the sub-pencils (the closed form
-/// for the unoccluded factor from a point).
+/// Form factors: the unoccluded one as [`Method::Samples`] finds it (the
+/// closed form from a point; between areas, the kernel at the budget's
+/// Sobol samples, which needs no look-ups), times the share of the kernel
+/// that is visible, by the midpoint rule over the sub-pencils. (The
+/// unoccluded factor between areas by the midpoint rule was off by 33% for
+/// two unit squares one apart, and beyond 1 for squares 0.01 apart.)
 fn form_factors(pencil: &Pencil, tally: &Tally, std_error: f64) -> Option<FormFactors> {
     let (Some(nx), Some(_)) = (pencil.from.normal(), pencil.to.normal()) else {
         return None;
     };
-    let unoccluded = match pencil.from {
-        Region::Point { position, .. } => {
-            form_factor::point_to_polygon(position, nx, &pencil.to.outline())
-        }
-        _ => pencil.to.area() * tally.kernel,
+    let (unoccluded, unoccluded_std_error) = match pencil.from {
+        Region::Point { position, .. } => (
+            form_factor::point_to_polygon(position, nx, &pencil.to.outline()),
+            0.0,
+        ),
+        _ => pencil.unoccluded_by_samples(),
     };
     let ratio = match tally.kernel > 0.0 {
-        true => tally.weighted_kernel / tally.kernel,
+        true => (tally.weighted_kernel / tally.kernel).clamp(0.0, 1.0),
         false => 1.0,
     };
     Some(FormFactors {
         unoccluded,
-        unoccluded_std_error: 0.0,
+        unoccluded_std_error,
         weighted: unoccluded * ratio,
-        weighted_std_error: unoccluded * std_error,
+        weighted_std_error: (ratio * unoccluded_std_error).hypot(unoccluded * std_error),
     })
 }

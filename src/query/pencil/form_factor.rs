@@ -16,6 +16,9 @@ use glam::DVec3;
 
 /// Unoccluded form factor from a differential area at `x` with unit normal `n` to `polygon`.
 pub fn point_to_polygon(x: DVec3, n: DVec3, polygon: &[DVec3]) -> f64 {
+    if in_plane_of(x, polygon) {
+        return 0.0;
+    }
     let visible = clip_in_front(x, n, polygon);
     let m = visible.len();
     if m < 3 {
@@ -33,6 +36,25 @@ pub fn point_to_polygon(x: DVec3, n: DVec3, polygon: &[DVec3]) -> f64 {
         })
         .sum();
     (sum / (2.0 * PI)).abs()
+}
+
+/// Does `x` lie in the polygon's plane, within 10⁻⁹ of its farthest
+/// vertex's distance? Every segment from x to the polygon then runs along
+/// it, so the kernel (cos θᵧ = 0) vanishes, as sampled pencils find; Lambert's
+/// sum would instead give 1 or 0 by the rounding of which side x lies on,
+/// whichever way its normal faced.
+fn in_plane_of(x: DVec3, polygon: &[DVec3]) -> bool {
+    let v0 = polygon[0];
+    let normal: DVec3 = (polygon.windows(2))
+        .map(|e| (e[0] - v0).cross(e[1] - v0))
+        .sum();
+    let Some(normal) = normal.try_normalize() else {
+        return true; // no area: nothing to see
+    };
+    let farthest = (polygon.iter())
+        .map(|v| (*v - x).length())
+        .fold(0.0, f64::max);
+    normal.dot(v0 - x).abs() <= 1e-9 * farthest
 }
 
 /// The form-factor kernel cos θₓ cos θᵧ / (π r²) between two points with
@@ -80,6 +102,30 @@ mod tests {
         ];
         let f = point_to_polygon(DVec3::ZERO, DVec3::Z, &square);
         assert!((f - 1.0).abs() < 1e-5, "{f}");
+    }
+
+    #[test]
+    fn a_point_in_the_polygons_plane_sees_nothing_whichever_way_it_faces() {
+        let square = [
+            DVec3::new(-1.0, 0.0, -1.0),
+            DVec3::new(1.0, 0.0, -1.0),
+            DVec3::new(1.0, 0.0, 1.0),
+            DVec3::new(-1.0, 0.0, 1.0),
+        ];
+        for x in [
+            DVec3::ZERO,
+            DVec3::new(0.3, 1e-17, 0.2),
+            DVec3::new(5.0, 0.0, 0.0),
+        ] {
+            for n in [DVec3::Y, -DVec3::Y, DVec3::X] {
+                assert_eq!(point_to_polygon(x, n, &square), 0.0, "{x} facing {n}");
+            }
+        }
+        // Off the plane, the closed form holds: nearly all of the
+        // hemisphere facing the square, none of the other.
+        let below = DVec3::new(0.0, -1e-6, 0.0);
+        assert!(point_to_polygon(below, DVec3::Y, &square) > 0.999_99);
+        assert_eq!(point_to_polygon(below, -DVec3::Y, &square), 0.0);
     }
 
     #[test]

@@ -102,8 +102,11 @@ pub enum PencilError {
     /// A sample budget out of range.
     #[error("bad budget: {0}")]
     Budget(String),
-    /// The shapes are so large or so close that a form factor overflows.
-    #[error("the form factors of these shapes are not finite")]
+    /// The shapes are so large, so small or so close that an estimate or a
+    /// form factor is not a finite number.
+    #[error(
+        "the answer for these shapes is not finite (a form factor overflows, or a shape is too small to sample)"
+    )]
     NotFinite,
     /// A mode that cannot answer this pencil here.
     #[error("mode: {0}")]
@@ -125,7 +128,7 @@ pub struct PencilQuery {
     /// Or: sample until the 95% interval's half-width is at most this...
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tolerance: Option<f64>,
-    /// ...or this many segments are used (default 4096).
+    /// ...or this many segments are used (default 4096; only with a tolerance).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_samples: Option<u32>,
     /// Seed of the sample sequence: equal queries give equal answers.
@@ -322,6 +325,9 @@ impl PencilQuery {
         };
         match (self.samples, self.tolerance) {
             (Some(_), Some(_)) => bad("give samples or tolerance, not both".into()),
+            (_, None) if self.max_samples.is_some() => {
+                bad("max_samples bounds a tolerance; without one, give samples".into())
+            }
             (Some(n), None) => Ok(Budget::Samples(count(n)?)),
             (None, Some(t)) if t.is_finite() && t > 0.0 => Ok(Budget::Tolerance {
                 half_width: t,
@@ -524,6 +530,26 @@ impl Pencil {
             coarse: None,
             classes: None,
         }
+    }
+
+    /// The unoccluded form factor between two areas with normals, and its
+    /// standard error, from the kernel alone at the budget's
+    /// [`max_segments`](Budget::max_segments) Sobol samples: what sampling
+    /// finds at the same points, without a look-up (coarse rays' estimate).
+    fn unoccluded_by_samples(&self) -> (f64, f64) {
+        let (Some(nx), Some(ny)) = (self.from.normal(), self.to.normal()) else {
+            return (0.0, 0.0);
+        };
+        let rounds = Rounds::new(self);
+        let per_replicate = self.budget.max_segments() / REPLICATES;
+        let area = self.to.area();
+        mean_and_error(std::array::from_fn::<_, { REPLICATES as usize }, _>(|r| {
+            let kernel: f64 = (0..per_replicate)
+                .map(|i| rounds.segment(r, i))
+                .map(|seg| form_factor::kernel(seg.p0, nx, seg.p1, ny))
+                .sum();
+            area * kernel / f64::from(per_replicate)
+        }))
     }
 
     fn form_factors(&self, sums: &[Sums; REPLICATES as usize]) -> Option<FormFactors> {
@@ -730,16 +756,30 @@ fn estimate_one<K: Checkpoint>(
 impl PencilAnswer {
     /// The answer, if every number in it is finite (JSON has no NaN or ∞).
     fn check_finite(self) -> Result<Self, PencilError> {
-        let finite = self.form_factors.is_none_or(|f| {
+        let [lo, hi] = self.ci95;
+        let [wide_lo, wide_hi] = self.ci95_with_discretization;
+        let estimates = [
+            self.visibility,
+            self.std_error,
+            lo,
+            hi,
+            self.discretization,
+            wide_lo,
+            wide_hi,
+        ];
+        let form_factors = self.form_factors.iter().flat_map(|f| {
             [
                 f.unoccluded,
                 f.unoccluded_std_error,
                 f.weighted,
                 f.weighted_std_error,
             ]
-            .iter()
-            .all(|v| v.is_finite())
         });
+        let confidence = self.coarse.iter().map(|c| c.confidence);
+        let finite = (estimates.into_iter())
+            .chain(form_factors)
+            .chain(confidence)
+            .all(f64::is_finite);
         match finite {
             true => Ok(self),
             false => Err(PencilError::NotFinite),

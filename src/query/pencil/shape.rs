@@ -149,10 +149,14 @@ fn finite(p: &[f64; 3]) -> Result<DVec3, PencilError> {
 
 fn unit(n: &[f64; 3]) -> Result<DVec3, PencilError> {
     let v = finite(n)?;
-    if v.length() == 0.0 {
+    // Scaled to its largest component first: the squares of a tiny normal's
+    // components underflow, and its length with them (`normalize` then
+    // returned a vector of length 0.9 or 1.125 for 2e-162 or 2.5e-162).
+    let largest = v.abs().max_element();
+    if largest == 0.0 {
         return Err(PencilError::Shape("a normal must not be zero".into()));
     }
-    Ok(v.normalize())
+    Ok((v / largest).normalize())
 }
 
 /// Validate a convex planar polygon and prepare its fan sampling.
@@ -190,7 +194,7 @@ fn polygon(vertices: Vec<DVec3>) -> Result<Region, PencilError> {
         let (a, b, c) = (vertices[i], vertices[(i + 1) % n], vertices[(i + 2) % n]);
         (b - a).cross(c - b).dot(normal) >= -1e-12 * extent * extent
     });
-    if !convex {
+    if !convex || !winds_once(&vertices, normal) {
         return bad("the polygon is not convex (or its vertices are out of order)".into());
     }
     let areas: Vec<f64> = (1..n - 1)
@@ -210,6 +214,26 @@ fn polygon(vertices: Vec<DVec3>) -> Result<Region, PencilError> {
         area,
         cdf,
     })
+}
+
+/// Does the closed polygon turn once around `normal`? Its turns between
+/// consecutive edges (zero-length ones skipped) sum to 2π for a simple
+/// convex polygon, and to 4π or more for one that winds twice (a square
+/// listed twice, a pentagram), whose every turn is as convex as a simple
+/// polygon's.
+fn winds_once(vertices: &[DVec3], normal: DVec3) -> bool {
+    let n = vertices.len();
+    let edges: Vec<DVec3> = (0..n)
+        .map(|i| vertices[(i + 1) % n] - vertices[i])
+        .filter(|e| *e != DVec3::ZERO)
+        .collect();
+    let turning: f64 = (0..edges.len())
+        .map(|i| {
+            let (a, b) = (edges[i], edges[(i + 1) % edges.len()]);
+            a.cross(b).dot(normal).atan2(a.dot(b))
+        })
+        .sum();
+    (turning - std::f64::consts::TAU).abs() < 1.0 // false for NaN too
 }
 
 impl Region {
@@ -295,4 +319,65 @@ fn concentric_disk(u: [f64; 2]) -> [f64; 2] {
         (b, 2.0 * quarter - quarter * (a / b))
     };
     [r * phi.cos(), r * phi.sin()]
+}
+
+#[cfg(test)]
+mod tests {
+    use std::f64::consts::TAU;
+
+    use super::*;
+
+    fn polygon_of(vertices: &[[f64; 3]]) -> Result<Region, PencilError> {
+        let vertices = vertices.to_vec();
+        Shape::Polygon { vertices }.to_region(DVec3::ZERO)
+    }
+
+    #[test]
+    fn polygons_that_wind_more_than_once_are_refused() {
+        let square = [
+            [4.0, 5.0, 4.0],
+            [6.0, 5.0, 4.0],
+            [6.0, 5.0, 6.0],
+            [4.0, 5.0, 6.0],
+        ];
+        assert!(polygon_of(&square).is_ok());
+        let repeated = [square[0], square[1], square[1], square[2], square[3]];
+        assert!(
+            polygon_of(&repeated).is_ok(),
+            "a repeated vertex winds once"
+        );
+        let twice: Vec<_> = square.iter().chain(&square).copied().collect();
+        assert!(polygon_of(&twice).is_err(), "a square listed twice");
+        let pentagram: Vec<[f64; 3]> = [0, 2, 4, 1, 3]
+            .map(|k| TAU * f64::from(k) / 5.0)
+            .map(|a| [a.cos(), 5.0, a.sin()])
+            .to_vec();
+        assert!(polygon_of(&pentagram).is_err(), "a pentagram");
+    }
+
+    #[test]
+    fn tiny_normals_are_unit() {
+        for tiny in [2e-162, 2.5e-162, 1e-300, 5e-324] {
+            let point = Shape::Point {
+                position: [0.0; 3],
+                normal: Some([0.0, tiny, 0.0]),
+            };
+            let region = point.to_region(DVec3::ZERO).unwrap();
+            assert_eq!(region.normal(), Some(DVec3::Y), "normal {tiny}");
+            let disk = Shape::Disk {
+                centre: [0.0; 3],
+                normal: [tiny, 0.0, tiny],
+                radius: 1.0,
+            };
+            let Region::Disk { normal, basis, .. } = disk.to_region(DVec3::ZERO).unwrap() else {
+                unreachable!("a disk is a disk");
+            };
+            for (v, w) in [(normal, normal), (basis.0, basis.0), (basis.1, basis.1)] {
+                assert!((v.dot(w) - 1.0).abs() < 1e-15, "unit, normal {tiny}");
+            }
+            for (v, w) in [(normal, basis.0), (normal, basis.1), (basis.0, basis.1)] {
+                assert!(v.dot(w).abs() < 1e-15, "orthogonal, normal {tiny}");
+            }
+        }
+    }
 }
