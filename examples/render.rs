@@ -122,7 +122,8 @@ fn main() -> Result<()> {
         DVec3::new(-0.5, 2.0, -2.5) - scene.origin,
         55.0,
         f64::from(args.width) / f64::from(args.height),
-    );
+    )
+    .expect("the eye and the target are apart");
     let hits = primary_hits(&caster, &scene, &camera, args.width, args.height);
     let primary = start.elapsed();
     let shaded: Vec<(usize, &Hit)> = hits

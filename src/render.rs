@@ -32,20 +32,21 @@ pub struct Camera {
 }
 
 impl Camera {
-    /// Looking from `eye` at `target` (distinct points) with a vertical
-    /// field of view of `fov_degrees`; straight up or down, the image's
-    /// right is +x.
-    pub fn looking_at(eye: DVec3, target: DVec3, fov_degrees: f64, aspect: f64) -> Self {
-        let forward = (target - eye).normalize();
+    /// Looking from `eye` at `target` with a vertical field of view of
+    /// `fov_degrees`; straight up or down, the image's right is +x. `None`
+    /// when the two points are too close for a direction between them
+    /// (equal, or so close that its length underflows).
+    pub fn looking_at(eye: DVec3, target: DVec3, fov_degrees: f64, aspect: f64) -> Option<Self> {
+        let forward = (target - eye).try_normalize()?;
         let right = forward.cross(DVec3::Y).try_normalize().unwrap_or(DVec3::X);
-        Self {
+        Some(Self {
             eye,
             forward,
             right,
             up: right.cross(forward),
             tan_half: (fov_degrees.to_radians() / 2.0).tan(),
             aspect,
-        }
+        })
     }
 
     /// The unit direction through the centre of pixel (x, y), y down.
@@ -348,7 +349,7 @@ mod tests {
             .into_iter()
             .map(|p| {
                 let eye = p + DVec3::new(0.0, 0.5, 0.0);
-                let camera = Camera::looking_at(eye, p, 1.0, 1.0);
+                let camera = Camera::looking_at(eye, p, 1.0, 1.0).unwrap();
                 let hits = primary_hits_until(&reference, &camera, (1, 1), &crate::query::Never);
                 let Ok(hits) = hits;
                 hits[0]
@@ -377,9 +378,20 @@ mod tests {
 
     #[test]
     fn a_camera_looking_straight_down_has_a_basis() {
-        let camera = Camera::looking_at(DVec3::Y, DVec3::ZERO, 60.0, 1.0);
+        let camera = Camera::looking_at(DVec3::Y, DVec3::ZERO, 60.0, 1.0).unwrap();
         let d = camera.direction(0, 0, 1, 1);
         assert!((d + DVec3::Y).length() < 1e-12, "{d}");
+    }
+
+    #[test]
+    fn a_camera_needs_a_direction() {
+        let eye = DVec3::new(0.0, 5.0, 0.0);
+        for target in [eye, DVec3::new(1e-200, 5.0, 0.0)] {
+            assert!(
+                Camera::looking_at(eye, target, 60.0, 1.0).is_none(),
+                "{target}"
+            );
+        }
     }
 
     #[cfg(feature = "server")]

@@ -14,7 +14,7 @@ use qvis::archive::Archive;
 use qvis::client::{Client, ClientError, Ray, SceneStatus, SegmentOptions};
 use qvis::frame::DEFAULT_DIAGONAL_VOXELS;
 use qvis::query::pencil::shape::Shape;
-use qvis::query::pencil::{self, PencilAnswer, PencilQuery};
+use qvis::query::pencil::{self, Method, PencilAnswer, PencilQuery};
 use qvis::query::{
     Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, Mode, QueryOptions, Segment,
     Variant,
@@ -423,11 +423,33 @@ fn modes_answer_as_the_library_with_class_counts() {
     assert_eq!(status, 400, "{message}");
     // Pencils in certified mode: the exact reference's answers on the same samples.
     let pencils = lit_pencils(&scene, 20, Mode::Certified);
-    let visibilities = |exact| -> Vec<f64> {
-        let answers = client.pencils(name, &pencils, exact).unwrap();
+    let visibilities = |pencils: &[PencilQuery], exact| -> Vec<f64> {
+        let answers = client.pencils(name, pencils, exact).unwrap();
         answers.into_iter().map(|a| a.unwrap().visibility).collect()
     };
-    assert_eq!(visibilities(false), visibilities(true));
+    let without_mode: Vec<PencilQuery> = (pencils.iter())
+        .map(|q| PencilQuery {
+            mode: None,
+            ..q.clone()
+        })
+        .collect();
+    assert_eq!(
+        visibilities(&pencils, false),
+        visibilities(&without_mode, true)
+    );
+    // Exact pencils are the reference's: what says how the archive answers
+    // is refused, not silently dropped.
+    let coarse = PencilQuery {
+        method: Some(Method::Coarse),
+        ..without_mode[1].clone()
+    };
+    for (k, asked) in [(1, coarse), (0, pencils[0].clone())] {
+        let mut batch = without_mode[..3].to_vec();
+        batch[k] = asked;
+        let (status, message) = status_of(client.pencils(name, &batch, true));
+        assert_eq!(status, 400, "{message}");
+        assert!(message.contains(&format!("pencils[{k}]")), "{message}");
+    }
 }
 
 /// `n` pencils from lit points of `scene` to the light under its top, in `mode`.

@@ -11,7 +11,7 @@ use axum::response::{IntoResponse, Response};
 use super::AppState;
 use super::catalog::{Loaded, Unavailable};
 use super::error::{ErrorBody, ServiceError, content_type_is, parse_json};
-use crate::query::pencil;
+use crate::query::pencil::{self, PencilQuery};
 use crate::query::{
     Answerer, Answers, Cancel, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, LocalSegment,
     NoProofs, QueryOptions, Variant, check_tolerance,
@@ -97,6 +97,27 @@ fn check_mode(options: &SegmentOptions) -> Result<(), ServiceError> {
                 mode.name()
             )))
         }
+        _ => Ok(()),
+    }
+}
+
+/// Exact pencils are the reference's answers on their samples: a mode or a
+/// method, whose answers report what the archive did (`classes`, `coarse`),
+/// would be silently dropped, so it is refused. (A variant or interpolated
+/// directions change only the archive's answers, and are left as they are.)
+fn check_exact_pencils(request: &PencilsRequest) -> Result<(), ServiceError> {
+    let archive_only = |q: &PencilQuery| {
+        [(q.mode.is_some(), "mode"), (q.method.is_some(), "method")]
+            .into_iter()
+            .find_map(|(asked, what)| asked.then_some(what))
+    };
+    let asked = (request.pencils.iter().enumerate())
+        .find_map(|(k, q)| archive_only(q).map(|what| (k, what)));
+    match (request.exact, asked) {
+        (true, Some((k, what))) => Err(ServiceError::BadRequest(format!(
+            "pencils[{k}]: {what} says how the archive answers; \"exact\": true answers \
+             every sample with the exact reference"
+        ))),
         _ => Ok(()),
     }
 }
@@ -197,6 +218,7 @@ pub async fn pencils(
             request.pencils.len()
         )));
     }
+    check_exact_pencils(&request)?;
     let tolerance = endpoint_tolerance(request.tolerance)?;
     // Checked before any work: the time a batch takes grows with its samples.
     let samples: u64 = request

@@ -253,15 +253,13 @@ impl View {
             point("camera.eye", camera.eye)?,
             point("camera.target", camera.target)?,
         );
-        if eye == target {
-            return Err(bad("the camera's eye and target are the same point"));
-        }
         if !(1.0..=170.0).contains(&camera.fov_degrees) {
             return Err(bad("camera.fov_degrees: from 1 to 170"));
         }
         let aspect = f64::from(request.width) / f64::from(request.height);
         let local_camera =
-            Camera::looking_at(eye - origin, target - origin, camera.fov_degrees, aspect);
+            Camera::looking_at(eye - origin, target - origin, camera.fov_degrees, aspect)
+                .ok_or_else(|| bad("the camera's eye and target are (nearly) the same point"))?;
         let lighting = match request.mode {
             RenderMode::AmbientOcclusion => {
                 let radius = request.radius.unwrap_or(diagonal / 10.0);
