@@ -407,6 +407,69 @@ fn a_point_on_a_surface_facing_the_light_is_not_self_shadowed() {
     }
 }
 
+/// An axis-aligned box as twelve triangles.
+fn block(min: Vec3, max: Vec3) -> Vec<[Vec3; 3]> {
+    let corner = |k: usize| {
+        let pick = |bit: usize, lo: f32, hi: f32| if k >> bit & 1 == 1 { hi } else { lo };
+        Vec3::new(
+            pick(0, min.x, max.x),
+            pick(1, min.y, max.y),
+            pick(2, min.z, max.z),
+        )
+    };
+    let faces = [
+        [0, 1, 3, 2],
+        [4, 6, 7, 5],
+        [0, 4, 5, 1],
+        [2, 3, 7, 6],
+        [0, 2, 6, 4],
+        [1, 5, 7, 3],
+    ];
+    (faces.iter())
+        .flat_map(|f| [[f[0], f[1], f[2]], [f[0], f[2], f[3]]])
+        .map(|t| t.map(corner))
+        .collect()
+}
+
+/// A wall on the floor 7 voxels from a point, hiding a low light: the
+/// pencil grazes the floor and crosses the wall about a voxel up, within
+/// the tolerance of the floor's plane, where the floor's voxels are left
+/// out. Only near the point: coarse rays are cut where that zone (two
+/// tolerances, 6 voxel edges) ends. Uncut, the first box ran 25 voxels and
+/// left the wall out too: visibility 1, with certainty. (Closer than the
+/// zone's end, 3.5 voxels from the point, the wall is left out still.)
+#[test]
+fn a_low_light_behind_a_wall_on_the_floor_stays_hidden() {
+    let floor = [
+        [
+            Vec3::new(-10.0, 0.0, -10.0),
+            Vec3::new(60.0, 0.0, -10.0),
+            Vec3::new(60.0, 0.0, 10.0),
+        ],
+        [
+            Vec3::new(-10.0, 0.0, -10.0),
+            Vec3::new(60.0, 0.0, 10.0),
+            Vec3::new(-10.0, 0.0, 10.0),
+        ],
+    ];
+    let mut triangles = floor.to_vec();
+    triangles.extend(block(Vec3::new(4.0, 0.0, -3.0), Vec3::new(4.5, 2.0, 3.0)));
+    let scene = scene_of(&triangles);
+    let index = index_of(&scene, 8, 128.0);
+    let point = Shape::Point {
+        position: [0.0, 0.0, 0.0],
+        normal: Some([0.0, 1.0, 0.0]),
+    };
+    let light = quad([50.0, 4.25, -1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 2.0]);
+    let q = query(point, light, 256);
+    let reference = Reference::new(&scene);
+    let p = q.validate(scene.origin).unwrap();
+    assert_eq!(p.estimate(pencil::exact(&reference)).visibility, 0.0);
+    assert_eq!(answer(&index, &q).visibility, 0.0);
+    let a = coarse(&index, &q);
+    assert_eq!(a.visibility, 0.0, "{a:?}");
+}
+
 #[test]
 fn answers_are_deterministic_across_threads() {
     let scene = sample("5trees");

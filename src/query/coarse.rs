@@ -249,7 +249,13 @@ impl Pyramid {
     /// for boxes of at most 3 pixels; only windows of at most
     /// `window_slices` slices may prove it blocked.
     pub fn verdict<C: Columns>(&self, columns: &C, ray: &CoarseRay, window_slices: u32) -> Verdict {
-        self.judge(columns, ray, window_slices, FINE, |_, _| None)
+        self.judge(
+            columns,
+            ray,
+            window_slices,
+            FINE,
+            None::<fn(u32, u32) -> [i64; 2]>,
+        )
     }
 
     /// [`verdict`](Self::verdict) for a box next to a surface: each column
@@ -267,19 +273,20 @@ impl Pyramid {
         // surface's own voxels (at small tolerances it was, with certainty).
         match self.verdict(columns, ray, window_slices) {
             Verdict::Free => Verdict::Free,
-            _ => self.judge(columns, ray, window_slices, NEAR_FINE, |i, j| {
-                Some(counted(i, j))
-            }),
+            _ => self.judge(columns, ray, window_slices, NEAR_FINE, Some(counted)),
         }
     }
 
+    /// The verdict, reading the columns of boxes up to `fine` pixels wide;
+    /// with `counted`, only those slices of each column count, and a box
+    /// judged by its blocks (which cannot leave slices out) is never blocked.
     fn judge<C: Columns>(
         &self,
         columns: &C,
         ray: &CoarseRay,
         window_slices: u32,
         fine: u32,
-        counted: impl Fn(u32, u32) -> Option<[i64; 2]>,
+        counted: Option<impl Fn(u32, u32) -> [i64; 2]>,
     ) -> Verdict {
         let clamp = |[lo, hi]: [i64; 2], n: u32| {
             let top = i64::from(n) - 1;
@@ -305,7 +312,7 @@ impl Pyramid {
             let cell = self.cell;
             let mut pixels = (j[0]..=j[1]).flat_map(|pj| (i[0]..=i[1]).map(move |pi| (pi, pj)));
             pixels.all(|(pi, pj)| {
-                let [lo, hi] = counted(pi, pj).unwrap_or([0, i64::MAX]);
+                let [lo, hi] = counted.as_ref().map_or([0, i64::MAX], |c| c(pi, pj));
                 if blocked {
                     // Only cells wholly counted may block.
                     let occupied =
@@ -324,7 +331,7 @@ impl Pyramid {
             covering.all(|(bi, bj)| {
                 let block = level.block(bi, bj);
                 free &= block.occupied & cells == 0;
-                blocked &= blocks(&block);
+                blocked &= counted.is_none() && blocks(&block);
                 free || blocked
             });
         }

@@ -25,10 +25,13 @@
 //!
 //! **Surfaces.** An end on a surface (a point with a normal, a polygon, a
 //! disk) lies in voxels of that surface, which would make every coarse ray
-//! next to it mixed. Within two endpoint tolerances of such an end, the
-//! voxels with no corner more than the tolerance in front of its tangent
-//! plane do not count (a tolerance of at least a voxel's diagonal there, so
-//! that the surface's own voxels never count) ([`verdict_near`](crate::query::coarse::Pyramid::verdict_near)): a surface does not
+//! next to it mixed. Within two endpoint tolerances of such an end (coarse
+//! rays are cut where that zone ends), the voxels with no corner more than
+//! the tolerance in front of its tangent plane do not count, and a box wider
+//! than its column reads is then never blocked (its blocks cannot leave
+//! voxels out). The tolerance there is at least a voxel's diagonal, so that
+//! the surface's own voxels do not count: below √3 voxel edges, coarse rays
+//! thus leave more out than segments trim, and the two may differ ([`verdict_near`](crate::query::coarse::Pyramid::verdict_near)): a surface does not
 //! shadow its own pencils, as the endpoint tolerance promises for segments.
 //!
 //! **Budgets.** S is the budget's sample count, or a tolerance budget's
@@ -440,7 +443,14 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         };
         let (pyramid, columns) = (&self.pyramids.frames[k], &self.index.columns[k]);
         let (mut all_free, mut untested): (bool, Span) = (true, [1.0, 0.0]);
-        for (t, ray) in bundle.coarse_rays(trim, 1.0 - trim) {
+        // Cut where the near zones end, so that no box that leaves a
+        // surface's voxels out reaches beyond its zone.
+        let first_cut = near.min(1.0 - trim);
+        let second_cut = (1.0 - near).clamp(first_cut, 1.0 - trim);
+        let rays = (bundle.coarse_rays(trim, first_cut))
+            .chain(bundle.coarse_rays(first_cut, second_cut))
+            .chain(bundle.coarse_rays(second_cut, 1.0 - trim));
+        for (t, ray) in rays {
             let span = if swapped { [1.0 - t[1], 1.0 - t[0]] } else { t };
             if !overlaps(span, open) {
                 continue; // proven free by the parent
@@ -709,9 +719,10 @@ fn form_factors(pencil: &Pencil, tally: &Tally, std_error: f64) -> Option<FormFa
         ),
         _ => pencil.unoccluded_by_samples(),
     };
+    // Where no sub-pencil's centres see each other, the visibility itself.
     let ratio = match tally.kernel > 0.0 {
         true => (tally.weighted_kernel / tally.kernel).clamp(0.0, 1.0),
-        false => 1.0,
+        false => (tally.visibility / tally.weight).clamp(0.0, 1.0),
     };
     Some(FormFactors {
         unoccluded,

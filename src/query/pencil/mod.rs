@@ -81,6 +81,11 @@ pub const REPLICATES: u32 = 8;
 const T_975: f64 = 2.364_624;
 /// Samples when a query names no budget.
 pub const DEFAULT_SAMPLES: u32 = 64;
+
+/// Most kernel samples behind coarse rays' unoccluded form factor between
+/// areas (about a millisecond of work, between two checkpoints).
+pub const KERNEL_SAMPLES: u32 = 65_536;
+
 /// The maximum of a tolerance budget when a query names none.
 pub const DEFAULT_MAX_SAMPLES: u32 = 4096;
 /// Largest sample count (the Sobol sequence holds 2^16 points per replicate).
@@ -534,14 +539,15 @@ impl Pencil {
 
     /// The unoccluded form factor between two areas with normals, and its
     /// standard error, from the kernel alone at the budget's
-    /// [`max_segments`](Budget::max_segments) Sobol samples: what sampling
-    /// finds at the same points, without a look-up (coarse rays' estimate).
+    /// [`max_segments`](Budget::max_segments) Sobol samples, at most
+    /// [`KERNEL_SAMPLES`]: what sampling finds at the same points (for a
+    /// fixed budget up to that), without a look-up (coarse rays' estimate).
     fn unoccluded_by_samples(&self) -> (f64, f64) {
         let (Some(nx), Some(ny)) = (self.from.normal(), self.to.normal()) else {
             return (0.0, 0.0);
         };
         let rounds = Rounds::new(self);
-        let per_replicate = self.budget.max_segments() / REPLICATES;
+        let per_replicate = self.budget.max_segments().min(KERNEL_SAMPLES) / REPLICATES;
         let area = self.to.area();
         mean_and_error(std::array::from_fn::<_, { REPLICATES as usize }, _>(|r| {
             let kernel: f64 = (0..per_replicate)
