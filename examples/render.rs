@@ -146,10 +146,18 @@ fn main() -> Result<()> {
         args.samples
     );
 
+    // The reference answers the same samples, and takes no mode or method.
+    let reference_pencils: Vec<PencilQuery> = (pencils.iter())
+        .map(|q| PencilQuery {
+            mode: None,
+            method: None,
+            ..q.clone()
+        })
+        .collect();
     let mut visibility = Vec::new();
-    for exact in [false, true] {
+    for (exact, asked) in [(false, &pencils), (true, &reference_pencils)] {
         let start = Instant::now();
-        let answers = answer(&client, &name, &pencils, exact, args.batch)?;
+        let answers = answer(&client, &name, asked, exact, args.batch)?;
         println!(
             "{:<9} shadows: {:.3} s ({:.0} pencils/s)",
             if exact { "reference" } else { "qvis" },

@@ -365,6 +365,15 @@ fn unwarp(p: FacePoint) -> DVec3 {
     d.normalize()
 }
 
+/// The unit vector along `v`, or `None` when it has no direction (zero, or
+/// not finite). Scaled to its largest component first: squared, the
+/// components of a tiny vector (2e-162) underflow, and `normalize` returned
+/// a vector of length 0.9 or 1.125.
+pub fn unit(v: DVec3) -> Option<DVec3> {
+    let largest = v.abs().max_element();
+    (largest > 0.0 && largest.is_finite()).then(|| (v / largest).normalize())
+}
+
 /// A right-handed orthonormal basis (u, v) completing unit `w`.
 ///
 /// Duff et al., "Building an Orthonormal Basis, Revisited" (JCGT 2017): one

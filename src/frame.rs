@@ -61,11 +61,12 @@ pub const MAX_RESOLUTION: u32 = 8_192;
 impl FrameParams {
     /// Check the parameters' ranges.
     pub fn validate(&self) -> Result<(), FrameError> {
-        if self.slices == 0 || self.slices > MAX_SLICES || !(self.slices + 1).is_power_of_two() {
-            return Err(FrameError::Slices(self.slices));
-        }
+        // The resolution first: the default slice count follows from it.
         if self.resolution == 0 || self.resolution > MAX_RESOLUTION {
             return Err(FrameError::Resolution(self.resolution));
+        }
+        if self.slices == 0 || self.slices > MAX_SLICES || !(self.slices + 1).is_power_of_two() {
+            return Err(FrameError::Slices(self.slices));
         }
         Ok(())
     }
@@ -127,7 +128,13 @@ impl FrameSizing {
             }
             (resolution, slices, None) => {
                 let resolution = resolution.unwrap_or(128);
-                let slices = slices.unwrap_or_else(|| resolution.next_power_of_two() - 1);
+                // Beyond 2³¹ there is no power of two in u32; `validate`
+                // refuses such a resolution anyway.
+                let slices = slices.unwrap_or_else(|| {
+                    resolution
+                        .checked_next_power_of_two()
+                        .map_or(u32::MAX, |p| p - 1)
+                });
                 let params = FrameParams { resolution, slices };
                 params.validate().map_err(|e| e.to_string())?;
                 Ok(Some(Self::Fixed(params)))
@@ -260,6 +267,14 @@ fn pixels_for(extent: f64, pixel: f64, resolution: u32) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_resolution_beyond_any_power_of_two_is_refused_as_a_resolution() {
+        for resolution in [MAX_RESOLUTION + 1, 1 << 31, 3_000_000_000, u32::MAX] {
+            let refused = FrameSizing::from_flags(Some(resolution), None, None).unwrap_err();
+            assert!(refused.contains("resolution"), "{resolution}: {refused}");
+        }
+    }
 
     #[test]
     fn slice_counts_must_be_balanced() {

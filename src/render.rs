@@ -34,10 +34,9 @@ pub struct Camera {
 impl Camera {
     /// Looking from `eye` at `target` with a vertical field of view of
     /// `fov_degrees`; straight up or down, the image's right is +x. `None`
-    /// when the two points are too close for a direction between them
-    /// (equal, or so close that its length underflows).
+    /// when the two points are the same (there is no direction between them).
     pub fn looking_at(eye: DVec3, target: DVec3, fov_degrees: f64, aspect: f64) -> Option<Self> {
-        let forward = (target - eye).try_normalize()?;
+        let forward = crate::direction::unit(target - eye)?;
         let right = forward.cross(DVec3::Y).try_normalize().unwrap_or(DVec3::X);
         Some(Self {
             eye,
@@ -384,14 +383,14 @@ mod tests {
     }
 
     #[test]
-    fn a_camera_needs_a_direction() {
+    fn a_camera_needs_a_direction_however_short() {
         let eye = DVec3::new(0.0, 5.0, 0.0);
-        for target in [eye, DVec3::new(1e-200, 5.0, 0.0)] {
-            assert!(
-                Camera::looking_at(eye, target, 60.0, 1.0).is_none(),
-                "{target}"
-            );
-        }
+        assert!(Camera::looking_at(eye, eye, 60.0, 1.0).is_none());
+        // 1e-200 apart: a direction, exactly (normalized as it was, its
+        // squared length underflowed to 0 and gave a NaN camera).
+        let target = DVec3::new(1e-200, 5.0, 0.0);
+        let camera = Camera::looking_at(eye, target, 60.0, 1.0).unwrap();
+        assert_eq!(camera.forward, DVec3::X);
     }
 
     #[cfg(feature = "server")]

@@ -438,7 +438,9 @@ pub fn decode_f32s(bytes: &[u8], n: usize) -> Result<Vec<f32>, WireError> {
 pub struct PencilsRequest {
     /// The pencils, answered in order.
     pub pencils: Vec<PencilQuery>,
-    /// Answer with the exact reference (same samples) instead.
+    /// Answer with the exact reference (same samples) instead; a pencil in a
+    /// mode or by coarse rays is then refused (400): what they report
+    /// would be dropped.
     #[serde(default)]
     pub exact: bool,
     /// Endpoint tolerance in voxel edges, a finite number ≥ 0 (default 3).

@@ -77,8 +77,6 @@ fn renders_refuse_what_they_cannot_bound_or_use() {
         json!({"samples": 0}),
         json!({"samples": 5000}),
         json!({"camera": {"eye": [1, 1, 1], "target": [1, 1, 1]}}),
-        // Apart, but too close for a direction: its length underflows.
-        json!({"camera": {"eye": [0, 5, 0], "target": [1e-200, 5, 0]}}),
         json!({"camera": {"eye": [1, 1, 1], "target": [0, 0, 0], "fov_degrees": 0}}),
         json!({"camera": {"eye": [1e30, 1, 1], "target": [0, 0, 0]}}),
         json!({"radius": -1}),

@@ -439,17 +439,21 @@ fn modes_answer_as_the_library_with_class_counts() {
     );
     // Exact pencils are the reference's: what says how the archive answers
     // is refused, not silently dropped.
-    let coarse = PencilQuery {
-        method: Some(Method::Coarse),
+    let with_method = |method| PencilQuery {
+        method: Some(method),
         ..without_mode[1].clone()
     };
-    for (k, asked) in [(1, coarse), (0, pencils[0].clone())] {
+    for (k, asked) in [(1, with_method(Method::Coarse)), (0, pencils[0].clone())] {
         let mut batch = without_mode[..3].to_vec();
         batch[k] = asked;
         let (status, message) = status_of(client.pencils(name, &batch, true));
         assert_eq!(status, 400, "{message}");
         assert!(message.contains(&format!("pencils[{k}]")), "{message}");
     }
+    // Samples are what the reference answers: nothing to drop.
+    let mut batch = without_mode[..3].to_vec();
+    batch[1] = with_method(Method::Samples);
+    assert!(client.pencils(name, &batch, true).is_ok());
 }
 
 /// `n` pencils from lit points of `scene` to the light under its top, in `mode`.

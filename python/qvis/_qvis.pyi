@@ -78,7 +78,7 @@ class Archive:
         without a copy, anything else is converted once. ``variant``:
         "traced" (every column crossed) or "midpoint" (the paper's);
         ``tolerance``: voxel edges trimmed off each end; ``threads``: worker
-        threads (default: all cores).
+        threads (default: all cores; at most 4 per core).
 
         Raises ValueError for bad shapes, non-finite or out-of-range
         (beyond ±1e18) coordinates, an infinite ray without a direction, an
@@ -202,4 +202,6 @@ class Client:
     def pencils(
         self, scene: str, queries: List[Dict[str, Any]], *, exact: bool = False
     ) -> List[Dict[str, Any]]:
-        """``Archive.pencils`` on the server's scene (the server's tolerance)."""
+        """``Archive.pencils`` on the server's scene (the server's tolerance);
+        with ``exact``, answered by its exact reference on the same samples,
+        and a query with a ``"mode"`` or ``"method": "coarse"`` is refused."""

@@ -271,10 +271,20 @@ impl Archive {
     }
 }
 
-/// A pool of `threads` threads (0: all cores), or `None` for the global pool.
+/// A pool of `threads` threads (0: all cores), or `None` for the global
+/// pool. More than four threads a core would only cost memory and switches
+/// (and a huge count, one OS thread each, could exhaust the process), so
+/// they are refused.
 fn pool(threads: Option<usize>) -> PyResult<Option<rayon::ThreadPool>> {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
     threads
         .map(|n| {
+            if n > 4 * cores {
+                let most = 4 * cores;
+                return Err(errors::value(format!(
+                    "threads: at most {most} (4 per core), got {n}"
+                )));
+            }
             rayon::ThreadPoolBuilder::new()
                 .num_threads(n)
                 .build()

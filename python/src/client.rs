@@ -257,7 +257,8 @@ impl Client {
     }
 
     /// `Archive.pencils` for the scene `scene` of the server; with `exact`,
-    /// answered by its exact reference on the same samples.
+    /// answered by its exact reference on the same samples (a query in a
+    /// mode or by coarse rays is then refused).
     #[pyo3(signature = (scene, queries, *, exact = false))]
     fn pencils<'py>(
         &self,

@@ -133,6 +133,7 @@ def test_infinite_rays_and_empty_batches(archive):
         ({"segments": np.zeros((1, 6)), "variant": "fast"}, "variant must be"),
         ({"segments": np.zeros((1, 6)), "tolerance": -1.0}, "tolerance"),
         ({"segments": np.zeros((1, 6)), "tolerance": float("nan")}, "tolerance"),
+        ({"segments": np.zeros((1, 6)), "threads": 10**6}, "threads: at most"),
     ],
 )
 def test_bad_input_is_a_value_error(archive, kwargs, message):

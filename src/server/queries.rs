@@ -101,13 +101,15 @@ fn check_mode(options: &SegmentOptions) -> Result<(), ServiceError> {
     }
 }
 
-/// Exact pencils are the reference's answers on their samples: a mode or a
-/// method, whose answers report what the archive did (`classes`, `coarse`),
-/// would be silently dropped, so it is refused. (A variant or interpolated
-/// directions change only the archive's answers, and are left as they are.)
+/// Exact pencils are the reference's answers on their samples: a mode or
+/// coarse rays, whose answers report what the archive did (`classes`,
+/// `coarse`), would be silently dropped, so they are refused. (Samples are
+/// what the reference answers; a variant or interpolated directions change
+/// only the archive's answers, and are left as they are.)
 fn check_exact_pencils(request: &PencilsRequest) -> Result<(), ServiceError> {
     let archive_only = |q: &PencilQuery| {
-        [(q.mode.is_some(), "mode"), (q.method.is_some(), "method")]
+        let coarse = q.method == Some(pencil::Method::Coarse);
+        [(q.mode.is_some(), "mode"), (coarse, "method coarse")]
             .into_iter()
             .find_map(|(asked, what)| asked.then_some(what))
     };

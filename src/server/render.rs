@@ -259,7 +259,7 @@ impl View {
         let aspect = f64::from(request.width) / f64::from(request.height);
         let local_camera =
             Camera::looking_at(eye - origin, target - origin, camera.fov_degrees, aspect)
-                .ok_or_else(|| bad("the camera's eye and target are (nearly) the same point"))?;
+                .ok_or_else(|| bad("the camera's eye and target are the same point"))?;
         let lighting = match request.mode {
             RenderMode::AmbientOcclusion => {
                 let radius = request.radius.unwrap_or(diagonal / 10.0);

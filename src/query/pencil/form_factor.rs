@@ -38,8 +38,8 @@ pub fn point_to_polygon(x: DVec3, n: DVec3, polygon: &[DVec3]) -> f64 {
     (sum / (2.0 * PI)).abs()
 }
 
-/// Does `x` lie in the polygon's plane, within 10⁻⁹ of its farthest
-/// vertex's distance? Every segment from x to the polygon then runs along
+/// Does `x` lie in the polygon's plane, within rounding (10⁻¹² of the
+/// largest coordinate)? Every segment from x to the polygon then runs along
 /// it, so the kernel (cos θᵧ = 0) vanishes, as sampled pencils find; Lambert's
 /// sum would instead give 1 or 0 by the rounding of which side x lies on,
 /// whichever way its normal faced.
@@ -48,13 +48,13 @@ fn in_plane_of(x: DVec3, polygon: &[DVec3]) -> bool {
     let normal: DVec3 = (polygon.windows(2))
         .map(|e| (e[0] - v0).cross(e[1] - v0))
         .sum();
-    let Some(normal) = normal.try_normalize() else {
+    let Some(normal) = crate::direction::unit(normal) else {
         return true; // no area: nothing to see
     };
-    let farthest = (polygon.iter())
-        .map(|v| (*v - x).length())
-        .fold(0.0, f64::max);
-    normal.dot(v0 - x).abs() <= 1e-9 * farthest
+    let largest = (polygon.iter())
+        .map(|v| v.abs().max_element())
+        .fold(x.abs().max_element(), f64::max);
+    normal.dot(v0 - x).abs() <= 1e-12 * largest
 }
 
 /// The form-factor kernel cos θₓ cos θᵧ / (π r²) between two points with
@@ -122,10 +122,13 @@ mod tests {
             }
         }
         // Off the plane, the closed form holds: nearly all of the
-        // hemisphere facing the square, none of the other.
+        // hemisphere facing the square, none of the other; also 10⁻³ under
+        // a square a million wide.
         let below = DVec3::new(0.0, -1e-6, 0.0);
         assert!(point_to_polygon(below, DVec3::Y, &square) > 0.999_99);
         assert_eq!(point_to_polygon(below, -DVec3::Y, &square), 0.0);
+        let wide = square.map(|v| v * 1e6 + DVec3::new(0.0, 1e-3, 0.0));
+        assert!(point_to_polygon(DVec3::ZERO, DVec3::Y, &wide) > 0.999_99);
     }
 
     #[test]

@@ -148,15 +148,8 @@ fn finite(p: &[f64; 3]) -> Result<DVec3, PencilError> {
 }
 
 fn unit(n: &[f64; 3]) -> Result<DVec3, PencilError> {
-    let v = finite(n)?;
-    // Scaled to its largest component first: the squares of a tiny normal's
-    // components underflow, and its length with them (`normalize` then
-    // returned a vector of length 0.9 or 1.125 for 2e-162 or 2.5e-162).
-    let largest = v.abs().max_element();
-    if largest == 0.0 {
-        return Err(PencilError::Shape("a normal must not be zero".into()));
-    }
-    Ok((v / largest).normalize())
+    crate::direction::unit(finite(n)?)
+        .ok_or_else(|| PencilError::Shape("a normal must not be zero".into()))
 }
 
 /// Validate a convex planar polygon and prepare its fan sampling.
@@ -182,7 +175,9 @@ fn polygon(vertices: Vec<DVec3>) -> Result<Region, PencilError> {
     if !has_area {
         return bad("the polygon has zero area".into());
     }
-    let normal = cross / twice_area;
+    let Some(normal) = crate::direction::unit(cross) else {
+        return bad("the polygon has zero area".into());
+    };
     if vertices
         .iter()
         .any(|v| (*v - v0).dot(normal).abs() > 1e-6 * extent)
