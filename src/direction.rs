@@ -371,7 +371,7 @@ fn unwarp(p: FacePoint) -> DVec3 {
 /// a vector of length 0.9 or 1.125.
 pub fn unit(v: DVec3) -> Option<DVec3> {
     let largest = v.abs().max_element();
-    (largest > 0.0 && largest.is_finite()).then(|| (v / largest).normalize())
+    (v.is_finite() && largest > 0.0).then(|| (v / largest).normalize())
 }
 
 /// A right-handed orthonormal basis (u, v) completing unit `w`.

@@ -34,6 +34,23 @@ fn index_of(scene: &Scene, r: u32, cells: f64) -> Index<FrameColumns> {
     dense.map_columns(|g| FrameColumns::build(EncodingKind::Runs, g))
 }
 
+/// The rectangle [x0, x1] × [z0, z1] at height y + slope · x, as two triangles.
+fn sheet([x0, x1]: [f32; 2], [z0, z1]: [f32; 2], y: f32, slope: f32) -> [[Vec3; 3]; 2] {
+    let at = |x: f32, z: f32| Vec3::new(x, y + slope * x, z);
+    let (a, b, c, d) = (at(x0, z0), at(x1, z0), at(x1, z1), at(x0, z1));
+    [[a, b, c], [a, c, d]]
+}
+
+/// An index of a scene whose only triangle lies far from the pencils.
+fn far_triangle_index() -> Index<FrameColumns> {
+    let scene = scene_of(&[[
+        Vec3::new(50.0, 50.0, 50.0),
+        Vec3::new(51.0, 50.0, 50.0),
+        Vec3::new(50.0, 51.0, 50.0),
+    ]]);
+    index_of(&scene, 4, 64.0)
+}
+
 fn quad(corner: [f64; 3], a: [f64; 3], b: [f64; 3]) -> Shape {
     Shape::Parallelogram {
         corner,
@@ -117,13 +134,7 @@ fn below() -> Shape {
 
 #[test]
 fn an_unoccluded_pencil_is_exactly_visible() {
-    // The scene's only triangle lies far from the pencil.
-    let scene = scene_of(&[[
-        Vec3::new(50.0, 50.0, 50.0),
-        Vec3::new(51.0, 50.0, 50.0),
-        Vec3::new(50.0, 51.0, 50.0),
-    ]]);
-    let index = index_of(&scene, 4, 64.0);
+    let index = far_triangle_index();
     let mut width = 1.0;
     for samples in [8, 64, 1000] {
         let a = answer(&index, &query(below(), light(), samples));
@@ -157,12 +168,7 @@ fn an_unoccluded_pencil_is_exactly_visible() {
 /// error, the closed-form factor.
 #[test]
 fn coarse_rays_decide_an_unoccluded_pencil_without_samples() {
-    let scene = scene_of(&[[
-        Vec3::new(50.0, 50.0, 50.0),
-        Vec3::new(51.0, 50.0, 50.0),
-        Vec3::new(50.0, 51.0, 50.0),
-    ]]);
-    let index = index_of(&scene, 4, 64.0);
+    let index = far_triangle_index();
     let disk = Shape::Disk {
         centre: [0.0, 0.0, -5.0],
         normal: [0.0, 0.0, 1.0],
@@ -238,12 +244,7 @@ fn closed_form_matches_analytic_and_numerical_form_factors() {
 #[test]
 fn area_to_area_form_factor_of_parallel_squares() {
     // Two parallel coaxial unit squares one unit apart: F = 0.19982 (Howell's catalogue, C-11).
-    let scene = scene_of(&[[
-        Vec3::new(50.0, 50.0, 50.0),
-        Vec3::new(51.0, 50.0, 50.0),
-        Vec3::new(50.0, 51.0, 50.0),
-    ]]);
-    let index = index_of(&scene, 4, 64.0);
+    let index = far_triangle_index();
     let from = quad([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
     let to = quad([0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]);
     let ff = answer(&index, &query(from, to, 65_536))
@@ -262,12 +263,7 @@ fn area_to_area_form_factor_of_parallel_squares() {
 /// at most all of it. Exact values: Howell's catalogue, C-11.
 #[test]
 fn coarse_area_form_factors_are_those_samples_find() {
-    let scene = scene_of(&[[
-        Vec3::new(50.0, 50.0, 50.0),
-        Vec3::new(51.0, 50.0, 50.0),
-        Vec3::new(50.0, 51.0, 50.0),
-    ]]);
-    let index = index_of(&scene, 4, 64.0);
+    let index = far_triangle_index();
     for (gap, exact) in [(1.0, 0.199_825), (0.01, 0.980_417)] {
         let from = quad([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
         let to = quad([0.0, 0.0, gap], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]);
@@ -291,12 +287,7 @@ fn coarse_area_form_factors_are_those_samples_find() {
 /// below an ulp of it) is answered as that point, not with NaN.
 #[test]
 fn a_disk_too_small_to_sample_is_its_centre() {
-    let scene = scene_of(&[[
-        Vec3::new(50.0, 50.0, 50.0),
-        Vec3::new(51.0, 50.0, 50.0),
-        Vec3::new(50.0, 51.0, 50.0),
-    ]]);
-    let index = index_of(&scene, 4, 64.0);
+    let index = far_triangle_index();
     for (centre, radius) in [([0.0, 0.0, 5.0], 1e-20), ([3.0, 1000.0, 5.0], 1e-14)] {
         let disk = Shape::Disk {
             centre,
@@ -363,19 +354,7 @@ fn coarse_rays_see_a_wall_and_a_wall_edge() {
 
 #[test]
 fn a_point_on_a_surface_facing_the_light_is_not_self_shadowed() {
-    let ground = [
-        [
-            Vec3::new(-10.0, 0.0, -10.0),
-            Vec3::new(10.0, 0.0, -10.0),
-            Vec3::new(10.0, 0.0, 10.0),
-        ],
-        [
-            Vec3::new(-10.0, 0.0, -10.0),
-            Vec3::new(10.0, 0.0, 10.0),
-            Vec3::new(-10.0, 0.0, 10.0),
-        ],
-    ];
-    let scene = scene_of(&ground);
+    let scene = scene_of(&sheet([-10.0, 10.0], [-10.0, 10.0], 0.0, 0.0));
     let index = index_of(&scene, 8, 128.0);
     let light = quad([-2.0, 6.0, -2.0], [4.0, 0.0, 0.0], [0.0, 0.0, 4.0]);
     for position in [[0.0, 0.0, 0.0], [3.5, 0.0, -2.25], [-6.0, 0.0, 5.0]] {
@@ -403,6 +382,35 @@ fn a_point_on_a_surface_facing_the_light_is_not_self_shadowed() {
         for tolerance in [1.0, 0.5, 0.1, 0.0] {
             let a = coarse_at(&index, &q, tolerance);
             assert_eq!(a.visibility, 1.0, "{position:?} at {tolerance}: {a:?}");
+        }
+    }
+}
+
+/// A pencil from a point on a floor to a patch of a ceiling (level, or
+/// tilted) a few voxels above: both ends' near zones overlap, and each end's
+/// own voxels are left out. When only the first end's were, the ceiling's
+/// blocked: visibility 0.72 (level, 2.3 voxels up, tolerance 0.5) and 0.10
+/// (tilted, tolerance 0.25), both mostly decided by coarse rays.
+#[test]
+fn a_pencil_from_floor_to_ceiling_sees_through() {
+    let point = Shape::Point {
+        position: [0.0, 0.0, 0.0],
+        normal: Some([0.0, 1.0, 0.0]),
+    };
+    for (height, slope) in [(0.5, 0.0), (1.0, 0.5)] {
+        let square = |y, slope| sheet([-10.0, 10.0], [-10.0, 10.0], y, slope);
+        let scene = scene_of(&[square(0.0, 0.0), square(height, slope)].concat());
+        let index = index_of(&scene, 8, 128.0);
+        let (y, k) = (f64::from(height), f64::from(slope));
+        let patch = quad(
+            [-0.3, y - 0.3 * k, -0.3],
+            [0.0, 0.0, 0.6],
+            [0.6, 0.6 * k, 0.0],
+        );
+        let q = query(point.clone(), patch, 256);
+        for tolerance in [3.0, 1.0, 0.5, 0.25] {
+            let a = coarse_at(&index, &q, tolerance);
+            assert_eq!(a.visibility, 1.0, "{height}, {slope} at {tolerance}: {a:?}");
         }
     }
 }
@@ -440,19 +448,7 @@ fn block(min: Vec3, max: Vec3) -> Vec<[Vec3; 3]> {
 /// zone's end, 3.5 voxels from the point, the wall is left out still.)
 #[test]
 fn a_low_light_behind_a_wall_on_the_floor_stays_hidden() {
-    let floor = [
-        [
-            Vec3::new(-10.0, 0.0, -10.0),
-            Vec3::new(60.0, 0.0, -10.0),
-            Vec3::new(60.0, 0.0, 10.0),
-        ],
-        [
-            Vec3::new(-10.0, 0.0, -10.0),
-            Vec3::new(60.0, 0.0, 10.0),
-            Vec3::new(-10.0, 0.0, 10.0),
-        ],
-    ];
-    let mut triangles = floor.to_vec();
+    let mut triangles = sheet([-10.0, 60.0], [-10.0, 10.0], 0.0, 0.0).to_vec();
     triangles.extend(block(Vec3::new(4.0, 0.0, -3.0), Vec3::new(4.5, 2.0, 3.0)));
     let scene = scene_of(&triangles);
     let index = index_of(&scene, 8, 128.0);

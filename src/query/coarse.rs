@@ -261,7 +261,8 @@ impl Pyramid {
     /// [`verdict`](Self::verdict) for a box next to a surface: each column
     /// (i, j) counts as free when its slices in `counted(i, j)` are (the
     /// others belong to the surface); boxes of up to [`NEAR_FINE`] pixels
-    /// read the columns, wider ones are judged as [`verdict`](Self::verdict) does.
+    /// read the columns, wider ones are judged by their blocks, which cannot
+    /// leave the surface out: free or mixed, never blocked.
     pub fn verdict_near<C: Columns>(
         &self,
         columns: &C,

@@ -26,12 +26,15 @@
 //! **Surfaces.** An end on a surface (a point with a normal, a polygon, a
 //! disk) lies in voxels of that surface, which would make every coarse ray
 //! next to it mixed. Within two endpoint tolerances of such an end (coarse
-//! rays are cut where that zone ends), the voxels with no corner more than
-//! the tolerance in front of its tangent plane do not count, and a box wider
+//! rays are cut where that zone ends; where the zones of both ends overlap,
+//! both surfaces are left out), the voxels with no corner more than the
+//! tolerance in front of its tangent plane do not count, and a box wider
 //! than its column reads is then never blocked (its blocks cannot leave
 //! voxels out). The tolerance there is at least a voxel's diagonal, so that
-//! the surface's own voxels do not count: below √3 voxel edges, coarse rays
-//! thus leave more out than segments trim, and the two may differ ([`verdict_near`](crate::query::coarse::Pyramid::verdict_near)): a surface does not
+//! the surface's own voxels do not count. So coarse rays leave out more
+//! than segments trim — everything within the tolerance of the plane over
+//! a zone of 2 · max(tolerance, √3) voxel edges, where segments trim the
+//! tolerance along themselves — and the two may differ there ([`verdict_near`](crate::query::coarse::Pyramid::verdict_near)): a surface does not
 //! shadow its own pencils, as the endpoint tolerance promises for segments.
 //!
 //! **Budgets.** S is the budget's sample count, or a tolerance budget's
@@ -455,16 +458,16 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             if !overlaps(span, open) {
                 continue; // proven free by the parent
             }
-            let plane = match t {
-                [t0, _] if t0 < near => planes[0].as_ref(),
-                [_, t1] if t1 > 1.0 - near => planes[1].as_ref(),
-                _ => None,
-            };
-            let verdict = match plane {
-                Some(plane) => {
-                    pyramid.verdict_near(columns, &ray, window_slices, |i, j| plane.counted(i, j))
-                }
-                None => pyramid.verdict(columns, &ray, window_slices),
+            // The surfaces whose near zone the box lies in (both, where the
+            // zones overlap: then each leaves its own voxels out).
+            let zone = [t[0] < near, t[1] > 1.0 - near];
+            let near_planes = [0, 1].map(|e| planes[e].as_ref().filter(|_| zone[e]));
+            let near_surface = near_planes.iter().any(Option::is_some);
+            let verdict = match near_surface {
+                true => pyramid.verdict_near(columns, &ray, window_slices, |i, j| {
+                    Plane::counted_by_all(&near_planes, i, j)
+                }),
+                false => pyramid.verdict(columns, &ray, window_slices),
             };
             match verdict {
                 Verdict::Blocked => return (Verdict::Blocked, open),
@@ -473,7 +476,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             }
             // Free but for a surface's voxels is not proof enough for the
             // segments of a child or a leaf: they look again.
-            if verdict == Verdict::Mixed || plane.is_some() {
+            if verdict == Verdict::Mixed || near_surface {
                 untested = hull(untested, span);
             }
         }
@@ -554,6 +557,14 @@ impl Surface {
 }
 
 impl Plane {
+    /// The slices of column (i, j) that every one of `planes` counts.
+    fn counted_by_all(planes: &[Option<&Plane>; 2], i: u32, j: u32) -> [i64; 2] {
+        (planes.iter().flatten()).fold([i64::MIN, i64::MAX], |[lo, hi], plane| {
+            let [a, b] = plane.counted(i, j);
+            [lo.max(a), hi.min(b)]
+        })
+    }
+
     /// The slices of column (i, j) whose voxels reach in front of the plane
     /// by more than the margin.
     fn counted(&self, i: u32, j: u32) -> [i64; 2] {

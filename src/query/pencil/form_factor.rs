@@ -42,7 +42,9 @@ pub fn point_to_polygon(x: DVec3, n: DVec3, polygon: &[DVec3]) -> f64 {
 /// largest coordinate)? Every segment from x to the polygon then runs along
 /// it, so the kernel (cos θᵧ = 0) vanishes, as sampled pencils find; Lambert's
 /// sum would instead give 1 or 0 by the rounding of which side x lies on,
-/// whichever way its normal faced.
+/// whichever way its normal faced. (The coordinates are local: a point put
+/// on a light's plane in world coordinates much larger than the scene's
+/// local ones may be off it by more than that, and is answered as off.)
 fn in_plane_of(x: DVec3, polygon: &[DVec3]) -> bool {
     let v0 = polygon[0];
     let normal: DVec3 = (polygon.windows(2))
