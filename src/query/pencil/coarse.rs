@@ -25,17 +25,18 @@
 //!
 //! **Surfaces.** An end on a surface (a point with a normal, a polygon, a
 //! disk) lies in voxels of that surface, which would make every coarse ray
-//! next to it mixed. Within two endpoint tolerances of such an end (coarse
-//! rays are cut where that zone ends; where the zones of both ends overlap,
-//! both surfaces are left out), the voxels with no corner more than the
-//! tolerance in front of its tangent plane do not count, and a box wider
-//! than its column reads is then never blocked (its blocks cannot leave
-//! voxels out). The tolerance there is at least a voxel's diagonal, so that
-//! the surface's own voxels do not count. So coarse rays leave out more
-//! than segments trim — everything within the tolerance of the plane over
-//! a zone of 2 · max(tolerance, √3) voxel edges, where segments trim the
-//! tolerance along themselves — and the two may differ there ([`verdict_near`](crate::query::coarse::Pyramid::verdict_near)): a surface does not
-//! shadow its own pencils, as the endpoint tolerance promises for segments.
+//! next to it mixed, or blocked: a surface would shadow its own pencils.
+//! So within a zone of 2 · max(tolerance, √3) voxel edges of such an end
+//! (coarse rays are cut where it ends; where the zones of both ends
+//! overlap, both surfaces are left out), the voxels with no corner more
+//! than max(tolerance, √3) voxel edges in front of its tangent plane do not
+//! count ([`verdict_near`](crate::query::coarse::Pyramid::verdict_near)), and
+//! a box wider than its column reads is then never blocked (its blocks
+//! cannot leave voxels out). √3 edges, a voxel's diagonal, is as far as the
+//! surface's own voxels reach. Segments trim the tolerance along themselves
+//! instead, so the two may differ: for an occluder hugging the surface
+//! within the zone, and below a tolerance of √3, where segments see their
+//! surface's own voxels.
 //!
 //! **Budgets.** S is the budget's sample count, or a tolerance budget's
 //! maximum: refinement is by the sample budget alone, and a tolerance
@@ -109,8 +110,8 @@ pub const LEAF_SEGMENTS: f64 = 2.0;
 /// Normal 97.5% quantile: the leaves are many strata, not 8 replicates.
 const Z_975: f64 = 1.959_964;
 
-/// Boxes within this many trims of an end on a surface leave out the
-/// surface's own voxels.
+/// Boxes within this many times max(tolerance, [`OWN_VOXEL`]) voxel edges
+/// of an end on a surface leave out the surface's own voxels.
 const NEAR_ZONE: f64 = 2.0;
 
 /// The least margin, in voxel edges, by which the voxels of an end's
