@@ -988,7 +988,6 @@ fn a_scene_without_triangles_is_refused_by_the_writer() {
 #[test]
 fn resealed_mutations_never_panic_on_any_query_path() {
     use qvis::query::pencil::{PencilQuery, approximate_all};
-    use qvis::query::{Hybrid, Mode};
     let dir = tempfile::tempdir().unwrap();
     let scene = sample("thin_walls");
     let reference = qvis::reference::Reference::new(&scene);

@@ -721,15 +721,11 @@ fn answer(pencil: &Pencil, tally: &Tally) -> PencilAnswer {
 /// unoccluded factor between areas by the midpoint rule was off by 33% for
 /// two unit squares one apart, and beyond 1 for squares 0.01 apart.)
 fn form_factors(pencil: &Pencil, tally: &Tally, std_error: f64) -> Option<FormFactors> {
-    let (Some(nx), Some(_)) = (pencil.from.normal(), pencil.to.normal()) else {
-        return None;
-    };
-    let (unoccluded, unoccluded_std_error) = match pencil.from {
-        Region::Point { position, .. } => (
-            form_factor::point_to_polygon(position, nx, &pencil.to.outline()),
-            0.0,
-        ),
-        _ => pencil.unoccluded_by_samples(),
+    // Form factors need both ends' normals.
+    pencil.from.normal().and(pencil.to.normal())?;
+    let (unoccluded, unoccluded_std_error) = match pencil.unoccluded_from_point() {
+        Some(closed) => (closed, 0.0),
+        None => pencil.unoccluded_by_samples(),
     };
     // Where no sub-pencil's centres see each other, the visibility itself.
     let ratio = match tally.kernel > 0.0 {

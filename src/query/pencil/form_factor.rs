@@ -46,17 +46,13 @@ pub fn point_to_polygon(x: DVec3, n: DVec3, polygon: &[DVec3]) -> f64 {
 /// on a light's plane in world coordinates much larger than the scene's
 /// local ones may be off it by more than that, and is answered as off.)
 fn in_plane_of(x: DVec3, polygon: &[DVec3]) -> bool {
-    let v0 = polygon[0];
-    let normal: DVec3 = (polygon.windows(2))
-        .map(|e| (e[0] - v0).cross(e[1] - v0))
-        .sum();
-    let Some(normal) = crate::direction::unit(normal) else {
+    let Some(normal) = crate::direction::unit(super::shape::winding_cross(polygon)) else {
         return true; // no area: nothing to see
     };
     let largest = (polygon.iter())
         .map(|v| v.abs().max_element())
         .fold(x.abs().max_element(), f64::max);
-    normal.dot(v0 - x).abs() <= 1e-12 * largest
+    normal.dot(polygon[0] - x).abs() <= 1e-12 * largest
 }
 
 /// The form-factor kernel cos θₓ cos θᵧ / (π r²) between two points with

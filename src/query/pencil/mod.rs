@@ -537,6 +537,22 @@ impl Pencil {
         }
     }
 
+    /// The unoccluded form factor in closed form, where the pencil leaves a
+    /// point with a normal.
+    fn unoccluded_from_point(&self) -> Option<f64> {
+        match self.from {
+            Region::Point {
+                position,
+                normal: Some(n),
+            } => Some(form_factor::point_to_polygon(
+                position,
+                n,
+                &self.to.outline(),
+            )),
+            _ => None,
+        }
+    }
+
     /// The unoccluded form factor between two areas with normals, and its
     /// standard error, from the kernel alone at the budget's
     /// [`max_segments`](Budget::max_segments) Sobol samples, at most
@@ -559,11 +575,9 @@ impl Pencil {
     }
 
     fn form_factors(&self, sums: &[Sums; REPLICATES as usize]) -> Option<FormFactors> {
-        let (Some(nx), Some(_)) = (self.from.normal(), self.to.normal()) else {
-            return None;
-        };
-        if let Region::Point { position, .. } = self.from {
-            let closed = form_factor::point_to_polygon(position, nx, &self.to.outline());
+        // Form factors need both ends' normals.
+        self.from.normal().and(self.to.normal())?;
+        if let Some(closed) = self.unoccluded_from_point() {
             let ratio = sums.map(|s| {
                 if s.kernel > 0.0 {
                     s.weighted_kernel / s.kernel

@@ -162,20 +162,14 @@ fn polygon(vertices: Vec<DVec3>) -> Result<Region, PencilError> {
         ));
     }
     let v0 = vertices[0];
-    let cross: DVec3 = vertices
-        .windows(2)
-        .map(|e| (e[0] - v0).cross(e[1] - v0))
-        .sum();
+    let cross = winding_cross(&vertices);
     let twice_area = cross.length();
     let extent = vertices
         .iter()
         .map(|v| (*v - v0).length())
         .fold(0.0, f64::max);
     let has_area = twice_area > 1e-12 * extent * extent; // false for NaN too
-    if !has_area {
-        return bad("the polygon has zero area".into());
-    }
-    let Some(normal) = crate::direction::unit(cross) else {
+    let Some(normal) = crate::direction::unit(cross).filter(|_| has_area) else {
         return bad("the polygon has zero area".into());
     };
     if vertices
@@ -209,6 +203,15 @@ fn polygon(vertices: Vec<DVec3>) -> Result<Region, PencilError> {
         area,
         cdf,
     })
+}
+
+/// Twice the vector area of a planar polygon, by its fan from the first
+/// vertex: its direction is the normal its winding gives.
+pub(super) fn winding_cross(vertices: &[DVec3]) -> DVec3 {
+    let v0 = vertices[0];
+    (vertices.windows(2))
+        .map(|e| (e[0] - v0).cross(e[1] - v0))
+        .sum()
 }
 
 /// Does the closed polygon turn once around `normal`? Its turns between
