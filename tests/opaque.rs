@@ -8,14 +8,14 @@ mod common;
 use std::time::Instant;
 
 use common::scenes::{real_models, sample, scene_of};
-use glam::{DVec2, DVec3, Vec3};
+use glam::{BVec3, DVec2, DVec3, Vec3};
 use qvis::frame::Frame;
 use qvis::query::{
     Class, DEFAULT_ENDPOINT_TOLERANCE, Hybrid, Index, LocalSegment, Mode, Proofs, Stretches,
 };
 use qvis::reference::ENDPOINT_TRIM;
 use qvis::scene::Scene;
-use qvis::slice::{Occupancy, OpenEdges, cpu, opaque_slabs, opaque_stretches};
+use qvis::slice::{Occupancy, Topology, cpu, opaque_slabs, opaque_stretches};
 use qvis::workload::uniform_in_box;
 use qvis::{DirectionSet, FrameParams, FrameSizing, Reference, SliceRule};
 use rand::{RngExt, SeedableRng};
@@ -70,13 +70,13 @@ fn voxels(grid: &Occupancy) -> Vec<[u32; 3]> {
 /// opaque voxels seen and the lines tested.
 fn check_lines(scene: &Scene, directions: &[usize], lines: usize, rng: &mut Pcg64) -> [usize; 2] {
     let reference = Reference::new(scene);
-    let edges = OpenEdges::new(scene);
+    let topology = Topology::new(scene);
     let (mut seen, mut tested) = (0, 0);
     for &k in directions {
         let (frame, cone) = frame_of(scene, k);
         let conservative = cpu::slice(scene, &frame);
         for m in [1, 2, 4, 8] {
-            let opaque = opaque_stretches(scene, &edges, &frame, cone, m);
+            let opaque = opaque_stretches(scene, &topology, &frame, cone, m);
             let all = voxels(&opaque);
             for &[i, j, s] in &all {
                 assert!(
@@ -160,7 +160,7 @@ impl Straight {
             slices: 31,
         };
         let frame = Frame::new(&scene, DVec3::Z, params);
-        let grid = opaque_stretches(&scene, &OpenEdges::new(&scene), &frame, cone, m);
+        let grid = opaque_stretches(&scene, &Topology::new(&scene), &frame, cone, m);
         let reach = f64::from(m) * frame.voxel.z * cone.tan() / frame.voxel.x;
         Self {
             scene,
@@ -234,10 +234,55 @@ fn a_quad_facing_the_direction_is_opaque_over_its_interior() {
     assert!(view.grid.count_occupied() <= at_most.len() as u64);
 }
 
+/// The twelve triangles of the box [lo, hi], wound outwards.
+fn closed_box(lo: Vec3, hi: Vec3) -> Vec<[Vec3; 3]> {
+    let corner = |[x, y, z]: [u8; 3]| Vec3::select(BVec3::new(x == 1, y == 1, z == 1), hi, lo);
+    let faces = [
+        [[0, 0, 0], [0, 1, 0], [1, 1, 0], [1, 0, 0]],
+        [[0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]],
+        [[0, 0, 0], [0, 0, 1], [0, 1, 1], [0, 1, 0]],
+        [[1, 0, 0], [1, 1, 0], [1, 1, 1], [1, 0, 1]],
+        [[0, 0, 0], [1, 0, 0], [1, 0, 1], [0, 0, 1]],
+        [[0, 1, 0], [0, 1, 1], [1, 1, 1], [1, 1, 0]],
+    ];
+    faces
+        .iter()
+        .flat_map(|face| {
+            let [a, b, c, d] = face.map(corner);
+            [[a, b, c], [a, c, d]]
+        })
+        .collect()
+}
+
+#[test]
+fn a_closed_box_thinner_than_a_slab_is_proven_by_its_front() {
+    // Both faces in one slab: the whole box's degree there is +1 − 1 = 0,
+    // its front sheet's (the top and the edge-on sides) is 1, with its
+    // outline along the box's rim.
+    let walls = closed_box(Vec3::new(0.0, 0.0, 2.95), Vec3::new(10.0, 10.0, 3.2));
+    let view = Straight::new(&walls);
+    assert_eq!(view.slab(2.95), view.slab(3.2));
+    assert_eq!(
+        Topology::new(&view.scene).open_edges(),
+        3,
+        "the box is closed"
+    );
+    let [inside, _] = view.pixels((0.0, 0.0), (10.0, 10.0), SLACK);
+    assert!(inside.len() > 500, "{} pixels", inside.len());
+    for pixel in &inside {
+        assert!(view.opaque(*pixel, 3.0), "{pixel:?} under the box");
+    }
+    let [_, rim] = view.pixels((0.0, 0.0), (10.0, 10.0), -SLACK);
+    let [at_most, _] = view.pixels((0.0, 0.0), (10.0, 10.0), -SLACK);
+    for pixel in rim.iter().filter(|p| !at_most.contains(p)) {
+        assert!(!view.opaque(*pixel, 3.0), "{pixel:?} on the rim");
+    }
+}
+
 #[test]
 fn a_winding_seam_is_boundary_but_each_side_still_proves() {
     let view = Straight::new(&quad(0.0, 10.0, 0.0, 10.0, 3.1, false));
-    assert_eq!(OpenEdges::new(&view.scene).count(), 4 + 2 + 3);
+    assert_eq!(Topology::new(&view.scene).open_edges(), 4 + 2 + 3);
     let [inside, _] = view.pixels((0.0, 0.0), (10.0, 10.0), SLACK);
     let (a, b) = (view.image(0.0, 0.0), view.image(10.0, 10.0));
     // Does Q grown by `extra` meet the diagonal from a to b?
@@ -286,32 +331,41 @@ fn pixels_near_a_hole_are_not_opaque() {
 }
 
 #[test]
-fn two_sheets_that_only_together_cover_a_pixel_do_not_prove_it() {
+fn a_sheet_proves_what_it_covers_across_another_sheets_edge() {
     // A at z = 3.0 over x ∈ [0, 5.5], B at z = 3.15 over x ∈ [4.5, 10]: one
-    // slab, overlapping in projection, apart in depth.
+    // slab, overlapping in projection, apart in depth. Each sheet is its own
+    // component, so A's edge at x = 5.5 poisons A alone, and B, whose edges
+    // are far, proves the pixels there (and A those along B's edge).
     let mut sheets = quad(0.0, 5.5, 0.0, 10.0, 3.0, true).to_vec();
     sheets.extend(quad(4.5, 10.0, 0.0, 10.0, 3.15, true));
     let view = Straight::new(&sheets);
     assert_eq!(view.slab(3.0), view.slab(3.15));
-    let edges = |extra| {
-        let [_, a] = view.pixels((5.5, 0.0), (5.5, 10.0), extra);
-        let [_, b] = view.pixels((4.5, 0.0), (4.5, 10.0), extra);
-        [a, b].concat()
-    };
-    for pixel in &edges(-SLACK) {
-        assert!(!view.opaque(*pixel, 3.0), "{pixel:?} on an edge");
+    let [inside, _] = view.pixels((0.0, 0.0), (10.0, 10.0), SLACK);
+    let [on_edges, _] = view.pixels((4.5, 0.0), (5.5, 10.0), -SLACK);
+    assert!(inside.len() > 500 && !on_edges.is_empty());
+    for pixel in &inside {
+        assert!(view.opaque(*pixel, 3.0), "{pixel:?} under a sheet");
+    }
+}
+
+#[test]
+fn two_sheets_that_only_together_cover_a_pixel_do_not_prove_it() {
+    // A at z = 3.0 over x ∈ [0, 5], B at z = 3.15 over x ∈ [5, 10]: they
+    // abut in projection, and a tilted line can pass between them at x = 5.
+    let mut sheets = quad(0.0, 5.0, 0.0, 10.0, 3.0, true).to_vec();
+    sheets.extend(quad(5.0, 10.0, 0.0, 10.0, 3.15, true));
+    let view = Straight::new(&sheets);
+    assert_eq!(view.slab(3.0), view.slab(3.15));
+    let [_, seam] = view.pixels((5.0, 0.0), (5.0, 10.0), -SLACK);
+    for pixel in &seam {
+        assert!(!view.opaque(*pixel, 3.0), "{pixel:?} on the seam");
     }
     let [inside, _] = view.pixels((0.0, 0.0), (10.0, 10.0), SLACK);
-    let [overlap, _] = view.pixels((4.5, 0.0), (5.5, 10.0), SLACK);
-    assert!(overlap.iter().all(|&p| view.opaque(p, 3.0)) && !overlap.is_empty());
-    let near_edges = edges(SLACK);
-    let clear: Vec<_> = inside.iter().filter(|p| !near_edges.contains(p)).collect();
-    assert!(clear.len() > 400);
+    let [_, near_seam] = view.pixels((5.0, 0.0), (5.0, 10.0), SLACK);
+    let clear: Vec<_> = inside.iter().filter(|p| !near_seam.contains(p)).collect();
+    assert!(clear.len() > 400 && !seam.is_empty());
     for &&pixel in &clear {
-        assert!(
-            view.opaque(pixel, 3.0),
-            "{pixel:?} under one or both sheets"
-        );
+        assert!(view.opaque(pixel, 3.0), "{pixel:?} under one sheet");
     }
 }
 
@@ -415,14 +469,14 @@ fn opaque_share_and_time() {
     let set = DirectionSet::new(13).unwrap();
     for (name, scene) in scenes {
         let start = Instant::now();
-        let edges = OpenEdges::new(&scene);
+        let topology = Topology::new(&scene);
         let edge_time = start.elapsed();
         let (mut opaque, mut occupied, mut time, mut slicing) = (0, 0, 0.0, 0.0);
         let directions: Vec<usize> = (0..set.len()).step_by(25).collect();
         for &k in &directions {
             let frame = Frame::sized(&scene, set.direction(k), FrameSizing::default_for(&scene));
             let start = Instant::now();
-            let grid = opaque_slabs(&scene, &edges, &frame, set.worst_angle());
+            let grid = opaque_slabs(&scene, &topology, &frame, set.worst_angle());
             time += start.elapsed().as_secs_f64();
             opaque += grid.count_occupied();
             let start = Instant::now();
@@ -430,9 +484,10 @@ fn opaque_share_and_time() {
             slicing += start.elapsed().as_secs_f64();
         }
         println!(
-            "{name}: {} triangles, {} open edges ({edge_time:.2?}); {} frames: opaque {opaque} of {occupied} conservative ({:.1} %), {:.0} ms per frame (conservative slicing: {:.0} ms)",
+            "{name}: {} triangles, {} open edges, {} components ({edge_time:.2?}); {} frames: opaque {opaque} of {occupied} conservative ({:.1} %), {:.0} ms per frame (conservative slicing: {:.0} ms)",
             scene.triangles.len(),
-            edges.count(),
+            topology.open_edges(),
+            topology.components(),
             directions.len(),
             100.0 * opaque as f64 / occupied as f64,
             1e3 * time / directions.len() as f64,
@@ -470,12 +525,12 @@ fn stretch_layers_prove_segments() {
         let cone = set.worst_angle();
         let sizing = FrameSizing::default_for(&scene);
         let mut index = Index::build_with(&scene, set, sizing, SliceRule::Conservative);
-        let edges = OpenEdges::new(&scene);
+        let topology = Topology::new(&scene);
         let mut layers = Vec::new();
         for &m in &depths {
             let start = Instant::now();
             let grids: Vec<Occupancy> = (index.frames.iter())
-                .map(|f| opaque_stretches(&scene, &edges, f, cone, m))
+                .map(|f| opaque_stretches(&scene, &topology, f, cone, m))
                 .collect();
             let per_frame = start.elapsed().as_secs_f64() / index.frames.len() as f64;
             let voxels: u64 = grids.iter().map(Occupancy::count_occupied).sum();

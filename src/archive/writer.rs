@@ -98,11 +98,11 @@ pub fn build_with(
         sizing,
     )))?;
     let (mut slicing, mut encoding) = (Duration::ZERO, Duration::ZERO);
-    let edges = params.proofs.then(|| opaque::OpenEdges::new(scene));
+    let topology = params.proofs.then(|| opaque::Topology::new(scene));
     let batch = 2 * rayon::current_num_threads();
     for first in (0..directions.len()).step_by(batch) {
         let last = (first + batch).min(directions.len());
-        let proofs = edges.as_ref();
+        let proofs = topology.as_ref();
         let encoded = encode_batch(
             scene,
             &directions,
@@ -212,7 +212,7 @@ fn encode_batch(
     range: std::ops::Range<usize>,
     sizing: FrameSizing,
     params: &BuildParams,
-    edges: Option<&opaque::OpenEdges>,
+    topology: Option<&opaque::Topology>,
     slicer: &Slicer,
 ) -> Result<Vec<Encoded>, crate::slice::SliceError> {
     let start = Instant::now();
@@ -220,7 +220,7 @@ fn encode_batch(
         .map(|k| Frame::sized(scene, directions.direction(k), sizing))
         .collect();
     let grids = slicer.slice_frames(scene, &frames, params.slicing)?;
-    let conservative = match edges.is_some() && params.slicing != SliceRule::Conservative {
+    let conservative = match topology.is_some() && params.slicing != SliceRule::Conservative {
         true => Some(slicer.slice_frames(scene, &frames, SliceRule::Conservative)?),
         false => None,
     };
@@ -242,9 +242,9 @@ fn encode_batch(
             if let Some(grid) = conservative {
                 proofs.push((LAYER_CONSERVATIVE, 0, encode(&grid)));
             }
-            if let Some(edges) = edges {
+            if let Some(topology) = topology {
                 for m in STRETCH_SLABS {
-                    let stretches = opaque::opaque_stretches(scene, edges, &frame, cone, m);
+                    let stretches = opaque::opaque_stretches(scene, topology, &frame, cone, m);
                     proofs.push((LAYER_OPAQUE, m, encode(&stretches)));
                 }
             }

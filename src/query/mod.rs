@@ -269,7 +269,7 @@ impl Index<Occupancy> {
         rule: SliceRule,
     ) -> Self {
         let mut index = Self::build_with(scene, directions, sizing, rule);
-        let edges = opaque::OpenEdges::new(scene);
+        let topology = opaque::Topology::new(scene);
         let cone = index.directions.worst_angle();
         let frames = &index.frames;
         index.proofs = Some(Proofs {
@@ -285,7 +285,7 @@ impl Index<Occupancy> {
                     slabs: m,
                     frames: frames
                         .iter()
-                        .map(|f| opaque::opaque_stretches(scene, &edges, f, cone, m))
+                        .map(|f| opaque::opaque_stretches(scene, &topology, f, cone, m))
                         .collect(),
                 })
                 .collect(),

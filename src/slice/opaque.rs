@@ -43,11 +43,27 @@
 //! is, meets a triangle inside the stretch. Folds, holes, overlapping sheets
 //! and clipped triangles need no case: they are in the degree or in ∂S.
 //!
+//! *One sheet at a time.* Any set of triangles may stand for S: a line that
+//! meets a triangle of the set meets the scene. Take a *sheet*: the
+//! triangles of one component (connected through shared edges, vertices
+//! matched as above) that face one way along w (projected area ≥ 0, or
+//! < 0). Its boundary is its edges whose copies within the sheet do not
+//! cancel — the component's open edges and its outline against the other
+//! facing — plus its sections; and its degree never cancels, since every
+//! layer of it over a point counts the same sign. A stretch is opaque when
+//! some sheet proves it alone. So a closed or two-sided wall thinner than
+//! the stretch is proven by its front (the whole wall's degree there is 0),
+//! and a curtain's or a statue's open edge in front of a wall no longer
+//! hides the wall's proof. (A surface that folds over Q, proven whole but
+//! not by either facing, is rare: proving both ways adds 0.1% of Sponza's
+//! occluded segments at twice the work, `stretch_layers_prove_segments`.)
+//!
 //! What this does not prove: a wall whose depth over Q spans more than the
 //! stretch (its sections by the end planes cross Q), a surface lying on an
 //! end plane (its section is all of it), and lines grazing an open edge or
-//! a winding seam (a mesh stitched from separately wound parts keeps its
-//! seams as boundary). Q grows with m, and so does a wall's depth span over
+//! a winding seam or an outline of the sheet (a mesh stitched from
+//! separately wound parts keeps its seams as boundary), or passing between
+//! sheets that only together cover Q. Q grows with m, and so does a wall's depth span over
 //! it: a plane tilted by β from the image plane spans
 //! c · tan β · (pixel / slice) · (1 + 2r) slices over Q, c ∈ [1, √2] by its
 //! azimuth, which stays below m − 1 for m large enough exactly when
@@ -66,9 +82,9 @@
 //! computed area is off by less than 6ε · side(Q) (the boundary moved by ε,
 //! plus the shoelace's rounding, which is far smaller), so the sum over at
 //! most one piece per triangle and slab is within 6mNε of k · area(Q) for N
-//! triangles (the sums themselves, per slab and then as prefix differences
-//! along the column, add less than planes · N · 2⁻⁵³: one triangle's pieces
-//! project to disjoint parts of Q). A frame where 24mNε ≥ 1 (beyond 10⁷ / m
+//! triangles of the sheet, at most the scene's (the sums themselves, per
+//! slab and then over the stretch's m slabs, add less than planes · N · 2⁻⁵³:
+//! one triangle's pieces project to disjoint parts of Q). A frame where 24mNε ≥ 1 (beyond 10⁷ / m
 //! triangles in the largest grids) is left all transparent; otherwise the
 //! nearest integer is k. A residual beyond 2⁻²⁰ is refused as well: the
 //! argument rules it out, and it costs nothing.
@@ -76,16 +92,18 @@
 //! # Work
 //!
 //! Like the conservative slicer, each rayon task owns a band of rows, with
-//! the triangles whose rows, grown by the reach, meet it. It poisons first,
-//! for every triangle of the band, then adds areas only to the slabs that
-//! some live stretch holds: the work is proportional to the (triangle,
-//! slab, pixel) triples touched, less those already given up.
+//! the triangles whose rows, grown by the reach, meet it, and takes them
+//! sheet by sheet. It poisons first, for every triangle of the sheet, then
+//! adds areas only to the slabs that some live stretch holds, sets the bits
+//! the sheet proves and clears only the columns and depths it reached: the work is proportional to the (triangle, slab,
+//! pixel) triples touched, less those already given up.
 //!
 //! [`cpu::tolerance`]: super::cpu::tolerance
 
 use std::ops::RangeInclusive;
 
 use glam::{DVec3, Vec3};
+use petgraph::unionfind::UnionFind;
 use rayon::prelude::*;
 
 use super::Occupancy;
@@ -101,20 +119,37 @@ type Piece = Polygon<12>;
 /// Largest |degree − k| accepted (module doc, "Rounding").
 const RESIDUAL: f64 = 1.0 / 1_048_576.0;
 
-/// For each triangle, which of its edges are *open*: their directed copies
-/// over the whole scene (vertices matched by f32 bits, −0 as +0) do not
-/// cancel. Built once per scene, shared by all its frames.
-pub struct OpenEdges {
-    /// Bit k of triangle t: its edge from vertex k to vertex k + 1 (mod 3).
+/// What the degree argument needs of the scene's meshes, built once per
+/// scene and shared by all its frames: the copies of each edge (vertices
+/// matched by f32 bits, −0 as +0) and the components they connect.
+pub struct Topology {
+    /// The scene's directed edges, 2 · (3t + k) + reversed for the edge of
+    /// triangle t from vertex k to k + 1 (mod 3), sorted so that the copies
+    /// of one edge are adjacent.
+    edges: Vec<u64>,
+    /// Where each run of copies of one edge ends in `edges`.
+    ends: Vec<usize>,
+    /// A label per triangle, shared by exactly the triangles connected to it
+    /// through shared edges.
+    component: Vec<u32>,
+}
+
+/// The chains a frame proves one at a time (module doc, "One sheet at a
+/// time"): each triangle's sheet, and which of its edges are open in it.
+struct Sheets {
+    /// Component and facing, one label per sheet.
+    label: Vec<u64>,
+    /// Bit k of triangle t: its edge from vertex k to k + 1 is open in its
+    /// sheet (the copies there do not cancel).
     open: Vec<u8>,
 }
 
-impl OpenEdges {
-    /// The open edges of the scene's triangles (a parallel sort of the 3N
-    /// directed edges).
+impl Topology {
+    /// The edges and components of the scene's triangles (a parallel sort
+    /// of the 3N directed edges).
     pub fn new(scene: &Scene) -> Self {
         let key = |p: Vec3| (p + Vec3::ZERO).to_array().map(f32::to_bits);
-        let mut edges: Vec<([u32; 3], [u32; 3], u64)> = scene
+        let mut keyed: Vec<([u32; 3], [u32; 3], u64)> = scene
             .triangles
             .par_iter()
             .enumerate()
@@ -126,30 +161,85 @@ impl OpenEdges {
                 })
             })
             .collect();
-        edges.par_sort_unstable_by_key(|&(a, b, _)| (a, b));
-        let mut open = vec![0u8; scene.triangles.len()];
-        for group in edges.chunk_by(|x, y| (x.0, x.1) == (y.0, y.1)) {
-            let net: i64 = group.iter().map(|e| 1 - 2 * (e.2 & 1) as i64).sum();
-            if net != 0 {
-                for e in group {
-                    let edge = (e.2 >> 1) as usize;
-                    open[edge / 3] |= 1 << (edge % 3);
-                }
+        keyed.par_sort_unstable_by_key(|&(a, b, _)| (a, b));
+        let mut components = UnionFind::<u32>::new(scene.triangles.len());
+        let mut ends = Vec::new();
+        for copies in keyed.chunk_by(|x, y| (x.0, x.1) == (y.0, y.1)) {
+            for e in &copies[1..] {
+                components.union(triangle_of(copies[0].2), triangle_of(e.2));
             }
+            ends.push(ends.last().unwrap_or(&0) + copies.len());
         }
-        Self { open }
+        Self {
+            edges: keyed.into_iter().map(|e| e.2).collect(),
+            ends,
+            component: components.into_labeling(),
+        }
     }
 
-    /// Number of open triangle edges.
-    pub fn count(&self) -> usize {
-        self.open.iter().map(|b| b.count_ones() as usize).sum()
+    /// Number of open triangle edges: those whose copies do not cancel.
+    pub fn open_edges(&self) -> usize {
+        let open = self.open_in(|t| self.component[t].into());
+        open.iter().map(|b| b.count_ones() as usize).sum()
     }
+
+    /// Number of connected components.
+    pub fn components(&self) -> usize {
+        let mut labels = self.component.clone();
+        labels.sort_unstable();
+        labels.dedup();
+        labels.len()
+    }
+
+    /// The sheets of triangles in voxel coordinates: each component's
+    /// triangles facing one way along the frame's w (projected area ≥ 0,
+    /// or < 0).
+    fn sheets(&self, tris: &[[DVec3; 3]]) -> Sheets {
+        let label: Vec<u64> = (tris.par_iter().zip(&self.component))
+            .map(|(tri, &c)| u64::from(c) << 1 | u64::from(projected_area(tri) < 0.0))
+            .collect();
+        let open = self.open_in(|t| label[t]);
+        Sheets { label, open }
+    }
+
+    /// For each triangle, the edges whose copies among the triangles of its
+    /// label do not cancel.
+    fn open_in(&self, label: impl Fn(usize) -> u64) -> Vec<u8> {
+        let mut open = vec![0u8; self.component.len()];
+        let mut copies = Vec::new();
+        let mut start = 0;
+        for &end in &self.ends {
+            copies.clear();
+            copies.extend(
+                self.edges[start..end]
+                    .iter()
+                    .map(|&e| (label(triangle_of(e) as usize), e)),
+            );
+            copies.sort_unstable();
+            for same in copies.chunk_by(|a, b| a.0 == b.0) {
+                let net: i64 = same.iter().map(|&(_, e)| 1 - 2 * (e & 1) as i64).sum();
+                if net != 0 {
+                    for &(_, e) in same {
+                        let edge = (e >> 1) as usize;
+                        open[edge / 3] |= 1 << (edge % 3);
+                    }
+                }
+            }
+            start = end;
+        }
+        open
+    }
+}
+
+/// The triangle of a directed edge of [`Topology::edges`].
+fn triangle_of(edge: u64) -> u32 {
+    ((edge >> 1) / 3) as u32
 }
 
 /// The opaque slabs of `frame` for lines within `cone` radians of its
 /// direction: [`opaque_stretches`] one slice deep.
-pub fn opaque_slabs(scene: &Scene, edges: &OpenEdges, frame: &Frame, cone: f64) -> Occupancy {
-    opaque_stretches(scene, edges, frame, cone, 1)
+pub fn opaque_slabs(scene: &Scene, topology: &Topology, frame: &Frame, cone: f64) -> Occupancy {
+    opaque_stretches(scene, topology, frame, cone, 1)
 }
 
 /// The opaque stretches of `m` slices of `frame` for lines within `cone`
@@ -159,7 +249,7 @@ pub fn opaque_slabs(scene: &Scene, edges: &OpenEdges, frame: &Frame, cone: f64) 
 /// m = 0 and m beyond the frame's slices prove nothing.
 pub fn opaque_stretches(
     scene: &Scene,
-    edges: &OpenEdges,
+    topology: &Topology,
     frame: &Frame,
     cone: f64,
     m: u32,
@@ -177,25 +267,31 @@ pub fn opaque_stretches(
         .par_iter()
         .map(|tri| tri.map(|p| frame.to_voxel(p.as_dvec3())))
         .collect();
+    let sheets = topology.sheets(&tris);
     let bins = bin_by_band(&tris, frame, reach);
     let words_per_column = grid.words_per_column();
     let band_words = BAND_ROWS * frame.nu as usize * words_per_column;
     grid.words
         .par_chunks_mut(band_words)
-        .zip(bins.par_iter())
+        .zip(bins.into_par_iter())
         .enumerate()
-        .for_each(|(band, (words, bin))| {
+        .for_each(|(band, (words, mut bin))| {
             let rows = (words.len() / (frame.nu as usize * words_per_column)) as u32;
             let first_row = (band * BAND_ROWS) as u32;
             let mut degrees = Degrees::new(frame, first_row, rows, reach, m);
-            for &t in bin {
-                degrees.poison_triangle(&tris[t as usize], edges.open[t as usize]);
+            let sheet = |t: &u32| sheets.label[*t as usize];
+            bin.sort_unstable_by_key(|t| (sheet(t), *t));
+            for triangles in bin.chunk_by(|a, b| sheet(a) == sheet(b)) {
+                for &t in triangles {
+                    degrees.poison_triangle(&tris[t as usize], sheets.open[t as usize]);
+                }
+                degrees.settle();
+                for &t in triangles {
+                    degrees.add(&tris[t as usize]);
+                }
+                degrees.write(words, words_per_column);
+                degrees.clear();
             }
-            degrees.settle();
-            for &t in bin {
-                degrees.add(&tris[t as usize]);
-            }
-            degrees.write(words, words_per_column);
         });
     grid
 }
@@ -268,8 +364,9 @@ impl Band {
     }
 }
 
-/// Per voxel of a band: ∫_Q degree over each slab, and which stretches a
-/// boundary piece may meet.
+/// Per voxel of a band, for one sheet at a time: ∫_Q degree over each
+/// slab, and which stretches a boundary piece may meet. Only the columns and
+/// depths the sheet reaches are read and cleared.
 struct Degrees<'a> {
     frame: &'a Frame,
     band: Band,
@@ -284,6 +381,12 @@ struct Degrees<'a> {
     /// Slab k of column c: every stretch holding it is poisoned, so its
     /// area is never read (and not computed).
     dead: Vec<bool>,
+    /// The columns the sheet has reached, each once.
+    touched: Vec<usize>,
+    reached: Vec<bool>,
+    /// Slabs and stretches the sheet may have written: `None` before
+    /// its first triangle.
+    depths: Option<RangeInclusive<usize>>,
 }
 
 impl<'a> Degrees<'a> {
@@ -293,7 +396,8 @@ impl<'a> Degrees<'a> {
             rows,
             nu: frame.nu,
         };
-        let voxels = rows as usize * frame.nu as usize * frame.slices as usize;
+        let columns = rows as usize * frame.nu as usize;
+        let voxels = columns * frame.slices as usize;
         Self {
             frame,
             band,
@@ -302,6 +406,9 @@ impl<'a> Degrees<'a> {
             area: vec![0.0; voxels],
             poisoned: vec![false; voxels],
             dead: vec![false; voxels],
+            touched: Vec::new(),
+            reached: vec![false; columns],
+            depths: None,
         }
     }
 
@@ -311,8 +418,12 @@ impl<'a> Degrees<'a> {
     fn poison_triangle(&mut self, tri: &[DVec3; 3], open: u8) {
         let eps = tolerance(tri, self.frame);
         let whole = Piece::from_points(tri);
-        self.poison_sections(&whole, eps);
         let (s_lo, s_hi) = whole.cell_range(2, self.frame.slices, eps);
+        if s_lo > s_hi {
+            return;
+        }
+        self.widen_depths(s_lo as usize, s_hi as usize);
+        self.poison_sections(&whole, eps);
         let top = self.frame.slices - self.m;
         for k in (0..3).filter(|k| open >> k & 1 == 1) {
             let edge = Piece::from_points(&[tri[k], tri[(k + 1) % 3]]);
@@ -322,6 +433,18 @@ impl<'a> Degrees<'a> {
                 self.poison(&edge.clip_cell(2, f64::from(s), eps), stretches, eps);
             }
         }
+    }
+
+    /// Grow the depths written to hold a triangle over slabs
+    /// [s_lo, s_hi]: its areas there, the stretches [s_lo − m, s_hi + 1]
+    /// its sections and open edges poison.
+    fn widen_depths(&mut self, s_lo: usize, s_hi: usize) {
+        let lo = s_lo.saturating_sub(self.m as usize);
+        let hi = (s_hi + 1).min(self.frame.slices as usize - 1);
+        self.depths = Some(match self.depths.take() {
+            Some(d) => (*d.start()).min(lo)..=(*d.end()).max(hi),
+            None => lo..=hi,
+        });
     }
 
     /// Poison the stretches that end on each plane near which the triangle
@@ -355,32 +478,30 @@ impl<'a> Degrees<'a> {
     fn poison(&mut self, poly: &Piece, stretches: RangeInclusive<u32>, eps: f64) {
         let slices = self.frame.slices as usize;
         let (s1, s2) = (*stretches.start() as usize, *stretches.end() as usize);
-        let poisoned = &mut self.poisoned;
+        let (poisoned, touched, reached) =
+            (&mut self.poisoned, &mut self.touched, &mut self.reached);
         self.band.cells(poly, self.reach + eps, |c, cell| {
             let range = &mut poisoned[c * slices + s1..=c * slices + s2];
             if !range.iter().all(|&p| p) && cell.piece().is_some() {
                 range.fill(true);
+                reach_column(touched, reached, c);
             }
         });
     }
 
-    /// Mark the dead slabs, once every boundary piece is in.
+    /// Mark the dead slabs, once every boundary piece of the sheet is in.
     fn settle(&mut self) {
+        let Some(depths) = self.depths.clone() else {
+            return;
+        };
         let (slices, m) = (self.frame.slices as usize, self.m as usize);
-        // The first live stretch at or after each s (slices: none).
-        let mut live_from = vec![slices; slices + 1];
-        let columns = self.poisoned.chunks_exact(slices);
-        for (poisoned, dead) in columns.zip(self.dead.chunks_exact_mut(slices)) {
-            let mut next_live = slices;
-            for s in (0..=slices - m).rev() {
-                if !poisoned[s] {
-                    next_live = s;
-                }
-                live_from[s] = next_live;
-            }
-            for (k, dead) in dead.iter_mut().enumerate() {
-                let (first, last) = ((k + 1).saturating_sub(m), k.min(slices - m));
-                *dead = live_from[first] > last;
+        let top = slices - m;
+        for &c in &self.touched {
+            let poisoned = &self.poisoned[c * slices..(c + 1) * slices];
+            let dead = &mut self.dead[c * slices..(c + 1) * slices];
+            for k in depths.clone() {
+                let (first, last) = ((k + 1).saturating_sub(m), k.min(top));
+                dead[k] = poisoned[first..=last].iter().all(|&p| p);
             }
         }
     }
@@ -395,34 +516,34 @@ impl<'a> Degrees<'a> {
         for s in s_lo..=s_hi {
             let piece = whole.clip_cell(2, s as f64, 0.0);
             let (area, dead) = (&mut self.area, &self.dead);
+            let (touched, reached) = (&mut self.touched, &mut self.reached);
             self.band.cells(&piece, self.reach, |c, cell| {
                 let at = c * slices + s as usize;
                 if !dead[at]
                     && let Some(cell) = cell.piece()
                 {
                     area[at] += signed_area(&cell);
+                    reach_column(touched, reached, c);
                 }
             });
         }
     }
 
-    /// Set the bits of the band's opaque voxels: a live stretch whose
-    /// degree is a non-zero integer.
+    /// Set the bits of the band's voxels that the sheet proves opaque:
+    /// a live stretch whose degree is a non-zero integer.
     fn write(&self, words: &mut [u64], words_per_column: usize) {
+        let Some(depths) = self.depths.clone() else {
+            return;
+        };
         let side = 1.0 + 2.0 * self.reach;
         let (slices, m) = (self.frame.slices as usize, self.m as usize);
-        let mut prefix = vec![0.0; slices + 1];
-        let columns = self
-            .area
-            .chunks_exact(slices)
-            .zip(self.poisoned.chunks_exact(slices));
-        for (c, (area, poisoned)) in columns.enumerate() {
-            for k in 0..slices {
-                prefix[k + 1] = prefix[k] + area[k];
-            }
+        let stretches = *depths.start()..=(*depths.end()).min(slices - m);
+        for &c in &self.touched {
+            let area = &self.area[c * slices..(c + 1) * slices];
+            let poisoned = &self.poisoned[c * slices..(c + 1) * slices];
             let bits = &mut words[c * words_per_column..(c + 1) * words_per_column];
-            for s in (0..=slices - m).filter(|&s| !poisoned[s]) {
-                let degree = (prefix[s + m] - prefix[s]) / (side * side);
+            for s in stretches.clone().filter(|&s| !poisoned[s]) {
+                let degree = area[s..s + m].iter().sum::<f64>() / (side * side);
                 let k = degree.round();
                 if k != 0.0 && (degree - k).abs() <= RESIDUAL {
                     bits[s / 64] |= 1 << (s % 64);
@@ -430,6 +551,34 @@ impl<'a> Degrees<'a> {
             }
         }
     }
+
+    /// Forget the sheet: zero what it wrote, ready for the next.
+    fn clear(&mut self) {
+        let Some(depths) = self.depths.take() else {
+            return;
+        };
+        let slices = self.frame.slices as usize;
+        for c in self.touched.drain(..) {
+            let at = c * slices + *depths.start()..=c * slices + *depths.end();
+            self.area[at.clone()].fill(0.0);
+            self.poisoned[at.clone()].fill(false);
+            self.dead[at].fill(false);
+            self.reached[c] = false;
+        }
+    }
+}
+
+/// Note column `c` as reached by the sheet, once.
+fn reach_column(touched: &mut Vec<usize>, reached: &mut [bool], c: usize) {
+    if !reached[c] {
+        reached[c] = true;
+        touched.push(c);
+    }
+}
+
+/// Twice the signed area of a triangle's projection on the image plane.
+fn projected_area([a, b, c]: &[DVec3; 3]) -> f64 {
+    (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x)
 }
 
 /// Signed area of the polygon's projection on the image plane, taken
