@@ -84,7 +84,7 @@ pub struct Proofs<C> {
 /// The lengths m (in slabs) of the opaque-stretch layers an archive stores:
 /// a wall tilted from a frame's image plane spans more than one slab over a
 /// pixel, so only a longer stretch proves it.
-pub const STRETCH_SLABS: [u32; 2] = [1, 4];
+pub const STRETCH_SLABS: [u32; 3] = [1, 4, 16];
 
 /// One opaque-stretch layer: voxel (i, j, s) says that every line within
 /// the cone spanning depths [s, s + m] and crossing pixel (i, j) at some
