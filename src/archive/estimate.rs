@@ -20,6 +20,7 @@ use glam::DVec3;
 use super::BuildParams;
 use crate::direction::DirectionSet;
 use crate::frame::{Frame, FrameParams, FrameSizing, MAX_RESOLUTION, MAX_SLICES};
+use crate::query::STRETCH_SLABS;
 use crate::scene::Scene;
 
 /// Directions whose slicing work is counted; the rest are extrapolated.
@@ -40,19 +41,22 @@ const SECONDS_PER_SET_WORD: f64 = 5e-9;
 const SECONDS_PER_GRID_WORD: f64 = 80e-9;
 
 /// With proof layers, the build's CPU time over the columns' alone: the
-/// conservative pass (for a sampled rule) and the opaque stretches of 1 and
-/// 4 slabs, whose clipping per (triangle, slab, pixel) dominates. Measured
-/// on the defaults, CPU seconds with proofs over the estimate without: fern
-/// 95 / 4, breakfast room 433 / 28, Sponza 935 / 33 (README, "Modes on the
-/// real scenes"); 30 keeps the guard an overestimate on all three (Sponza:
-/// 990 against 935).
-const PROOFS_COST_FACTOR: f64 = 30.0;
+/// conservative pass (for a sampled rule) and the opaque stretches
+/// ([`STRETCH_SLABS`]), proven sheet by sheet, whose clipping per
+/// (triangle, slab, pixel) dominates. Measured on the defaults with the
+/// layers {1, 4, 16}, CPU seconds with proofs over the estimate without:
+/// breakfast room 1,479 / 28 (beside a test run), Sponza 1,165 / 33 (README,
+/// "Modes on the real scenes"); 60 keeps the guard an overestimate on both.
+const PROOFS_COST_FACTOR: f64 = 60.0;
 
 /// Bytes per triangle: the scene's f32 copy, the loader's f64 world copy
 /// (freed before slicing, but its peak counts), and per frame in flight the
-/// slicer's f64 voxel copy and its row bins.
+/// slicer's f64 voxel copy and its row bins; with proofs, the scene's
+/// topology (edge copies, their runs, components) and each frame's sheets.
 const SCENE_BYTES_PER_TRIANGLE: f64 = 36.0 + 72.0;
 const FRAME_BYTES_PER_TRIANGLE: f64 = 72.0 + 8.0;
+const TOPOLOGY_BYTES_PER_TRIANGLE: f64 = 24.0 + 24.0 + 4.0;
+const SHEETS_BYTES_PER_TRIANGLE: f64 = 8.0 + 1.0;
 
 /// A build's estimated cost.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -114,10 +118,17 @@ pub fn estimate(scene: &Scene, params: &BuildParams, threads: usize) -> Option<B
     let in_flight = (2 * threads.max(1)).min(count) as f64;
     let grid_bytes = largest_grid_words(scene, sizing) * 8.0;
     // A grid, and an encoding no larger than it, per direction in flight;
-    // with proofs, a conservative grid and two stretch grids beside them.
-    let grids = if params.proofs { 5.0 } else { 2.0 };
-    let peak = triangles * SCENE_BYTES_PER_TRIANGLE
-        + in_flight * (grids * grid_bytes + triangles * FRAME_BYTES_PER_TRIANGLE);
+    // with proofs, a conservative grid and a stretch grid per layer beside
+    // them.
+    let (grids, scene_bytes, frame_bytes) = match params.proofs {
+        true => (
+            3.0 + STRETCH_SLABS.len() as f64,
+            SCENE_BYTES_PER_TRIANGLE + TOPOLOGY_BYTES_PER_TRIANGLE,
+            FRAME_BYTES_PER_TRIANGLE + SHEETS_BYTES_PER_TRIANGLE,
+        ),
+        false => (2.0, SCENE_BYTES_PER_TRIANGLE, FRAME_BYTES_PER_TRIANGLE),
+    };
+    let peak = triangles * scene_bytes + in_flight * (grids * grid_bytes + triangles * frame_bytes);
     Some(BuildEstimate {
         peak_memory_bytes: saturate(peak),
         cpu_seconds,

@@ -47,10 +47,12 @@
 //! meets a triangle of the set meets the scene. Take a *sheet*: the
 //! triangles of one component (connected through shared edges, vertices
 //! matched as above) that face one way along w (projected area ≥ 0, or
-//! < 0). Its boundary is its edges whose copies within the sheet do not
-//! cancel — the component's open edges and its outline against the other
-//! facing — plus its sections; and its degree never cancels, since every
-//! layer of it over a point counts the same sign. A stretch is opaque when
+//! < 0, as computed: any split is a valid choice of S). Its boundary is its
+//! edges whose copies within the sheet do not cancel — mostly the
+//! component's open edges and its outline against the other facing — plus
+//! its sections; and its degree does not cancel, since every layer of it
+//! over a point counts the same sign (up to the rounding of that sign for
+//! triangles seen nearly edge-on, which costs proofs, not soundness). A stretch is opaque when
 //! some sheet proves it alone. So a closed or two-sided wall thinner than
 //! the stretch is proven by its front (the whole wall's degree there is 0),
 //! and a curtain's or a statue's open edge in front of a wall no longer
@@ -95,8 +97,11 @@
 //! the triangles whose rows, grown by the reach, meet it, and takes them
 //! sheet by sheet. It poisons first, for every triangle of the sheet, then
 //! adds areas only to the slabs that some live stretch holds, sets the bits
-//! the sheet proves and clears only the columns and depths it reached: the work is proportional to the (triangle, slab,
-//! pixel) triples touched, less those already given up.
+//! the sheet proves and clears what it wrote. Each column keeps the depths
+//! a sheet wrote there, and settling, reading and clearing visit only
+//! those (plus m − 1 slabs): the work is proportional to the (triangle,
+//! slab, pixel) triples touched and the columns' written depths, less the
+//! slabs already given up.
 //!
 //! [`cpu::tolerance`]: super::cpu::tolerance
 
@@ -137,7 +142,7 @@ pub struct Topology {
 /// The chains a frame proves one at a time (module doc, "One sheet at a
 /// time"): each triangle's sheet, and which of its edges are open in it.
 struct Sheets {
-    /// Component and facing, one label per sheet.
+    /// Per triangle, its sheet: component and facing.
     label: Vec<u64>,
     /// Bit k of triangle t: its edge from vertex k to k + 1 is open in its
     /// sheet (the copies there do not cancel).
@@ -245,7 +250,7 @@ pub fn opaque_slabs(scene: &Scene, topology: &Topology, frame: &Frame, cone: f64
 /// The opaque stretches of `m` slices of `frame` for lines within `cone`
 /// radians of its direction (module doc): bit s of column (i, j) says that
 /// voxel (i, j, s) of the *m-layer*, the stretch [s, s + m] over pixel
-/// (i, j), is opaque. `edges` are the scene's. A cone outside [0, π/2),
+/// (i, j), is opaque. `topology` is the scene's. A cone outside [0, π/2),
 /// m = 0 and m beyond the frame's slices prove nothing.
 pub fn opaque_stretches(
     scene: &Scene,
@@ -365,8 +370,9 @@ impl Band {
 }
 
 /// Per voxel of a band, for one sheet at a time: ∫_Q degree over each
-/// slab, and which stretches a boundary piece may meet. Only the columns and
-/// depths the sheet reaches are read and cleared.
+/// slab, and which stretches a boundary piece may meet. Each column keeps
+/// the depths the sheet wrote there, and only those are read and cleared,
+/// so a sheet costs what it touches.
 struct Degrees<'a> {
     frame: &'a Frame,
     band: Band,
@@ -381,13 +387,29 @@ struct Degrees<'a> {
     /// Slab k of column c: every stretch holding it is poisoned, so its
     /// area is never read (and not computed).
     dead: Vec<bool>,
-    /// The columns the sheet has reached, each once.
+    /// The columns the sheet has written, each once.
     touched: Vec<usize>,
-    reached: Vec<bool>,
-    /// Slabs and stretches the sheet may have written: `None` before
-    /// its first triangle.
-    depths: Option<RangeInclusive<usize>>,
+    /// Per column: the slabs and stretches the sheet wrote there, or
+    /// [`NOTHING`].
+    written: Vec<Depths>,
+    /// Scratch per column: the first live stretch at or after each depth,
+    /// and the prefix sums of the slabs' areas.
+    next_live: Vec<usize>,
+    prefix: Vec<f64>,
 }
+
+/// Slab and stretch indices lo..=hi of one column.
+#[derive(Clone, Copy, PartialEq)]
+struct Depths {
+    lo: usize,
+    hi: usize,
+}
+
+/// No depth written.
+const NOTHING: Depths = Depths {
+    lo: usize::MAX,
+    hi: 0,
+};
 
 impl<'a> Degrees<'a> {
     fn new(frame: &'a Frame, first_row: u32, rows: u32, reach: f64, m: u32) -> Self {
@@ -407,8 +429,9 @@ impl<'a> Degrees<'a> {
             poisoned: vec![false; voxels],
             dead: vec![false; voxels],
             touched: Vec::new(),
-            reached: vec![false; columns],
-            depths: None,
+            written: vec![NOTHING; columns],
+            next_live: Vec::new(),
+            prefix: Vec::new(),
         }
     }
 
@@ -418,12 +441,8 @@ impl<'a> Degrees<'a> {
     fn poison_triangle(&mut self, tri: &[DVec3; 3], open: u8) {
         let eps = tolerance(tri, self.frame);
         let whole = Piece::from_points(tri);
-        let (s_lo, s_hi) = whole.cell_range(2, self.frame.slices, eps);
-        if s_lo > s_hi {
-            return;
-        }
-        self.widen_depths(s_lo as usize, s_hi as usize);
         self.poison_sections(&whole, eps);
+        let (s_lo, s_hi) = whole.cell_range(2, self.frame.slices, eps);
         let top = self.frame.slices - self.m;
         for k in (0..3).filter(|k| open >> k & 1 == 1) {
             let edge = Piece::from_points(&[tri[k], tri[(k + 1) % 3]]);
@@ -434,19 +453,6 @@ impl<'a> Degrees<'a> {
             }
         }
     }
-
-    /// Grow the depths written to hold a triangle over slabs
-    /// [s_lo, s_hi]: its areas there, the stretches [s_lo − m, s_hi + 1]
-    /// its sections and open edges poison.
-    fn widen_depths(&mut self, s_lo: usize, s_hi: usize) {
-        let lo = s_lo.saturating_sub(self.m as usize);
-        let hi = (s_hi + 1).min(self.frame.slices as usize - 1);
-        self.depths = Some(match self.depths.take() {
-            Some(d) => (*d.start()).min(lo)..=(*d.end()).max(hi),
-            None => lo..=hi,
-        });
-    }
-
     /// Poison the stretches that end on each plane near which the triangle
     /// passes, around its part within ε of the plane.
     fn poison_sections(&mut self, whole: &Piece, eps: f64) {
@@ -478,31 +484,43 @@ impl<'a> Degrees<'a> {
     fn poison(&mut self, poly: &Piece, stretches: RangeInclusive<u32>, eps: f64) {
         let slices = self.frame.slices as usize;
         let (s1, s2) = (*stretches.start() as usize, *stretches.end() as usize);
-        let (poisoned, touched, reached) =
-            (&mut self.poisoned, &mut self.touched, &mut self.reached);
+        let (poisoned, touched, written) =
+            (&mut self.poisoned, &mut self.touched, &mut self.written);
         self.band.cells(poly, self.reach + eps, |c, cell| {
             let range = &mut poisoned[c * slices + s1..=c * slices + s2];
             if !range.iter().all(|&p| p) && cell.piece().is_some() {
                 range.fill(true);
-                reach_column(touched, reached, c);
+                note(touched, written, c, s1, s2);
             }
         });
     }
 
-    /// Mark the dead slabs, once every boundary piece of the sheet is in.
+    /// Mark the dead slabs, once every boundary piece of the sheet is in:
+    /// in each column, only near the stretches it poisoned.
     fn settle(&mut self) {
-        let Some(depths) = self.depths.clone() else {
-            return;
-        };
         let (slices, m) = (self.frame.slices as usize, self.m as usize);
         let top = slices - m;
         for &c in &self.touched {
+            let Depths { lo, hi } = self.written[c];
             let poisoned = &self.poisoned[c * slices..(c + 1) * slices];
-            let dead = &mut self.dead[c * slices..(c + 1) * slices];
-            for k in depths.clone() {
-                let (first, last) = ((k + 1).saturating_sub(m), k.min(top));
-                dead[k] = poisoned[first..=last].iter().all(|&p| p);
+            // The first live stretch at or after lo + i (hi + 1: none
+            // poisoned there, or no stretch at all).
+            self.next_live.clear();
+            self.next_live.resize(hi - lo + 2, hi + 1);
+            for s in (lo..=hi).rev() {
+                self.next_live[s - lo] = if poisoned[s] {
+                    self.next_live[s + 1 - lo]
+                } else {
+                    s
+                };
             }
+            let dead = &mut self.dead[c * slices..(c + 1) * slices];
+            let last_slab = (hi + m - 1).min(slices - 1);
+            for (k, dead) in dead.iter_mut().enumerate().take(last_slab + 1).skip(lo) {
+                let (first, last) = ((k + 1).saturating_sub(m), k.min(top));
+                *dead = first >= lo && self.next_live[first - lo] > last;
+            }
+            self.written[c].hi = last_slab.max(hi);
         }
     }
 
@@ -516,34 +534,43 @@ impl<'a> Degrees<'a> {
         for s in s_lo..=s_hi {
             let piece = whole.clip_cell(2, s as f64, 0.0);
             let (area, dead) = (&mut self.area, &self.dead);
-            let (touched, reached) = (&mut self.touched, &mut self.reached);
+            let (touched, written) = (&mut self.touched, &mut self.written);
+            let s = s as usize;
             self.band.cells(&piece, self.reach, |c, cell| {
-                let at = c * slices + s as usize;
+                let at = c * slices + s;
                 if !dead[at]
                     && let Some(cell) = cell.piece()
                 {
                     area[at] += signed_area(&cell);
-                    reach_column(touched, reached, c);
+                    note(touched, written, c, s, s);
                 }
             });
         }
     }
 
-    /// Set the bits of the band's voxels that the sheet proves opaque:
-    /// a live stretch whose degree is a non-zero integer.
-    fn write(&self, words: &mut [u64], words_per_column: usize) {
-        let Some(depths) = self.depths.clone() else {
-            return;
-        };
+    /// Set the bits of the band's voxels that the sheet proves opaque: a
+    /// live stretch whose degree is a non-zero integer. In each column only
+    /// the stretches holding a slab the sheet wrote can have a degree.
+    fn write(&mut self, words: &mut [u64], words_per_column: usize) {
         let side = 1.0 + 2.0 * self.reach;
         let (slices, m) = (self.frame.slices as usize, self.m as usize);
-        let stretches = *depths.start()..=(*depths.end()).min(slices - m);
         for &c in &self.touched {
+            let Depths { lo, hi } = self.written[c];
             let area = &self.area[c * slices..(c + 1) * slices];
             let poisoned = &self.poisoned[c * slices..(c + 1) * slices];
             let bits = &mut words[c * words_per_column..(c + 1) * words_per_column];
-            for s in stretches.clone().filter(|&s| !poisoned[s]) {
-                let degree = area[s..s + m].iter().sum::<f64>() / (side * side);
+            // prefix[i]: the areas of slabs first..first + i.
+            let first = lo.saturating_sub(m - 1);
+            self.prefix.clear();
+            self.prefix.push(0.0);
+            let mut sum = 0.0;
+            for &a in &area[first..=hi] {
+                sum += a;
+                self.prefix.push(sum);
+            }
+            let sum_to = |k: usize| self.prefix[k.min(hi + 1) - first];
+            for s in (first..=hi.min(slices - m)).filter(|&s| !poisoned[s]) {
+                let degree = (sum_to(s + m) - sum_to(s)) / (side * side);
                 let k = degree.round();
                 if k != 0.0 && (degree - k).abs() <= RESIDUAL {
                     bits[s / 64] |= 1 << (s % 64);
@@ -554,26 +581,25 @@ impl<'a> Degrees<'a> {
 
     /// Forget the sheet: zero what it wrote, ready for the next.
     fn clear(&mut self) {
-        let Some(depths) = self.depths.take() else {
-            return;
-        };
         let slices = self.frame.slices as usize;
         for c in self.touched.drain(..) {
-            let at = c * slices + *depths.start()..=c * slices + *depths.end();
+            let Depths { lo, hi } = std::mem::replace(&mut self.written[c], NOTHING);
+            let at = c * slices + lo..=c * slices + hi;
             self.area[at.clone()].fill(0.0);
             self.poisoned[at.clone()].fill(false);
             self.dead[at].fill(false);
-            self.reached[c] = false;
         }
     }
 }
 
-/// Note column `c` as reached by the sheet, once.
-fn reach_column(touched: &mut Vec<usize>, reached: &mut [bool], c: usize) {
-    if !reached[c] {
-        reached[c] = true;
+/// Note that the sheet wrote depths lo..=hi of column `c`.
+fn note(touched: &mut Vec<usize>, written: &mut [Depths], c: usize, lo: usize, hi: usize) {
+    let depths = &mut written[c];
+    if *depths == NOTHING {
         touched.push(c);
     }
+    depths.lo = depths.lo.min(lo);
+    depths.hi = depths.hi.max(hi);
 }
 
 /// Twice the signed area of a triangle's projection on the image plane.
