@@ -243,9 +243,9 @@ fn encode_batch(
                 proofs.push((LAYER_CONSERVATIVE, 0, encode(&grid)));
             }
             if let Some(topology) = topology {
-                for m in STRETCH_SLABS {
-                    let stretches = opaque::opaque_stretches(scene, topology, &frame, cone, m);
-                    proofs.push((LAYER_OPAQUE, m, encode(&stretches)));
+                let layers = opaque::opaque_layers(scene, topology, &frame, cone, &STRETCH_SLABS);
+                for (&m, stretches) in STRETCH_SLABS.iter().zip(&layers) {
+                    proofs.push((LAYER_OPAQUE, m, encode(stretches)));
                 }
             }
             Encoded {

@@ -272,6 +272,18 @@ impl Index<Occupancy> {
         let topology = opaque::Topology::new(scene);
         let cone = index.directions.worst_angle();
         let frames = &index.frames;
+        let mut opaque: Vec<Stretches<Occupancy>> = (classify::STRETCH_SLABS.iter())
+            .map(|&m| Stretches {
+                slabs: m,
+                frames: Vec::new(),
+            })
+            .collect();
+        for f in frames {
+            let layers = opaque::opaque_layers(scene, &topology, f, cone, &classify::STRETCH_SLABS);
+            for (layer, grid) in opaque.iter_mut().zip(layers) {
+                layer.frames.push(grid);
+            }
+        }
         index.proofs = Some(Proofs {
             conservative: (rule != SliceRule::Conservative).then(|| {
                 frames
@@ -279,16 +291,7 @@ impl Index<Occupancy> {
                     .map(|f| cpu::slice_with(scene, f, SliceRule::Conservative))
                     .collect()
             }),
-            opaque: classify::STRETCH_SLABS
-                .iter()
-                .map(|&m| Stretches {
-                    slabs: m,
-                    frames: frames
-                        .iter()
-                        .map(|f| opaque::opaque_stretches(scene, &topology, f, cone, m))
-                        .collect(),
-                })
-                .collect(),
+            opaque,
             cone,
         });
         index

@@ -15,7 +15,7 @@ pub mod gpu;
 pub mod opaque;
 pub mod overlap;
 
-pub use opaque::{Topology, opaque_slabs, opaque_stretches};
+pub use opaque::{Topology, opaque_layers, opaque_slabs, opaque_stretches};
 
 /// Where frames are sliced.
 #[derive(Clone, Default)]

@@ -259,21 +259,55 @@ pub fn opaque_stretches(
     cone: f64,
     m: u32,
 ) -> Occupancy {
-    let mut grid = Occupancy::new(frame.nu, frame.nv, frame.slices);
-    let Some(reach) = reach(frame, cone, m) else {
-        return grid;
+    let mut layers = opaque_layers(scene, topology, frame, cone, &[m]);
+    layers.pop().expect("one layer asked, one made")
+}
+
+/// [`opaque_stretches`] for each length in `slabs`, in order: the frame's
+/// voxel-coordinate triangles and its sheets are made once for all.
+pub fn opaque_layers(
+    scene: &Scene,
+    topology: &Topology,
+    frame: &Frame,
+    cone: f64,
+    slabs: &[u32],
+) -> Vec<Occupancy> {
+    let provable = |m: u32| {
+        let fits = (1..=frame.slices).contains(&m)
+            && within_rounding_budget(scene.triangles.len(), frame, m);
+        reach(frame, cone, m).filter(|_| fits)
     };
-    if !(1..=frame.slices).contains(&m) || !within_rounding_budget(scene.triangles.len(), frame, m)
-    {
-        return grid;
+    let mut sheets = None;
+    let mut layers = Vec::with_capacity(slabs.len());
+    for &m in slabs {
+        let mut grid = Occupancy::new(frame.nu, frame.nv, frame.slices);
+        if let Some(reach) = provable(m) {
+            let (tris, sheets) = sheets.get_or_insert_with(|| {
+                let tris: Vec<[DVec3; 3]> = scene
+                    .triangles
+                    .par_iter()
+                    .map(|tri| tri.map(|p| frame.to_voxel(p.as_dvec3())))
+                    .collect();
+                let sheets = topology.sheets(&tris);
+                (tris, sheets)
+            });
+            prove(&mut grid, tris, sheets, frame, reach, m);
+        }
+        layers.push(grid);
     }
-    let tris: Vec<[DVec3; 3]> = scene
-        .triangles
-        .par_iter()
-        .map(|tri| tri.map(|p| frame.to_voxel(p.as_dvec3())))
-        .collect();
-    let sheets = topology.sheets(&tris);
-    let bins = bin_by_band(&tris, frame, reach);
+    layers
+}
+
+/// Set the bits of `grid`, the m-layer of `frame`, that some sheet proves.
+fn prove(
+    grid: &mut Occupancy,
+    tris: &[[DVec3; 3]],
+    sheets: &Sheets,
+    frame: &Frame,
+    reach: f64,
+    m: u32,
+) {
+    let bins = bin_by_band(tris, frame, reach);
     let words_per_column = grid.words_per_column();
     let band_words = BAND_ROWS * frame.nu as usize * words_per_column;
     grid.words
@@ -298,7 +332,6 @@ pub fn opaque_stretches(
                 degrees.clear();
             }
         });
-    grid
 }
 
 /// The reach r of a line within `cone` of w over `m` slices, in pixels;
