@@ -341,6 +341,49 @@ fn shared_edges_and_edge_on_walls_are_right() {
     check_modes(&scene, &unresolvable, "edge-on and grazing an edge", 1.0);
 }
 
+/// Segments through a layer of dust — disconnected triangles a tenth of a
+/// voxel wide, half a voxel apart, so every pixel there is touched and none
+/// is proven — to a wall behind it: the certified walk goes on past the
+/// dust and proves nearly all of them occluded by the wall (a walk that
+/// stopped at the first touched pixel proved none), equal to the reference.
+#[test]
+fn a_certified_walk_proves_an_occluder_behind_touched_pixels() {
+    let voxel = 2.0 * 2f32.sqrt() / 128.0; // about the diagonal's 1/128
+    let mut triangles = quad(0.3, 1.0).to_vec();
+    for a in -40..=40 {
+        for b in -40..=40 {
+            let (x, z) = (a as f32 * voxel / 2.0, b as f32 * voxel / 2.0);
+            let p = Vec3::new(x, -0.3, z);
+            let w = voxel / 10.0;
+            triangles.push([p, p + Vec3::new(0.0, 0.0, w), p + Vec3::new(w, 0.0, 0.0)]);
+        }
+    }
+    let scene = scene_of(&triangles);
+    let o = scene.origin;
+    let segments: Vec<LocalSegment> = (0..2000)
+        .map(|k| {
+            let f = |m: u32| f64::from((k * m) % 1000) / 1000.0 - 0.5;
+            // Off the wall's diagonal and the dust's vertices, where the
+            // reference's non-watertight triangle test can miss.
+            let (x, z) = (0.6 * f(7) + 1.3e-3, 0.6 * f(13) - 2.9e-3);
+            let tilt = DVec3::new(0.05 * f(17), 0.0, 0.05 * f(29));
+            LocalSegment {
+                p0: DVec3::new(x, -0.7, z) - o,
+                p1: DVec3::new(x, 0.7, z) + tilt - o,
+            }
+        })
+        .collect();
+    let reference = Reference::new(&scene);
+    let index = index_of(&scene, SliceRule::Sampled, 6, 128.0);
+    let (differ, classes) = differences(&index, &reference, Mode::Certified, &segments);
+    println!("through dust to a wall: {classes:?}");
+    assert_eq!(differ, 0, "{classes:?}");
+    assert!(
+        classes.occluded as f64 >= 0.95 * segments.len() as f64,
+        "{classes:?}"
+    );
+}
+
 /// An index without proofs answers no mode, with a message saying to rebuild.
 #[test]
 fn an_index_without_proofs_refuses_modes() {

@@ -581,7 +581,7 @@ fn stretch_layers_prove_segments() {
         }
         let share = |n: u64| 100.0 * n as f64 / segments.len() as f64;
         println!(
-            "{model}: {} directions, cone {:.2}°, {} triangles; occluded in truth {:.1} %; the library's certified walk (which stops at the first touched pixel) over the slabs proves {:.1} %",
+            "{model}: {} directions, cone {:.2}°, {} triangles; occluded in truth {:.1} %; the library's certified walk over the stored layers proves {:.1} %",
             index.frames.len(),
             cone.to_degrees(),
             scene.triangles.len(),

@@ -297,11 +297,12 @@ struct Layers<'a, C> {
 
 impl<C: Columns> Layers<'_, C> {
     /// The flags of `q0 + delta·t`, t ∈ [0, 1], with end zones of `end` in t.
-    /// The walk stops once the answer is settled: at an opaque stretch; in
-    /// [`Mode::Certified`] at the first touched pixel of the middle (the
-    /// reference answers it unless that pixel proves it occluded: walking
-    /// on would cost about what the reference does); in
-    /// [`Mode::Approximate`] at a guess voxel between clear pixels.
+    /// The walk stops once the answer is settled: at an opaque stretch, or
+    /// in [`Mode::Approximate`] at a guess voxel between clear pixels. In
+    /// [`Mode::Certified`] it walks on past touched pixels that prove
+    /// nothing, since a later one may prove the segment occluded (with the
+    /// sheets' proofs this halved Sponza's unsure share at the same speed:
+    /// the pixels walked cost less than the reference casts saved).
     fn walk(
         &self,
         q0: glam::DVec3,
@@ -354,7 +355,7 @@ impl<C: Columns> Layers<'_, C> {
                         return Flags(flags | Flags::OPAQUE);
                     }
                     if mode == Mode::Certified {
-                        return Flags(flags);
+                        continue; // a later pixel may still prove it occluded
                     }
                     if clear.guessing() && self.guessed(i, j, (z0, z1)) {
                         clear.pending = true;
