@@ -181,12 +181,22 @@ fn fan(origin: DVec3, up: DVec3, length: f64) -> Vec<LocalSegment> {
 }
 
 /// Both modes against the reference on `segments`: certified answers all
-/// equal, approximate ones wrong on at most `approximate` of them.
-fn check_modes(scene: &Scene, segments: &[LocalSegment], what: &str, approximate: f64) {
+/// equal, approximate ones wrong on at most `approximate` of them. Returns
+/// the certified walk's classes.
+fn check_modes(
+    scene: &Scene,
+    segments: &[LocalSegment],
+    what: &str,
+    approximate: f64,
+) -> ClassCounts {
     let reference = Reference::new(scene);
     let index = index_of(scene, SliceRule::Sampled, 6, 128.0);
+    let mut counts = ClassCounts::default();
     for mode in MODES {
         let (differ, classes) = differences(&index, &reference, mode, segments);
+        if mode == Mode::Certified {
+            counts = classes;
+        }
         let share = differ as f64 / segments.len() as f64;
         println!("{what}, {mode:?}: {:.4}% wrong, {classes:?}", 100.0 * share);
         let bound = if mode == Mode::Certified {
@@ -199,6 +209,7 @@ fn check_modes(scene: &Scene, segments: &[LocalSegment], what: &str, approximate
             "{what}, {mode:?}: {differ} wrong, {classes:?}"
         );
     }
+    counts
 }
 
 /// Rays from three points of a plane at every angle, short (ambient
@@ -224,7 +235,14 @@ fn plane_fans(scene: &Scene) -> Vec<LocalSegment> {
 fn rays_leaving_a_plane_are_right_at_every_angle_and_length() {
     let plane = scene_of(&quad(0.0, 1.0));
     let rays = plane_fans(&plane);
-    check_modes(&plane, &rays, "rays leaving a plane", 0.002);
+    let classes = check_modes(&plane, &rays, "rays leaving a plane", 0.002);
+    // What a ray touches from the plane on, up to its first clear pixel, is
+    // cast exactly: all but the rays that graze the plane for most of their
+    // length are free but for their ends (4.9% were unsure before).
+    assert!(
+        classes.unsure as f64 <= 0.005 * classes.total() as f64,
+        "{classes:?}"
+    );
     check_modes(&plane, &reversed(rays), "rays ending on a plane", 0.002);
     let mut triangles = quad(0.0, 1.0).to_vec();
     triangles.extend(quad(0.3, 0.4));

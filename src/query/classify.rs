@@ -145,6 +145,11 @@ impl Flags {
     pub const GUESSED: u64 = 32;
     /// Some pixel crossed (or the part outside the frame's box) is clear.
     pub const CLEARED: u64 = 64;
+    /// A pixel of the middle between two clear pixels meets a conservative
+    /// voxel. Without it, what a [`CLEARED`](Self::CLEARED) walk touches
+    /// lies before its first clear pixel or after its last: the stretches
+    /// from each end that the reference answers ([`Class::FreeButEnds`]).
+    pub const INTERIOR: u64 = 128;
 
     fn has(self, bits: u64) -> bool {
         self.0 & bits != 0
@@ -167,11 +172,12 @@ impl Flags {
 
     /// The class these flags put a segment in.
     pub fn class(self) -> Class {
+        let ends_only = self.has(Self::CLEARED) && !self.has(Self::INTERIOR);
         if self.has(Self::OPAQUE) {
             Class::Occluded
-        } else if self.has(Self::MIDDLE) {
+        } else if self.has(Self::MIDDLE) && !ends_only {
             Class::Unsure
-        } else if self.has(Self::FIRST_END | Self::SECOND_END) {
+        } else if self.has(Self::MIDDLE | Self::FIRST_END | Self::SECOND_END) {
             Class::FreeButEnds
         } else {
             Class::Free
@@ -184,7 +190,10 @@ impl Flags {
 pub enum Class {
     /// Every voxel it crosses is empty: provably free.
     Free,
-    /// Provably free but for an end zone, which the reference answers.
+    /// Provably free but for its ends, which the reference answers: its end
+    /// zones, and what it touches from each end on up to its first and from
+    /// its last pixel clear of conservative voxels (the surface a ray
+    /// leaves at a grazing angle stays in its voxels beyond the end zone).
     FreeButEnds,
     /// It crosses an opaque stretch: provably occluded.
     Occluded,
@@ -198,7 +207,8 @@ pub enum Class {
 pub struct ClassCounts {
     /// Provably free.
     pub free: u64,
-    /// Provably free but for their end zones (answered exactly).
+    /// Provably free but for their ends (answered exactly): the end zones
+    /// and the stretches touched from each end on.
     pub free_but_ends: u64,
     /// Provably occluded.
     pub occluded: u64,
@@ -324,8 +334,9 @@ impl<C: Columns> Layers<'_, C> {
             let (z0, z1) = (q0.z + delta.z * from, q0.z + delta.z * to);
             (z0.min(z1), z0.max(z1))
         };
-        // Clear pixels: the first and the last; a guess voxel after the first
-        // counts once another clear pixel follows it (outside the box is clear).
+        // Clear pixels: the first and the last; a touched pixel or a guess
+        // voxel after the first counts once another clear pixel follows it
+        // (outside the box is clear).
         let mut clear = Clear::new(start > 0.0);
         for (i, j, t0, t1) in cells {
             if short {
@@ -354,10 +365,9 @@ impl<C: Columns> Layers<'_, C> {
                     if within_cone && self.opaque_between(i, j, (z0, z1), middle) {
                         return Flags(flags | Flags::OPAQUE);
                     }
-                    if mode == Mode::Certified {
-                        continue; // a later pixel may still prove it occluded
-                    }
-                    if clear.guessing() && self.guessed(i, j, (z0, z1)) {
+                    clear.touched();
+                    let guessing = mode == Mode::Approximate && clear.guessing();
+                    if guessing && self.guessed(i, j, (z0, z1)) {
                         clear.pending = true;
                     }
                 }
@@ -439,6 +449,11 @@ struct Clear {
     pending: bool,
     /// A guess voxel between two clear pixels.
     guessed: bool,
+    /// A touched pixel of the middle after the first clear pixel, not yet
+    /// followed by another.
+    pending_touch: bool,
+    /// A touched pixel of the middle between two clear pixels.
+    interior: bool,
 }
 
 impl Clear {
@@ -449,6 +464,8 @@ impl Clear {
             last: 0.0,
             pending: false,
             guessed: false,
+            pending_touch: false,
+            interior: false,
         }
     }
 
@@ -463,6 +480,13 @@ impl Clear {
         self.last = t1;
         self.guessed |= self.pending;
         self.pending = false;
+        self.interior |= self.pending_touch;
+        self.pending_touch = false;
+    }
+
+    /// A pixel of the middle that meets a conservative voxel.
+    fn touched(&mut self) {
+        self.pending_touch |= self.first.is_some();
     }
 
     fn into_flags(self, flags: Flags) -> Flags {
@@ -470,10 +494,8 @@ impl Clear {
             return flags;
         };
         let flags = flags.with_clear(first, self.last);
-        match self.guessed {
-            true => Flags(flags.0 | Flags::GUESSED),
-            false => flags,
-        }
+        let bit = |set: bool, bit: u64| if set { bit } else { 0 };
+        Flags(flags.0 | bit(self.guessed, Flags::GUESSED) | bit(self.interior, Flags::INTERIOR))
     }
 }
 
@@ -554,16 +576,19 @@ impl<'a, C: Columns> Hybrid<'a, C> {
             return true;
         }
         let (p0, p1) = (segment.p0, segment.p1);
-        if flags.has(Flags::MIDDLE) && self.mode == Mode::Certified {
-            return self.reference.occluded(p0, p1);
+        if flags.has(Flags::MIDDLE) {
+            return match (flags.class(), self.mode) {
+                (Class::FreeButEnds, _) => self.touched_from_the_ends(segment, flags),
+                (_, Mode::Certified) => self.reference.occluded(p0, p1),
+                (_, Mode::Approximate) => {
+                    flags.has(Flags::GUESSED) || self.touched_from_the_ends(segment, flags)
+                }
+            };
         }
         let last = 1.0 - ENDPOINT_TRIM;
         if flags.has(Flags::SHORT) {
             return flags.has(Flags::FIRST_END)
                 && self.reference.occluded_span(p0, p1, ENDPOINT_TRIM, last);
-        }
-        if flags.has(Flags::MIDDLE) {
-            return self.approximate_unsure(segment, flags);
         }
         let end = self.zone / (p1 - p0).length();
         let first = flags.has(Flags::FIRST_END)
@@ -575,14 +600,13 @@ impl<'a, C: Columns> Hybrid<'a, C> {
                 && self.reference.occluded_span(p0, p1, last - end, last))
     }
 
-    /// An unsure segment in [`Mode::Approximate`]: the stretches it
-    /// touches from each end on (a surface it leaves or reaches, however
-    /// grazing), and the end zones, answered exactly; the rest guessed.
-    fn approximate_unsure(&self, segment: &LocalSegment, flags: Flags) -> bool {
+    /// The stretches a segment touches from each end on (a surface it
+    /// leaves or reaches, however grazing), and its end zones, answered
+    /// exactly; the rest taken as free: so exact when no pixel between its
+    /// first and last clear ones is touched ([`Class::FreeButEnds`]), a
+    /// guess in [`Mode::Approximate`] otherwise.
+    fn touched_from_the_ends(&self, segment: &LocalSegment, flags: Flags) -> bool {
         let (p0, p1) = (segment.p0, segment.p1);
-        if flags.has(Flags::GUESSED) {
-            return true;
-        }
         let part = self.index.near_part(&trimmed(segment));
         let (Some(part), true) = (part, flags.has(Flags::CLEARED)) else {
             return self.reference.occluded(p0, p1); // no clear pixel
