@@ -236,13 +236,13 @@ fn rays_leaving_a_plane_are_right_at_every_angle_and_length() {
     let plane = scene_of(&quad(0.0, 1.0));
     let rays = plane_fans(&plane);
     let classes = check_modes(&plane, &rays, "rays leaving a plane", 0.002);
-    // What a ray touches from the plane on, up to its first clear pixel, is
-    // cast exactly: all but the rays that graze the plane for most of their
-    // length are free but for their ends (4.9% were unsure before).
-    assert!(
-        classes.unsure as f64 <= 0.005 * classes.total() as f64,
-        "{classes:?}"
-    );
+    // What a ray touches from the plane on is cast exactly, through its
+    // first clear pixel: all but the long rays that graze the plane for
+    // most of their length are free but for their ends (of the long third,
+    // the others too short for a middle, 14.6% were unsure before, 1.0%
+    // now).
+    let long = rays.len() / 3;
+    assert!(classes.unsure as f64 <= 0.02 * long as f64, "{classes:?}");
     check_modes(&plane, &reversed(rays), "rays ending on a plane", 0.002);
     let mut triangles = quad(0.0, 1.0).to_vec();
     triangles.extend(quad(0.3, 0.4));
@@ -396,10 +396,48 @@ fn a_certified_walk_proves_an_occluder_behind_touched_pixels() {
     let (differ, classes) = differences(&index, &reference, Mode::Certified, &segments);
     println!("through dust to a wall: {classes:?}");
     assert_eq!(differ, 0, "{classes:?}");
-    assert!(
-        classes.occluded as f64 >= 0.95 * segments.len() as f64,
-        "{classes:?}"
-    );
+    let most = 0.95 * segments.len() as f64;
+    assert!(classes.occluded as f64 >= most, "{classes:?}");
+    // The dust is touched between clear pixels: stopped short of the
+    // wall, the same segments are unsure.
+    let stopped: Vec<LocalSegment> = (segments.iter())
+        .map(|s| LocalSegment {
+            p0: s.p0,
+            p1: s.p0 + (s.p1 - s.p0) * 0.5,
+        })
+        .collect();
+    let (differ, classes) = differences(&index, &reference, Mode::Certified, &stopped);
+    println!("through dust, stopped short of the wall: {classes:?}");
+    assert_eq!(differ, 0, "{classes:?}");
+    assert!(classes.unsure as f64 >= most, "{classes:?}");
+}
+
+/// Segments straight down through a floor that lies on the frame's box
+/// (odd r: the axes are directions, and the box is tight in depth), so
+/// each walk leaves the box touched and the floor's hit sits exactly where
+/// the clear part outside begins: certified answers equal the reference.
+#[test]
+fn rays_through_a_floor_on_the_frames_box_are_right() {
+    let mut triangles = quad(0.0, 1.0).to_vec();
+    let post = quad(1.0, 0.1).map(|t| t.map(|p| p + Vec3::new(0.85, 0.0, 0.85)));
+    triangles.extend(post); // gives the bounds their height
+    let scene = scene_of(&triangles);
+    let o = scene.origin;
+    let segments: Vec<LocalSegment> = (0..4000)
+        .map(|k| {
+            let f = |m: u32| f64::from((k * m) % 997) / 997.0;
+            let (x, z, h) = (-0.7 + 1.2 * f(7), -0.7 + 1.2 * f(13), 0.05 + 0.9 * f(31));
+            LocalSegment {
+                p0: DVec3::new(x, h, z) - o,
+                p1: DVec3::new(x, -0.5, z) - o,
+            }
+        })
+        .collect();
+    let reference = Reference::new(&scene);
+    let index = index_of(&scene, SliceRule::Sampled, 5, 128.0);
+    let (differ, classes) = differences(&index, &reference, Mode::Certified, &segments);
+    println!("through a floor on the box: {classes:?}");
+    assert_eq!(differ, 0, "{classes:?}");
 }
 
 /// An index without proofs answers no mode, with a message saying to rebuild.

@@ -20,22 +20,23 @@
 //! *proven occluded* when it crosses an opaque stretch lying strictly inside
 //! its depth range and its direction is within the cone. So, in the walk's
 //! [`Flags`]: occluded (an opaque stretch), free (nothing touched), free but
-//! for its ends (an end zone touched: a ray leaving a surface), or unsure
-//! (the middle touched, no stretch proven).
+//! for its ends (what it touches lies in its end zones, or before its first
+//! and after its last pixel clear of conservative voxels: a surface it
+//! leaves or reaches, however grazing), or unsure (the middle touched
+//! between two clear pixels, or no pixel clear, and no stretch proven).
 //!
-//! **Exact ends.** A touched end zone — a shadow ray's own surface, an
-//! ambient-occlusion ray's short reach — is answered by the exact reference
-//! on that span alone ([`Reference::occluded_span`], cast along the same
-//! ray as the whole segment), so a ray leaving a surface is right at any
-//! angle and length, at the price of one short ray cast.
+//! **Exact ends.** The ends of a segment free but for them — a shadow ray's
+//! own surface, an ambient-occlusion ray's short reach, the voxels a grazing
+//! ray shares with the surface it leaves — are answered by the exact
+//! reference on those stretches alone ([`Reference::occluded_span`], cast
+//! along the same ray as the whole segment, each reaching a clear pixel
+//! beyond what is touched), so a ray leaving a surface is right at any
+//! angle and length, at the price of short ray casts.
 //!
 //! **Modes.** [`Mode::Certified`] answers an unsure segment with the exact
 //! reference (so every answer equals it, the proofs being sound);
-//! [`Mode::Approximate`] sends the reference only the stretches touched
-//! from each end on, up to the first and from the last pixel clear of
-//! conservative voxels (the surface a grazing ray leaves stays in its
-//! voxels far beyond the end zone), and guesses from the guess columns
-//! what lies between: the same walk records both.
+//! [`Mode::Approximate`] casts its touched ends as above and guesses from
+//! the guess columns what lies between: the same walk records both.
 
 use serde::{Deserialize, Serialize};
 
@@ -119,8 +120,9 @@ impl<C> Proofs<C> {
 }
 
 /// What one walk found about a segment: classification bits in the low
-/// byte, and where its first and last pixels clear of conservative voxels
-/// begin and end ([`Flags::clear_between`]). [`Flags::FREE`] is nothing found.
+/// byte, and where its first pixel clear of conservative voxels ends and
+/// its last one begins ([`Flags::clear_between`]). [`Flags::FREE`] is
+/// nothing found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Flags(pub u64);
 
@@ -147,8 +149,9 @@ impl Flags {
     pub const CLEARED: u64 = 64;
     /// A pixel of the middle between two clear pixels meets a conservative
     /// voxel. Without it, what a [`CLEARED`](Self::CLEARED) walk touches
-    /// lies before its first clear pixel or after its last: the stretches
-    /// from each end that the reference answers ([`Class::FreeButEnds`]).
+    /// lies in its end zones or before its first clear pixel or after its
+    /// last: the stretches from each end that the reference answers
+    /// ([`Class::FreeButEnds`]).
     pub const INTERIOR: u64 = 128;
 
     fn has(self, bits: u64) -> bool {
@@ -156,9 +159,12 @@ impl Flags {
     }
 
     /// With [`CLEARED`](Self::CLEARED): where, in the walked part's
-    /// parameter, the first clear pixel begins (rounded up) and the last one
-    /// ends (rounded down), so that the stretches outside them cover what
-    /// the segment touches from each end on.
+    /// parameter, the first clear pixel ends (rounded up) and the last one
+    /// begins (rounded down). The stretches outside these cover what the
+    /// segment touches from each end on and reach a whole clear pixel
+    /// beyond it, so a hit on a clear pixel's border, or on the frame's box
+    /// (outside which all counts as clear), is not left to the rounding of
+    /// a cast's end.
     pub fn clear_between(self) -> (f64, f64) {
         let mark = |shift: u32| ((self.0 >> shift) & 0xff_ffff) as f64 / CLEAR_STEPS;
         (mark(8), mark(32))
@@ -337,7 +343,7 @@ impl<C: Columns> Layers<'_, C> {
         // Clear pixels: the first and the last; a touched pixel or a guess
         // voxel after the first counts once another clear pixel follows it
         // (outside the box is clear).
-        let mut clear = Clear::new(start > 0.0);
+        let mut clear = Clear::new(start);
         for (i, j, t0, t1) in cells {
             if short {
                 if self.touches(i, j, depths(t0, t1)) {
@@ -442,7 +448,7 @@ fn occupied<C: Columns>(layer: &C, frame: &Frame, i: u32, j: u32, z0: f64, z1: f
 
 /// The clear pixels of a walk, as it goes.
 struct Clear {
-    /// Where the first clear pixel begins and the last one ends.
+    /// Where the first clear pixel ends and the last one begins.
     first: Option<f64>,
     last: f64,
     /// A guess voxel after the first clear pixel, not yet followed by another.
@@ -457,10 +463,11 @@ struct Clear {
 }
 
 impl Clear {
-    /// Before any pixel; `outside`: the part starts outside the frame's box (clear).
-    fn new(outside: bool) -> Self {
+    /// Before any pixel; the part enters the frame's box at `start` (what
+    /// lies before is clear).
+    fn new(start: f64) -> Self {
         Self {
-            first: outside.then_some(0.0),
+            first: (start > 0.0).then_some(start),
             last: 0.0,
             pending: false,
             guessed: false,
@@ -476,8 +483,8 @@ impl Clear {
 
     /// A clear pixel over [t0, t1].
     fn pixel(&mut self, t0: f64, t1: f64) {
-        self.first.get_or_insert(t0);
-        self.last = t1;
+        self.first.get_or_insert(t1);
+        self.last = t0;
         self.guessed |= self.pending;
         self.pending = false;
         self.interior |= self.pending_touch;
@@ -601,10 +608,11 @@ impl<'a, C: Columns> Hybrid<'a, C> {
     }
 
     /// The stretches a segment touches from each end on (a surface it
-    /// leaves or reaches, however grazing), and its end zones, answered
-    /// exactly; the rest taken as free: so exact when no pixel between its
-    /// first and last clear ones is touched ([`Class::FreeButEnds`]), a
-    /// guess in [`Mode::Approximate`] otherwise.
+    /// leaves or reaches, however grazing) through the next clear pixel,
+    /// and its end zones, answered exactly; the rest taken as free: so
+    /// exact when the middle touches no pixel between its first and last
+    /// clear ones ([`Class::FreeButEnds`]), a guess in
+    /// [`Mode::Approximate`] otherwise.
     fn touched_from_the_ends(&self, segment: &LocalSegment, flags: Flags) -> bool {
         let (p0, p1) = (segment.p0, segment.p1);
         let part = self.index.near_part(&trimmed(segment));
