@@ -412,10 +412,11 @@ fn a_certified_walk_proves_an_occluder_behind_touched_pixels() {
     assert!(classes.unsure as f64 >= most, "{classes:?}");
 }
 
-/// Segments straight down through a floor that lies on the frame's box
-/// (odd r: the axes are directions, and the box is tight in depth), so
-/// each walk leaves the box touched and the floor's hit sits exactly where
-/// the clear part outside begins: certified answers equal the reference.
+/// Segments straight down (and up) through a floor that lies on the
+/// frame's box (odd r: the axes are directions, and the box is tight in
+/// depth), so each walk leaves (enters) the box touched and the floor's hit
+/// sits exactly where the clear part outside begins (ends): certified
+/// answers equal the reference.
 #[test]
 fn rays_through_a_floor_on_the_frames_box_are_right() {
     let mut triangles = quad(0.0, 1.0).to_vec();
@@ -435,9 +436,11 @@ fn rays_through_a_floor_on_the_frames_box_are_right() {
         .collect();
     let reference = Reference::new(&scene);
     let index = index_of(&scene, SliceRule::Sampled, 5, 128.0);
-    let (differ, classes) = differences(&index, &reference, Mode::Certified, &segments);
-    println!("through a floor on the box: {classes:?}");
-    assert_eq!(differ, 0, "{classes:?}");
+    for (what, segments) in [("down", segments.clone()), ("up", reversed(segments))] {
+        let (differ, classes) = differences(&index, &reference, Mode::Certified, &segments);
+        println!("through a floor on the box, {what}: {classes:?}");
+        assert_eq!(differ, 0, "{what}: {classes:?}");
+    }
 }
 
 /// An index without proofs answers no mode, with a message saying to rebuild.

@@ -126,6 +126,14 @@ impl<C> Proofs<C> {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Flags(pub u64);
 
+/// How far past its stretch's inner end, in the walked part's parameter,
+/// each cast of [`Class::FreeButEnds`] reaches. Casting more of [ε, 1 − ε]
+/// finds only hits that the whole cast finds, and the margin keeps a hit on
+/// a stretch's border — a pixel corner the walk crosses in a cell of no
+/// length, an end zone's bound — clear of the f32 rounding of the cast's
+/// end (about 10⁻⁷ of the ray's length and origin).
+const CAST_SLACK: f64 = 1e-4;
+
 /// Steps of the walked part's parameter in a stored clear mark (24 bits).
 const CLEAR_STEPS: f64 = ((1u64 << 24) - 1) as f64;
 
@@ -199,7 +207,8 @@ pub enum Class {
     /// Provably free but for its ends, which the reference answers: its end
     /// zones, and what it touches from each end on up to its first and from
     /// its last pixel clear of conservative voxels (the surface a ray
-    /// leaves at a grazing angle stays in its voxels beyond the end zone).
+    /// leaves at a grazing angle stays in its voxels beyond the end zone),
+    /// each cast on through that clear pixel.
     FreeButEnds,
     /// It crosses an opaque stretch: provably occluded.
     Occluded,
@@ -632,6 +641,16 @@ impl<'a, C: Columns> Hybrid<'a, C> {
         let last = match flags.has(Flags::SECOND_END) {
             true => last.min(1.0 - end),
             false => last,
+        };
+        let first = if first > 0.0 {
+            (first + CAST_SLACK).min(1.0)
+        } else {
+            first
+        };
+        let last = if last < 1.0 {
+            (last - CAST_SLACK).max(0.0)
+        } else {
+            last
         };
         if first >= last {
             return self.reference.occluded(p0, p1);
