@@ -330,16 +330,22 @@ fn pixels_near_a_hole_are_not_opaque() {
     }
 }
 
-#[test]
-fn a_sheet_proves_what_it_covers_across_another_sheets_edge() {
-    // A at z = 3.0 over x ∈ [0, 5.5], B at z = 3.15 over x ∈ [4.5, 10]: one
-    // slab, overlapping in projection, apart in depth. Each sheet is its own
-    // component, so A's edge at x = 5.5 poisons A alone, and B, whose edges
-    // are far, proves the pixels there (and A those along B's edge).
-    let mut sheets = quad(0.0, 5.5, 0.0, 10.0, 3.0, true).to_vec();
-    sheets.extend(quad(4.5, 10.0, 0.0, 10.0, 3.15, true));
+/// Sheet A at z = 3.0 over x ∈ [0, `a_to`] and sheet B at z = 3.15 over
+/// x ∈ [`b_from`, 10]: apart in depth, within one slab.
+fn two_sheets(a_to: f32, b_from: f32) -> Straight {
+    let mut sheets = quad(0.0, a_to, 0.0, 10.0, 3.0, true).to_vec();
+    sheets.extend(quad(b_from, 10.0, 0.0, 10.0, 3.15, true));
     let view = Straight::new(&sheets);
     assert_eq!(view.slab(3.0), view.slab(3.15));
+    view
+}
+
+#[test]
+fn a_sheet_proves_what_it_covers_across_another_sheets_edge() {
+    // Overlapping in projection over x ∈ [4.5, 5.5]. Each sheet is its own
+    // component, so A's edge at x = 5.5 poisons A alone, and B, whose edges
+    // are far, proves the pixels there (and A those along B's edge).
+    let view = two_sheets(5.5, 4.5);
     let [inside, _] = view.pixels((0.0, 0.0), (10.0, 10.0), SLACK);
     let [on_edges, _] = view.pixels((4.5, 0.0), (5.5, 10.0), -SLACK);
     assert!(inside.len() > 500 && !on_edges.is_empty());
@@ -350,12 +356,8 @@ fn a_sheet_proves_what_it_covers_across_another_sheets_edge() {
 
 #[test]
 fn two_sheets_that_only_together_cover_a_pixel_do_not_prove_it() {
-    // A at z = 3.0 over x ∈ [0, 5], B at z = 3.15 over x ∈ [5, 10]: they
-    // abut in projection, and a tilted line can pass between them at x = 5.
-    let mut sheets = quad(0.0, 5.0, 0.0, 10.0, 3.0, true).to_vec();
-    sheets.extend(quad(5.0, 10.0, 0.0, 10.0, 3.15, true));
-    let view = Straight::new(&sheets);
-    assert_eq!(view.slab(3.0), view.slab(3.15));
+    // Abutting in projection: a tilted line can pass between them at x = 5.
+    let view = two_sheets(5.0, 5.0);
     let [_, seam] = view.pixels((5.0, 0.0), (5.0, 10.0), -SLACK);
     for pixel in &seam {
         assert!(!view.opaque(*pixel, 3.0), "{pixel:?} on the seam");

@@ -383,13 +383,13 @@ impl<C: Columns> Layers<'_, C> {
                     clear.touched();
                     let guessing = mode == Mode::Approximate && clear.guessing();
                     if guessing && self.guessed(i, j, (z0, z1)) {
-                        clear.pending = true;
+                        clear.guess.pending = true;
                     }
                 }
             }
             if !touched {
                 clear.pixel(t0, t1);
-                if clear.guessed {
+                if clear.guess.seen {
                     break;
                 }
             }
@@ -460,15 +460,28 @@ struct Clear {
     /// Where the first clear pixel ends and the last one begins.
     first: Option<f64>,
     last: f64,
-    /// A guess voxel after the first clear pixel, not yet followed by another.
-    pending: bool,
     /// A guess voxel between two clear pixels.
-    guessed: bool,
-    /// A touched pixel of the middle after the first clear pixel, not yet
-    /// followed by another.
-    pending_touch: bool,
+    guess: BetweenClear,
     /// A touched pixel of the middle between two clear pixels.
-    interior: bool,
+    touch: BetweenClear,
+}
+
+/// Something a walk met after its first clear pixel, which lies between
+/// two clear pixels once another follows it.
+#[derive(Default)]
+struct BetweenClear {
+    /// Met since the last clear pixel.
+    pending: bool,
+    /// Met between two clear pixels.
+    seen: bool,
+}
+
+impl BetweenClear {
+    /// A clear pixel follows.
+    fn settle(&mut self) {
+        self.seen |= self.pending;
+        self.pending = false;
+    }
 }
 
 impl Clear {
@@ -478,31 +491,27 @@ impl Clear {
         Self {
             first: (start > 0.0).then_some(start),
             last: 0.0,
-            pending: false,
-            guessed: false,
-            pending_touch: false,
-            interior: false,
+            guess: BetweenClear::default(),
+            touch: BetweenClear::default(),
         }
     }
 
     /// Whether a guess voxel now could lie between two clear pixels.
     fn guessing(&self) -> bool {
-        self.first.is_some() && !self.guessed
+        self.first.is_some() && !self.guess.seen
     }
 
     /// A clear pixel over [t0, t1].
     fn pixel(&mut self, t0: f64, t1: f64) {
         self.first.get_or_insert(t1);
         self.last = t0;
-        self.guessed |= self.pending;
-        self.pending = false;
-        self.interior |= self.pending_touch;
-        self.pending_touch = false;
+        self.guess.settle();
+        self.touch.settle();
     }
 
     /// A pixel of the middle that meets a conservative voxel.
     fn touched(&mut self) {
-        self.pending_touch |= self.first.is_some();
+        self.touch.pending |= self.first.is_some();
     }
 
     fn into_flags(self, flags: Flags) -> Flags {
@@ -511,7 +520,9 @@ impl Clear {
         };
         let flags = flags.with_clear(first, self.last);
         let bit = |set: bool, bit: u64| if set { bit } else { 0 };
-        Flags(flags.0 | bit(self.guessed, Flags::GUESSED) | bit(self.interior, Flags::INTERIOR))
+        Flags(
+            flags.0 | bit(self.guess.seen, Flags::GUESSED) | bit(self.touch.seen, Flags::INTERIOR),
+        )
     }
 }
 
