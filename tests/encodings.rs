@@ -7,7 +7,7 @@ use proptest::prelude::*;
 use qvis::direction::DirectionSet;
 use qvis::encoding::depth_tree::pull;
 use qvis::encoding::quadtree::QuadForestBuilder;
-use qvis::encoding::{Columns, EncodingKind, FrameColumns};
+use qvis::encoding::{Columns, EncodingKind, FrameColumns, RunsWithin};
 use qvis::frame::FrameParams;
 use qvis::query::{Answerer, DirectionMode, Index, QueryOptions, Variant};
 use qvis::slice::Occupancy;
@@ -63,6 +63,36 @@ proptest! {
                     prop_assert_eq!(e.occluded(0, 0, s1, s2), scan, "{:?} d={} [{}, {}]", e.kind(), d, s1, s2);
                 }
             }
+        }
+    }
+
+    /// Every encoding's occupied runs within a range of slices are those of
+    /// a scan, clipped to the range, or `None` past `RunsWithin::MAX` runs.
+    #[test]
+    fn every_encoding_finds_the_runs_a_scan_finds(bits in column()) {
+        let grid = column_grid(&bits);
+        let d = bits.len() as u32;
+        let encodings = EncodingKind::ALL.map(|k| FrameColumns::build(k, &grid));
+        let stride = (d / 32).max(1) as usize;
+        for s1 in (0..d).step_by(stride) {
+            for s2 in (s1..d).step_by(stride) {
+                let mut runs: Vec<[u32; 2]> = Vec::new();
+                for s in (s1..=s2).filter(|&s| bits[s as usize]) {
+                    match runs.last_mut() {
+                        Some(run) if run[1] + 1 == s => run[1] = s,
+                        _ => runs.push([s, s]),
+                    }
+                }
+                let scan = (runs.len() <= RunsWithin::MAX).then_some(runs);
+                for e in &encodings {
+                    let found = e.runs_within(0, 0, s1, s2).map(|r| r.as_slice().to_vec());
+                    prop_assert_eq!(&found, &scan, "{:?} d={} [{}, {}]", e.kind(), d, s1, s2);
+                }
+            }
+        }
+        // Outside the frame: no runs.
+        for e in &encodings {
+            prop_assert_eq!(e.runs_within(1, 0, 0, d - 1), Some(RunsWithin::default()));
         }
     }
 

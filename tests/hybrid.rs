@@ -251,6 +251,69 @@ fn rays_leaving_a_plane_are_right_at_every_angle_and_length() {
     check_modes(&lidded, &rays, "rays leaving a plane under a lid", 0.01);
 }
 
+/// Rays off a plane 14 voxel edges long, at 3°–30°: each crosses one or
+/// two pixels, whose columns hold the plane's voxels into the middle, so
+/// often no pixel is clear; the clear voxels above the plane's split them
+/// (13.7% were unsure with pixels alone, 3.1% now: the lowest stay within
+/// the plane's voxels all along their middle).
+#[test]
+fn short_rays_off_a_plane_are_split_by_their_clear_voxels() {
+    let plane = scene_of(&quad(0.0, 1.0));
+    let edge = plane.local_bounds.diagonal() / 128.0;
+    let rays: Vec<LocalSegment> = plane_fans(&plane)
+        .chunks(3 * 360 * 24)
+        .flat_map(|fans| &fans[..360 * 24]) // the shortest fan of each point
+        .map(|ray| {
+            let d = (ray.p1 - ray.p0).normalize();
+            LocalSegment {
+                p0: ray.p0,
+                p1: ray.p0 + d * 14.0 * edge,
+            }
+        })
+        .filter(|ray| {
+            let rise = (ray.p1 - ray.p0).normalize().y;
+            (3f64.to_radians().sin()..30f64.to_radians().sin()).contains(&rise)
+        })
+        .collect();
+    let classes = check_modes(&plane, &rays, "short rays off a plane", 0.002);
+    assert!(
+        classes.unsure as f64 <= 0.04 * rays.len() as f64,
+        "{classes:?}"
+    );
+}
+
+/// Rays that pass through a wall within their second end zone: the wall's
+/// voxels reach back into the middle, and behind them only end zone is
+/// clear, so the wall belongs to the second end's cast: free but for the
+/// ends and occluded, none unsure (all were before clear stretches within
+/// an end zone stopped counting).
+#[test]
+fn a_wall_within_an_end_zone_is_cast_with_it() {
+    let wall = quad(0.0, 1.0).map(|t| t.map(|p| Vec3::new(p.y, p.x, p.z)));
+    let mut triangles = wall.to_vec();
+    triangles.extend(quad(-0.5, 0.05)); // gives the bounds their width
+    let scene = scene_of(&triangles);
+    let o = scene.origin;
+    let edge = scene.local_bounds.diagonal() / 128.0;
+    let length = 20.0 * edge;
+    let rays: Vec<LocalSegment> = (0..4000)
+        .map(|k| {
+            let f = |m: u32| f64::from((k * m) % 997) / 997.0;
+            let d = DVec3::new(1.0, 0.3 * f(7) - 0.15, 0.3 * f(13) - 0.15).normalize();
+            let hit = DVec3::new(0.0, 1.4 * f(31) - 0.7, 1.4 * f(17) - 0.7);
+            // The wall is crossed 86% of the way along, in the end zone
+            // (the last 15%), its voxels reaching back into the middle.
+            let p0 = hit - d * 0.86 * length;
+            LocalSegment {
+                p0: p0 - o,
+                p1: p0 + d * length - o,
+            }
+        })
+        .collect();
+    let classes = check_modes(&scene, &rays, "rays through a wall in an end zone", 0.0);
+    assert_eq!(classes.unsure, 0, "{classes:?}");
+}
+
 /// An icosphere of radius 1, subdivided `levels` times, wound outward.
 fn sphere(levels: u32) -> Vec<[Vec3; 3]> {
     let t = (1.0 + 5f32.sqrt()) / 2.0;

@@ -46,6 +46,32 @@ pub trait Columns: Send + Sync {
         cells.any(|(i, j, s1, s2)| self.occluded(i, j, s1, s2))
     }
 
+    /// The occupied runs of pixel (i, j) within slices `s1..=s2`, clipped
+    /// to them, in ascending order; `None` when there are more than
+    /// [`RunsWithin::MAX`]. By default from [`occluded`](Self::occluded),
+    /// one slice at a time.
+    fn runs_within(&self, i: u32, j: u32, s1: u32, s2: u32) -> Option<RunsWithin> {
+        let mut runs = RunsWithin::default();
+        let mut run: Option<[u32; 2]> = None;
+        for s in s1..=s2 {
+            if !self.occluded(i, j, s, s) {
+                continue;
+            }
+            match &mut run {
+                Some([_, last]) if *last + 1 == s => *last = s,
+                _ => {
+                    if let Some(done) = run.replace([s, s]) {
+                        runs.push(done)?;
+                    }
+                }
+            }
+        }
+        if let Some(done) = run {
+            runs.push(done)?;
+        }
+        Some(runs)
+    }
+
     /// Hint that pixel (i, j) will be looked up soon, so that its memory is
     /// on its way by then. Ignored for pixels outside the frame; by default
     /// it does nothing.
@@ -75,6 +101,32 @@ pub trait Columns: Send + Sync {
             mark(c, i, j, cell, [a, m]) | mark(c, i, j, cell, [m + 1, b])
         }
         mark(self, i, j, cell.max(1), [0, 63])
+    }
+}
+
+/// A few occupied runs `[first, last]` of slices of one column, in
+/// ascending order: what [`Columns::runs_within`] finds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RunsWithin {
+    len: usize,
+    runs: [[u32; 2]; Self::MAX],
+}
+
+impl RunsWithin {
+    /// Most runs held: a walk asks a pixel it touched for its clear voxels,
+    /// and a column of more runs than this is taken as touched throughout.
+    pub const MAX: usize = 4;
+
+    /// Append a run that lies after those held; `None` when full.
+    pub fn push(&mut self, run: [u32; 2]) -> Option<()> {
+        *self.runs.get_mut(self.len)? = run;
+        self.len += 1;
+        Some(())
+    }
+
+    /// The runs held, in ascending order.
+    pub fn as_slice(&self) -> &[[u32; 2]] {
+        &self.runs[..self.len]
     }
 }
 
@@ -301,6 +353,11 @@ impl Columns for FrameColumns {
 
     fn size_bytes(&self) -> usize {
         with_columns!(self, c => c.size_bytes())
+    }
+
+    #[inline]
+    fn runs_within(&self, i: u32, j: u32, s1: u32, s2: u32) -> Option<RunsWithin> {
+        with_columns!(self, c => c.runs_within(i, j, s1, s2))
     }
 
     fn occupied_cells(&self, i: u32, j: u32, cell: u32) -> u64 {

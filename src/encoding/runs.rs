@@ -24,7 +24,7 @@
 
 use super::bytes::ArcSlice;
 use super::codec::{Codec, DataCorruption, FrameShape, SectionKind, Sections};
-use super::{Columns, PrefetchStage, clamp_query};
+use super::{Columns, PrefetchStage, RunsWithin, clamp_query};
 use crate::slice::Occupancy;
 
 /// Top bit of a tile's offset base: all its columns share one run list.
@@ -295,6 +295,21 @@ impl Columns for RunTiles {
             .iter()
             .find(|r| u32::from(r[1]) >= s1)
             .is_some_and(|r| u32::from(r[0]) <= s2)
+    }
+
+    fn runs_within(&self, i: u32, j: u32, s1: u32, s2: u32) -> Option<RunsWithin> {
+        let mut within = RunsWithin::default();
+        let Some((s1, s2)) = clamp_query(self.nu, self.nv, self.slices, i, j, s1, s2) else {
+            return Some(within);
+        };
+        let runs = self.column(i, j).iter().map(|r| r.map(u32::from));
+        for [first, last] in runs.skip_while(|r| r[1] < s1) {
+            if first > s2 {
+                break;
+            }
+            within.push([first.max(s1), last.min(s2)])?;
+        }
+        Some(within)
     }
 
     fn occupied_cells(&self, i: u32, j: u32, cell: u32) -> u64 {

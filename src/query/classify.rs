@@ -21,16 +21,20 @@
 //! its depth range and its direction is within the cone. So, in the walk's
 //! [`Flags`]: occluded (an opaque stretch), free (nothing touched), free but
 //! for its ends (what it touches lies in its end zones, or before its first
-//! and after its last pixel clear of conservative voxels: a surface it
-//! leaves or reaches, however grazing), or unsure (the middle touched
-//! between two clear pixels, or no pixel clear, and no stretch proven).
+//! and after its last *clear stretch* reaching into the middle: a surface
+//! it leaves or reaches, however grazing), or unsure (the middle touched
+//! between two clear stretches, or none clear, and no stretch proven). A
+//! clear stretch is a pixel crossed that holds no conservative voxel over
+//! the depths crossed there; where no pixel is, a voxel crossed that is
+//! empty (a short ray off a surface crosses one or two pixels, all holding
+//! the surface's voxels, and then empty voxels above it).
 //!
 //! **Exact ends.** The ends of a segment free but for them — a shadow ray's
 //! own surface, an ambient-occlusion ray's short reach, the voxels a grazing
 //! ray shares with the surface it leaves — are answered by the exact
 //! reference on those stretches alone ([`Reference::occluded_span`], cast
-//! along the same ray as the whole segment, each reaching a clear pixel
-//! beyond what is touched), so a ray leaving a surface is right at any
+//! along the same ray as the whole segment, each reaching through a clear
+//! stretch beyond what is touched), so a ray leaving a surface is right at any
 //! angle and length, at the price of short ray casts.
 //!
 //! **Modes.** [`Mode::Certified`] answers an unsure segment with the exact
@@ -134,6 +138,11 @@ pub struct Flags(pub u64);
 /// end (about 10⁻⁷ of the ray's length and origin).
 const CAST_SLACK: f64 = 1e-4;
 
+/// Where the stretch proven free between a segment's touched ends is
+/// shorter than this share of the walked part, the reference casts the
+/// segment whole instead of its two ends.
+const WHOLE_CAST_BELOW: f64 = 0.5;
+
 /// Steps of the walked part's parameter in a stored clear mark (24 bits).
 const CLEAR_STEPS: f64 = ((1u64 << 24) - 1) as f64;
 
@@ -153,13 +162,15 @@ impl Flags {
     /// A guess voxel lies in the middle between two clear pixels: the
     /// approximate guess for an unsure segment is occluded.
     pub const GUESSED: u64 = 32;
-    /// Some pixel crossed (or the part outside the frame's box) is clear.
+    /// Some stretch reaching into the middle is clear: a pixel crossed (or
+    /// the part outside the frame's box), or where no pixel is, a voxel
+    /// crossed (then only if [`INTERIOR`](Self::INTERIOR) is not set).
     pub const CLEARED: u64 = 64;
-    /// A pixel of the middle between two clear pixels meets a conservative
-    /// voxel. Without it, what a [`CLEARED`](Self::CLEARED) walk touches
-    /// lies in its end zones or before its first clear pixel or after its
-    /// last: the stretches from each end that the reference answers
-    /// ([`Class::FreeButEnds`]).
+    /// A stretch of the middle between two clear stretches meets a
+    /// conservative voxel. Without it, what a [`CLEARED`](Self::CLEARED)
+    /// walk touches lies in its end zones or before its first clear
+    /// stretch or after its last: the stretches from each end that the
+    /// reference answers ([`Class::FreeButEnds`]).
     pub const INTERIOR: u64 = 128;
 
     fn has(self, bits: u64) -> bool {
@@ -167,12 +178,12 @@ impl Flags {
     }
 
     /// With [`CLEARED`](Self::CLEARED): where, in the walked part's
-    /// parameter, the first clear pixel ends (rounded up) and the last one
-    /// begins (rounded down). The stretches outside these cover what the
-    /// segment touches from each end on and reach a whole clear pixel
-    /// beyond it, so a hit on a clear pixel's border, or on the frame's box
-    /// (outside which all counts as clear), is not left to the rounding of
-    /// a cast's end.
+    /// parameter, the first clear stretch ends (rounded up) and the last
+    /// one begins (rounded down). The stretches outside these cover what
+    /// the segment touches from each end on and reach a whole clear stretch
+    /// beyond it, so a hit on a clear stretch's border, or on the frame's
+    /// box (outside which all counts as clear), is not left to the rounding
+    /// of a cast's end.
     pub fn clear_between(self) -> (f64, f64) {
         let mark = |shift: u32| ((self.0 >> shift) & 0xff_ffff) as f64 / CLEAR_STEPS;
         (mark(8), mark(32))
@@ -206,9 +217,9 @@ pub enum Class {
     Free,
     /// Provably free but for its ends, which the reference answers: its end
     /// zones, and what it touches from each end on up to its first and from
-    /// its last pixel clear of conservative voxels (the surface a ray
+    /// its last clear stretch reaching into the middle (the surface a ray
     /// leaves at a grazing angle stays in its voxels beyond the end zone),
-    /// each cast on through that clear pixel.
+    /// each cast on through that clear stretch.
     FreeButEnds,
     /// It crosses an opaque stretch: provably occluded.
     Occluded,
@@ -345,14 +356,17 @@ impl<C: Columns> Layers<'_, C> {
         let Some(((start, stop), cells)) = crossings(self.frame, q0, delta) else {
             return Flags(flags);
         };
-        let depths = |from: f64, to: f64| {
-            let (z0, z1) = (q0.z + delta.z * from, q0.z + delta.z * to);
-            (z0.min(z1), z0.max(z1))
+        let walked = Walked {
+            q0,
+            delta,
+            middle: (middle_from, middle_to),
+            guessing: mode == Mode::Approximate,
         };
-        // Clear pixels: the first and the last; a touched pixel or a guess
-        // voxel after the first counts once another clear pixel follows it
-        // (outside the box is clear).
-        let mut clear = Clear::new(start);
+        let depths = |from, to| walked.depths(from, to);
+        // Clear stretches: the first and the last; a touched stretch or a
+        // guess voxel after the first counts once another clear stretch
+        // follows it (outside the box is clear).
+        let mut clear = Clear::new(start, walked.middle);
         for (i, j, t0, t1) in cells {
             if short {
                 if self.touches(i, j, depths(t0, t1)) {
@@ -381,8 +395,7 @@ impl<C: Columns> Layers<'_, C> {
                         return Flags(flags | Flags::OPAQUE);
                     }
                     clear.touched();
-                    let guessing = mode == Mode::Approximate && clear.guessing();
-                    if guessing && self.guessed(i, j, (z0, z1)) {
+                    if walked.guessing && clear.guessing() && self.guessed(i, j, (z0, z1)) {
                         clear.guess.pending = true;
                     }
                 }
@@ -392,12 +405,71 @@ impl<C: Columns> Layers<'_, C> {
                 if clear.guess.seen {
                     break;
                 }
+            } else if clear.needs_voxels() {
+                self.clear_voxels(i, j, (t0, t1), &walked, &mut clear.voxels);
             }
         }
         if stop < 1.0 {
             clear.pixel(stop, 1.0);
         }
         clear.into_flags(Flags(flags))
+    }
+
+    /// Pixel (i, j), crossed over [t0, t1] and touched there, told to
+    /// `split` voxel by voxel: a voxel of it the walk crosses may still be
+    /// clear (a ray leaving a surface crosses the surface's own voxels and
+    /// then empty ones in the same pixel), and a clear voxel proves its
+    /// stretch free as a clear pixel does. In the walk's order; a column of
+    /// more than [`RunsWithin::MAX`](crate::encoding::RunsWithin::MAX) runs
+    /// there counts as touched throughout.
+    fn clear_voxels(
+        &self,
+        i: u32,
+        j: u32,
+        (t0, t1): (f64, f64),
+        walked: &Walked,
+        split: &mut Split,
+    ) {
+        let (mf, mt) = walked.middle;
+        // A touched stretch counts where it meets the middle: the end
+        // zones are cast whatever they hold.
+        let occupied = |split: &mut Split, ta: f64, tb: f64| {
+            if ta.max(mf) <= tb.min(mt) {
+                split.touched();
+            }
+        };
+        let (za, zb) = walked.depths(t0, t1);
+        let runs = slice_range(za, zb, self.frame.slices)
+            .and_then(|(s1, s2)| self.layer().runs_within(i, j, s1, s2));
+        let (Some(runs), true) = (runs, walked.delta.z != 0.0) else {
+            return occupied(split, t0, t1);
+        };
+        // Each run's range of t (clamped, so never reversed by rounding).
+        let at = |z: f64| (z - walked.q0.z) / walked.delta.z;
+        let pieces = runs.as_slice().iter().map(|&[first, last]| {
+            let (a, b) = (at(f64::from(first)), at(f64::from(last) + 1.0));
+            (a.min(b).clamp(t0, t1), a.max(b).clamp(t0, t1))
+        });
+        let mut cursor = t0;
+        let mut visit = |(ta, tb): (f64, f64)| {
+            if ta > cursor {
+                split.stretch(cursor, ta);
+            }
+            occupied(split, ta, tb);
+            cursor = cursor.max(tb);
+        };
+        match walked.delta.z > 0.0 {
+            true => pieces.for_each(&mut visit),
+            false => pieces.rev().for_each(&mut visit),
+        }
+        if cursor < t1 {
+            split.stretch(cursor, t1);
+        }
+    }
+
+    /// The conservative layer.
+    fn layer(&self) -> &C {
+        self.conservative.unwrap_or(self.guess)
     }
 
     /// Is a guess voxel of pixel (i, j) within depths `z0..=z1`?
@@ -410,8 +482,7 @@ impl<C: Columns> Layers<'_, C> {
 
     /// Is a conservative voxel of pixel (i, j) within depths `z0..=z1`?
     fn touches(&self, i: u32, j: u32, (z0, z1): (f64, f64)) -> bool {
-        let layer = self.conservative.unwrap_or(self.guess);
-        occupied(layer, self.frame, i, j, z0, z1)
+        occupied(self.layer(), self.frame, i, j, z0, z1)
     }
 
     /// Does the middle cross an opaque stretch in pixel (i, j) there, at
@@ -429,6 +500,26 @@ impl<C: Columns> Layers<'_, C> {
             // `as` after the clamps: both in [0, slices − 1] when lo ≤ hi.
             lo <= hi && layer.frames[self.k].occluded(i, j, lo as u32, hi as u32)
         })
+    }
+}
+
+/// What a walk's pixels share: the walked part `q0 + delta·t`, t ∈ [0, 1],
+/// its middle's range of t, and whether it looks for guess voxels.
+struct Walked {
+    q0: glam::DVec3,
+    delta: glam::DVec3,
+    middle: (f64, f64),
+    guessing: bool,
+}
+
+impl Walked {
+    /// The depths spanned over t ∈ [from, to], in ascending order.
+    fn depths(&self, from: f64, to: f64) -> (f64, f64) {
+        let (z0, z1) = (
+            self.q0.z + self.delta.z * from,
+            self.q0.z + self.delta.z * to,
+        );
+        (z0.min(z1), z0.max(z1))
     }
 }
 
@@ -455,73 +546,139 @@ fn occupied<C: Columns>(layer: &C, frame: &Frame, i: u32, j: u32, z0: f64, z1: f
     slice_range(z0, z1, frame.slices).is_some_and(|(s1, s2)| layer.occluded(i, j, s1, s2))
 }
 
-/// The clear pixels of a walk, as it goes.
+/// The clear stretches of a walk, as it goes: its clear pixels, and where
+/// no pixel is clear, its clear voxels.
 struct Clear {
-    /// Where the first clear pixel ends and the last one begins.
-    first: Option<f64>,
-    last: f64,
+    /// Clear pixels (and the part outside the frame's box).
+    pixels: Split,
+    /// Clear pixels and the clear voxels of touched pixels: what splits a
+    /// segment none of whose pixels is clear (a short ray off a surface,
+    /// whose pixels all hold some of the surface's voxels).
+    voxels: Split,
     /// A guess voxel between two clear pixels.
     guess: BetweenClear,
-    /// A touched pixel of the middle between two clear pixels.
+}
+
+/// Where a walk's clear stretches of one kind split it: the first and the
+/// last, and whether the middle touches a conservative voxel between them.
+/// Only stretches that reach into the middle count: the end zones are cast
+/// whatever they hold, so a touched stretch of the middle with nothing but
+/// end zone between it and its end belongs to that end's cast.
+struct Split {
+    /// The middle's range of t.
+    middle: (f64, f64),
+    /// Where the first clear stretch ends and the last one begins.
+    first: Option<f64>,
+    last: f64,
+    /// A touched stretch of the middle between two clear ones.
     touch: BetweenClear,
 }
 
-/// Something a walk met after its first clear pixel, which lies between
-/// two clear pixels once another follows it.
+/// Something a walk met after its first clear stretch, which lies between
+/// two clear stretches once another follows it.
 #[derive(Default)]
 struct BetweenClear {
-    /// Met since the last clear pixel.
+    /// Met since the last clear stretch.
     pending: bool,
-    /// Met between two clear pixels.
+    /// Met between two clear stretches.
     seen: bool,
 }
 
 impl BetweenClear {
-    /// A clear pixel follows.
+    /// A clear stretch follows.
     fn settle(&mut self) {
         self.seen |= self.pending;
         self.pending = false;
     }
 }
 
-impl Clear {
-    /// Before any pixel; the part enters the frame's box at `start` (what
-    /// lies before is clear).
-    fn new(start: f64) -> Self {
+impl Split {
+    fn new(middle: (f64, f64)) -> Self {
         Self {
-            first: (start > 0.0).then_some(start),
+            middle,
+            first: None,
             last: 0.0,
-            guess: BetweenClear::default(),
             touch: BetweenClear::default(),
         }
     }
 
-    /// Whether a guess voxel now could lie between two clear pixels.
-    fn guessing(&self) -> bool {
-        self.first.is_some() && !self.guess.seen
-    }
-
-    /// A clear pixel over [t0, t1].
-    fn pixel(&mut self, t0: f64, t1: f64) {
+    /// A clear stretch over [t0, t1].
+    fn stretch(&mut self, t0: f64, t1: f64) {
+        let (from, to) = self.middle;
+        if t1 <= from || t0 >= to {
+            return; // within an end zone
+        }
         self.first.get_or_insert(t1);
         self.last = t0;
-        self.guess.settle();
         self.touch.settle();
     }
 
-    /// A pixel of the middle that meets a conservative voxel.
+    /// A stretch of the middle that meets a conservative voxel.
     fn touched(&mut self) {
         self.touch.pending |= self.first.is_some();
     }
 
-    fn into_flags(self, flags: Flags) -> Flags {
-        let Some(first) = self.first else {
-            return flags;
+    /// Whether it leaves every touched stretch of the middle to the ends.
+    fn ends_only(&self) -> bool {
+        self.first.is_some() && !self.touch.seen
+    }
+}
+
+impl Clear {
+    /// Before any pixel of a walk whose middle is `middle` (a range of t);
+    /// the part enters the frame's box at `start` (what lies before is clear).
+    fn new(start: f64, middle: (f64, f64)) -> Self {
+        let mut clear = Self {
+            pixels: Split::new(middle),
+            voxels: Split::new(middle),
+            guess: BetweenClear::default(),
         };
-        let flags = flags.with_clear(first, self.last);
+        if start > 0.0 {
+            clear.pixel(0.0, start);
+        }
+        clear
+    }
+
+    /// Whether a guess voxel now could lie between two clear pixels.
+    fn guessing(&self) -> bool {
+        self.pixels.first.is_some() && !self.guess.seen
+    }
+
+    /// Whether the walk still needs the clear voxels of touched pixels:
+    /// once a pixel is clear, the pixels split the segment or nothing does
+    /// (a touched pixel of the middle between two clear pixels holds a
+    /// touched voxel between clear voxels).
+    fn needs_voxels(&self) -> bool {
+        self.pixels.first.is_none()
+    }
+
+    /// A clear pixel (or the part outside the frame's box) over [t0, t1].
+    fn pixel(&mut self, t0: f64, t1: f64) {
+        self.pixels.stretch(t0, t1);
+        self.voxels.stretch(t0, t1);
+        self.guess.settle();
+    }
+
+    /// A pixel whose stretch of the middle meets a conservative voxel.
+    fn touched(&mut self) {
+        self.pixels.touched();
+    }
+
+    /// The flags of the walk: the clear pixels' split where a pixel is
+    /// clear; where none is, the clear voxels' split if it leaves every
+    /// touched stretch of the middle to the ends (else none, as without
+    /// clear voxels: the guess for such a segment is the whole cast).
+    fn into_flags(self, flags: Flags) -> Flags {
+        let split = match self.pixels.first {
+            Some(_) => &self.pixels,
+            None if self.voxels.ends_only() => &self.voxels,
+            None => return flags,
+        };
+        let first = split.first.unwrap_or(0.0);
+        let flags = flags.with_clear(first, split.last);
         let bit = |set: bool, bit: u64| if set { bit } else { 0 };
         Flags(
-            flags.0 | bit(self.guess.seen, Flags::GUESSED) | bit(self.touch.seen, Flags::INTERIOR),
+            flags.0 | bit(self.guess.seen, Flags::GUESSED) | bit(split.touch.seen, Flags::INTERIOR),
         )
     }
 }
@@ -588,12 +745,17 @@ impl<'a, C: Columns> Hybrid<'a, C> {
             .classify_mapped(self.proofs, mapped, self.zone, self.cone_cos2, self.mode)
     }
 
-    /// Prefetch what [`flags_mapped`](Self::flags_mapped) reads first.
+    /// Prefetch what [`flags_mapped`](Self::flags_mapped) reads first: the
+    /// conservative column, and the longest stretches', which most proofs
+    /// come from.
     #[inline]
     pub(crate) fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
         match &self.proofs.conservative {
             Some(layer) => layer[k].prefetch(i, j, stage),
             None => self.index.columns[k].prefetch(i, j, stage),
+        }
+        if let Some(longest) = self.proofs.opaque.last() {
+            longest.frames[k].prefetch(i, j, stage);
         }
     }
 
@@ -628,16 +790,16 @@ impl<'a, C: Columns> Hybrid<'a, C> {
     }
 
     /// The stretches a segment touches from each end on (a surface it
-    /// leaves or reaches, however grazing) through the next clear pixel,
+    /// leaves or reaches, however grazing) through the next clear stretch,
     /// and its end zones, answered exactly; the rest taken as free: so
-    /// exact when the middle touches no pixel between its first and last
-    /// clear ones ([`Class::FreeButEnds`]), a guess in
+    /// exact when the middle touches nothing between its first and last
+    /// clear stretches ([`Class::FreeButEnds`]), a guess in
     /// [`Mode::Approximate`] otherwise.
     fn touched_from_the_ends(&self, segment: &LocalSegment, flags: Flags) -> bool {
         let (p0, p1) = (segment.p0, segment.p1);
         let part = self.index.near_part(&trimmed(segment));
         let (Some(part), true) = (part, flags.has(Flags::CLEARED)) else {
-            return self.reference.occluded(p0, p1); // no clear pixel
+            return self.reference.occluded(p0, p1); // no clear stretch
         };
         let (first, last) = flags.clear_between();
         // The part's parameter to the segment's.
@@ -663,7 +825,10 @@ impl<'a, C: Columns> Hybrid<'a, C> {
         } else {
             last
         };
-        if first >= last {
+        // Two casts from the root cost more than one whole cast where
+        // they would leave little between them (the whole cast's answer
+        // is the same: what lies between is proven free).
+        if last - first < WHOLE_CAST_BELOW {
             return self.reference.occluded(p0, p1);
         }
         let t = |u: f64| ta + (tb - ta) * u;
