@@ -124,8 +124,8 @@ impl<C> Proofs<C> {
 }
 
 /// What one walk found about a segment: classification bits in the low
-/// byte, and where its first pixel clear of conservative voxels ends and
-/// its last one begins ([`Flags::clear_between`]). [`Flags::FREE`] is
+/// byte, and where its first clear stretch ends and its last one begins
+/// ([`Flags::clear_between`]). [`Flags::FREE`] is
 /// nothing found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Flags(pub u64);
@@ -159,8 +159,8 @@ impl Flags {
     pub const OPAQUE: u64 = 8;
     /// Too short for a middle: the first end zone is the whole segment.
     pub const SHORT: u64 = 16;
-    /// A guess voxel lies in the middle between two clear pixels: the
-    /// approximate guess for an unsure segment is occluded.
+    /// A guess voxel lies in the middle between two clear pixels reaching
+    /// into it: the approximate guess for an unsure segment is occluded.
     pub const GUESSED: u64 = 32;
     /// Some stretch reaching into the middle is clear: a pixel crossed (or
     /// the part outside the frame's box), or where no pixel is, a voxel
@@ -360,16 +360,15 @@ impl<C: Columns> Layers<'_, C> {
             q0,
             delta,
             middle: (middle_from, middle_to),
-            guessing: mode == Mode::Approximate,
+            approximate: mode == Mode::Approximate,
         };
-        let depths = |from, to| walked.depths(from, to);
         // Clear stretches: the first and the last; a touched stretch or a
         // guess voxel after the first counts once another clear stretch
         // follows it (outside the box is clear).
         let mut clear = Clear::new(start, walked.middle);
         for (i, j, t0, t1) in cells {
             if short {
-                if self.touches(i, j, depths(t0, t1)) {
+                if self.touches(i, j, walked.depths(t0, t1)) {
                     return Flags(flags | Flags::FIRST_END);
                 }
                 continue;
@@ -380,14 +379,14 @@ impl<C: Columns> Layers<'_, C> {
                 (middle_to, 1.0, Flags::SECOND_END),
             ] {
                 let (from, to) = (t0.max(from), t1.min(to));
-                if from <= to && self.touches(i, j, depths(from, to)) {
+                if from <= to && self.touches(i, j, walked.depths(from, to)) {
                     flags |= bit;
                     touched = true;
                 }
             }
             let (from, to) = (t0.max(middle_from), t1.min(middle_to));
             if from <= to {
-                let (z0, z1) = depths(from, to);
+                let (z0, z1) = walked.depths(from, to);
                 if self.touches(i, j, (z0, z1)) {
                     flags |= Flags::MIDDLE;
                     touched = true;
@@ -395,7 +394,7 @@ impl<C: Columns> Layers<'_, C> {
                         return Flags(flags | Flags::OPAQUE);
                     }
                     clear.touched();
-                    if walked.guessing && clear.guessing() && self.guessed(i, j, (z0, z1)) {
+                    if walked.approximate && clear.guessing() && self.guessed(i, j, (z0, z1)) {
                         clear.guess.pending = true;
                     }
                 }
@@ -433,7 +432,7 @@ impl<C: Columns> Layers<'_, C> {
         let (mf, mt) = walked.middle;
         // A touched stretch counts where it meets the middle: the end
         // zones are cast whatever they hold.
-        let occupied = |split: &mut Split, ta: f64, tb: f64| {
+        let touch = |split: &mut Split, ta: f64, tb: f64| {
             if ta.max(mf) <= tb.min(mt) {
                 split.touched();
             }
@@ -442,7 +441,7 @@ impl<C: Columns> Layers<'_, C> {
         let runs = slice_range(za, zb, self.frame.slices)
             .and_then(|(s1, s2)| self.layer().runs_within(i, j, s1, s2));
         let (Some(runs), true) = (runs, walked.delta.z != 0.0) else {
-            return occupied(split, t0, t1);
+            return touch(split, t0, t1);
         };
         // Each run's range of t (clamped, so never reversed by rounding).
         let at = |z: f64| (z - walked.q0.z) / walked.delta.z;
@@ -455,7 +454,7 @@ impl<C: Columns> Layers<'_, C> {
             if ta > cursor {
                 split.stretch(cursor, ta);
             }
-            occupied(split, ta, tb);
+            touch(split, ta, tb);
             cursor = cursor.max(tb);
         };
         match walked.delta.z > 0.0 {
@@ -504,12 +503,13 @@ impl<C: Columns> Layers<'_, C> {
 }
 
 /// What a walk's pixels share: the walked part `q0 + delta·t`, t ∈ [0, 1],
-/// its middle's range of t, and whether it looks for guess voxels.
+/// its middle's range of t, and whether it looks for guess voxels
+/// ([`Mode::Approximate`]).
 struct Walked {
     q0: glam::DVec3,
     delta: glam::DVec3,
     middle: (f64, f64),
-    guessing: bool,
+    approximate: bool,
 }
 
 impl Walked {
@@ -602,10 +602,15 @@ impl Split {
         }
     }
 
+    /// Whether a clear stretch over [t0, t1] counts: it reaches into the middle.
+    fn counts(&self, t0: f64, t1: f64) -> bool {
+        let (from, to) = self.middle;
+        t1 > from && t0 < to
+    }
+
     /// A clear stretch over [t0, t1].
     fn stretch(&mut self, t0: f64, t1: f64) {
-        let (from, to) = self.middle;
-        if t1 <= from || t0 >= to {
+        if !self.counts(t0, t1) {
             return; // within an end zone
         }
         self.first.get_or_insert(t1);
@@ -647,16 +652,19 @@ impl Clear {
     /// Whether the walk still needs the clear voxels of touched pixels:
     /// once a pixel is clear, the pixels split the segment or nothing does
     /// (a touched pixel of the middle between two clear pixels holds a
-    /// touched voxel between clear voxels).
+    /// touched voxel between clear voxels); once the voxels have met the
+    /// middle between two clear ones, they cannot split it either.
     fn needs_voxels(&self) -> bool {
-        self.pixels.first.is_none()
+        self.pixels.first.is_none() && !self.voxels.touch.seen
     }
 
     /// A clear pixel (or the part outside the frame's box) over [t0, t1].
     fn pixel(&mut self, t0: f64, t1: f64) {
         self.pixels.stretch(t0, t1);
         self.voxels.stretch(t0, t1);
-        self.guess.settle();
+        if self.pixels.counts(t0, t1) {
+            self.guess.settle();
+        }
     }
 
     /// A pixel whose stretch of the middle meets a conservative voxel.
@@ -669,12 +677,11 @@ impl Clear {
     /// touched stretch of the middle to the ends (else none, as without
     /// clear voxels: the guess for such a segment is the whole cast).
     fn into_flags(self, flags: Flags) -> Flags {
-        let split = match self.pixels.first {
-            Some(_) => &self.pixels,
-            None if self.voxels.ends_only() => &self.voxels,
-            None => return flags,
+        let (split, first) = match (self.pixels.first, self.voxels.first) {
+            (Some(first), _) => (&self.pixels, first),
+            (None, Some(first)) if self.voxels.ends_only() => (&self.voxels, first),
+            _ => return flags,
         };
-        let first = split.first.unwrap_or(0.0);
         let flags = flags.with_clear(first, split.last);
         let bit = |set: bool, bit: u64| if set { bit } else { 0 };
         Flags(
@@ -825,9 +832,11 @@ impl<'a, C: Columns> Hybrid<'a, C> {
         } else {
             last
         };
-        // Two casts from the root cost more than one whole cast where
-        // they would leave little between them (the whole cast's answer
-        // is the same: what lies between is proven free).
+        // Two casts from the root cost more than one whole cast where they
+        // would leave little between them. For a segment free but for its
+        // ends the whole cast's answer is theirs (what lies between is
+        // proven free); for an unsure one in approximate mode it is exact
+        // where theirs was a guess.
         if last - first < WHOLE_CAST_BELOW {
             return self.reference.occluded(p0, p1);
         }
