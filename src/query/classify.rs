@@ -405,13 +405,31 @@ impl<C: Columns> Layers<'_, C> {
                     break;
                 }
             } else if clear.needs_voxels() {
-                self.clear_voxels(i, j, (t0, t1), &walked, &mut clear.voxels);
+                clear.touched_before.push((i, j, t0, t1));
             }
         }
         if stop < 1.0 {
             clear.pixel(stop, 1.0);
         }
-        clear.into_flags(Flags(flags))
+        let voxels = match clear.needs_voxels() {
+            true => self.voxel_split(&clear.touched_before, &walked),
+            false => None,
+        };
+        clear.into_flags(Flags(flags), voxels)
+    }
+
+    /// The split by clear voxels of a walk whose pixels are none clear (but
+    /// in its end zones, which do not count): its touched pixels' voxels in
+    /// order; `None` when it touched more pixels than it kept.
+    fn voxel_split(&self, touched: &TouchedBefore, walked: &Walked) -> Option<Split> {
+        let mut split = Split::new(walked.middle);
+        for &(i, j, t0, t1) in touched.cells()? {
+            self.clear_voxels(i, j, (t0, t1), walked, &mut split);
+            if split.touch.seen {
+                break; // it cannot split the segment any more
+            }
+        }
+        Some(split)
     }
 
     /// Pixel (i, j), crossed over [t0, t1] and touched there, told to
@@ -551,12 +569,39 @@ fn occupied<C: Columns>(layer: &C, frame: &Frame, i: u32, j: u32, z0: f64, z1: f
 struct Clear {
     /// Clear pixels (and the part outside the frame's box).
     pixels: Split,
-    /// Clear pixels and the clear voxels of touched pixels: what splits a
-    /// segment none of whose pixels is clear (a short ray off a surface,
-    /// whose pixels all hold some of the surface's voxels).
-    voxels: Split,
+    /// The touched pixels crossed while no pixel is clear: their clear
+    /// voxels split a segment none of whose pixels is clear (a short ray
+    /// off a surface, whose pixels all hold some of the surface's voxels),
+    /// read once the walk ends so (a walk proven occluded, or reaching a
+    /// clear pixel, never reads them).
+    touched_before: TouchedBefore,
     /// A guess voxel between two clear pixels.
     guess: BetweenClear,
+}
+
+/// The first few touched pixels of a walk, in order.
+#[derive(Default)]
+struct TouchedBefore {
+    cells: [Crossing; TouchedBefore::MAX],
+    /// Pixels pushed, kept or not.
+    len: usize,
+}
+
+impl TouchedBefore {
+    /// Pixels kept: ambient-occlusion rays cross one to three.
+    const MAX: usize = 8;
+
+    fn push(&mut self, cell: Crossing) {
+        if let Some(slot) = self.cells.get_mut(self.len) {
+            *slot = cell;
+        }
+        self.len += 1;
+    }
+
+    /// Every pixel pushed, or `None` when more were pushed than kept.
+    fn cells(&self) -> Option<&[Crossing]> {
+        self.cells.get(..self.len)
+    }
 }
 
 /// Where a walk's clear stretches of one kind split it: the first and the
@@ -635,7 +680,7 @@ impl Clear {
     fn new(start: f64, middle: (f64, f64)) -> Self {
         let mut clear = Self {
             pixels: Split::new(middle),
-            voxels: Split::new(middle),
+            touched_before: TouchedBefore::default(),
             guess: BetweenClear::default(),
         };
         if start > 0.0 {
@@ -652,16 +697,14 @@ impl Clear {
     /// Whether the walk still needs the clear voxels of touched pixels:
     /// once a pixel is clear, the pixels split the segment or nothing does
     /// (a touched pixel of the middle between two clear pixels holds a
-    /// touched voxel between clear voxels); once the voxels have met the
-    /// middle between two clear ones, they cannot split it either.
+    /// touched voxel between clear voxels).
     fn needs_voxels(&self) -> bool {
-        self.pixels.first.is_none() && !self.voxels.touch.seen
+        self.pixels.first.is_none()
     }
 
     /// A clear pixel (or the part outside the frame's box) over [t0, t1].
     fn pixel(&mut self, t0: f64, t1: f64) {
         self.pixels.stretch(t0, t1);
-        self.voxels.stretch(t0, t1);
         if self.pixels.counts(t0, t1) {
             self.guess.settle();
         }
@@ -673,13 +716,21 @@ impl Clear {
     }
 
     /// The flags of the walk: the clear pixels' split where a pixel is
-    /// clear; where none is, the clear voxels' split if it leaves every
+    /// clear; where none is, the clear `voxels`' split if it leaves every
     /// touched stretch of the middle to the ends (else none, as without
     /// clear voxels: the guess for such a segment is the whole cast).
-    fn into_flags(self, flags: Flags) -> Flags {
-        let (split, first) = match (self.pixels.first, self.voxels.first) {
+    fn into_flags(self, flags: Flags, voxels: Option<Split>) -> Flags {
+        let voxels = voxels.filter(Split::ends_only);
+        let (split, first) = match (self.pixels.first, &voxels) {
             (Some(first), _) => (&self.pixels, first),
-            (None, Some(first)) if self.voxels.ends_only() => (&self.voxels, first),
+            (
+                None,
+                Some(
+                    split @ Split {
+                        first: Some(first), ..
+                    },
+                ),
+            ) => (split, *first),
             _ => return flags,
         };
         let flags = flags.with_clear(first, split.last);
