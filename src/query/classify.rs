@@ -803,17 +803,12 @@ impl<'a, C: Columns> Hybrid<'a, C> {
             .classify_mapped(self.proofs, mapped, self.zone, self.cone_cos2, self.mode)
     }
 
-    /// Prefetch what [`flags_mapped`](Self::flags_mapped) reads first: the
-    /// conservative column, and the longest stretches', which most proofs
-    /// come from.
+    /// Prefetch what [`flags_mapped`](Self::flags_mapped) reads first.
     #[inline]
     pub(crate) fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
         match &self.proofs.conservative {
             Some(layer) => layer[k].prefetch(i, j, stage),
             None => self.index.columns[k].prefetch(i, j, stage),
-        }
-        if let Some(longest) = self.proofs.opaque.last() {
-            longest.frames[k].prefetch(i, j, stage);
         }
     }
 
