@@ -8,6 +8,10 @@
 //! * `batch/<variant>/<path>` — 64 Ki random segments answered by the
 //!   batch engine (`engine`) and one by one (`per-segment`), nearest
 //!   direction, on the run-tile index at the default sizing, one thread;
+//! * `modes/<mode>/<workload>` — 64 Ki uniform segments and ambient-occlusion
+//!   rays classified and answered in each mode (the walk, its proofs and
+//!   the exact casts it needs) on a proven run-tile index (r = 8, default
+//!   sizing), one thread;
 //! * `pencil/S` — the pencil estimator's own cost (Sobol sampling, region
 //!   mapping, replicate sums, interval) with a trivial segment oracle, so
 //!   what is left in a real pencil is the segment queries;
@@ -32,9 +36,10 @@ use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{self, Method, PencilQuery, SegmentAnswer};
 use qvis::query::per_segment;
 use qvis::query::{
-    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Index, LocalSegment, Never, QueryOptions,
-    Variant,
+    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, Index, LocalSegment, Mode, Never,
+    QueryOptions, Variant,
 };
+use qvis::reference::Reference;
 use qvis::scene::{LoadStats, Scene, samples};
 use qvis::slice::{SliceRule, cpu};
 use qvis::workload;
@@ -154,6 +159,39 @@ fn batch(c: &mut Criterion) {
     group.finish();
 }
 
+fn modes(c: &mut Criterion) {
+    let scene = five_trees();
+    let set = DirectionSet::new(8).expect("valid resolution");
+    let sizing = FrameSizing::default_for(&scene);
+    let index =
+        Index::build_proven(&scene, set, sizing, SliceRule::Sampled).map_columns(RunTiles::build);
+    let reference = Reference::new(&scene);
+    let n = 1 << 16;
+    let workloads = [
+        (
+            "uniform",
+            workload::uniform_in_box(&scene.local_bounds, n, 1),
+        ),
+        (
+            "ambient-occlusion",
+            workload::ambient_occlusion(&scene.triangles, &scene.local_bounds, n, 2),
+        ),
+    ];
+    let pool = one_thread();
+    let mut group = c.benchmark_group("modes");
+    group.throughput(Throughput::Elements(n as u64));
+    for mode in [Mode::Approximate, Mode::Certified] {
+        let hybrid = Hybrid::new(&index, &reference, mode, DEFAULT_ENDPOINT_TOLERANCE)
+            .expect("a proven index");
+        for (what, segments) in &workloads {
+            group.bench_function(format!("{}/{what}", mode.name()), |b| {
+                b.iter(|| pool.install(|| hybrid.answer_batch(segments)))
+            });
+        }
+    }
+    group.finish();
+}
+
 fn pencils(c: &mut Criterion) {
     let scene = five_trees();
     let index = Index::build_with(
@@ -235,6 +273,6 @@ criterion_group! {
     config = Criterion::default()
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
-    targets = mapping, columns, batch, pencil, pencils
+    targets = mapping, columns, batch, modes, pencil, pencils
 }
 criterion_main!(benches);
