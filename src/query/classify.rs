@@ -125,8 +125,7 @@ impl<C> Proofs<C> {
 
 /// What one walk found about a segment: classification bits in the low
 /// byte, and where its first clear stretch ends and its last one begins
-/// ([`Flags::clear_between`]). [`Flags::FREE`] is
-/// nothing found.
+/// ([`Flags::clear_between`]). [`Flags::FREE`] is nothing found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Flags(pub u64);
 
