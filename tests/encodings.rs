@@ -7,7 +7,7 @@ use proptest::prelude::*;
 use qvis::direction::DirectionSet;
 use qvis::encoding::depth_tree::pull;
 use qvis::encoding::quadtree::QuadForestBuilder;
-use qvis::encoding::{Columns, EncodingKind, FrameColumns, RunsWithin};
+use qvis::encoding::{Columns, EncodingKind, FrameColumns, RUNS_WITHIN};
 use qvis::frame::FrameParams;
 use qvis::query::{Answerer, DirectionMode, Index, QueryOptions, Variant};
 use qvis::slice::Occupancy;
@@ -67,7 +67,7 @@ proptest! {
     }
 
     /// Every encoding's occupied runs within a range of slices are those of
-    /// a scan, clipped to the range, or `None` past `RunsWithin::MAX` runs.
+    /// a scan, clipped to the range, or `None` past `RUNS_WITHIN` runs.
     #[test]
     fn every_encoding_finds_the_runs_a_scan_finds(bits in column()) {
         let grid = column_grid(&bits);
@@ -83,7 +83,7 @@ proptest! {
                         _ => runs.push([s, s]),
                     }
                 }
-                let scan = (runs.len() <= RunsWithin::MAX).then_some(runs);
+                let scan = (runs.len() <= RUNS_WITHIN).then_some(runs);
                 for e in &encodings {
                     let found = e.runs_within(0, 0, s1, s2).map(|r| r.as_slice().to_vec());
                     prop_assert_eq!(&found, &scan, "{:?} d={} [{}, {}]", e.kind(), d, s1, s2);
@@ -92,7 +92,7 @@ proptest! {
         }
         // Outside the frame: no runs.
         for e in &encodings {
-            prop_assert_eq!(e.runs_within(1, 0, 0, d - 1), Some(RunsWithin::default()));
+            prop_assert_eq!(e.runs_within(1, 0, 0, d - 1).map(|r| r.len()), Some(0));
         }
     }
 

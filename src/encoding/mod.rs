@@ -28,6 +28,8 @@ pub use codec::{Codec, DataCorruption, FrameShape, SectionKind, Sections};
 pub use depth_tree::DepthTree;
 pub use runs::RunTiles;
 
+use arrayvec::ArrayVec;
+
 use crate::slice::Occupancy;
 
 /// The column question every encoding of a frame answers.
@@ -48,10 +50,10 @@ pub trait Columns: Send + Sync {
 
     /// The occupied runs of pixel (i, j) within slices `s1..=s2`, clipped
     /// to them, in ascending order; `None` when there are more than
-    /// [`RunsWithin::MAX`]. By default from [`occluded`](Self::occluded),
+    /// [`RUNS_WITHIN`]. By default from [`occluded`](Self::occluded),
     /// one slice at a time.
     fn runs_within(&self, i: u32, j: u32, s1: u32, s2: u32) -> Option<RunsWithin> {
-        let mut runs = RunsWithin::default();
+        let mut runs = RunsWithin::new();
         let mut run: Option<[u32; 2]> = None;
         for s in s1..=s2 {
             if !self.occluded(i, j, s, s) {
@@ -61,13 +63,13 @@ pub trait Columns: Send + Sync {
                 Some([_, last]) if *last + 1 == s => *last = s,
                 _ => {
                     if let Some(done) = run.replace([s, s]) {
-                        runs.push(done)?;
+                        runs.try_push(done).ok()?;
                     }
                 }
             }
         }
         if let Some(done) = run {
-            runs.push(done)?;
+            runs.try_push(done).ok()?;
         }
         Some(runs)
     }
@@ -105,30 +107,13 @@ pub trait Columns: Send + Sync {
 }
 
 /// A few occupied runs `[first, last]` of slices of one column, in
-/// ascending order: what [`Columns::runs_within`] finds.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct RunsWithin {
-    len: usize,
-    runs: [[u32; 2]; Self::MAX],
-}
+/// ascending order: what [`Columns::runs_within`] finds. At most
+/// [`RUNS_WITHIN`]: a walk asks a pixel it touched for its clear voxels,
+/// and a column of more runs than this is taken as touched throughout.
+pub type RunsWithin = ArrayVec<[u32; 2], RUNS_WITHIN>;
 
-impl RunsWithin {
-    /// Most runs held: a walk asks a pixel it touched for its clear voxels,
-    /// and a column of more runs than this is taken as touched throughout.
-    pub const MAX: usize = 4;
-
-    /// Append a run that lies after those held; `None` when full.
-    pub fn push(&mut self, run: [u32; 2]) -> Option<()> {
-        *self.runs.get_mut(self.len)? = run;
-        self.len += 1;
-        Some(())
-    }
-
-    /// The runs held, in ascending order.
-    pub fn as_slice(&self) -> &[[u32; 2]] {
-        &self.runs[..self.len]
-    }
-}
+/// The most runs a [`RunsWithin`] holds.
+pub const RUNS_WITHIN: usize = 4;
 
 /// [`Columns::occupied_cells`] of a column given as sorted runs of occupied
 /// slices `[first, last]`.

@@ -298,7 +298,7 @@ impl Columns for RunTiles {
     }
 
     fn runs_within(&self, i: u32, j: u32, s1: u32, s2: u32) -> Option<RunsWithin> {
-        let mut within = RunsWithin::default();
+        let mut within = RunsWithin::new();
         let Some((s1, s2)) = clamp_query(self.nu, self.nv, self.slices, i, j, s1, s2) else {
             return Some(within);
         };
@@ -307,7 +307,7 @@ impl Columns for RunTiles {
             if first > s2 {
                 break;
             }
-            within.push([first.max(s1), last.min(s2)])?;
+            within.try_push([first.max(s1), last.min(s2)]).ok()?;
         }
         Some(within)
     }

@@ -45,6 +45,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::{Index, LocalSegment, Mapped, PixelWalk, clip_to_image, slice_range};
+use arrayvec::ArrayVec;
+
 use crate::encoding::{Columns, PrefetchStage};
 use crate::frame::Frame;
 use crate::reference::{ENDPOINT_TRIM, Reference};
@@ -348,18 +350,17 @@ impl<C: Columns> Layers<'_, C> {
     ) -> Flags {
         let short = end >= 0.5;
         let (middle_from, middle_to) = (end, 1.0 - end);
-        // The middle's depth range, where opaque stretches must lie.
-        let (za, zb) = (q0.z + delta.z * middle_from, q0.z + delta.z * middle_to);
-        let middle = (za.min(zb), za.max(zb));
-        let mut flags = if short { Flags::SHORT } else { 0 };
-        let Some(((start, stop), cells)) = crossings(self.frame, q0, delta) else {
-            return Flags(flags);
-        };
         let walked = Walked {
             q0,
             delta,
             middle: (middle_from, middle_to),
             approximate: mode == Mode::Approximate,
+        };
+        // The middle's depth range, where opaque stretches must lie.
+        let middle = walked.depths(middle_from, middle_to);
+        let mut flags = if short { Flags::SHORT } else { 0 };
+        let Some(((start, stop), cells)) = crossings(self.frame, q0, delta) else {
+            return Flags(flags);
         };
         // Clear stretches: the first and the last; a touched stretch or a
         // guess voxel after the first counts once another clear stretch
@@ -404,31 +405,31 @@ impl<C: Columns> Layers<'_, C> {
                     break;
                 }
             } else if clear.needs_voxels() {
-                clear.touched_before.push((i, j, t0, t1));
+                clear.keep_touched((i, j, t0, t1));
             }
         }
         if stop < 1.0 {
             clear.pixel(stop, 1.0);
         }
-        let voxels = match clear.needs_voxels() {
-            true => self.voxel_split(&clear.touched_before, &walked),
-            false => None,
+        let voxels = match (clear.needs_voxels(), &clear.touched_before) {
+            (true, Some(touched)) => Some(self.voxel_split(touched, &walked)),
+            _ => None,
         };
         clear.into_flags(Flags(flags), voxels)
     }
 
     /// The split by clear voxels of a walk whose pixels are none clear (but
     /// in its end zones, which do not count): its touched pixels' voxels in
-    /// order; `None` when it touched more pixels than it kept.
-    fn voxel_split(&self, touched: &TouchedBefore, walked: &Walked) -> Option<Split> {
+    /// order.
+    fn voxel_split(&self, touched: &[Crossing], walked: &Walked) -> Split {
         let mut split = Split::new(walked.middle);
-        for &(i, j, t0, t1) in touched.cells()? {
+        for &(i, j, t0, t1) in touched {
             self.clear_voxels(i, j, (t0, t1), walked, &mut split);
             if split.touch.seen {
                 break; // it cannot split the segment any more
             }
         }
-        Some(split)
+        split
     }
 
     /// Pixel (i, j), crossed over [t0, t1] and touched there, told to
@@ -436,7 +437,7 @@ impl<C: Columns> Layers<'_, C> {
     /// clear (a ray leaving a surface crosses the surface's own voxels and
     /// then empty ones in the same pixel), and a clear voxel proves its
     /// stretch free as a clear pixel does. In the walk's order; a column of
-    /// more than [`RunsWithin::MAX`](crate::encoding::RunsWithin::MAX) runs
+    /// more than [`RUNS_WITHIN`](crate::encoding::RUNS_WITHIN) runs
     /// there counts as touched throughout.
     fn clear_voxels(
         &self,
@@ -572,36 +573,16 @@ struct Clear {
     /// voxels split a segment none of whose pixels is clear (a short ray
     /// off a surface, whose pixels all hold some of the surface's voxels),
     /// read once the walk ends so (a walk proven occluded, or reaching a
-    /// clear pixel, never reads them).
-    touched_before: TouchedBefore,
+    /// clear pixel, never reads them); `None` once there are more than
+    /// [`TOUCHED_KEPT`].
+    touched_before: Option<ArrayVec<Crossing, TOUCHED_KEPT>>,
     /// A guess voxel between two clear pixels.
     guess: BetweenClear,
 }
 
-/// The first few touched pixels of a walk, in order.
-#[derive(Default)]
-struct TouchedBefore {
-    cells: [Crossing; TouchedBefore::MAX],
-    /// Pixels pushed, kept or not.
-    len: usize,
-}
-
-impl TouchedBefore {
-    /// Pixels kept: ambient-occlusion rays cross one to three.
-    const MAX: usize = 8;
-
-    fn push(&mut self, cell: Crossing) {
-        if let Some(slot) = self.cells.get_mut(self.len) {
-            *slot = cell;
-        }
-        self.len += 1;
-    }
-
-    /// Every pixel pushed, or `None` when more were pushed than kept.
-    fn cells(&self) -> Option<&[Crossing]> {
-        self.cells.get(..self.len)
-    }
-}
+/// Touched pixels a walk keeps for its clear voxels: ambient-occlusion
+/// rays cross one to three.
+const TOUCHED_KEPT: usize = 8;
 
 /// Where a walk's clear stretches of one kind split it: the first and the
 /// last, and whether the middle touches a conservative voxel between them.
@@ -679,7 +660,7 @@ impl Clear {
     fn new(start: f64, middle: (f64, f64)) -> Self {
         let mut clear = Self {
             pixels: Split::new(middle),
-            touched_before: TouchedBefore::default(),
+            touched_before: Some(ArrayVec::new()),
             guess: BetweenClear::default(),
         };
         if start > 0.0 {
@@ -714,23 +695,25 @@ impl Clear {
         self.pixels.touched();
     }
 
+    /// Keep a touched pixel crossed while no pixel is clear.
+    fn keep_touched(&mut self, cell: Crossing) {
+        let full = (self.touched_before.as_mut()).is_some_and(|kept| kept.try_push(cell).is_err());
+        if full {
+            self.touched_before = None;
+        }
+    }
+
     /// The flags of the walk: the clear pixels' split where a pixel is
     /// clear; where none is, the clear `voxels`' split if it leaves every
     /// touched stretch of the middle to the ends (else none, as without
     /// clear voxels: the guess for such a segment is the whole cast).
     fn into_flags(self, flags: Flags, voxels: Option<Split>) -> Flags {
-        let voxels = voxels.filter(Split::ends_only);
-        let (split, first) = match (self.pixels.first, &voxels) {
-            (Some(first), _) => (&self.pixels, first),
-            (
-                None,
-                Some(
-                    split @ Split {
-                        first: Some(first), ..
-                    },
-                ),
-            ) => (split, *first),
-            _ => return flags,
+        let split = match self.pixels.first {
+            Some(_) => Some(&self.pixels),
+            None => voxels.as_ref().filter(|split| split.ends_only()),
+        };
+        let Some((split, Some(first))) = split.map(|split| (split, split.first)) else {
+            return flags;
         };
         let flags = flags.with_clear(first, split.last);
         let bit = |set: bool, bit: u64| if set { bit } else { 0 };
