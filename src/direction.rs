@@ -46,6 +46,8 @@ pub struct DirectionSet {
     /// exceeds the cosine of half the angle to the nearest neighbouring
     /// centre is nearest to that centre (no neighbour can be nearer).
     safe_cos2: Vec<f64>,
+    /// Per cell: its solid angle ([`DirectionSet::solid_angle`]).
+    solid_angles: Vec<f64>,
     worst_angle: f64,
 }
 
@@ -81,8 +83,10 @@ impl DirectionSet {
             centres,
             neighbours: Vec::new(),
             safe_cos2: Vec::new(),
+            solid_angles: Vec::new(),
             worst_angle: 0.0,
         };
+        set.solid_angles = (0..set.len()).map(|k| set.cell_solid_angle(k)).collect();
         set.neighbours = (0..set.len()).map(|k| set.neighbourhood(k)).collect();
         set.safe_cos2 = (0..set.len())
             .map(|k| (set.spacing(k) * 0.5).cos().powi(2))
@@ -203,6 +207,71 @@ impl DirectionSet {
         ]
     }
 
+    /// Every member whose cell may hold a line through the convex cone
+    /// spanned by `polygon` (vectors from the apex: a planar convex
+    /// polygon's corners, seen from a point off its plane), pushed onto
+    /// `out` once each. Per face and sign, the polygon is clipped to the
+    /// face's pyramid of lines and the cells of its clipped corners'
+    /// bounding box are taken: a superset, for callers to test.
+    ///
+    /// # Panics
+    /// When `polygon` has more than 16 corners.
+    pub fn cells_in_cone(&self, polygon: &[DVec3], out: &mut Vec<usize>) {
+        assert!(
+            polygon.len() <= CONE_CORNERS - 4,
+            "a cone of at most 16 corners"
+        );
+        let start = out.len();
+        let r = self.resolution as usize;
+        for face in 0..3 {
+            for sign in [1.0, -1.0] {
+                // A face's pyramid holds only lines with sign · v[face] > 0.
+                if !polygon.iter().any(|v| sign * v[face] > 0.0) {
+                    continue;
+                }
+                let clipped = clip_to_face(polygon, face, sign);
+                let Some([lo, hi]) = face_box(&clipped, face) else {
+                    continue;
+                };
+                let cell = |alpha: f64| (((alpha + 1.0) * 0.5 * r as f64) as usize).min(r - 1);
+                let [i0, j0] = lo.map(cell);
+                let [i1, j1] = hi.map(cell);
+                for j in j0..=j1 {
+                    out.extend((i0..=i1).map(|i| (face * r + j) * r + i));
+                }
+            }
+        }
+        // Both signs of a face land on its cells: a cone wider than a
+        // right angle may list some twice.
+        out[start..].sort_unstable();
+        let mut kept = start;
+        for at in start..out.len() {
+            if kept == start || out[at] != out[kept - 1] {
+                out[kept] = out[at];
+                kept += 1;
+            }
+        }
+        out.truncate(kept);
+    }
+
+    /// The solid angle of member `k`'s cell (steradians, of one sign of
+    /// its line: all cells sum to 2π).
+    pub fn solid_angle(&self, k: usize) -> f64 {
+        self.solid_angles[k]
+    }
+
+    /// [`solid_angle`](Self::solid_angle), exactly: a rectangle [a0, a1] ×
+    /// [b0, b1] of a face's plane at distance 1 subtends
+    /// Σ ± atan(a·b / √(1 + a² + b²)) over its corners.
+    fn cell_solid_angle(&self, k: usize) -> f64 {
+        let (_, i, j) = self.cell_coords(k);
+        let r = f64::from(self.resolution);
+        let edge = |x: usize| [x, x + 1].map(|x| unwarp_coord(x as f64 / r * 2.0 - 1.0));
+        let ([a0, a1], [b0, b1]) = (edge(i), edge(j));
+        let corner = |a: f64, b: f64| (a * b / (1.0 + a * a + b * b).sqrt()).atan();
+        corner(a1, b1) - corner(a0, b1) - corner(a1, b0) + corner(a0, b0)
+    }
+
     /// The cell of the cube map that the line of `d` falls in.
     #[inline]
     fn containing_cell(&self, d: DVec3) -> usize {
@@ -304,6 +373,56 @@ fn cell_centre(resolution: u32, k: usize) -> DVec3 {
     let (face, i, j) = (k / (r * r), k % r, (k / r) % r);
     let alpha = [i, j].map(|x| (x as f64 + 0.5) / r as f64 * 2.0 - 1.0);
     unwarp(FacePoint { face, alpha })
+}
+
+/// The part of the cone over `polygon` within face `face`'s pyramid of
+/// lines on side `sign` (`sign · v[face] ≥ |v[other]|` for both other
+/// axes), by Sutherland–Hodgman against its four planes through the apex.
+fn clip_to_face(polygon: &[DVec3], face: usize, sign: f64) -> Clipped {
+    let mut kept: Clipped = polygon.iter().copied().collect();
+    for other in [(face + 1) % 3, (face + 2) % 3] {
+        for side in [1.0, -1.0] {
+            let inside = |v: DVec3| sign * v[face] - side * v[other];
+            let mut next = Clipped::new();
+            for (n, &a) in kept.iter().enumerate() {
+                let b = kept[(n + 1) % kept.len()];
+                let (da, db) = (inside(a), inside(b));
+                if da >= 0.0 {
+                    next.push(a);
+                }
+                if (da >= 0.0) != (db >= 0.0) {
+                    next.push(a + (b - a) * (da / (da - db)));
+                }
+            }
+            kept = next;
+            if kept.is_empty() {
+                return kept;
+            }
+        }
+    }
+    kept
+}
+
+/// Most corners a cone's polygon has: a pencil end's (at most 16), and one
+/// more for each of the four planes a clip cuts it by.
+const CONE_CORNERS: usize = 20;
+
+/// A cone's corners after clipping.
+type Clipped = arrayvec::ArrayVec<DVec3, CONE_CORNERS>;
+
+/// The bounding box, in warped coordinates of face `face`, of lines
+/// already clipped to that face; `None` when there are none.
+fn face_box(clipped: &[DVec3], face: usize) -> Option<[[f64; 2]; 2]> {
+    let mut lo = [f64::INFINITY; 2];
+    let mut hi = [f64::NEG_INFINITY; 2];
+    for v in clipped.iter().filter(|v| v[face] != 0.0) {
+        let coords = [(face + 1) % 3, (face + 2) % 3].map(|axis| warp(v[axis] / v[face]));
+        for c in 0..2 {
+            lo[c] = lo[c].min(coords[c].clamp(-1.0, 1.0));
+            hi[c] = hi[c].max(coords[c].clamp(-1.0, 1.0));
+        }
+    }
+    (lo[0] <= hi[0] && lo[1] <= hi[1]).then_some([lo, hi])
 }
 
 /// Whether this CPU runs [`DirectionSet::cells_of_lanes_avx512`]: the
@@ -450,6 +569,52 @@ mod tests {
     fn warp_round_trips() {
         for x in [-1.3, -1.0, -0.5, 0.0, 0.25, 1.0, 1.4] {
             assert!((unwarp_coord(warp(x)) - x).abs() < 1e-12);
+        }
+    }
+
+    /// The cells' solid angles cover the sphere of lines (2π).
+    #[test]
+    fn cell_solid_angles_sum_to_a_hemisphere() {
+        for r in [4, 13, 64] {
+            let set = DirectionSet::new(r).unwrap();
+            let total: f64 = (0..set.len()).map(|k| set.solid_angle(k)).sum();
+            let error = (total / std::f64::consts::TAU - 1.0).abs();
+            assert!(error < 1e-12, "r = {r}: {total}");
+        }
+    }
+
+    /// Every member whose centre line runs through a random triangle seen
+    /// from a random point is among the cells of its cone.
+    #[test]
+    fn a_cone_lists_every_cell_whose_centre_it_holds() {
+        use rand::{RngExt, SeedableRng};
+        let set = DirectionSet::new(13).unwrap();
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+        let mut point =
+            || DVec3::from_array(std::array::from_fn(|_| rng.random::<f64>() * 2.0 - 1.0));
+        let mut listed = Vec::new();
+        for _ in 0..500 {
+            let apex = point() * 0.2;
+            let triangle = [point(), point(), point()].map(|c| c - apex);
+            listed.clear();
+            set.cells_in_cone(&triangle, &mut listed);
+            let normal = (triangle[1] - triangle[0]).cross(triangle[2] - triangle[0]);
+            for k in 0..set.len() {
+                let c = set.direction(k);
+                let through = [c, -c].into_iter().any(|line| {
+                    let t = triangle[0].dot(normal) / line.dot(normal);
+                    let hit = line * t;
+                    t > 0.0
+                        && (0..3).all(|e| {
+                            let (a, b) = (triangle[e], triangle[(e + 1) % 3]);
+                            (b - a).cross(hit - a).dot(normal) >= 0.0
+                        })
+                });
+                if through {
+                    assert!(listed.contains(&k), "cell {k} of {triangle:?}");
+                }
+            }
+            assert!(listed.windows(2).all(|w| w[0] < w[1]), "listed once each");
         }
     }
 

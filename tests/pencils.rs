@@ -109,6 +109,43 @@ fn coarse_at(index: &Index<FrameColumns>, q: &PencilQuery, tolerance: f64) -> Pe
     answers.remove(0).unwrap()
 }
 
+/// Pyramids that no caller may ask for: pencils that are not answered by
+/// coarse rays never build them.
+struct NoPyramids;
+
+impl qvis::query::coarse::PyramidSource for NoPyramids {
+    fn pyramids(&self) -> &Pyramids {
+        unreachable!("only coarse rays read the pyramids")
+    }
+}
+
+/// The answers to `queries` snapped onto the direction set.
+fn snapped_all(
+    index: &Index<FrameColumns>,
+    queries: &[PencilQuery],
+) -> Vec<Result<PencilAnswer, PencilError>> {
+    let snapped: Vec<PencilQuery> = queries
+        .iter()
+        .map(|q| PencilQuery {
+            method: Some(Method::Snapped),
+            ..q.clone()
+        })
+        .collect();
+    pencil::approximate_all(
+        index,
+        &NoPyramids,
+        None,
+        &snapped,
+        DEFAULT_ENDPOINT_TOLERANCE,
+    )
+}
+
+fn snapped(index: &Index<FrameColumns>, q: &PencilQuery) -> PencilAnswer {
+    snapped_all(index, std::slice::from_ref(q))
+        .remove(0)
+        .unwrap()
+}
+
 /// A wall in the plane z = 0 spanning x ∈ [x0, x1], y ∈ [-10, 10].
 fn wall(x0: f32, x1: f32) -> Vec<[Vec3; 3]> {
     let (a, b, c, d) = (
@@ -352,6 +389,96 @@ fn coarse_rays_see_a_wall_and_a_wall_edge() {
     assert!(report.confidence > 0.5 && a.segments < 1024, "{a:?}");
 }
 
+/// Snapped pencils: one line per direction cell that sees the light, each
+/// one column look-up. Nothing between: every line free, the closed-form
+/// factor; a wall: every line blocked; a wall's edge under the middle of
+/// the light: about half, in steps of a cell.
+#[test]
+fn snapped_pencils_see_free_space_a_wall_and_a_wall_edge() {
+    // The light spans 8 × 8 at 10 from the point: about 0.5 sr, some 15
+    // cells of 192 directions.
+    let light = quad([-4.0, -4.0, 5.0], [8.0, 0.0, 0.0], [0.0, 8.0, 0.0]);
+    let disk = Shape::Disk {
+        centre: [0.0, 0.0, -5.0],
+        normal: [0.0, 0.0, 1.0],
+        radius: 0.5,
+    };
+    let free = far_triangle_index();
+    for from in [below(), disk] {
+        let q = query(from.clone(), light.clone(), 64);
+        let a = snapped(&free, &q);
+        assert_eq!(a.visibility, 1.0, "{a:?}");
+        assert!((1..=64).contains(&a.segments), "one line per cell: {a:?}");
+        let n = f64::from(a.segments);
+        assert!(
+            a.ci95[0] < 1.0 && a.ci95[0] >= 0.025f64.powf(1.0 / n),
+            "{a:?}"
+        );
+        let ff = a.form_factors.unwrap();
+        assert!((ff.weighted - ff.unoccluded).abs() < 1e-12, "{ff:?}");
+        if matches!(from, Shape::Point { .. }) {
+            let sampled = answer(&free, &q).form_factors.unwrap();
+            assert_eq!(ff.unoccluded, sampled.unoccluded, "the closed form");
+        }
+    }
+    let q = query(below(), light, 64);
+    let full = index_of(&scene_of(&wall(-10.0, 10.0)), 8, 128.0);
+    let a = snapped(&full, &q);
+    assert_eq!(a.visibility, 0.0, "{a:?}");
+    let half = index_of(&scene_of(&wall(-10.0, 0.0)), 8, 128.0);
+    let a = snapped(&half, &q);
+    assert!(a.segments >= 10, "{a:?}");
+    assert!((a.visibility - 0.5).abs() < 0.1, "{a:?}");
+    assert!(
+        a.discretization > 0.0,
+        "lines one cell apart differ at the edge: {a:?}"
+    );
+}
+
+/// A pencil seen through more cells than its budget keeps that many lines.
+#[test]
+fn snapped_pencils_draw_at_most_the_budget() {
+    let index = far_triangle_index();
+    let wide = quad([-40.0, -40.0, 5.0], [80.0, 0.0, 0.0], [0.0, 80.0, 0.0]);
+    let every = snapped(&index, &query(below(), wide.clone(), 1000)).segments;
+    assert!(every > 16, "{every} cells");
+    for samples in [8, 16, 64] {
+        let a = snapped(&index, &query(below(), wide.clone(), samples));
+        assert_eq!(
+            (a.segments, a.visibility),
+            (samples.min(every), 1.0),
+            "{a:?}"
+        );
+    }
+}
+
+/// Snapped samples answer in their nearest direction, from the columns:
+/// with interpolated directions, or in a mode, a pencil is refused.
+#[test]
+fn snapped_pencils_refuse_interpolation_and_modes() {
+    let q = PencilQuery {
+        method: Some(Method::Snapped),
+        ..query(below(), light(), 64)
+    };
+    let interpolated = PencilQuery {
+        directions: qvis::query::DirectionMode::Interpolated,
+        ..q.clone()
+    };
+    let moded = PencilQuery {
+        mode: Some(qvis::query::Mode::Certified),
+        ..q.clone()
+    };
+    assert!(matches!(
+        interpolated.validate(DVec3::ZERO),
+        Err(PencilError::Method(_))
+    ));
+    assert!(matches!(
+        moded.validate(DVec3::ZERO),
+        Err(PencilError::Mode(_))
+    ));
+    assert!(q.validate(DVec3::ZERO).is_ok());
+}
+
 #[test]
 fn a_point_on_a_surface_facing_the_light_is_not_self_shadowed() {
     let scene = scene_of(&sheet([-10.0, 10.0], [-10.0, 10.0], 0.0, 0.0));
@@ -533,6 +660,7 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64,
             pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
         }),
         Method::Coarse => coarse_all(index, &queries).into_iter().map(Ok).collect(),
+        Method::Snapped => snapped_all(index, &queries),
     };
     let truth_queries: Vec<_> = queries
         .iter()
@@ -573,7 +701,7 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64,
 fn five_trees_point_to_light_accuracy() {
     let scene = sample("5trees");
     let index = index_of(&scene, 13, 256.0);
-    for method in [Method::Samples, Method::Coarse] {
+    for method in [Method::Samples, Method::Coarse, Method::Snapped] {
         let (mae, coverage, widened) = accuracy(&scene, &index, method);
         println!(
             "5trees by {method:?}: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",

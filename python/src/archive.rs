@@ -130,7 +130,7 @@ impl Archive {
 
     /// Answer pencil queries: a list of dicts as the HTTP API's `pencils`
     /// (`{"from": {...}, "to": {...}, "samples": 64}`, `"method": "coarse"`
-    /// for coarse rays), a list of dicts back as its `answers` (visibility,
+    /// for coarse rays, `"snapped"` for one line per direction cell), a list of dicts back as its `answers` (visibility,
     /// std_error, ci95, ..., or `{"error": ...}` for a refused pencil; a
     /// pencil with a `"mode"` is refused: in process there is no scene for
     /// its exact parts). Raises `ValueError` for a query that is not one.

@@ -46,9 +46,9 @@ pub struct QueryArgs {
     /// Segments per generated pencil (S).
     #[arg(long, default_value_t = qvis::query::pencil::DEFAULT_SAMPLES, requires = "random_pencils")]
     pub(super) samples: u32,
-    /// Answer every pencil by coarse rays or by samples alone, whatever the
-    /// queries say (default: as they say; a query that names no method is
-    /// answered by samples).
+    /// Answer every pencil by samples, coarse rays or snapped lines (one
+    /// per direction cell), whatever the queries say (default: as they
+    /// say; a query that names no method is answered by samples).
     #[arg(long, value_enum)]
     pub(super) method: Option<qvis::query::pencil::Method>,
     /// Seed of --random.

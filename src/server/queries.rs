@@ -104,8 +104,9 @@ fn check_mode(options: &SegmentOptions) -> Result<(), ServiceError> {
 /// Exact pencils are the reference's answers on their samples: a mode or
 /// coarse rays, whose answers report what the archive did (`classes`,
 /// `coarse`), would be silently dropped, so they are refused. (Samples are
-/// what the reference answers; a variant or interpolated directions change
-/// only the archive's answers, and are left as they are.)
+/// what the reference answers; a variant, interpolated directions or
+/// snapped lines change only the archive's answers, and are left as they
+/// are.)
 fn check_exact_pencils(request: &PencilsRequest) -> Result<(), ServiceError> {
     let archive_only = |q: &PencilQuery| {
         let coarse = q.method == Some(pencil::Method::Coarse);

@@ -19,6 +19,7 @@
 
 use rayon::prelude::*;
 
+use super::snap::CellLines;
 use super::{Pencil, PencilAnswer, Rounds, SegmentAnswer, compared, runner_up};
 use crate::encoding::{Columns, PrefetchStage};
 use crate::query::engine::{self, LookUp};
@@ -158,6 +159,35 @@ pub(super) fn estimate_all_until<C: Columns, K: Checkpoint>(
             end += 1;
         }
         answers.extend(rounds_until(sampler, &pencils[start..end], checkpoint)?);
+        start = end;
+    }
+    Ok(answers)
+}
+
+/// Whether each line of each pencil's [cells](CellLines) is occluded,
+/// answered by `sampler` in batches of at most [`BATCH_SAMPLES`] lines.
+pub(super) fn answer_lines_until<C: Columns, K: Checkpoint>(
+    sampler: &Sampler<'_, C>,
+    pencils: &[&CellLines],
+    checkpoint: &K,
+) -> Result<Vec<Vec<bool>>, K::Stopped> {
+    let mut answers = Vec::with_capacity(pencils.len());
+    let mut start = 0;
+    while start < pencils.len() {
+        let (mut end, mut lines) = (start, 0);
+        while end < pencils.len()
+            && (end == start || lines + pencils[end].segments.len() <= BATCH_SAMPLES)
+        {
+            lines += pencils[end].segments.len();
+            end += 1;
+        }
+        let every: Vec<LocalSegment> = (pencils[start..end].iter())
+            .flat_map(|p| p.segments.iter().copied())
+            .collect();
+        let mut occluded = sampler.nearest(&every, checkpoint)?.occluded.into_iter();
+        for pencil in &pencils[start..end] {
+            answers.push(occluded.by_ref().take(pencil.segments.len()).collect());
+        }
         start = end;
     }
     Ok(answers)

@@ -74,12 +74,16 @@ use crate::query::{Checkpoint, Index, LocalSegment};
 #[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
-    /// S sampled segments, each answered alone (the default: coarse rays
-    /// are not yet faster on every scene).
+    /// S sampled segments, each answered alone (the default: the most
+    /// accurate).
     #[default]
     Samples,
     /// Coarse rays decide what they can; sampled leaves answer the rest.
     Coarse,
+    /// One line per direction cell through which one end sees the other,
+    /// at most S, each one column look-up (`snap.rs`): faster than the
+    /// exact reference, less accurate than samples.
+    Snapped,
 }
 
 impl Method {
@@ -88,6 +92,7 @@ impl Method {
         match self {
             Self::Samples => "samples",
             Self::Coarse => "coarse",
+            Self::Snapped => "snapped",
         }
     }
 }

@@ -57,6 +57,7 @@ mod batch;
 pub mod coarse;
 pub mod form_factor;
 pub mod shape;
+mod snap;
 
 use std::sync::OnceLock;
 
@@ -64,6 +65,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::direction::DirectionSet;
 use crate::encoding::Columns;
 use crate::query::coarse::PyramidSource;
 use crate::query::{
@@ -74,6 +76,7 @@ use crate::reference::Reference;
 use batch::Sampler;
 pub use coarse::{CoarseAnswerer, CoarseReport, Method};
 use shape::{Region, Shape};
+use snap::CellLines;
 
 /// Independent scrambles behind every interval.
 pub const REPLICATES: u32 = 8;
@@ -116,6 +119,9 @@ pub enum PencilError {
     /// A mode that cannot answer this pencil here.
     #[error("mode: {0}")]
     Mode(String),
+    /// A method that does not combine with the query's other choices.
+    #[error("method: {0}")]
+    Method(String),
 }
 
 /// A pencil query, as clients send it (JSON).
@@ -145,7 +151,8 @@ pub struct PencilQuery {
     /// The segment query (default: traced).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub variant: Option<Variant>,
-    /// Samples alone (the default) or coarse rays.
+    /// Samples alone (the default), coarse rays, or one line per direction
+    /// cell (snapped).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub method: Option<Method>,
     /// Answer each sample in a mode (sure or unsure, exact ends; needs an
@@ -222,7 +229,8 @@ pub struct PencilAnswer {
     pub ci95: [f64; 2],
     /// Share of segments whose answer changes in the runner-up direction's grid
     /// (measured on every fourth sample of a replicate; by coarse rays, on the
-    /// leaves' samples; in a mode, only its guesses can change: 0 when certified).
+    /// leaves' samples; in a mode, only its guesses can change: 0 when certified;
+    /// snapped: the share of lines one cell apart whose answers differ).
     pub discretization: f64,
     /// `ci95` widened by `discretization` on both sides.
     pub ci95_with_discretization: [f64; 2],
@@ -275,6 +283,13 @@ impl PencilQuery {
     /// Validate shapes and budget; `origin` is the scene's local origin.
     pub fn validate(&self, origin: DVec3) -> Result<Pencil, PencilError> {
         self.check_mode()?;
+        if self.method == Some(Method::Snapped) && self.directions != DirectionMode::Nearest {
+            return Err(PencilError::Method(
+                "snapped samples are each answered in their nearest direction; \
+                 they do not combine with interpolated directions"
+                    .into(),
+            ));
+        }
         Ok(Pencil {
             from: self.from.to_region(origin)?,
             to: self.to.to_region(origin)?,
@@ -299,6 +314,7 @@ impl PencilQuery {
                 "interpolated directions",
             ),
             (self.method == Some(Method::Coarse), "coarse rays"),
+            (self.method == Some(Method::Snapped), "snapped samples"),
             (
                 self.variant == Some(Variant::Midpoint),
                 "the midpoint variant",
@@ -653,10 +669,11 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     checkpoint: &K,
 ) -> Result<Vec<Result<PencilAnswer, PencilError>>, K::Stopped> {
     checkpoint.check()?;
-    let pencils: Vec<_> = queries
+    let mut pencils: Vec<_> = queries
         .par_iter()
         .map(|q| q.validate(index.origin))
         .collect();
+    let lines = cell_lines(&index.directions, &mut pencils);
     let mut answers: Vec<Option<Result<PencilAnswer, PencilError>>> =
         pencils.iter().map(|_| None).collect();
     for variant in [Variant::Midpoint, Variant::Traced] {
@@ -665,6 +682,17 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
             endpoint_tolerance: tolerance,
         };
         let sampler = Sampler::Columns(index.answerer(options, DirectionMode::Nearest));
+        let of_variant = |n: &usize| pencils[*n].as_ref().is_ok_and(|p| p.variant == variant);
+        let places: Vec<usize> = (0..pencils.len())
+            .filter(|n| lines[*n].is_some())
+            .filter(of_variant)
+            .collect();
+        let asked: Vec<&CellLines> = (places.iter()).flat_map(|&n| lines[n].as_ref()).collect();
+        let occluded = batch::answer_lines_until(&sampler, &asked, checkpoint)?;
+        for ((n, pencil_lines), occluded) in places.into_iter().zip(asked).zip(occluded) {
+            let Ok(pencil) = &pencils[n] else { continue };
+            answers[n] = Some(pencil_lines.answer(pencil, &occluded).check_finite());
+        }
         let asks = |p: &Pencil| p.batched() && p.mode.is_none() && p.variant == variant;
         batch_where(&sampler, &pencils, asks, &mut answers, checkpoint)?;
     }
@@ -689,12 +717,38 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
         || coarse.get_or_init(|| CoarseAnswerer::new(index, pyramids.pyramids(), tolerance));
     let alone = |pencil: &Pencil| match pencil.method {
         Method::Coarse => coarse().estimate_until(pencil, checkpoint),
-        Method::Samples => pencil.estimate_until(approximate(index, pencil, tolerance), checkpoint),
+        Method::Samples | Method::Snapped => {
+            pencil.estimate_until(approximate(index, pencil, tolerance), checkpoint)
+        }
     };
     (pencils.into_par_iter().zip(answers))
         .map(|(pencil, batched)| match batched {
             Some(answer) => Ok(answer),
             None => estimate_one(pencil, checkpoint, alone),
+        })
+        .collect()
+}
+
+/// Each snapped pencil's [lines, one per direction cell](snap::CellLines);
+/// one that has none (between two points) is sampled as drawn instead
+/// ([`Method::Samples`]).
+fn cell_lines(
+    directions: &DirectionSet,
+    pencils: &mut [Result<Pencil, PencilError>],
+) -> Vec<Option<CellLines>> {
+    pencils
+        .par_iter_mut()
+        .map(|pencil| {
+            let pencil = pencil.as_mut().ok()?;
+            if pencil.method != Method::Snapped || pencil.mode.is_some() {
+                return None;
+            }
+            let most = pencil.budget.max_segments() as usize;
+            let lines = CellLines::of(pencil, directions, most);
+            if lines.is_none() {
+                pencil.method = Method::Samples;
+            }
+            lines
         })
         .collect()
 }
@@ -709,6 +763,7 @@ fn batch_where<C: Columns, K: Checkpoint>(
     checkpoint: &K,
 ) -> Result<(), K::Stopped> {
     let (places, batched): (Vec<usize>, Vec<&Pencil>) = (pencils.iter().enumerate())
+        .filter(|(n, _)| answers[*n].is_none())
         .filter_map(|(n, p)| Some((n, p.as_ref().ok()?)))
         .filter(|(_, p)| asks(p))
         .unzip();
@@ -860,7 +915,8 @@ fn scramble_seed(seed: u32, r: u32) -> u32 {
 }
 
 /// Approximate segment answers from an index: the pencil's direction mode
-/// and variant, and the runner-up direction's grid for the discretization term.
+/// and variant, and the runner-up direction's grid for the discretization
+/// term.
 pub fn approximate<'a, C: Columns>(
     index: &'a Index<C>,
     pencil: &Pencil,

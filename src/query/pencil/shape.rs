@@ -252,6 +252,35 @@ impl Region {
         }
     }
 
+    /// The region's centre: a point's position, a polygon's mean corner,
+    /// a disk's centre.
+    pub fn centre(&self) -> DVec3 {
+        match self {
+            Region::Point { position, .. } => *position,
+            Region::Polygon { vertices, .. } => {
+                vertices.iter().sum::<DVec3>() / vertices.len() as f64
+            }
+            Region::Disk { centre, .. } => *centre,
+        }
+    }
+
+    /// Whether `p`, a point of the region's plane, lies in it (never for
+    /// a point region).
+    pub fn contains(&self, p: DVec3) -> bool {
+        match self {
+            Region::Point { .. } => false,
+            Region::Polygon {
+                vertices, normal, ..
+            } => (0..vertices.len()).all(|k| {
+                let (a, b) = (vertices[k], vertices[(k + 1) % vertices.len()]);
+                (b - a).cross(p - a).dot(*normal) >= 0.0
+            }),
+            Region::Disk { centre, radius, .. } => {
+                (p - *centre).length_squared() <= radius * radius
+            }
+        }
+    }
+
     /// The point at unit-square coordinates `u`, uniform by area.
     pub fn sample(&self, u: [f64; 2]) -> DVec3 {
         match self {
