@@ -46,8 +46,6 @@ pub struct DirectionSet {
     /// exceeds the cosine of half the angle to the nearest neighbouring
     /// centre is nearest to that centre (no neighbour can be nearer).
     safe_cos2: Vec<f64>,
-    /// Per cell: its solid angle ([`DirectionSet::solid_angle`]).
-    solid_angles: Vec<f64>,
     worst_angle: f64,
 }
 
@@ -83,10 +81,9 @@ impl DirectionSet {
             centres,
             neighbours: Vec::new(),
             safe_cos2: Vec::new(),
-            solid_angles: Vec::new(),
             worst_angle: 0.0,
         };
-        set.solid_angles = (0..set.len()).map(|k| set.cell_solid_angle(k)).collect();
+
         set.neighbours = (0..set.len()).map(|k| set.neighbourhood(k)).collect();
         set.safe_cos2 = (0..set.len())
             .map(|k| (set.spacing(k) * 0.5).cos().powi(2))
@@ -252,24 +249,6 @@ impl DirectionSet {
             }
         }
         out.truncate(kept);
-    }
-
-    /// The solid angle of member `k`'s cell (steradians, of one sign of
-    /// its line: all cells sum to 2π).
-    pub fn solid_angle(&self, k: usize) -> f64 {
-        self.solid_angles[k]
-    }
-
-    /// [`solid_angle`](Self::solid_angle), exactly: a rectangle [a0, a1] ×
-    /// [b0, b1] of a face's plane at distance 1 subtends
-    /// Σ ± atan(a·b / √(1 + a² + b²)) over its corners.
-    fn cell_solid_angle(&self, k: usize) -> f64 {
-        let (_, i, j) = self.cell_coords(k);
-        let r = f64::from(self.resolution);
-        let edge = |x: usize| [x, x + 1].map(|x| unwarp_coord(x as f64 / r * 2.0 - 1.0));
-        let ([a0, a1], [b0, b1]) = (edge(i), edge(j));
-        let corner = |a: f64, b: f64| (a * b / (1.0 + a * a + b * b).sqrt()).atan();
-        corner(a1, b1) - corner(a0, b1) - corner(a1, b0) + corner(a0, b0)
     }
 
     /// The cell of the cube map that the line of `d` falls in.
@@ -569,17 +548,6 @@ mod tests {
     fn warp_round_trips() {
         for x in [-1.3, -1.0, -0.5, 0.0, 0.25, 1.0, 1.4] {
             assert!((unwarp_coord(warp(x)) - x).abs() < 1e-12);
-        }
-    }
-
-    /// The cells' solid angles cover the sphere of lines (2π).
-    #[test]
-    fn cell_solid_angles_sum_to_a_hemisphere() {
-        for r in [4, 13, 64] {
-            let set = DirectionSet::new(r).unwrap();
-            let total: f64 = (0..set.len()).map(|k| set.solid_angle(k)).sum();
-            let error = (total / std::f64::consts::TAU - 1.0).abs();
-            assert!(error < 1e-12, "r = {r}: {total}");
         }
     }
 

@@ -392,47 +392,53 @@ fn coarse_rays_see_a_wall_and_a_wall_edge() {
 /// Snapped pencils: one line per direction cell that sees the light, each
 /// one column look-up. Nothing between: every line free, the closed-form
 /// factor; a wall: every line blocked; a wall's edge under the middle of
-/// the light: about half, in steps of a cell.
+/// the light: the lines differ, and the pencil's samples answer it.
 #[test]
 fn snapped_pencils_see_free_space_a_wall_and_a_wall_edge() {
     // The light spans 8 × 8 at 10 from the point: about 0.5 sr, some 15
-    // cells of 192 directions.
+    // cells of 192 directions (4 of the free scene's 48).
     let light = quad([-4.0, -4.0, 5.0], [8.0, 0.0, 0.0], [0.0, 8.0, 0.0]);
     let disk = Shape::Disk {
         centre: [0.0, 0.0, -5.0],
         normal: [0.0, 0.0, 1.0],
         radius: 0.5,
     };
+    let by_lines = |a: &PencilAnswer| {
+        let report = a.coarse.unwrap();
+        if report.confidence == 1.0 {
+            assert_eq!(report.sub_pencils, a.segments, "one segment per line: {a:?}");
+        }
+        (report.confidence, report.levels)
+    };
     let free = far_triangle_index();
     for from in [below(), disk] {
         let q = query(from.clone(), light.clone(), 64);
         let a = snapped(&free, &q);
         assert_eq!(a.visibility, 1.0, "{a:?}");
+        assert_eq!(by_lines(&a), (1.0, 0), "{a:?}");
         assert!((1..=64).contains(&a.segments), "one line per cell: {a:?}");
         let n = f64::from(a.segments);
-        assert!(
-            a.ci95[0] < 1.0 && a.ci95[0] >= 0.025f64.powf(1.0 / n),
-            "{a:?}"
-        );
+        assert_eq!(a.ci95, [0.025f64.powf(1.0 / n), 1.0], "{a:?}");
         let ff = a.form_factors.unwrap();
         assert!((ff.weighted - ff.unoccluded).abs() < 1e-12, "{ff:?}");
-        if matches!(from, Shape::Point { .. }) {
-            let sampled = answer(&free, &q).form_factors.unwrap();
-            assert_eq!(ff.unoccluded, sampled.unoccluded, "the closed form");
-        }
+        let sampled = answer(&free, &q).form_factors.unwrap();
+        assert_eq!(ff.unoccluded, sampled.unoccluded, "the factor samples find");
     }
     let q = query(below(), light, 64);
     let full = index_of(&scene_of(&wall(-10.0, 10.0)), 8, 128.0);
     let a = snapped(&full, &q);
-    assert_eq!(a.visibility, 0.0, "{a:?}");
+    assert_eq!((a.visibility, by_lines(&a)), (0.0, (1.0, 0)), "{a:?}");
     let half = index_of(&scene_of(&wall(-10.0, 0.0)), 8, 128.0);
     let a = snapped(&half, &q);
-    assert!(a.segments >= 10, "{a:?}");
-    assert!((a.visibility - 0.5).abs() < 0.1, "{a:?}");
-    assert!(
-        a.discretization > 0.0,
-        "lines one cell apart differ at the edge: {a:?}"
+    assert_eq!(by_lines(&a), (0.0, 1), "the lines differ: {a:?}");
+    assert!(a.coarse.unwrap().sub_pencils >= 10, "{a:?}");
+    let sampled = answer(&half, &q);
+    assert_eq!(
+        (a.visibility, a.segments),
+        (sampled.visibility, sampled.segments),
+        "answered by its samples: {a:?}"
     );
+    assert!((a.visibility - 0.5).abs() < 0.1, "{a:?}");
 }
 
 /// A pencil seen through more cells than its budget keeps that many lines.

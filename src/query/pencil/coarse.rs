@@ -97,15 +97,18 @@ impl Method {
     }
 }
 
-/// What answering by coarse rays did, beside the answer.
+/// What answering by coarse rays (or snapped lines) did, beside the answer.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct CoarseReport {
-    /// Share of the pencil that coarse rays decided (free or blocked), in [0, 1].
+    /// Share of the pencil that coarse rays decided (free or blocked), in
+    /// [0, 1]; snapped: 1 where its lines agreed and answered it, 0 where
+    /// they differed and its samples did.
     pub confidence: f64,
-    /// Sub-pencils tested with coarse rays.
+    /// Sub-pencils tested with coarse rays; snapped: its lines.
     pub sub_pencils: u32,
-    /// Deepest refinement level reached (0: the whole pencil).
+    /// Deepest refinement level reached (0: the whole pencil; snapped: 1
+    /// where its samples answered it).
     pub levels: u32,
 }
 

@@ -230,7 +230,7 @@ pub struct PencilAnswer {
     /// Share of segments whose answer changes in the runner-up direction's grid
     /// (measured on every fourth sample of a replicate; by coarse rays, on the
     /// leaves' samples; in a mode, only its guesses can change: 0 when certified;
-    /// snapped: the share of lines one cell apart whose answers differ).
+    /// 0 where snapped lines answered, all agreeing).
     pub discretization: f64,
     /// `ci95` widened by `discretization` on both sides.
     pub ci95_with_discretization: [f64; 2],
@@ -682,19 +682,21 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
             endpoint_tolerance: tolerance,
         };
         let sampler = Sampler::Columns(index.answerer(options, DirectionMode::Nearest));
-        let of_variant = |n: &usize| pencils[*n].as_ref().is_ok_and(|p| p.variant == variant);
-        let places: Vec<usize> = (0..pencils.len())
-            .filter(|n| lines[*n].is_some())
-            .filter(of_variant)
-            .collect();
-        let asked: Vec<&CellLines> = (places.iter()).flat_map(|&n| lines[n].as_ref()).collect();
-        let occluded = batch::answer_lines_until(&sampler, &asked, checkpoint)?;
-        for ((n, pencil_lines), occluded) in places.into_iter().zip(asked).zip(occluded) {
-            let Ok(pencil) = &pencils[n] else { continue };
-            answers[n] = Some(pencil_lines.answer(pencil, &occluded).check_finite());
-        }
+        let refined = answer_lines(
+            &sampler,
+            variant,
+            &mut pencils,
+            &lines,
+            &mut answers,
+            checkpoint,
+        )?;
         let asks = |p: &Pencil| p.batched() && p.mode.is_none() && p.variant == variant;
         batch_where(&sampler, &pencils, asks, &mut answers, checkpoint)?;
+        for (n, report) in refined {
+            if let Some(Ok(answer)) = &mut answers[n] {
+                answer.coarse = Some(report);
+            }
+        }
     }
     for mode in [Mode::Approximate, Mode::Certified] {
         let asks = |p: &Pencil| p.mode == Some(mode);
@@ -751,6 +753,53 @@ fn cell_lines(
             lines
         })
         .collect()
+}
+
+/// The snapped pencils of `variant` with `lines`, answered by them into
+/// their places in `answers` where their lines agree (all free or all
+/// blocked). Where they differ, an edge of a shadow crosses the pencil,
+/// which lines a cell apart place coarsely: such a pencil is sampled as
+/// drawn instead ([`Method::Samples`], left unanswered here), and its
+/// place is returned with the report its answer is to carry.
+fn answer_lines<C: Columns, K: Checkpoint>(
+    sampler: &Sampler<'_, C>,
+    variant: Variant,
+    pencils: &mut [Result<Pencil, PencilError>],
+    lines: &[Option<CellLines>],
+    answers: &mut [Option<Result<PencilAnswer, PencilError>>],
+    checkpoint: &K,
+) -> Result<Vec<(usize, CoarseReport)>, K::Stopped> {
+    let of_variant = |n: &usize| pencils[*n].as_ref().is_ok_and(|p| p.variant == variant);
+    let places: Vec<usize> = (0..pencils.len())
+        .filter(|n| lines[*n].is_some())
+        .filter(of_variant)
+        .collect();
+    let asked: Vec<&CellLines> = (places.iter()).flat_map(|&n| lines[n].as_ref()).collect();
+    let occluded = batch::answer_lines_until(sampler, &asked, checkpoint)?;
+    let mut refined = Vec::new();
+    for ((n, pencil_lines), occluded) in places.into_iter().zip(asked).zip(occluded) {
+        let Ok(pencil) = &mut pencils[n] else {
+            continue;
+        };
+        let agree = occluded.iter().all(|&o| o == occluded[0]);
+        let report = CoarseReport {
+            confidence: f64::from(u8::from(agree)),
+            sub_pencils: occluded.len() as u32,
+            levels: u32::from(!agree),
+        };
+        if agree {
+            let answer = pencil_lines.answer(pencil, !occluded[0]);
+            let answer = PencilAnswer {
+                coarse: Some(report),
+                ..answer
+            };
+            answers[n] = Some(answer.check_finite());
+        } else {
+            pencil.method = Method::Samples;
+            refined.push((n, report));
+        }
+    }
+    Ok(refined)
 }
 
 /// The pencils that `asks`, answered in batches by `sampler` into their

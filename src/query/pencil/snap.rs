@@ -1,21 +1,25 @@
-//! Pencils answered along the direction set ([`Method::Snapped`]).
+//! Pencils answered along the direction set ([`Method::Snapped`](super::Method::Snapped)).
 //!
 //! A segment along a member of the direction set runs down a single column
 //! of that member's frame: answering it is one column look-up, not a walk
-//! across the frame. So a pencil is answered by one such *line* per
+//! across the frame. So a pencil is first answered by one such *line* per
 //! direction cell through which one end (the *pivot*) sees the other (the
 //! *landing* end): the line of the cell's centre direction, from the pivot
 //! to where it meets the landing end's plane. Each line stands for every
 //! segment from the pivot within its cell, a ray that is coarse in
 //! direction (at most the set's
-//! [worst angle](crate::direction::DirectionSet::worst_angle) off), and is
-//! weighted by the landing end's area its cell holds: the cell's solid
-//! angle times the area per solid angle where it lands (r² / cos θ), so
-//! the visibility is by area, as samples measure it.
+//! [worst angle](crate::direction::DirectionSet::worst_angle) off).
 //!
+//! * **Sure or not:** where every line agrees (all free or all blocked),
+//!   that is the answer, with the binomial interval of as many equal draws
+//!   as lines and no discretization term. Where they differ, an edge of a
+//!   shadow crosses the pencil, which lines a cell apart would place
+//!   coarsely: the pencil is then sampled as drawn
+//!   ([`Method::Samples`](super::Method::Samples)).
+//!   The answer's `coarse` report says which (`confidence` 1 or 0).
 //! * **Pivot:** the end that is a point (it has no plane to land on), else
 //!   the start; both ends points (one segment), or a pivot in the landing
-//!   plane, and the pencil is sampled as drawn ([`Method::Samples`]).
+//!   plane, and the pencil is sampled as drawn.
 //! * **Cells:** those whose centre line from the pivot's centre lands on
 //!   the other end ([`DirectionSet::cells_in_cone`], then a hit test); an
 //!   end seen between cell centres gets the line of the cell nearest to
@@ -24,31 +28,23 @@
 //!   the landing end is dropped.
 //! * **Budget:** at most the budget's S lines; an end seen through more
 //!   cells keeps S of them, evenly spaced in the cells' order.
-//! * **Error:** the lines as weighted draws: the standard error is their
-//!   weighted spread, and where all agree the binomial interval of as many
-//!   draws as the weights are worth. The discretization term is the share
-//!   of neighbouring lines (one cell apart in a row of a face) whose
-//!   answers differ: how much the answer moves one cell over.
+//! * **Form factors:** those samples find unoccluded (the closed form from
+//!   a point, else the kernel at the budget's samples), times the
+//!   visibility.
 
 use glam::DVec3;
 
 use super::shape::Region;
-use super::{FormFactors, Pencil, PencilAnswer, Stop, form_factor};
+use super::{FormFactors, Pencil, PencilAnswer, Stop};
 use crate::direction::DirectionSet;
 use crate::query::LocalSegment;
 
-/// A pencil answered by one line per direction cell through which its
-/// pivot sees the other end.
+/// A pencil's lines, one per direction cell through which its pivot sees
+/// the other end.
 #[derive(Clone, Debug)]
 pub(super) struct CellLines {
     /// One segment per line, from `from` to `to`.
     pub(super) segments: Vec<LocalSegment>,
-    /// Each one's weight: its cell's solid angle times the landing end's
-    /// area per solid angle where its line lands.
-    weights: Vec<f64>,
-    /// Pairs of lines of neighbouring cells, whose answers' disagreement
-    /// is the discretization term.
-    neighbours: Vec<[u32; 2]>,
 }
 
 impl CellLines {
@@ -68,56 +64,70 @@ impl CellLines {
             lines = (0..most).map(|m| lines[m * n / most]).collect();
         }
         let scramble = super::scramble_seed(pencil.seed, 0);
-        let row = directions.resolution() as usize;
-        let mut built = Self {
-            segments: Vec::with_capacity(lines.len()),
-            weights: Vec::with_capacity(lines.len()),
-            neighbours: Vec::new(),
-        };
-        let mut previous: Option<(usize, u32)> = None;
-        for (m, &(k, line)) in lines.iter().enumerate() {
-            let start = match pivot {
-                Region::Point { .. } => apex,
-                _ => {
-                    let [a, b, ..] = sobol_burley::sample_4d(m as u32, 0, scramble);
-                    pivot.sample([a, b].map(f64::from))
-                }
+        let lone = lines.len() == 1;
+        let segments: Vec<LocalSegment> = (lines.iter().enumerate())
+            .filter_map(|(m, &line)| {
+                let start = match pivot {
+                    Region::Point { .. } => apex,
+                    _ => {
+                        let [a, b, ..] = sobol_burley::sample_4d(m as u32, 0, scramble);
+                        pivot.sample([a, b].map(f64::from))
+                    }
+                };
+                let (t, hit) = landing_on(plane, start, line)?;
+                (t > 0.0 && (lone || landing.contains(hit))).then_some(match reversed {
+                    false => LocalSegment { p0: start, p1: hit },
+                    true => LocalSegment { p0: hit, p1: start },
+                })
+            })
+            .collect();
+        (!segments.is_empty()).then_some(Self { segments })
+    }
+
+    /// The pencil's answer where all its lines agree, `visible` or not:
+    /// that visibility, with the binomial interval of as many equal draws
+    /// as lines, and the form factors samples would find unoccluded.
+    pub(super) fn answer(&self, pencil: &Pencil, visible: bool) -> PencilAnswer {
+        let visibility = f64::from(u8::from(visible));
+        let lines = self.segments.len() as u32;
+        let ci = super::interval(visibility, 0.0, lines, 0.0);
+        let form_factors = pencil.from.normal().and(pencil.to.normal()).map(|_| {
+            let (unoccluded, unoccluded_std_error) = match pencil.unoccluded_from_point() {
+                Some(closed) => (closed, 0.0),
+                None => pencil.unoccluded_by_samples(),
             };
-            let Some((t, hit)) = landing_on(plane, start, line) else {
-                continue;
-            };
-            if !(t > 0.0 && (lines.len() == 1 || landing.contains(hit))) {
-                continue;
+            FormFactors {
+                unoccluded,
+                unoccluded_std_error,
+                weighted: unoccluded * visibility,
+                weighted_std_error: unoccluded_std_error * visibility,
             }
-            let at = built.segments.len() as u32;
-            if let Some((before, was)) = previous.filter(|&(before, _)| before / row == k / row) {
-                debug_assert!(before < k);
-                built.neighbours.push([was, at]);
-            }
-            previous = Some((k, at));
-            let normal = plane.1;
-            built
-                .weights
-                .push(directions.solid_angle(k) * t * t / line.dot(normal).abs());
-            built.segments.push(match reversed {
-                false => LocalSegment { p0: start, p1: hit },
-                true => LocalSegment { p0: hit, p1: start },
-            });
+        });
+        PencilAnswer {
+            visibility,
+            segments: lines,
+            std_error: 0.0,
+            ci95: ci,
+            discretization: 0.0,
+            ci95_with_discretization: ci,
+            stop: Stop::Samples,
+            form_factors,
+            coarse: None,
+            classes: None,
         }
-        (!built.segments.is_empty()).then_some(built)
     }
 }
 
-/// The cells (with their lines, pointing from `apex` to the landing end)
-/// whose centre line from `apex` lands on `landing`, whose plane is
-/// `plane`: at least the one nearest to its centre. `None` when `apex`
+/// The lines (pointing from `apex` to the landing end) of the cells whose
+/// centre line from `apex` lands on `landing`, whose plane is `plane`: at
+/// least the one of the cell nearest to its centre. `None` when `apex`
 /// lies in that plane.
 fn centre_lines(
     directions: &DirectionSet,
     apex: DVec3,
     landing: &Region,
     plane: (DVec3, DVec3),
-) -> Option<Vec<(usize, DVec3)>> {
+) -> Option<Vec<DVec3>> {
     let (point, normal) = plane;
     let height = (point - apex).dot(normal);
     if height == 0.0 || !height.is_finite() {
@@ -128,9 +138,9 @@ fn centre_lines(
     let cone: Vec<DVec3> = landing_outline(landing).iter().map(|&c| c - apex).collect();
     let mut cells = Vec::new();
     directions.cells_in_cone(&cone, &mut cells);
-    let lines: Vec<(usize, DVec3)> = (cells.into_iter())
-        .map(|k| (k, towards(directions.direction(k))))
-        .filter(|&(_, line)| {
+    let lines: Vec<DVec3> = (cells.into_iter())
+        .map(|k| towards(directions.direction(k)))
+        .filter(|&line| {
             landing_on(plane, apex, line).is_some_and(|(t, hit)| t > 0.0 && landing.contains(hit))
         })
         .collect();
@@ -138,80 +148,7 @@ fn centre_lines(
         return Some(lines);
     }
     let nearest = directions.nearest(landing.centre() - apex);
-    Some(vec![(nearest, towards(directions.direction(nearest)))])
-}
-
-impl CellLines {
-    /// The pencil's answer from each line's: whether it is occluded.
-    pub(super) fn answer(&self, pencil: &Pencil, occluded: &[bool]) -> PencilAnswer {
-        let seen: Vec<f64> = occluded.iter().map(|&o| f64::from(u8::from(!o))).collect();
-        let total: f64 = self.weights.iter().sum();
-        let mean = |values: &mut dyn Iterator<Item = f64>| values.sum::<f64>() / total;
-        let visibility = mean(&mut self.weights.iter().zip(&seen).map(|(w, v)| w * v));
-        // The lines as weighted draws: their variance about the mean, and
-        // the draws they are worth where every one agrees.
-        let variance = (self.weights.iter().zip(&seen))
-            .map(|(w, v)| (w * (v - visibility)).powi(2))
-            .sum::<f64>()
-            / (total * total);
-        let worth = total * total / self.weights.iter().map(|w| w * w).sum::<f64>();
-        let std_error = variance.sqrt();
-        let discretization = match self.neighbours.len() {
-            0 => 0.0,
-            n => {
-                let differ = |&[a, b]: &[u32; 2]| (seen[a as usize] - seen[b as usize]).abs();
-                self.neighbours.iter().map(differ).sum::<f64>() / n as f64
-            }
-        };
-        let ci = |widen| super::interval(visibility, std_error, worth.floor() as u32, widen);
-        PencilAnswer {
-            visibility,
-            segments: self.segments.len() as u32,
-            std_error,
-            ci95: ci(0.0),
-            discretization,
-            ci95_with_discretization: ci(discretization),
-            stop: Stop::Samples,
-            form_factors: self.form_factors(pencil, &seen, visibility, std_error),
-            coarse: None,
-            classes: None,
-        }
-    }
-
-    /// Form factors where both ends have normals: the unoccluded one in
-    /// closed form from a point, else from the kernel at the budget's
-    /// samples; the weighted one as that times the lines' kernel-weighted
-    /// visibility.
-    fn form_factors(
-        &self,
-        pencil: &Pencil,
-        seen: &[f64],
-        visibility: f64,
-        std_error: f64,
-    ) -> Option<FormFactors> {
-        let (nx, ny) = (pencil.from.normal()?, pencil.to.normal()?);
-        let (unoccluded, unoccluded_std_error) = match pencil.unoccluded_from_point() {
-            Some(closed) => (closed, 0.0),
-            None => pencil.unoccluded_by_samples(),
-        };
-        let (mut kernel, mut weighted_kernel) = (0.0, 0.0);
-        for ((seg, w), v) in self.segments.iter().zip(&self.weights).zip(seen) {
-            let k = w * form_factor::kernel(seg.p0, nx, seg.p1, ny);
-            kernel += k;
-            weighted_kernel += k * v;
-        }
-        let share = if kernel > 0.0 {
-            weighted_kernel / kernel
-        } else {
-            visibility
-        };
-        Some(FormFactors {
-            unoccluded,
-            unoccluded_std_error,
-            weighted: unoccluded * share,
-            weighted_std_error: unoccluded * std_error + unoccluded_std_error * share,
-        })
-    }
+    Some(vec![towards(directions.direction(nearest))])
 }
 
 /// Where the line from `start` along `line` meets `plane`: its parameter
