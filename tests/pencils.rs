@@ -406,7 +406,10 @@ fn snapped_pencils_see_free_space_a_wall_and_a_wall_edge() {
     let by_lines = |a: &PencilAnswer| {
         let report = a.coarse.unwrap();
         if report.confidence == 1.0 {
-            assert_eq!(report.sub_pencils, a.segments, "one segment per line: {a:?}");
+            assert_eq!(
+                report.sub_pencils, a.segments,
+                "one segment per line: {a:?}"
+            );
         }
         (report.confidence, report.levels)
     };

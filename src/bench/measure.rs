@@ -13,7 +13,6 @@ use std::time::Instant;
 use rayon::ThreadPool;
 
 use super::run::Caster;
-use crate::query::coarse::Pyramids;
 use crate::query::pencil::PencilAnswer;
 use crate::query::{Answerer, ClassCounts, LocalSegment, Never, per_segment};
 use crate::stats::Confusion;
@@ -333,21 +332,22 @@ pub struct CoarseFigures {
     /// ([`crate::query::pencil::CoarseReport::confidence`]): the rest was sampled.
     pub confidence: f64,
     /// Bytes of the configuration's pyramids, built in memory beside the
-    /// mapped archive (not part of its file).
+    /// mapped archive (not part of its file); 0 for snapped lines, which
+    /// read none.
     pub pyramid_bytes: usize,
 }
 
 impl CoarseFigures {
-    /// The mean confidence of `answers` (those answered by coarse rays) and
-    /// the size of `pyramids`.
-    pub fn of(answers: &[PencilAnswer], pyramids: &Pyramids) -> Self {
+    /// The mean confidence of `answers` (those answered by coarse rays or
+    /// snapped lines), beside the pyramids' bytes.
+    pub fn of(answers: &[PencilAnswer], pyramid_bytes: usize) -> Self {
         let confidences: Vec<f64> = answers
             .iter()
             .filter_map(|a| Some(a.coarse?.confidence))
             .collect();
         Self {
             confidence: confidences.iter().sum::<f64>() / confidences.len().max(1) as f64,
-            pyramid_bytes: pyramids.size_bytes(),
+            pyramid_bytes,
         }
     }
 }

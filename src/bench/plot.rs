@@ -58,6 +58,8 @@ enum Mark {
     Dot(RGBColor),
     /// A triangle: qvis configurations answering pencils by coarse rays.
     Triangle(RGBColor),
+    /// A ring: qvis configurations answering pencils by snapped lines.
+    Ring(RGBColor),
 }
 
 /// Draw the key in `area`: the marks first, then one line per configuration.
@@ -86,6 +88,7 @@ where
             }
             Mark::Dot(c) => area.draw(&Circle::new((24, y + 6), 4, c.filled()))?,
             Mark::Triangle(c) => area.draw(&TriangleMarker::new((24, y + 6), 5, c.filled()))?,
+            Mark::Ring(c) => area.draw(&Circle::new((24, y + 6), 5, c.stroke_width(2)))?,
         }
         area.draw(&Text::new(text.clone(), (46, y), font.clone()))?;
         y += 18;
@@ -191,8 +194,8 @@ fn draw_segments(rows: &[&Row], path: &Path) -> PlotResult {
 }
 
 /// Pencils per second (all threads, log scale) against the mean absolute
-/// error, one colour per sample count, dots by samples and triangles by
-/// coarse rays, the exact reference's speed at each count as a dashed line
+/// error, one colour per sample count, dots by samples, triangles by
+/// coarse rays and rings by snapped lines, the exact reference's speed at each count as a dashed line
 /// of the same colour (a cross at its own sampling error).
 pub fn pencils(rows: &[&Row], path: &Path) -> Result<(), BenchError> {
     draw_pencils(rows, path).map_err(plot_error(path))
@@ -272,9 +275,17 @@ fn draw_pencils(rows: &[&Row], path: &Path) -> PlotResult {
                 + TriangleMarker::new((0, 0), 5, colour.filled())
                 + label(p)
         }))?;
+        chart.draw_series(of(Method::Snapped).map(|p| {
+            EmptyElement::at((p.2, p.0.speed.all))
+                + Circle::new((0, 0), 5, colour.stroke_width(2))
+                + label(p)
+        }))?;
         marks.push((format!("qvis, S = {s}"), Mark::Dot(colour)));
         if of(Method::Coarse).next().is_some() {
             marks.push((format!("qvis coarse rays, S = {s}"), Mark::Triangle(colour)));
+        }
+        if of(Method::Snapped).next().is_some() {
+            marks.push((format!("qvis snapped lines, S = {s}"), Mark::Ring(colour)));
         }
     }
     draw_key(&side, &marks, &key)?;

@@ -51,8 +51,10 @@ pub enum Measured {
         samples: u32,
         /// The error against the dense answer.
         error: PencilError,
-        /// Answered by coarse rays: what they did. `None`: by the S samples
-        /// alone, as the exact reference answers.
+        /// How qvis answered them.
+        method: Method,
+        /// Answered by coarse rays or snapped lines: what they decided.
+        /// `None`: by the S samples alone, as the exact reference answers.
         coarse: Option<CoarseFigures>,
     },
 }
@@ -101,14 +103,14 @@ impl Row {
 
     /// "uniform", "shadow", ... or "pencils S=64", "pencils S=64 coarse".
     pub fn workload(&self) -> String {
-        format!("{}{}", self.exact_workload(), self.by_coarse())
+        format!("{}{}", self.exact_workload(), self.by_method())
     }
 
-    /// " coarse" for a pencil row answered by coarse rays, else nothing:
+    /// " coarse" or " snapped" for a pencil row answered so, else nothing:
     /// the default method goes unnamed, as in the reports before coarse rays.
-    fn by_coarse(&self) -> String {
+    fn by_method(&self) -> String {
         match self.method() {
-            Some(Method::Coarse) => format!(" {}", Method::Coarse.name()),
+            Some(method) if method != Method::Samples => format!(" {}", method.name()),
             _ => String::new(),
         }
     }
@@ -126,15 +128,12 @@ impl Row {
     /// How the pencils were answered, for a pencil row.
     pub fn method(&self) -> Option<Method> {
         match self.measured {
-            Measured::Pencils {
-                coarse: Some(_), ..
-            } => Some(Method::Coarse),
-            Measured::Pencils { coarse: None, .. } => Some(Method::Samples),
+            Measured::Pencils { method, .. } => Some(method),
             Measured::Segments { .. } => None,
         }
     }
 
-    /// What coarse rays did, for a pencil row answered by them.
+    /// What coarse rays or snapped lines did, for a pencil row answered by them.
     pub fn coarse(&self) -> Option<CoarseFigures> {
         match self.measured {
             Measured::Pencils { coarse, .. } => coarse,
@@ -678,7 +677,8 @@ fn pencils_table(out: &mut String, rows: &[&Row]) {
     }
     let workloads = distinct(&pen, |r| r.workload());
     out.push_str(
-        "### Pencils\n\nPer sample count S, by samples and by coarse rays (`coarse`): pencils/s \
+        "### Pencils\n\nPer sample count S, by samples, by coarse rays (`coarse`) and by snapped \
+         lines (`snapped`): pencils/s \
          on all threads (× exact) · mean absolute / RMS error · 95% interval coverage % (plain / \
          widened by the discretization term).\n\n",
     );
@@ -711,9 +711,10 @@ fn pencils_table(out: &mut String, rows: &[&Row]) {
     table(out, &header, &body);
 }
 
-/// Per sample count, each configuration's pencils by coarse rays beside
-/// the same configuration's by samples and the exact reference on the same
-/// samples: what coarse rays buy in speed and what they cost in error.
+/// Per sample count, each configuration's pencils by coarse rays or
+/// snapped lines beside the same configuration's by samples and the exact
+/// reference on the same samples: what they buy in speed and what they
+/// cost in error.
 fn coarse_table(out: &mut String, rows: &[&Row]) {
     let coarse: Vec<&Row> = rows
         .iter()
@@ -724,25 +725,26 @@ fn coarse_table(out: &mut String, rows: &[&Row]) {
         return;
     }
     out.push_str(
-        "### Pencils: coarse rays against samples and the exact reference\n\nPer sample count S \
-         and configuration: pencils/s on 1 thread by samples, by coarse rays and by the exact \
-         reference (timed in the coarse rays' passes, on the same S samples), the speed-ups of \
-         coarse rays, the mean absolute error of each against the dense exact answer, the 95% \
-         interval coverage, the mean share of a pencil that coarse rays decided (the rest was \
-         sampled), and the pyramids' size in memory.\n\n",
+        "### Pencils: coarse rays and snapped lines against samples and the exact reference\n\n\
+         Per sample count S, configuration and method: pencils/s on 1 thread by samples, by the \
+         method and by the exact reference (timed in the method's passes, on the same S \
+         samples), the method's speed-ups, the mean absolute error of each against the dense \
+         exact answer, the 95% interval coverage, the mean share of a pencil that coarse rays or \
+         lines decided (the rest was sampled), and the coarse-ray pyramids' size in memory.\n\n",
     );
     let header = [
         "S",
         "config",
+        "method",
         "samples /s",
-        "coarse /s",
+        "method /s",
         "exact /s",
-        "coarse ÷ exact",
-        "coarse ÷ samples",
+        "method ÷ exact",
+        "method ÷ samples",
         "MAE samples",
-        "MAE coarse",
+        "MAE method",
         "MAE exact",
-        "coverage % samples / coarse",
+        "coverage % samples / method",
         "confidence %",
         "pyramids MB",
     ]
@@ -769,6 +771,7 @@ fn coarse_table(out: &mut String, rows: &[&Row]) {
             body.push(vec![
                 r.pencil_error().map_or(0, |(s, _)| s).to_string(),
                 r.label(),
+                r.method().map_or_else(String::new, |m| m.name().to_owned()),
                 samples.map_or_else(String::new, |s| count(s.speed.single)),
                 count(r.speed.single),
                 count(r.exact.single),
@@ -840,7 +843,7 @@ fn fronts(out: &mut String, rows: &[&Row]) {
                     Measured::Pencils { .. } => format!(
                         "{}{} ({}/s, {:.3})",
                         r.label(),
-                        r.by_coarse(),
+                        r.by_method(),
                         count(speed),
                         error
                     ),

@@ -274,6 +274,7 @@ impl<'a> Exact<'a> {
             let measured = Measured::Pencils {
                 samples: p.samples,
                 error: p.error,
+                method: Method::Samples,
                 coarse: None,
             };
             let mut row = Row {
@@ -379,7 +380,8 @@ pub fn measure_config<C: Columns>(
         endpoint_tolerance: DEFAULT_ENDPOINT_TOLERANCE,
     };
     let mut rows = measuring.segments(&index.answerer(options, config.query.directions));
-    rows.extend(measuring.pencils(index, pyramids, &[Method::Samples, Method::Coarse])?);
+    let methods = [Method::Samples, Method::Coarse, Method::Snapped];
+    rows.extend(measuring.pencils(index, pyramids, &methods)?);
     Ok(rows)
 }
 
@@ -477,11 +479,16 @@ impl Measuring<'_, '_> {
             || exact.answer_exact(&queries),
         );
         let answers = answers.map_err(BenchError::Pencil)?;
-        let coarse = (method == Method::Coarse).then(|| CoarseFigures::of(&answers, pyramids));
+        let coarse = match method {
+            Method::Samples => None,
+            Method::Coarse => Some(CoarseFigures::of(&answers, pyramids.size_bytes())),
+            Method::Snapped => Some(CoarseFigures::of(&answers, 0)),
+        };
         Ok(Row {
             measured: Measured::Pencils {
                 samples,
                 error: PencilError::of(&answers, &exact.truth),
+                method,
                 coarse,
             },
             items: queries.len(),
@@ -603,9 +610,9 @@ mod tests {
         .unwrap();
         assert_eq!(steps, sweep.steps());
         // exact × (4 workloads + 1 sample count), 2 configurations × (4
-        // workloads + 1 sample count × 2 methods), and the 2 modes × (4
+        // workloads + 1 sample count × 3 methods), and the 2 modes × (4
         // workloads + 1 sample count by samples).
-        assert_eq!(rows.len(), 5 + 2 * 6 + 2 * 5);
+        assert_eq!(rows.len(), 5 + 2 * 7 + 2 * 5);
         assert!(rows.iter().all(|r| r.config.is_none_or(|(_, b)| b.proofs)));
         for r in rows.iter().filter(|r| r.config.is_none()) {
             if let Some(c) = r.confusion() {
@@ -623,7 +630,7 @@ mod tests {
             }
         }
         let coarse: Vec<&Row> = rows.iter().filter(|r| r.coarse().is_some()).collect();
-        assert_eq!(coarse.len(), 2);
+        assert_eq!(coarse.len(), 2 * 2);
         for r in &coarse {
             let (_, e) = r.pencil_error().unwrap();
             let c = r.coarse().unwrap();
@@ -632,11 +639,10 @@ mod tests {
                 e.mean_absolute.is_finite() && e.mean_absolute <= 1.0,
                 "{r:?}"
             );
-            assert!(
-                (0.0..=1.0).contains(&c.confidence) && c.pyramid_bytes > 0,
-                "{r:?}"
-            );
-            assert_eq!(r.workload(), "pencils S=16 coarse");
+            let method = r.method().unwrap();
+            assert!((0.0..=1.0).contains(&c.confidence), "{r:?}");
+            assert_eq!(c.pyramid_bytes > 0, method == Method::Coarse, "{r:?}");
+            assert_eq!(r.workload(), format!("pencils S=16 {}", method.name()));
         }
         let mode_of = |r: &Row| r.config.and_then(|(c, _)| c.query.mode);
         let moded: Vec<&Row> = (rows.iter())
@@ -699,9 +705,10 @@ mod tests {
         assert!(summary.contains("Engine beside the ray casters"));
         assert!(summary.contains("### Modes: speed against error"));
         assert!(summary.contains("| certified |") && summary.contains("| approximate |"));
-        assert!(
-            summary.contains("### Pencils: coarse rays against samples and the exact reference")
-        );
+        assert!(summary.contains(
+            "### Pencils: coarse rays and snapped lines against samples and the exact reference"
+        ));
+        assert!(summary.contains("| coarse |") && summary.contains("| snapped |"));
         let refs: Vec<&Row> = rows.iter().collect();
         plot::segments(&refs, &dir.path().join("s.svg")).unwrap();
         plot::pencils(&refs, &dir.path().join("p.svg")).unwrap();

@@ -134,7 +134,7 @@ fn load_queries(args: &QueryArgs, scene: Option<&Scene>) -> Result<Vec<PencilQue
         .with_context(|| format!("{}: not a JSON array of pencil queries", path.display()))
 }
 
-/// Means of what coarse rays did, over the pencils they answered.
+/// Means of what coarse rays or snapped lines did, over the pencils they answered.
 fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
     let reports: Vec<_> = answers
         .iter()
@@ -148,8 +148,8 @@ fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
     let mean =
         |f: &dyn Fn(&(pencil::CoarseReport, u32)) -> f64| reports.iter().map(f).sum::<f64>() / n;
     eprintln!(
-        "coarse rays: {} pencils, decided by coarse rays {:.1}% of each on average, \
-         {:.1} sub-pencils and {:.1} sampled segments per pencil",
+        "coarse rays or snapped lines: {} pencils, decided by them {:.1}% of each on average, \
+         {:.1} sub-pencils or lines and {:.1} segments per pencil (sampled, or lines)",
         reports.len(),
         100.0 * mean(&|(r, _)| r.confidence),
         mean(&|(r, _)| f64::from(r.sub_pencils)),
