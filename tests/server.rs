@@ -603,24 +603,28 @@ fn pencils_equal_the_library() {
         pencil::approximate(index, p, DEFAULT_ENDPOINT_TOLERANCE)
     });
     let exact = pencil::answer_all(&pencils, index.origin, |_| pencil::exact(&reference));
-    let coarse: Vec<PencilQuery> = pencils
-        .iter()
-        .map(|q| PencilQuery {
-            method: Some(pencil::Method::Coarse),
-            ..q.clone()
-        })
-        .collect();
-    let by_coarse_rays = pencil::approximate_all(
-        index,
-        archive.pyramids(),
-        None,
-        &coarse,
-        DEFAULT_ENDPOINT_TOLERANCE,
+    let by_method = |method| -> Vec<PencilQuery> {
+        (pencils.iter())
+            .map(|q| PencilQuery {
+                method: Some(method),
+                ..q.clone()
+            })
+            .collect()
+    };
+    let (coarse, snapped) = (
+        by_method(pencil::Method::Coarse),
+        by_method(pencil::Method::Snapped),
     );
+    let from_library = |queries: &[PencilQuery]| {
+        let tolerance = DEFAULT_ENDPOINT_TOLERANCE;
+        pencil::approximate_all(index, &archive, None, queries, tolerance)
+    };
+    let (by_coarse_rays, by_lines) = (from_library(&coarse), from_library(&snapped));
     for (queries, is_exact, expected) in [
         (&pencils, false, approximate),
         (&pencils, true, exact),
         (&coarse, false, by_coarse_rays),
+        (&snapped, false, by_lines),
     ] {
         let got = server
             .client

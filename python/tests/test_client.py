@@ -61,8 +61,9 @@ def test_pencils_equal_the_archive(server, five_trees):
     archive, _ = five_trees
     queries = json.loads((REPO / "proto" / "examples" / "pencils.json").read_text())
     assert server.client.pencils("5trees", queries) == archive.pencils(queries)
-    coarse = [dict(q, method="coarse") for q in queries]
-    assert server.client.pencils("5trees", coarse) == archive.pencils(coarse)
+    for method in ("coarse", "snapped"):
+        asked = [dict(q, method=method) for q in queries]
+        assert server.client.pencils("5trees", asked) == archive.pencils(asked)
     exact = server.client.pencils("5trees", queries[:1], exact=True)
     assert 0 <= exact[0]["visibility"] <= 1
 

@@ -19,7 +19,7 @@ use crate::encoding::{Columns, FrameColumns};
 use crate::query::coarse::Pyramids;
 use crate::query::pencil::{self, Method, PencilAnswer, PencilQuery, shape::Shape};
 use crate::query::{
-    Answerer, DEFAULT_ENDPOINT_TOLERANCE, Hybrid, Index, LocalSegment, QueryOptions,
+    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, Index, LocalSegment, QueryOptions,
 };
 use crate::reference::Reference;
 use crate::scene::Scene;
@@ -380,8 +380,12 @@ pub fn measure_config<C: Columns>(
         endpoint_tolerance: DEFAULT_ENDPOINT_TOLERANCE,
     };
     let mut rows = measuring.segments(&index.answerer(options, config.query.directions));
-    let methods = [Method::Samples, Method::Coarse, Method::Snapped];
-    rows.extend(measuring.pencils(index, pyramids, &methods)?);
+    // Snapped lines are answered in their nearest direction only.
+    let methods: &[Method] = match config.query.directions {
+        DirectionMode::Nearest => &[Method::Samples, Method::Coarse, Method::Snapped],
+        DirectionMode::Interpolated => &[Method::Samples, Method::Coarse],
+    };
+    rows.extend(measuring.pencils(index, pyramids, methods)?);
     Ok(rows)
 }
 

@@ -48,6 +48,11 @@
 //! the same samples. The runner-up grid answers in the same mode, asked
 //! only about the samples the mode guessed.
 //!
+//! **Snapped lines** ([`Method::Snapped`], `snap.rs`): a pencil is first
+//! answered by one line per direction cell through which one end sees the
+//! other, each one column look-up; where its lines all agree that is the
+//! answer, and where they differ its samples answer it as above.
+//!
 //! **Form factors** ([`form_factor`]): from a point with a normal, the
 //! closed-form unoccluded factor, and the visibility-weighted one as that
 //! times the kernel-weighted visibility of the samples (a ratio estimator,

@@ -66,16 +66,17 @@ impl CellLines {
         let scramble = super::scramble_seed(pencil.seed, 0);
         let lone = lines.len() == 1;
         let segments: Vec<LocalSegment> = (lines.iter().enumerate())
-            .filter_map(|(m, &line)| {
-                let start = match pivot {
-                    Region::Point { .. } => apex,
+            .filter_map(|(m, &(line, hit))| {
+                let (start, hit) = match pivot {
+                    Region::Point { .. } => (apex, hit),
                     _ => {
                         let [a, b, ..] = sobol_burley::sample_4d(m as u32, 0, scramble);
-                        pivot.sample([a, b].map(f64::from))
+                        let start = pivot.sample([a, b].map(f64::from));
+                        let (t, hit) = landing_on(plane, start, line)?;
+                        (t > 0.0 && (lone || landing.contains(hit))).then_some((start, hit))?
                     }
                 };
-                let (t, hit) = landing_on(plane, start, line)?;
-                (t > 0.0 && (lone || landing.contains(hit))).then_some(match reversed {
+                Some(match reversed {
                     false => LocalSegment { p0: start, p1: hit },
                     true => LocalSegment { p0: hit, p1: start },
                 })
@@ -119,15 +120,15 @@ impl CellLines {
 }
 
 /// The lines (pointing from `apex` to the landing end) of the cells whose
-/// centre line from `apex` lands on `landing`, whose plane is `plane`: at
-/// least the one of the cell nearest to its centre. `None` when `apex`
-/// lies in that plane.
+/// centre line from `apex` lands on `landing`, whose plane is `plane`, with
+/// where they land: at least the one of the cell nearest to its centre.
+/// `None` when `apex` lies in that plane.
 fn centre_lines(
     directions: &DirectionSet,
     apex: DVec3,
     landing: &Region,
     plane: (DVec3, DVec3),
-) -> Option<Vec<DVec3>> {
+) -> Option<Vec<(DVec3, DVec3)>> {
     let (point, normal) = plane;
     let height = (point - apex).dot(normal);
     if height == 0.0 || !height.is_finite() {
@@ -138,17 +139,18 @@ fn centre_lines(
     let cone: Vec<DVec3> = landing_outline(landing).iter().map(|&c| c - apex).collect();
     let mut cells = Vec::new();
     directions.cells_in_cone(&cone, &mut cells);
-    let lines: Vec<DVec3> = (cells.into_iter())
-        .map(|k| towards(directions.direction(k)))
-        .filter(|&line| {
-            landing_on(plane, apex, line).is_some_and(|(t, hit)| t > 0.0 && landing.contains(hit))
+    let lines: Vec<(DVec3, DVec3)> = (cells.into_iter())
+        .filter_map(|k| {
+            let line = towards(directions.direction(k));
+            let (t, hit) = landing_on(plane, apex, line)?;
+            (t > 0.0 && landing.contains(hit)).then_some((line, hit))
         })
         .collect();
     if !lines.is_empty() {
         return Some(lines);
     }
-    let nearest = directions.nearest(landing.centre() - apex);
-    Some(vec![towards(directions.direction(nearest))])
+    let line = towards(directions.direction(directions.nearest(landing.centre() - apex)));
+    Some(vec![(line, landing_on(plane, apex, line)?.1)])
 }
 
 /// Where the line from `start` along `line` meets `plane`: its parameter
