@@ -419,7 +419,7 @@ fn snapped_pencils_see_free_space_a_wall_and_a_wall_edge() {
         let a = snapped(&free, &q);
         assert_eq!(a.visibility, 1.0, "{a:?}");
         assert_eq!(by_lines(&a), (1.0, 0), "{a:?}");
-        assert!((1..=64).contains(&a.segments), "one line per cell: {a:?}");
+        assert!((4..=64).contains(&a.segments), "one line per cell: {a:?}");
         let n = f64::from(a.segments);
         assert_eq!(a.ci95, [0.025f64.powf(1.0 / n), 1.0], "{a:?}");
         let ff = a.form_factors.unwrap();
@@ -442,6 +442,18 @@ fn snapped_pencils_see_free_space_a_wall_and_a_wall_edge() {
         "answered by its samples: {a:?}"
     );
     assert!((a.visibility - 0.5).abs() < 0.1, "{a:?}");
+}
+
+/// A light seen through fewer than four cells: its lines' agreement says
+/// too little, and its samples answer it.
+#[test]
+fn snapped_pencils_seen_through_few_cells_are_sampled() {
+    let index = far_triangle_index();
+    let q = query(below(), light(), 64);
+    let a = snapped(&index, &q);
+    assert_eq!(a.coarse.map(|c| c.confidence), Some(0.0), "{a:?}");
+    let sampled = answer(&index, &q);
+    assert_eq!((a.visibility, a.segments), (sampled.visibility, sampled.segments));
 }
 
 /// A pencil seen through more cells than its budget keeps that many lines.

@@ -761,8 +761,8 @@ fn cell_lines(
 }
 
 /// The snapped pencils of `variant` with `lines`, answered by them into
-/// their places in `answers` where their lines agree (all free or all
-/// blocked). Where they differ, an edge of a shadow crosses the pencil,
+/// their places in `answers` where at least [`snap::FEWEST_AGREEING`] lines
+/// agree (all free or all blocked). Where they differ, an edge of a shadow crosses the pencil,
 /// which lines a cell apart place coarsely: such a pencil is sampled as
 /// drawn instead ([`Method::Samples`], left unanswered here), and its
 /// place is returned with the report its answer is to carry.
@@ -786,7 +786,8 @@ fn answer_lines<C: Columns, K: Checkpoint>(
         let Ok(pencil) = &mut pencils[n] else {
             continue;
         };
-        let agree = occluded.iter().all(|&o| o == occluded[0]);
+        let agree =
+            occluded.len() >= snap::FEWEST_AGREEING && occluded.iter().all(|&o| o == occluded[0]);
         let report = CoarseReport {
             confidence: f64::from(u8::from(agree)),
             sub_pencils: occluded.len() as u32,
