@@ -78,16 +78,20 @@ fn answer(index: &Index<FrameColumns>, q: &PencilQuery) -> PencilAnswer {
     p.estimate(pencil::approximate(index, &p, DEFAULT_ENDPOINT_TOLERANCE))
 }
 
+/// `queries`, each asking for `method`.
+fn with_method(queries: &[PencilQuery], method: Method) -> Vec<PencilQuery> {
+    (queries.iter())
+        .map(|q| PencilQuery {
+            method: Some(method),
+            ..q.clone()
+        })
+        .collect()
+}
+
 /// The answers to `queries` by coarse rays.
 fn coarse_all(index: &Index<FrameColumns>, queries: &[PencilQuery]) -> Vec<PencilAnswer> {
     let pyramids = Pyramids::build(index);
-    let coarse: Vec<PencilQuery> = queries
-        .iter()
-        .map(|q| PencilQuery {
-            method: Some(Method::Coarse),
-            ..q.clone()
-        })
-        .collect();
+    let coarse = with_method(queries, Method::Coarse);
     pencil::approximate_all(index, &pyramids, None, &coarse, DEFAULT_ENDPOINT_TOLERANCE)
         .into_iter()
         .map(Result::unwrap)
@@ -124,13 +128,7 @@ fn snapped_all(
     index: &Index<FrameColumns>,
     queries: &[PencilQuery],
 ) -> Vec<Result<PencilAnswer, PencilError>> {
-    let snapped: Vec<PencilQuery> = queries
-        .iter()
-        .map(|q| PencilQuery {
-            method: Some(Method::Snapped),
-            ..q.clone()
-        })
-        .collect();
+    let snapped = with_method(queries, Method::Snapped);
     pencil::approximate_all(
         index,
         &NoPyramids,
