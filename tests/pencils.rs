@@ -451,7 +451,10 @@ fn snapped_pencils_seen_through_few_cells_are_sampled() {
     let a = snapped(&index, &q);
     assert_eq!(a.coarse.map(|c| c.confidence), Some(0.0), "{a:?}");
     let sampled = answer(&index, &q);
-    assert_eq!((a.visibility, a.segments), (sampled.visibility, sampled.segments));
+    assert_eq!(
+        (a.visibility, a.segments),
+        (sampled.visibility, sampled.segments)
+    );
 }
 
 /// A pencil seen through more cells than its budget keeps that many lines.
