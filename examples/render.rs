@@ -1,7 +1,7 @@
 //! Soft shadows of `5trees` under an area light, through the pencil endpoint.
 //!
 //! ```text
-//! cargo run --release --example render -- [--width 320 --height 240 --samples 64 --method samples|coarse --mode approximate|certified --out results/render]
+//! cargo run --release --example render -- [--width 320 --height 240 --samples 64 --method samples|coarse|snapped --mode approximate|certified --out results/render]
 //! ```
 //!
 //! A pinhole camera finds each pixel's primary hit with the exact reference's
@@ -61,7 +61,7 @@ struct Args {
     /// Pencils per request (the server's default limit is 4096).
     #[arg(long, default_value_t = 4096)]
     batch: usize,
-    /// How qvis answers each pencil: by samples or by coarse rays.
+    /// How qvis answers each pencil: by samples, coarse rays or snapped lines.
     #[arg(long, value_enum, default_value_t = Method::Samples)]
     method: Method,
     /// Answer each pencil's samples in a mode (proven, exact ends) instead
