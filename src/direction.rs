@@ -204,38 +204,43 @@ impl DirectionSet {
         ]
     }
 
-    /// Every member whose cell may hold a line through the convex cone
-    /// spanned by `polygon` (vectors from the apex: a planar convex
-    /// polygon's corners, seen from a point off its plane), pushed onto
-    /// `out` once each. Per face and sign, the polygon is clipped to the
-    /// face's pyramid of lines and the cells of its clipped corners'
-    /// bounding box are taken: a superset, for callers to test.
-    ///
-    /// # Panics
-    /// When `polygon` has more than 16 corners.
-    pub fn cells_in_cone(&self, polygon: &[DVec3], out: &mut Vec<usize>) {
-        assert!(
-            polygon.len() <= CONE_CORNERS - 4,
-            "a cone of at most 16 corners"
-        );
+    /// Members whose cells may hold a line through the convex cone spanned
+    /// by `polygon` (vectors from the apex: a planar convex polygon's
+    /// corners, seen from a point off its plane), pushed onto `out` once
+    /// each. Per face and sign, the polygon is clipped to the face's pyramid
+    /// of lines and the cells of its clipped corners' bounding box are
+    /// taken: a superset of the cone's cells, for callers to test. Where
+    /// those boxes hold more than `most` cells, only the cells whose row and
+    /// column are multiples of one stride are taken, at least `most` of
+    /// them, evenly spread.
+    pub fn cells_in_cone(&self, polygon: &[DVec3], most: usize, out: &mut Vec<usize>) {
         let start = out.len();
         let r = self.resolution as usize;
+        let cell = |alpha: f64| (((alpha + 1.0) * 0.5 * r as f64) as usize).min(r - 1);
+        let mut boxes = Vec::new();
         for face in 0..3 {
             for sign in [1.0, -1.0] {
                 // A face's pyramid holds only lines with sign · v[face] > 0.
                 if !polygon.iter().any(|v| sign * v[face] > 0.0) {
                     continue;
                 }
-                let clipped = clip_to_face(polygon, face, sign);
-                let Some([lo, hi]) = face_box(&clipped, face) else {
-                    continue;
-                };
-                let cell = |alpha: f64| (((alpha + 1.0) * 0.5 * r as f64) as usize).min(r - 1);
-                let [i0, j0] = lo.map(cell);
-                let [i1, j1] = hi.map(cell);
-                for j in j0..=j1 {
-                    out.extend((i0..=i1).map(|i| (face * r + j) * r + i));
+                if let Some([lo, hi]) = face_box(&clip_to_face(polygon, face, sign), face) {
+                    boxes.push((face, lo.map(cell), hi.map(cell)));
                 }
+            }
+        }
+        let held: usize = (boxes.iter())
+            .map(|(_, lo, hi)| (hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1))
+            .sum();
+        // held / stride² ≥ most: at least `most` cells are taken.
+        let stride = ((held as f64 / most.max(1) as f64).sqrt() as usize).max(1);
+        for (face, lo, hi) in boxes {
+            for j in (lo[1]..=hi[1]).step_by(stride) {
+                out.extend(
+                    (lo[0]..=hi[0])
+                        .step_by(stride)
+                        .map(|i| (face * r + j) * r + i),
+                );
             }
         }
         // Both signs of a face land on its cells: a cone wider than a
@@ -357,12 +362,14 @@ fn cell_centre(resolution: u32, k: usize) -> DVec3 {
 /// The part of the cone over `polygon` within face `face`'s pyramid of
 /// lines on side `sign` (`sign · v[face] ≥ |v[other]|` for both other
 /// axes), by Sutherland–Hodgman against its four planes through the apex.
-fn clip_to_face(polygon: &[DVec3], face: usize, sign: f64) -> Clipped {
-    let mut kept: Clipped = polygon.iter().copied().collect();
+fn clip_to_face(polygon: &[DVec3], face: usize, sign: f64) -> Vec<DVec3> {
+    // A vector, not a fixed capacity: rounding can make a plane cut nearly
+    // collinear corners many times, each cut adding one.
+    let mut kept = polygon.to_vec();
     for other in [(face + 1) % 3, (face + 2) % 3] {
         for side in [1.0, -1.0] {
             let inside = |v: DVec3| sign * v[face] - side * v[other];
-            let mut next = Clipped::new();
+            let mut next = Vec::with_capacity(kept.len() + 1);
             for (n, &a) in kept.iter().enumerate() {
                 let b = kept[(n + 1) % kept.len()];
                 let (da, db) = (inside(a), inside(b));
@@ -381,13 +388,6 @@ fn clip_to_face(polygon: &[DVec3], face: usize, sign: f64) -> Clipped {
     }
     kept
 }
-
-/// Most corners a cone's polygon has: a pencil end's (at most 16), and one
-/// more for each of the four planes a clip cuts it by.
-const CONE_CORNERS: usize = 20;
-
-/// A cone's corners after clipping.
-type Clipped = arrayvec::ArrayVec<DVec3, CONE_CORNERS>;
 
 /// The bounding box, in warped coordinates of face `face`, of lines
 /// already clipped to that face; `None` when there are none.
@@ -565,7 +565,7 @@ mod tests {
             let apex = point() * 0.2;
             let triangle = [point(), point(), point()].map(|c| c - apex);
             listed.clear();
-            set.cells_in_cone(&triangle, &mut listed);
+            set.cells_in_cone(&triangle, usize::MAX, &mut listed);
             let normal = (triangle[1] - triangle[0]).cross(triangle[2] - triangle[0]);
             for k in 0..set.len() {
                 let c = set.direction(k);
@@ -584,6 +584,48 @@ mod tests {
             }
             assert!(listed.windows(2).all(|w| w[0] < w[1]), "listed once each");
         }
+    }
+
+    /// A wide cone's cells are thinned by a stride in both axes: at least
+    /// as many as asked for, spread over rows and columns.
+    #[test]
+    fn a_wide_cone_is_thinned_evenly() {
+        let set = DirectionSet::new(64).unwrap();
+        let square = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+            .map(|(x, z)| DVec3::new(x, 0.5, z));
+        let (mut all, mut thinned) = (Vec::new(), Vec::new());
+        set.cells_in_cone(&square, usize::MAX, &mut all);
+        set.cells_in_cone(&square, 64, &mut thinned);
+        assert!(
+            thinned.len() >= 64 && thinned.len() * 8 < all.len(),
+            "{}",
+            thinned.len()
+        );
+        let r = 64;
+        let rows: std::collections::BTreeSet<_> = thinned.iter().map(|k| (k / r) % r).collect();
+        let columns: std::collections::BTreeSet<_> = thinned.iter().map(|k| k % r).collect();
+        assert!(
+            rows.len() >= 6 && columns.len() >= 6,
+            "{rows:?} {columns:?}"
+        );
+    }
+
+    /// Nearly collinear corners, zig-zagging across a clipping plane by
+    /// rounding's width, are cut many times: no fixed capacity holds them.
+    #[test]
+    fn a_cone_with_nearly_collinear_corners_is_clipped() {
+        let set = DirectionSet::new(13).unwrap();
+        let (a, b) = (DVec3::new(1.0, 1.0, 1.0), DVec3::new(2.0, 2.0, 1.0));
+        let mut polygon = vec![DVec3::new(2.0, 1.0, 1.0), a];
+        polygon.extend((1..14).map(|n| {
+            let wobble = if n % 2 == 0 { 1e-13 } else { -1e-13 };
+            a + (b - a) * (f64::from(n) / 14.0) + DVec3::new(wobble, 0.0, 0.0)
+        }));
+        polygon.push(b);
+        let mut listed = Vec::new();
+        set.cells_in_cone(&polygon, usize::MAX, &mut listed);
+        let centre = polygon.iter().sum::<DVec3>() / polygon.len() as f64;
+        assert!(listed.contains(&set.nearest(centre)), "{listed:?}");
     }
 
     #[test]

@@ -429,6 +429,19 @@ fn snapped_pencils_see_free_space_a_wall_and_a_wall_edge() {
     let full = index_of(&scene_of(&wall(-10.0, 10.0)), 8, 128.0);
     let a = snapped(&full, &q);
     assert_eq!((a.visibility, by_lines(&a)), (0.0, (1.0, 0)), "{a:?}");
+    // From the light to the point: the same lines, the other way.
+    let back = snapped(&full, &query(q.to.clone(), q.from.clone(), 64));
+    assert_eq!(
+        (back.visibility, back.segments),
+        (0.0, a.segments),
+        "{back:?}"
+    );
+    let back = snapped(&free, &query(q.to.clone(), q.from.clone(), 64));
+    assert_eq!(
+        (back.visibility, by_lines(&back)),
+        (1.0, (1.0, 0)),
+        "{back:?}"
+    );
     let half = index_of(&scene_of(&wall(-10.0, 0.0)), 8, 128.0);
     let a = snapped(&half, &q);
     assert_eq!(by_lines(&a), (0.0, 1), "the lines differ: {a:?}");
@@ -442,14 +455,14 @@ fn snapped_pencils_see_free_space_a_wall_and_a_wall_edge() {
     assert!((a.visibility - 0.5).abs() < 0.1, "{a:?}");
 }
 
-/// A light seen through fewer than four cells: its lines' agreement says
-/// too little, and its samples answer it.
+/// A light seen through fewer than four cells: its lines' agreement would
+/// say too little, so none is looked up and its samples answer it.
 #[test]
 fn snapped_pencils_seen_through_few_cells_are_sampled() {
     let index = far_triangle_index();
     let q = query(below(), light(), 64);
     let a = snapped(&index, &q);
-    assert_eq!(a.coarse.map(|c| c.confidence), Some(0.0), "{a:?}");
+    assert_eq!(a.coarse, None, "no lines looked up: {a:?}");
     let sampled = answer(&index, &q);
     assert_eq!(
         (a.visibility, a.segments),
@@ -466,11 +479,8 @@ fn snapped_pencils_draw_at_most_the_budget() {
     assert!(every > 16, "{every} cells");
     for samples in [8, 16, 64] {
         let a = snapped(&index, &query(below(), wide.clone(), samples));
-        assert_eq!(
-            (a.segments, a.visibility),
-            (samples.min(every), 1.0),
-            "{a:?}"
-        );
+        assert_eq!(a.visibility, 1.0, "{a:?}");
+        assert!((4..=samples.min(every)).contains(&a.segments), "{a:?}");
     }
 }
 

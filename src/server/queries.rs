@@ -106,7 +106,8 @@ fn check_mode(options: &SegmentOptions) -> Result<(), ServiceError> {
 /// `coarse`), would be silently dropped, so they are refused. (Samples are
 /// what the reference answers; a variant, interpolated directions or
 /// snapped lines change only the archive's answers, and are left as they
-/// are.)
+/// are, though a snapped pencil with interpolated directions is refused
+/// either way.)
 fn check_exact_pencils(request: &PencilsRequest) -> Result<(), ServiceError> {
     let archive_only = |q: &PencilQuery| {
         let coarse = q.method == Some(pencil::Method::Coarse);

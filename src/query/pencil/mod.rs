@@ -50,8 +50,8 @@
 //!
 //! **Snapped lines** ([`Method::Snapped`], `snap.rs`): a pencil is first
 //! answered by one line per direction cell through which one end sees the
-//! other, each one column look-up; where its lines all agree that is the
-//! answer, and where they differ its samples answer it as above.
+//! other, each one column look-up; where at least four lines all agree
+//! that is the answer, and otherwise its samples answer it as above.
 //!
 //! **Form factors** ([`form_factor`]): from a point with a normal, the
 //! closed-form unoccluded factor, and the visibility-weighted one as that
@@ -737,8 +737,9 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
 }
 
 /// Each snapped pencil's [lines, one per direction cell](snap::CellLines);
-/// one that has none (between two points) is sampled as drawn instead
-/// ([`Method::Samples`]).
+/// one that has none (between two points, from a pivot in the other end's
+/// plane, or through fewer than [`snap::FEWEST_AGREEING`] cells) is sampled
+/// as drawn instead ([`Method::Samples`]).
 fn cell_lines(
     directions: &DirectionSet,
     pencils: &mut [Result<Pencil, PencilError>],
@@ -761,10 +762,10 @@ fn cell_lines(
 }
 
 /// The snapped pencils of `variant` with `lines`, answered by them into
-/// their places in `answers` where at least [`snap::FEWEST_AGREEING`] lines
-/// agree (all free or all blocked). Where they differ, an edge of a shadow crosses the pencil,
-/// which lines a cell apart place coarsely: such a pencil is sampled as
-/// drawn instead ([`Method::Samples`], left unanswered here), and its
+/// their places in `answers` where their lines (at least
+/// [`snap::FEWEST_AGREEING`]) agree (all free or all blocked). Where they
+/// differ, an edge of a shadow crosses the pencil, which lines a cell apart
+/// place coarsely: such a pencil is sampled as drawn instead ([`Method::Samples`], left unanswered here), and its
 /// place is returned with the report its answer is to carry.
 fn answer_lines<C: Columns, K: Checkpoint>(
     sampler: &Sampler<'_, C>,
@@ -786,8 +787,7 @@ fn answer_lines<C: Columns, K: Checkpoint>(
         let Ok(pencil) = &mut pencils[n] else {
             continue;
         };
-        let agree =
-            occluded.len() >= snap::FEWEST_AGREEING && occluded.iter().all(|&o| o == occluded[0]);
+        let agree = occluded.iter().all(|&o| o == occluded[0]);
         let report = CoarseReport {
             confidence: f64::from(u8::from(agree)),
             sub_pencils: occluded.len() as u32,

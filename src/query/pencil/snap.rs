@@ -10,25 +10,26 @@
 //! direction (at most the set's
 //! [worst angle](crate::direction::DirectionSet::worst_angle) off).
 //!
-//! * **Sure or not:** where at least [`FEWEST_AGREEING`] lines all agree
-//!   (all free or all blocked), that is the answer, with the binomial
-//!   interval of as many equal draws as lines and no discretization term.
-//!   Where they differ, an edge of a shadow crosses the pencil, which lines
-//!   a cell apart would place coarsely; where there are fewer, an occluder
-//!   may slip between them. The pencil is then sampled as drawn
-//!   ([`Method::Samples`](super::Method::Samples)). The answer's `coarse`
-//!   report says which (`confidence` 1 or 0).
+//! * **Sure or not:** a pencil with at least [`FEWEST_AGREEING`] lines,
+//!   all agreeing (all free or all blocked), takes their answer, with the
+//!   binomial interval of as many equal draws as lines and no
+//!   discretization term. Lines that differ mean a shadow's edge crosses
+//!   the pencil, which lines a cell apart would place coarsely; fewer lines
+//!   leave room for an occluder to slip between them. Such a pencil is
+//!   sampled as drawn ([`Method::Samples`](super::Method::Samples)). The
+//!   answer's `coarse` report says which (`confidence` 1 or 0) where the
+//!   pencil had lines; one with none carries no report.
 //! * **Pivot:** the end that is a point (it has no plane to land on), else
 //!   the start; both ends points (one segment), or a pivot in the landing
-//!   plane, and the pencil is sampled as drawn.
+//!   plane, and the pencil has no lines.
 //! * **Cells:** those whose centre line from the pivot's centre lands on
-//!   the other end ([`DirectionSet::cells_in_cone`], then a hit test); an
-//!   end seen between cell centres gets the line of the cell nearest to
-//!   its centre. A pivot with an area sends each line from its own
-//!   stratified point (Sobol, by the line's place); one that then misses
-//!   the landing end is dropped.
-//! * **Budget:** at most the budget's S lines; an end seen through more
-//!   cells keeps S of them, evenly spaced in the cells' order.
+//!   the other end ([`DirectionSet::cells_in_cone`], then a hit test). A
+//!   pivot with an area sends each line from its own stratified point
+//!   (Sobol, by the line's place); one that then misses the landing end is
+//!   dropped.
+//! * **Budget:** at most the budget's S lines: where the end is seen
+//!   through more cells, the cells are thinned by a stride in both axes
+//!   before they are tested, then cut to S by a hash of their index.
 //! * **Form factors:** those samples find unoccluded (the closed form from
 //!   a point, else the kernel at the budget's samples), times the
 //!   visibility.
@@ -66,13 +67,8 @@ impl CellLines {
         };
         let plane = (landing.centre(), landing.normal()?);
         let apex = pivot.centre();
-        let mut lines = centre_lines(directions, apex, landing, plane)?;
-        if lines.len() > most {
-            let n = lines.len();
-            lines = (0..most).map(|m| lines[m * n / most]).collect();
-        }
+        let lines = centre_lines(directions, apex, landing, plane, most)?;
         let scramble = super::scramble_seed(pencil.seed, 0);
-        let lone = lines.len() == 1;
         let segments: Vec<LocalSegment> = (lines.iter().enumerate())
             .filter_map(|(m, &(line, hit))| {
                 let (start, hit) = match pivot {
@@ -81,7 +77,7 @@ impl CellLines {
                         let [a, b, ..] = sobol_burley::sample_4d(m as u32, 0, scramble);
                         let start = pivot.sample([a, b].map(f64::from));
                         let (t, hit) = landing_on(plane, start, line)?;
-                        (t > 0.0 && (lone || landing.contains(hit))).then_some((start, hit))?
+                        (t > 0.0 && landing.contains(hit)).then_some((start, hit))?
                     }
                 };
                 Some(match reversed {
@@ -90,7 +86,7 @@ impl CellLines {
                 })
             })
             .collect();
-        (!segments.is_empty()).then_some(Self { segments })
+        (segments.len() >= FEWEST_AGREEING).then_some(Self { segments })
     }
 
     /// The pencil's answer where all its lines agree, `visible` or not:
@@ -129,13 +125,14 @@ impl CellLines {
 
 /// The lines (pointing from `apex` to the landing end) of the cells whose
 /// centre line from `apex` lands on `landing`, whose plane is `plane`, with
-/// where they land: at least the one of the cell nearest to its centre.
-/// `None` when `apex` lies in that plane.
+/// where they land: at most `most`, at least [`FEWEST_AGREEING`]. `None`
+/// when there are fewer, or `apex` lies in that plane.
 fn centre_lines(
     directions: &DirectionSet,
     apex: DVec3,
     landing: &Region,
     plane: (DVec3, DVec3),
+    most: usize,
 ) -> Option<Vec<(DVec3, DVec3)>> {
     let (point, normal) = plane;
     let height = (point - apex).dot(normal);
@@ -146,19 +143,21 @@ fn centre_lines(
     let towards = |line: DVec3| line * (height * line.dot(normal)).signum();
     let cone: Vec<DVec3> = landing_outline(landing).iter().map(|&c| c - apex).collect();
     let mut cells = Vec::new();
-    directions.cells_in_cone(&cone, &mut cells);
-    let lines: Vec<(DVec3, DVec3)> = (cells.into_iter())
+    directions.cells_in_cone(&cone, most, &mut cells);
+    let mut lines: Vec<(usize, DVec3, DVec3)> = (cells.into_iter())
         .filter_map(|k| {
             let line = towards(directions.direction(k));
             let (t, hit) = landing_on(plane, apex, line)?;
-            (t > 0.0 && landing.contains(hit)).then_some((line, hit))
+            (t > 0.0 && landing.contains(hit)).then_some((k, line, hit))
         })
         .collect();
-    if !lines.is_empty() {
-        return Some(lines);
+    if lines.len() > most {
+        // Every n-th of cells in rows would alias with the rows: a hashed
+        // choice spreads over the light.
+        lines.sort_unstable_by_key(|&(k, ..)| (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        lines.truncate(most);
     }
-    let line = towards(directions.direction(directions.nearest(landing.centre() - apex)));
-    Some(vec![(line, landing_on(plane, apex, line)?.1)])
+    (lines.len() >= FEWEST_AGREEING).then(|| lines.into_iter().map(|(_, l, h)| (l, h)).collect())
 }
 
 /// Where the line from `start` along `line` meets `plane`: its parameter
