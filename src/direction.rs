@@ -83,7 +83,6 @@ impl DirectionSet {
             safe_cos2: Vec::new(),
             worst_angle: 0.0,
         };
-
         set.neighbours = (0..set.len()).map(|k| set.neighbourhood(k)).collect();
         set.safe_cos2 = (0..set.len())
             .map(|k| (set.spacing(k) * 0.5).cos().powi(2))
@@ -206,15 +205,13 @@ impl DirectionSet {
 
     /// Members whose cells may hold a line through the convex cone spanned
     /// by `polygon` (vectors from the apex: a planar convex polygon's
-    /// corners, seen from a point off its plane), pushed onto `out` once
-    /// each. Per face and sign, the polygon is clipped to the face's pyramid
+    /// corners, seen from a point off its plane), once each, in order. Per face and sign, the polygon is clipped to the face's pyramid
     /// of lines and the cells of its clipped corners' bounding box are
     /// taken: a superset of the cone's cells, for callers to test. Where
     /// those boxes hold more than `most` cells, only the cells whose row and
     /// column are multiples of one stride are taken, at least `most` of
     /// them, evenly spread.
-    pub fn cells_in_cone(&self, polygon: &[DVec3], most: usize, out: &mut Vec<usize>) {
-        let start = out.len();
+    pub fn cells_in_cone(&self, polygon: &[DVec3], most: usize) -> Vec<usize> {
         let r = self.resolution as usize;
         let cell = |alpha: f64| (((alpha + 1.0) * 0.5 * r as f64) as usize).min(r - 1);
         let mut boxes = Vec::new();
@@ -234,6 +231,7 @@ impl DirectionSet {
             .sum();
         // held / stride² ≥ most: at least `most` cells are taken.
         let stride = ((held as f64 / most.max(1) as f64).sqrt() as usize).max(1);
+        let mut out = Vec::new();
         for (face, lo, hi) in boxes {
             for j in (lo[1]..=hi[1]).step_by(stride) {
                 out.extend(
@@ -245,15 +243,9 @@ impl DirectionSet {
         }
         // Both signs of a face land on its cells: a cone wider than a
         // right angle may list some twice.
-        out[start..].sort_unstable();
-        let mut kept = start;
-        for at in start..out.len() {
-            if kept == start || out[at] != out[kept - 1] {
-                out[kept] = out[at];
-                kept += 1;
-            }
-        }
-        out.truncate(kept);
+        out.sort_unstable();
+        out.dedup();
+        out
     }
 
     /// The cell of the cube map that the line of `d` falls in.
@@ -560,12 +552,10 @@ mod tests {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
         let mut point =
             || DVec3::from_array(std::array::from_fn(|_| rng.random::<f64>() * 2.0 - 1.0));
-        let mut listed = Vec::new();
         for _ in 0..500 {
             let apex = point() * 0.2;
             let triangle = [point(), point(), point()].map(|c| c - apex);
-            listed.clear();
-            set.cells_in_cone(&triangle, usize::MAX, &mut listed);
+            let listed = set.cells_in_cone(&triangle, usize::MAX);
             let normal = (triangle[1] - triangle[0]).cross(triangle[2] - triangle[0]);
             for k in 0..set.len() {
                 let c = set.direction(k);
@@ -593,9 +583,8 @@ mod tests {
         let set = DirectionSet::new(64).unwrap();
         let square = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
             .map(|(x, z)| DVec3::new(x, 0.5, z));
-        let (mut all, mut thinned) = (Vec::new(), Vec::new());
-        set.cells_in_cone(&square, usize::MAX, &mut all);
-        set.cells_in_cone(&square, 64, &mut thinned);
+        let all = set.cells_in_cone(&square, usize::MAX);
+        let thinned = set.cells_in_cone(&square, 64);
         assert!(
             thinned.len() >= 64 && thinned.len() * 8 < all.len(),
             "{}",
@@ -622,8 +611,7 @@ mod tests {
             a + (b - a) * (f64::from(n) / 14.0) + DVec3::new(wobble, 0.0, 0.0)
         }));
         polygon.push(b);
-        let mut listed = Vec::new();
-        set.cells_in_cone(&polygon, usize::MAX, &mut listed);
+        let listed = set.cells_in_cone(&polygon, usize::MAX);
         let centre = polygon.iter().sum::<DVec3>() / polygon.len() as f64;
         assert!(listed.contains(&set.nearest(centre)), "{listed:?}");
     }

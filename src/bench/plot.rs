@@ -195,8 +195,9 @@ fn draw_segments(rows: &[&Row], path: &Path) -> PlotResult {
 
 /// Pencils per second (all threads, log scale) against the mean absolute
 /// error, one colour per sample count, dots by samples, triangles by
-/// coarse rays and rings by snapped lines, the exact reference's speed at each count as a dashed line
-/// of the same colour (a cross at its own sampling error).
+/// coarse rays and rings by snapped lines, the exact reference's speed at
+/// each count as a dashed line of the same colour (a cross at its own
+/// sampling error).
 pub fn pencils(rows: &[&Row], path: &Path) -> Result<(), BenchError> {
     draw_pencils(rows, path).map_err(plot_error(path))
 }

@@ -792,8 +792,8 @@ fn coarse_table(out: &mut String, rows: &[&Row]) {
 /// The Pareto front of every workload: segments on (1-thread speed, wrong
 /// rate), pencils on (all-threads speed, mean absolute error), by samples,
 /// by coarse rays and by snapped lines on one front per S (the same
-/// pencils, answered each way). The exact reference takes part: with no segment error, it beats every
-/// configuration slower than itself (its pencils do have an error, the
+/// pencils, answered each way). The exact reference takes part: with no
+/// segment error, it beats every configuration slower than itself (its pencils do have an error, the
 /// sampling error at S, measured the same way); `with_exact` false leaves
 /// it out, for the trade-offs among configurations.
 pub fn fronts_of<'a>(rows: &[&'a Row], with_exact: bool) -> Vec<(String, Vec<&'a Row>)> {

@@ -146,22 +146,27 @@ pub(super) fn estimate_all_until<C: Columns, K: Checkpoint>(
     checkpoint: &K,
 ) -> Result<Vec<PencilAnswer>, K::Stopped> {
     let mut answers = Vec::with_capacity(pencils.len());
-    let mut start = 0;
-    while start < pencils.len() {
-        // Pencils whose whole budgets fit one batch (at least one pencil).
-        let mut end = start + 1;
-        let mut samples = pencils[start].budget.max_segments() as usize;
-        while end < pencils.len() {
-            samples += pencils[end].budget.max_segments() as usize;
-            if samples > BATCH_SAMPLES {
-                break;
-            }
-            end += 1;
-        }
-        answers.extend(rounds_until(sampler, &pencils[start..end], checkpoint)?);
-        start = end;
+    for batch in batches(pencils, |p| p.budget.max_segments() as usize) {
+        answers.extend(rounds_until(sampler, batch, checkpoint)?);
     }
     Ok(answers)
+}
+
+/// `items` cut into runs whose `size`s sum to at most [`BATCH_SAMPLES`]
+/// (at least one item each).
+fn batches<T>(items: &[T], size: impl Fn(&T) -> usize) -> Vec<&[T]> {
+    let mut runs = Vec::new();
+    let mut start = 0;
+    while start < items.len() {
+        let (mut end, mut total) = (start + 1, size(&items[start]));
+        while end < items.len() && total + size(&items[end]) <= BATCH_SAMPLES {
+            total += size(&items[end]);
+            end += 1;
+        }
+        runs.push(&items[start..end]);
+        start = end;
+    }
+    runs
 }
 
 /// Whether each line of each pencil's [cells](CellLines) is occluded,
@@ -172,23 +177,14 @@ pub(super) fn answer_lines_until<C: Columns, K: Checkpoint>(
     checkpoint: &K,
 ) -> Result<Vec<Vec<bool>>, K::Stopped> {
     let mut answers = Vec::with_capacity(pencils.len());
-    let mut start = 0;
-    while start < pencils.len() {
-        let (mut end, mut lines) = (start, 0);
-        while end < pencils.len()
-            && (end == start || lines + pencils[end].segments.len() <= BATCH_SAMPLES)
-        {
-            lines += pencils[end].segments.len();
-            end += 1;
-        }
-        let every: Vec<LocalSegment> = (pencils[start..end].iter())
+    for batch in batches(pencils, |p| p.segments.len()) {
+        let every: Vec<LocalSegment> = (batch.iter())
             .flat_map(|p| p.segments.iter().copied())
             .collect();
         let mut occluded = sampler.nearest(&every, checkpoint)?.occluded.into_iter();
-        for pencil in &pencils[start..end] {
+        for pencil in batch {
             answers.push(occluded.by_ref().take(pencil.segments.len()).collect());
         }
-        start = end;
     }
     Ok(answers)
 }

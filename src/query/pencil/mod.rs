@@ -290,7 +290,7 @@ impl PencilQuery {
         self.check_mode()?;
         if self.method == Some(Method::Snapped) && self.directions != DirectionMode::Nearest {
             return Err(PencilError::Method(
-                "snapped samples are each answered in their nearest direction; \
+                "snapped lines are each answered in their nearest direction; \
                  they do not combine with interpolated directions"
                     .into(),
             ));
@@ -319,7 +319,7 @@ impl PencilQuery {
                 "interpolated directions",
             ),
             (self.method == Some(Method::Coarse), "coarse rays"),
-            (self.method == Some(Method::Snapped), "snapped samples"),
+            (self.method == Some(Method::Snapped), "snapped lines"),
             (
                 self.variant == Some(Variant::Midpoint),
                 "the midpoint variant",
@@ -748,7 +748,8 @@ fn cell_lines(
         .par_iter_mut()
         .map(|pencil| {
             let pencil = pencil.as_mut().ok()?;
-            if pencil.method != Method::Snapped || pencil.mode.is_some() {
+            // Validation refused snapped lines in a mode.
+            if pencil.method != Method::Snapped {
                 return None;
             }
             let most = pencil.budget.max_segments() as usize;
@@ -765,8 +766,9 @@ fn cell_lines(
 /// their places in `answers` where their lines (at least
 /// [`snap::FEWEST_AGREEING`]) agree (all free or all blocked). Where they
 /// differ, an edge of a shadow crosses the pencil, which lines a cell apart
-/// place coarsely: such a pencil is sampled as drawn instead ([`Method::Samples`], left unanswered here), and its
-/// place is returned with the report its answer is to carry.
+/// place coarsely: such a pencil is sampled as drawn instead
+/// ([`Method::Samples`], left unanswered here), and its place is returned
+/// with the report its answer is to carry.
 fn answer_lines<C: Columns, K: Checkpoint>(
     sampler: &Sampler<'_, C>,
     variant: Variant,

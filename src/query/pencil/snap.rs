@@ -142,8 +142,7 @@ fn centre_lines(
     // Oriented towards the plane.
     let towards = |line: DVec3| line * (height * line.dot(normal)).signum();
     let cone: Vec<DVec3> = landing_outline(landing).iter().map(|&c| c - apex).collect();
-    let mut cells = Vec::new();
-    directions.cells_in_cone(&cone, most, &mut cells);
+    let cells = directions.cells_in_cone(&cone, most);
     let mut lines: Vec<(usize, DVec3, DVec3)> = (cells.into_iter())
         .filter_map(|k| {
             let line = towards(directions.direction(k));
