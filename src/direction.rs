@@ -186,10 +186,16 @@ impl DirectionSet {
         let base = grid.map(f64::floor);
         let frac = [grid[0] - base[0], grid[1] - base[1]];
         let corner = |di: f64, dj: f64| {
-            let alpha = [
-                (base[0] + di + 0.5) / r * 2.0 - 1.0,
-                (base[1] + dj + 0.5) / r * 2.0 - 1.0,
-            ];
+            let (i, j) = (base[0] + di, base[1] + dj);
+            if (0.0..r).contains(&i) && (0.0..r).contains(&j) {
+                // A cell of this face: its centre lies half a cell inside
+                // it, so the round trip below would land on it again.
+                let n = self.resolution as usize;
+                return (p.face * n + j as usize) * n + i as usize;
+            }
+            // Past the face's edge, the virtual point finds the cell of
+            // the face it wraps onto.
+            let alpha = [(i + 0.5) / r * 2.0 - 1.0, (j + 0.5) / r * 2.0 - 1.0];
             self.containing_cell(unwarp(FacePoint {
                 face: p.face,
                 alpha,
@@ -509,6 +515,48 @@ mod tests {
                 assert_eq!(wide.0, portable.0, "{lines:?}");
                 let bits = |s: &[DVec3; LANES]| s.map(|d| d.to_array().map(f64::to_bits));
                 assert_eq!(bits(&wide.1), bits(&portable.1), "{lines:?}");
+            }
+        }
+    }
+
+    /// A corner cell on the direction's own face is taken by its indices;
+    /// the round trip through its centre, which every corner once took,
+    /// finds the same cell (at every resolution, on random lines and on
+    /// lines through cell centres and edges).
+    #[test]
+    fn interpolation_corners_on_the_face_are_their_cells() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(17);
+        for resolution in [1, 2, 5, 13, 26] {
+            let set = DirectionSet::new(resolution).unwrap();
+            let r = f64::from(resolution);
+            let round_trip = |d: DVec3| {
+                let p = face_point(d);
+                let grid = p.alpha.map(|a| (a + 1.0) * 0.5 * r - 0.5);
+                let base = grid.map(f64::floor);
+                [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)].map(|(di, dj)| {
+                    let alpha = [
+                        (base[0] + di + 0.5) / r * 2.0 - 1.0,
+                        (base[1] + dj + 0.5) / r * 2.0 - 1.0,
+                    ];
+                    set.containing_cell(unwarp(FacePoint {
+                        face: p.face,
+                        alpha,
+                    }))
+                })
+            };
+            let random = (0..5_000).map(|_| {
+                DVec3::from_array(std::array::from_fn(|_| rng.random::<f64>() * 2.0 - 1.0))
+            });
+            // Lines through the centres and edges of the cells of face 0.
+            let steps = (0..=4 * resolution).map(|n| f64::from(n) / (2.0 * r) - 1.0);
+            let on_grid: Vec<DVec3> = (steps.clone())
+                .flat_map(|a| steps.clone().map(move |b| [a, b]))
+                .map(|alpha| unwarp(FacePoint { face: 0, alpha }))
+                .collect();
+            for d in random.chain(on_grid) {
+                let cells = set.interpolate(d).map(|(k, _)| k);
+                assert_eq!(cells, round_trip(d), "{d} at r = {resolution}");
             }
         }
     }

@@ -20,7 +20,7 @@
 use rayon::prelude::*;
 
 use super::snap::CellLines;
-use super::{Pencil, PencilAnswer, Rounds, SegmentAnswer, compared, runner_up};
+use super::{COMPARED_EVERY, Pencil, PencilAnswer, Rounds, SegmentAnswer, compared, runner_up};
 use crate::encoding::{Columns, PrefetchStage};
 use crate::query::engine::{self, LookUp};
 use crate::query::{
@@ -202,13 +202,17 @@ fn rounds_until<C: Columns, K: Checkpoint>(
     while !open.is_empty() {
         let drawn: Vec<Vec<(u32, LocalSegment)>> =
             open.par_iter().map(|(_, r)| round_samples(r)).collect();
-        let every: Vec<LocalSegment> = drawn.iter().flatten().map(|&(_, seg)| seg).collect();
-        let compared: Vec<usize> = (drawn.iter().flatten().enumerate())
-            .filter(|&(_, &(i, _))| compared(i))
-            .map(|(at, _)| at)
-            .collect();
+        let total = drawn.iter().map(Vec::len).sum();
+        let mut every = Vec::with_capacity(total);
+        let mut compared_at = Vec::with_capacity(total.div_ceil(COMPARED_EVERY as usize));
+        for (at, &(i, seg)) in drawn.iter().flatten().enumerate() {
+            every.push(seg);
+            if compared(i) {
+                compared_at.push(at);
+            }
+        }
         let nearest = sampler.nearest(&every, checkpoint)?;
-        let runner_up = sampler.compared(&every, &nearest, &compared, checkpoint)?;
+        let runner_up = sampler.compared(&every, &nearest, &compared_at, checkpoint)?;
         let pieces = answer_pieces(&drawn, &nearest, &runner_up);
         let settled: Vec<Option<PencilAnswer>> = (open.par_iter_mut().zip(&drawn).zip(pieces))
             .map(|(((_, rounds), drawn), piece)| {
@@ -294,10 +298,12 @@ fn visibility(occluded: bool) -> f64 {
 /// The samples a pencil's round still needs, replicate by replicate: each
 /// sample's index in its replicate, and its segment.
 fn round_samples(rounds: &Rounds) -> Vec<(u32, LocalSegment)> {
-    rounds
-        .wanted()
-        .flat_map(|(r, range)| range.map(move |i| (i, rounds.segment(r, i))))
-        .collect()
+    let count = rounds.wanted().map(|(_, range)| range.len()).sum();
+    let mut samples = Vec::with_capacity(count);
+    for (r, range) in rounds.wanted() {
+        samples.extend(range.map(|i| (i, rounds.segment(r, i))));
+    }
+    samples
 }
 
 /// A segment's answer in the grid of its runner-up direction, for the
