@@ -540,20 +540,28 @@ fn pencil_setting(
     (scene, index, reference, pyramids)
 }
 
+/// 5trees' pencil setting (r = 6, 128 voxels), built once for the tests
+/// that share it.
+fn five_trees_setting() -> &'static (Scene, Index<RunTiles>, Reference, Pyramids) {
+    static SETTING: std::sync::OnceLock<(Scene, Index<RunTiles>, Reference, Pyramids)> =
+        std::sync::OnceLock::new();
+    SETTING.get_or_init(|| pencil_setting("5trees", 6, 128.0))
+}
+
 /// Certified pencils are the exact reference's on the same samples, to the
 /// last bit (every sample's answer is), with no discretization term; in
 /// approximate mode they are nearer to it than the columns alone (whose
 /// trimmed ends free rays that leave a surface through its neighbours).
 #[test]
 fn pencils_in_a_mode_are_answered_as_their_samples_are() {
-    let (scene, index, reference, pyramids) = pencil_setting("5trees", 6, 128.0);
+    let (scene, index, reference, pyramids) = five_trees_setting();
     let answer = |mode| {
-        let queries = lit_pencils(&scene, 150, mode);
-        let answers = pencil::approximate_all(&index, &pyramids, Some(&reference), &queries, 3.0);
+        let queries = lit_pencils(scene, 150, mode);
+        let answers = pencil::approximate_all(index, pyramids, Some(reference), &queries, 3.0);
         answers.into_iter().map(Result::unwrap).collect::<Vec<_>>()
     };
-    let exact: Vec<_> = pencil::answer_all(&lit_pencils(&scene, 150, None), index.origin, |_| {
-        pencil::exact(&reference)
+    let exact: Vec<_> = pencil::answer_all(&lit_pencils(scene, 150, None), index.origin, |_| {
+        pencil::exact(reference)
     })
     .into_iter()
     .map(Result::unwrap)
@@ -582,6 +590,54 @@ fn pencils_in_a_mode_are_answered_as_their_samples_are() {
     assert!(
         approximate_error < 0.015 && approximate_error < columns_error,
         "mean |error|: approximate {approximate_error}, columns alone {columns_error}"
+    );
+}
+
+/// Snapped lines in approximate mode are each answered as a segment is in
+/// that mode (proven, ends exact): where they agree they answer the pencil
+/// and report their classes; the pencils they leave are sampled in the
+/// mode. Their ends exact, they are nearer the exact reference than
+/// snapped lines from the columns alone.
+#[test]
+fn snapped_pencils_in_approximate_mode_answer_by_lines_with_exact_ends() {
+    let (scene, index, reference, pyramids) = five_trees_setting();
+    let answer = |mode| {
+        let mut queries = lit_pencils(scene, 150, mode);
+        queries
+            .iter_mut()
+            .for_each(|q| q.method = Some(Method::Snapped));
+        let answers = pencil::approximate_all(index, pyramids, Some(reference), &queries, 3.0);
+        answers.into_iter().map(Result::unwrap).collect::<Vec<_>>()
+    };
+    let exact: Vec<_> = pencil::answer_all(&lit_pencils(scene, 150, None), index.origin, |_| {
+        pencil::exact(reference)
+    })
+    .into_iter()
+    .map(Result::unwrap)
+    .collect();
+    let approximate = answer(Some(Mode::Approximate));
+    let by_lines = (approximate.iter())
+        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
+        .count();
+    assert!(
+        by_lines * 5 > approximate.len(),
+        "{by_lines} of {} pencils answered by their lines",
+        approximate.len()
+    );
+    for a in &approximate {
+        let classes = a.classes.expect("class counts in a mode");
+        assert_eq!(classes.total(), u64::from(a.segments), "{a:?}");
+    }
+    let error = |answers: &[PencilAnswer]| {
+        let sum: f64 = (answers.iter().zip(&exact))
+            .map(|(a, e)| (a.visibility - e.visibility).abs())
+            .sum();
+        sum / answers.len() as f64
+    };
+    let (approximate_error, columns_error) = (error(&approximate), error(&answer(None)));
+    assert!(
+        approximate_error < 0.02 && approximate_error < columns_error,
+        "mean |error| of snapped pencils: approximate {approximate_error}, columns alone {columns_error}"
     );
 }
 

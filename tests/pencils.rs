@@ -484,10 +484,12 @@ fn snapped_pencils_draw_at_most_the_budget() {
     }
 }
 
-/// Snapped samples answer in their nearest direction, from the columns:
-/// with interpolated directions, or in a mode, a pencil is refused.
+/// Snapped lines answer in their nearest direction: with interpolated
+/// directions, or in certified mode (whose answers are the exact
+/// reference's on the pencil's own samples), a pencil is refused;
+/// approximate mode answers them.
 #[test]
-fn snapped_pencils_refuse_interpolation_and_modes() {
+fn snapped_pencils_refuse_interpolation_and_certified_mode() {
     let q = PencilQuery {
         method: Some(Method::Snapped),
         ..query(below(), light(), 64)
@@ -506,8 +508,13 @@ fn snapped_pencils_refuse_interpolation_and_modes() {
     ));
     assert!(matches!(
         moded.validate(DVec3::ZERO),
-        Err(PencilError::Mode(_))
+        Err(PencilError::Mode(why)) if why.contains("snapped")
     ));
+    let approximate = PencilQuery {
+        mode: Some(qvis::query::Mode::Approximate),
+        ..q.clone()
+    };
+    assert!(approximate.validate(DVec3::ZERO).is_ok());
     assert!(q.validate(DVec3::ZERO).is_ok());
 }
 

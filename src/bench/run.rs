@@ -19,7 +19,8 @@ use crate::encoding::{Columns, FrameColumns};
 use crate::query::coarse::Pyramids;
 use crate::query::pencil::{self, Method, PencilAnswer, PencilQuery, shape::Shape};
 use crate::query::{
-    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, Index, LocalSegment, QueryOptions,
+    Answerer, DEFAULT_ENDPOINT_TOLERANCE, DirectionMode, Hybrid, Index, LocalSegment, Mode,
+    QueryOptions,
 };
 use crate::reference::Reference;
 use crate::scene::Scene;
@@ -372,7 +373,12 @@ pub fn measure_config<C: Columns>(
     if let Some(mode) = config.query.mode {
         let hybrid = Hybrid::new(index, &exact.reference, mode, DEFAULT_ENDPOINT_TOLERANCE)?;
         let mut rows = measuring.segments(&hybrid);
-        rows.extend(measuring.pencils(index, pyramids, &[Method::Samples])?);
+        // Certified pencils are the exact reference's on their samples: no lines.
+        let methods: &[Method] = match mode {
+            Mode::Approximate => &[Method::Samples, Method::Snapped],
+            Mode::Certified => &[Method::Samples],
+        };
+        rows.extend(measuring.pencils(index, pyramids, methods)?);
         return Ok(rows);
     }
     let options = QueryOptions {
@@ -615,8 +621,9 @@ mod tests {
         assert_eq!(steps, sweep.steps());
         // exact × (4 workloads + 1 sample count), 2 configurations × (4
         // workloads + 1 sample count × 3 methods), and the 2 modes × (4
-        // workloads + 1 sample count by samples).
-        assert_eq!(rows.len(), 5 + 2 * 7 + 2 * 5);
+        // workloads + 1 sample count by samples), approximate's also by
+        // snapped lines.
+        assert_eq!(rows.len(), 5 + 2 * 7 + 2 * 5 + 1);
         assert!(rows.iter().all(|r| r.config.is_none_or(|(_, b)| b.proofs)));
         for r in rows.iter().filter(|r| r.config.is_none()) {
             if let Some(c) = r.confusion() {
@@ -634,7 +641,7 @@ mod tests {
             }
         }
         let coarse: Vec<&Row> = rows.iter().filter(|r| r.coarse().is_some()).collect();
-        assert_eq!(coarse.len(), 2 * 2);
+        assert_eq!(coarse.len(), 2 * 2 + 1);
         for r in &coarse {
             let (_, e) = r.pencil_error().unwrap();
             let c = r.coarse().unwrap();

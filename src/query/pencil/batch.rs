@@ -169,21 +169,35 @@ fn batches<T>(items: &[T], size: impl Fn(&T) -> usize) -> Vec<&[T]> {
     runs
 }
 
-/// Whether each line of each pencil's [cells](CellLines) is occluded,
-/// answered by `sampler` in batches of at most [`BATCH_SAMPLES`] lines.
+/// One pencil's lines, answered.
+pub(super) struct LineAnswers {
+    /// Whether each line is occluded.
+    pub(super) occluded: Vec<bool>,
+    /// In a mode, the classes of the lines.
+    pub(super) classes: Option<ClassCounts>,
+}
+
+/// Each line of each pencil's [cells](CellLines), answered by `sampler` in
+/// batches of at most [`BATCH_SAMPLES`] lines.
 pub(super) fn answer_lines_until<C: Columns, K: Checkpoint>(
     sampler: &Sampler<'_, C>,
     pencils: &[&CellLines],
     checkpoint: &K,
-) -> Result<Vec<Vec<bool>>, K::Stopped> {
+) -> Result<Vec<LineAnswers>, K::Stopped> {
     let mut answers = Vec::with_capacity(pencils.len());
     for batch in batches(pencils, |p| p.segments.len()) {
         let every: Vec<LocalSegment> = (batch.iter())
             .flat_map(|p| p.segments.iter().copied())
             .collect();
-        let mut occluded = sampler.nearest(&every, checkpoint)?.occluded.into_iter();
+        let answered = sampler.nearest(&every, checkpoint)?;
+        let mut at = 0;
         for pencil in batch {
-            answers.push(occluded.by_ref().take(pencil.segments.len()).collect());
+            let lines = at..at + pencil.segments.len();
+            answers.push(LineAnswers {
+                occluded: answered.occluded[lines.clone()].to_vec(),
+                classes: (answered.flags.as_ref()).map(|(_, flags)| ClassCounts::of(&flags[lines])),
+            });
+            at += pencil.segments.len();
         }
     }
     Ok(answers)

@@ -51,7 +51,10 @@
 //! **Snapped lines** ([`Method::Snapped`], `snap.rs`): a pencil is first
 //! answered by one line per direction cell through which one end sees the
 //! other, each one column look-up; where at least four lines all agree
-//! that is the answer, and otherwise its samples answer it as above.
+//! that is the answer, and otherwise its samples answer it as above. In
+//! approximate mode each line is answered as a segment is in that mode
+//! (its ends exact); certified mode refuses lines, which stand for whole
+//! cells rather than the pencil's samples.
 //!
 //! **Form factors** ([`form_factor`]): from a point with a normal, the
 //! closed-form unoccluded factor, and the visibility-weighted one as that
@@ -163,7 +166,7 @@ pub struct PencilQuery {
     /// Answer each sample in a mode (sure or unsure, exact ends; needs an
     /// archive with proof layers and the scene) instead of from the
     /// columns alone, its ends trimmed. Samples of nearest-direction traced
-    /// segments only.
+    /// segments only, and snapped lines in approximate mode.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mode: Option<Mode>,
 }
@@ -307,8 +310,10 @@ impl PencilQuery {
         })
     }
 
-    /// A mode answers sampled segments in their nearest direction, traced:
-    /// it refuses to be combined with anything else.
+    /// A mode answers segments in their nearest direction, traced: samples,
+    /// or in approximate mode snapped lines too. It refuses to be combined
+    /// with anything else, and certified pencils with snapped lines, whose
+    /// answer would then not be the exact reference's on their samples.
     fn check_mode(&self) -> Result<(), PencilError> {
         let Some(mode) = self.mode else {
             return Ok(());
@@ -319,7 +324,11 @@ impl PencilQuery {
                 "interpolated directions",
             ),
             (self.method == Some(Method::Coarse), "coarse rays"),
-            (self.method == Some(Method::Snapped), "snapped lines"),
+            (
+                mode == Mode::Certified && self.method == Some(Method::Snapped),
+                "snapped lines (each line stands for a whole direction cell, so the answer \
+                 would not be the exact reference's on the pencil's samples)",
+            ),
             (
                 self.variant == Some(Variant::Midpoint),
                 "the midpoint variant",
@@ -687,21 +696,9 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
             endpoint_tolerance: tolerance,
         };
         let sampler = Sampler::Columns(index.answerer(options, DirectionMode::Nearest));
-        let refined = answer_lines(
-            &sampler,
-            variant,
-            &mut pencils,
-            &lines,
-            &mut answers,
-            checkpoint,
-        )?;
-        let asks = |p: &Pencil| p.batched() && p.mode.is_none() && p.variant == variant;
-        batch_where(&sampler, &pencils, asks, &mut answers, checkpoint)?;
-        for (n, report) in refined {
-            if let Some(Ok(answer)) = &mut answers[n] {
-                answer.coarse = Some(report);
-            }
-        }
+        let asks = |p: &Pencil| p.mode.is_none() && p.variant == variant;
+        let (pencils, answers) = (&mut pencils, &mut answers);
+        answer_where(&sampler, asks, pencils, &lines, answers, checkpoint)?;
     }
     for mode in [Mode::Approximate, Mode::Certified] {
         let asks = |p: &Pencil| p.mode == Some(mode);
@@ -714,7 +711,8 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
         match hybrid {
             Ok(hybrid) => {
                 let sampler = Sampler::Mode(hybrid);
-                batch_where(&sampler, &pencils, asks, &mut answers, checkpoint)?;
+                let (pencils, answers) = (&mut pencils, &mut answers);
+                answer_where(&sampler, asks, pencils, &lines, answers, checkpoint)?;
             }
             Err(why) => refuse_where(&pencils, asks, &PencilError::Mode(why), &mut answers),
         }
@@ -748,7 +746,6 @@ fn cell_lines(
         .par_iter_mut()
         .map(|pencil| {
             let pencil = pencil.as_mut().ok()?;
-            // Validation refused snapped lines in a mode.
             if pencil.method != Method::Snapped {
                 return None;
             }
@@ -762,7 +759,29 @@ fn cell_lines(
         .collect()
 }
 
-/// The snapped pencils of `variant` with `lines`, answered by them into
+/// The pencils that `asks`, answered by `sampler` into their places in
+/// `answers`: by their `lines` where those agree, else (nearest-direction
+/// samples) by their samples in batches.
+fn answer_where<C: Columns, K: Checkpoint>(
+    sampler: &Sampler<'_, C>,
+    asks: impl Fn(&Pencil) -> bool,
+    pencils: &mut [Result<Pencil, PencilError>],
+    lines: &[Option<CellLines>],
+    answers: &mut [Option<Result<PencilAnswer, PencilError>>],
+    checkpoint: &K,
+) -> Result<(), K::Stopped> {
+    let refined = answer_lines(sampler, &asks, pencils, lines, answers, checkpoint)?;
+    let sampled = |p: &Pencil| asks(p) && p.batched();
+    batch_where(sampler, pencils, sampled, answers, checkpoint)?;
+    for (n, report) in refined {
+        if let Some(Ok(answer)) = &mut answers[n] {
+            answer.coarse = Some(report);
+        }
+    }
+    Ok(())
+}
+
+/// The snapped pencils that `asks` with `lines`, answered by them into
 /// their places in `answers` where their lines (at least
 /// [`snap::FEWEST_AGREEING`]) agree (all free or all blocked). Where they
 /// differ, an edge of a shadow crosses the pencil, which lines a cell apart
@@ -771,24 +790,24 @@ fn cell_lines(
 /// with the report its answer is to carry.
 fn answer_lines<C: Columns, K: Checkpoint>(
     sampler: &Sampler<'_, C>,
-    variant: Variant,
+    asks: impl Fn(&Pencil) -> bool,
     pencils: &mut [Result<Pencil, PencilError>],
     lines: &[Option<CellLines>],
     answers: &mut [Option<Result<PencilAnswer, PencilError>>],
     checkpoint: &K,
 ) -> Result<Vec<(usize, CoarseReport)>, K::Stopped> {
-    let of_variant = |n: &usize| pencils[*n].as_ref().is_ok_and(|p| p.variant == variant);
     let places: Vec<usize> = (0..pencils.len())
-        .filter(|n| lines[*n].is_some())
-        .filter(of_variant)
+        .filter(|&n| lines[n].is_some() && answers[n].is_none())
+        .filter(|&n| pencils[n].as_ref().is_ok_and(&asks))
         .collect();
     let asked: Vec<&CellLines> = (places.iter()).flat_map(|&n| lines[n].as_ref()).collect();
-    let occluded = batch::answer_lines_until(sampler, &asked, checkpoint)?;
+    let answered = batch::answer_lines_until(sampler, &asked, checkpoint)?;
     let mut refined = Vec::new();
-    for ((n, pencil_lines), occluded) in places.into_iter().zip(asked).zip(occluded) {
+    for ((n, pencil_lines), answered) in places.into_iter().zip(asked).zip(answered) {
         let Ok(pencil) = &mut pencils[n] else {
             continue;
         };
+        let occluded = &answered.occluded;
         let agree = occluded.iter().all(|&o| o == occluded[0]);
         let report = CoarseReport {
             confidence: f64::from(u8::from(agree)),
@@ -799,6 +818,7 @@ fn answer_lines<C: Columns, K: Checkpoint>(
             let answer = pencil_lines.answer(pencil, !occluded[0]);
             let answer = PencilAnswer {
                 coarse: Some(report),
+                classes: answered.classes,
                 ..answer
             };
             answers[n] = Some(answer.check_finite());

@@ -19,6 +19,12 @@
 //!   sampled as drawn ([`Method::Samples`](super::Method::Samples)). The
 //!   answer's `coarse` report says which (`confidence` 1 or 0) where the
 //!   pencil had lines; one with none carries no report.
+//! * **In approximate mode** each line is answered as a segment is in that
+//!   mode (proven where the archive proves it, its ends exact, the rest
+//!   guessed), and an answer by lines reports their classes; pencils the
+//!   lines leave are sampled in the mode. Certified mode refuses lines: a
+//!   line stands for its whole cell, so the answer would not be the exact
+//!   reference's on the pencil's samples.
 //! * **Pivot:** the end that is a point (it has no plane to land on), else
 //!   the start; both ends points (one segment), or a pivot in the landing
 //!   plane, and the pencil has no lines.
