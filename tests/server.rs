@@ -437,6 +437,33 @@ fn modes_answer_as_the_library_with_class_counts() {
         visibilities(&pencils, false),
         visibilities(&without_mode, true)
     );
+    // Snapped lines: answered in approximate mode, with their classes;
+    // refused, pencil by pencil, in certified mode.
+    let snapped = |mode| -> Vec<PencilQuery> {
+        (pencils.iter())
+            .map(|q| PencilQuery {
+                method: Some(Method::Snapped),
+                mode: Some(mode),
+                ..q.clone()
+            })
+            .collect()
+    };
+    for answer in client
+        .pencils(name, &snapped(Mode::Approximate), false)
+        .unwrap()
+    {
+        let answer = answer.unwrap();
+        let classes = answer.classes.expect("classes in a mode");
+        assert_eq!(classes.total(), u64::from(answer.segments));
+    }
+    let refused = client
+        .pencils(name, &snapped(Mode::Certified), false)
+        .unwrap();
+    assert!(
+        refused
+            .iter()
+            .all(|a| a.as_ref().is_err_and(|why| why.contains("snapped")))
+    );
     // Exact pencils are the reference's: what says how the archive answers
     // is refused, not silently dropped.
     let with_method = |method| PencilQuery {

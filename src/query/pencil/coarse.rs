@@ -81,9 +81,9 @@ pub enum Method {
     /// Coarse rays decide what they can; sampled leaves answer the rest.
     Coarse,
     /// One line per direction cell through which one end sees the other,
-    /// at most S, each one column look-up (`snap.rs`): 1.1–2.2× faster
-    /// than samples, a little less accurate (in approximate mode, nearly as
-    /// accurate as samples in it, at 1.2–2× their speed).
+    /// at most S, each one column look-up (`snap.rs`): up to 2× faster
+    /// than samples, a little less accurate; in approximate mode, up to 2×
+    /// faster than samples in it, nearly as accurate.
     Snapped,
 }
 
