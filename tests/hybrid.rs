@@ -540,8 +540,8 @@ fn pencil_setting(
     (scene, index, reference, pyramids)
 }
 
-/// 5trees' pencil setting (r = 6, 128 voxels), built once for the tests
-/// that share it.
+/// 5trees' pencil setting (r = 6, 128 voxels), built once for the two
+/// tests that share it.
 fn five_trees_setting() -> &'static (Scene, Index<RunTiles>, Reference, Pyramids) {
     static SETTING: std::sync::OnceLock<(Scene, Index<RunTiles>, Reference, Pyramids)> =
         std::sync::OnceLock::new();
@@ -628,6 +628,17 @@ fn snapped_pencils_in_approximate_mode_answer_by_lines_with_exact_ends() {
         let classes = a.classes.expect("class counts in a mode");
         assert_eq!(classes.total(), u64::from(a.segments), "{a:?}");
     }
+    // Pencils whose lines differ are sampled in the mode (all 64 of
+    // `lit_pencils`' samples), and say so.
+    let sampled_after_lines: Vec<&PencilAnswer> = (approximate.iter())
+        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 0.0))
+        .collect();
+    assert!(!sampled_after_lines.is_empty());
+    for a in sampled_after_lines {
+        let report = a.coarse.unwrap();
+        assert_eq!(report.levels, 1, "{a:?}");
+        assert_eq!(a.segments, 64, "{a:?}");
+    }
     let error = |answers: &[PencilAnswer]| {
         let sum: f64 = (answers.iter().zip(&exact))
             .map(|(a, e)| (a.visibility - e.visibility).abs())
@@ -639,6 +650,44 @@ fn snapped_pencils_in_approximate_mode_answer_by_lines_with_exact_ends() {
         approximate_error < 0.02 && approximate_error < columns_error,
         "mean |error| of snapped pencils: approximate {approximate_error}, columns alone {columns_error}"
     );
+}
+
+/// One batch of pencils of every kind the samplers share out (snapped or
+/// sampled, from the columns in either variant or in a mode) answers each
+/// as it is answered alone.
+#[test]
+fn a_mixed_batch_of_pencils_answers_each_as_alone() {
+    let (scene, index, reference, pyramids) = five_trees_setting();
+    let kinds = [
+        (Method::Samples, None, None),
+        (Method::Samples, Some(Mode::Approximate), None),
+        (Method::Samples, Some(Mode::Certified), None),
+        (Method::Snapped, None, None),
+        (Method::Snapped, None, Some(Variant::Midpoint)),
+        (Method::Snapped, Some(Mode::Approximate), None),
+    ];
+    let base = lit_pencils(scene, 12, None);
+    let mixed: Vec<PencilQuery> = (base.iter().enumerate())
+        .map(|(n, q)| {
+            let (method, mode, variant) = kinds[n % kinds.len()];
+            PencilQuery {
+                method: Some(method),
+                mode,
+                variant,
+                ..q.clone()
+            }
+        })
+        .collect();
+    let answer = |queries: &[PencilQuery]| {
+        pencil::approximate_all(index, pyramids, Some(reference), queries, 3.0)
+    };
+    let together = answer(&mixed);
+    for (q, got) in mixed.iter().zip(together) {
+        let alone = answer(std::slice::from_ref(q)).remove(0).unwrap();
+        let got = got.unwrap();
+        let what = |a: &PencilAnswer| (a.visibility, a.segments, a.ci95, a.coarse, a.classes);
+        assert_eq!(what(&got), what(&alone), "{q:?}");
+    }
 }
 
 /// A mode answers samples of traced nearest-direction segments: combined

@@ -362,7 +362,12 @@ fn segments_and_rays_equal_the_library_in_both_encodings() {
 #[test]
 fn modes_answer_as_the_library_with_class_counts() {
     let folders = Folders::with(&["ground_box"]);
-    let server = TestServer::ready(&folders, &[("QVIS__BUILD__PROOFS", "true")]);
+    // 192 directions: enough cells under the light for snapped lines.
+    let env = [
+        ("QVIS__BUILD__PROOFS", "true"),
+        ("QVIS__BUILD__DIRECTIONS", "8"),
+    ];
+    let server = TestServer::ready(&folders, &env);
     let client = &server.client;
     let name = "ground_box";
     let (scene, archive) = (folders.scene(name), folders.archive(name));
@@ -437,8 +442,8 @@ fn modes_answer_as_the_library_with_class_counts() {
         visibilities(&pencils, false),
         visibilities(&without_mode, true)
     );
-    // Snapped lines: answered in approximate mode, with their classes;
-    // refused, pencil by pencil, in certified mode.
+    // Snapped lines: answered in approximate mode as the library answers
+    // them, with their classes; refused, pencil by pencil, in certified mode.
     let snapped = |mode| -> Vec<PencilQuery> {
         (pencils.iter())
             .map(|q| PencilQuery {
@@ -448,11 +453,24 @@ fn modes_answer_as_the_library_with_class_counts() {
             })
             .collect()
     };
-    for answer in client
-        .pencils(name, &snapped(Mode::Approximate), false)
-        .unwrap()
-    {
-        let answer = answer.unwrap();
+    let asked = snapped(Mode::Approximate);
+    let tolerance = DEFAULT_ENDPOINT_TOLERANCE;
+    let library = pencil::approximate_all(
+        archive.index(),
+        &archive,
+        Some(&reference),
+        &asked,
+        tolerance,
+    );
+    let by_lines = (library.iter().flatten())
+        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
+        .count();
+    assert!(by_lines > 0, "some pencil is answered by its lines");
+    let answers = client.pencils(name, &asked, false).unwrap();
+    for (answer, want) in answers.into_iter().zip(library) {
+        let (answer, want) = (answer.unwrap(), want.unwrap());
+        assert_same_answer(&answer, &want);
+        assert_eq!((answer.classes, answer.coarse), (want.classes, want.coarse));
         let classes = answer.classes.expect("classes in a mode");
         assert_eq!(classes.total(), u64::from(answer.segments));
     }
@@ -621,7 +639,8 @@ fn assert_same_answer(got: &PencilAnswer, want: &PencilAnswer) {
 #[test]
 fn pencils_equal_the_library() {
     let folders = Folders::with(&["pinetree"]);
-    let server = TestServer::ready(&folders, &[]);
+    // 192 directions: enough cells under the light for snapped lines.
+    let server = TestServer::ready(&folders, &[("QVIS__BUILD__DIRECTIONS", "8")]);
     let archive = folders.archive("pinetree");
     let index = archive.index();
     let pencils = pine_pencils();
@@ -647,6 +666,10 @@ fn pencils_equal_the_library() {
         pencil::approximate_all(index, &archive, None, queries, tolerance)
     };
     let (by_coarse_rays, by_lines) = (from_library(&coarse), from_library(&snapped));
+    let lines_answered = (by_lines.iter().flatten())
+        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
+        .count();
+    assert!(lines_answered > 0, "some pencil is answered by its lines");
     for (queries, is_exact, expected) in [
         (&pencils, false, approximate),
         (&pencils, true, exact),

@@ -352,8 +352,9 @@ pub fn build_archive(
 /// reference on the same items (the exact speed in a row is the one
 /// measured beside it, not the scene's).
 /// A configuration with a mode answers the segments with [`Hybrid`], and
-/// its pencils by samples in that mode (coarse rays answer from the columns
-/// alone, measured already by the build's other configurations).
+/// its pencils by samples in that mode, and in approximate mode by snapped
+/// lines too (coarse rays answer from the columns alone, measured already
+/// by the build's other configurations).
 pub fn measure_config<C: Columns>(
     exact: &Exact<'_>,
     index: &Index<C>,

@@ -157,14 +157,17 @@ fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
     );
 }
 
-/// The classes of all samples of the pencils answered in a mode.
+/// The classes of all samples (and snapped lines) of the pencils answered in a mode.
 fn print_class_summary(answers: &[Result<PencilAnswer, PencilError>]) {
     let total = (answers.iter().flatten().filter_map(|a| a.classes)).reduce(|mut sum, c| {
         sum += c;
         sum
     });
     if let Some(total) = total {
-        eprintln!("samples' {}", super::query::class_shares(&total));
+        eprintln!(
+            "samples' (or lines') {}",
+            super::query::class_shares(&total)
+        );
     }
 }
 

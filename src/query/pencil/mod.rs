@@ -250,9 +250,10 @@ pub struct PencilAnswer {
     /// Answered by coarse rays: what they decided.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub coarse: Option<CoarseReport>,
-    /// Answered in a mode: how many samples the archive proved free, free
-    /// but for their ends, or occluded, and of how many it was unsure
-    /// (answered by the reference when certified, guessed when approximate).
+    /// Answered in a mode: how many samples (or, where snapped lines
+    /// answered, lines) the archive proved free, free but for their ends,
+    /// or occluded, and of how many it was unsure (answered by the
+    /// reference when certified, guessed when approximate).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub classes: Option<ClassCounts>,
 }
