@@ -540,6 +540,26 @@ fn pencil_setting(
     (scene, index, reference, pyramids)
 }
 
+/// The exact reference's answers to `n` of [`lit_pencils`] from each end.
+fn exact_lit_pencils(
+    scene: &Scene,
+    index: &Index<RunTiles>,
+    reference: &Reference,
+    n: usize,
+) -> Vec<PencilAnswer> {
+    let queries = lit_pencils(scene, n, None);
+    let answers = pencil::answer_all(&queries, index.origin, |_| pencil::exact(reference));
+    answers.into_iter().map(Result::unwrap).collect()
+}
+
+/// Mean |visibility − exact visibility| over pencils.
+fn mean_error(answers: &[PencilAnswer], exact: &[PencilAnswer]) -> f64 {
+    let sum: f64 = (answers.iter().zip(exact))
+        .map(|(a, e)| (a.visibility - e.visibility).abs())
+        .sum();
+    sum / answers.len() as f64
+}
+
 /// 5trees' pencil setting (r = 6, 128 voxels), built once for the two
 /// tests that share it.
 fn five_trees_setting() -> &'static (Scene, Index<RunTiles>, Reference, Pyramids) {
@@ -560,12 +580,7 @@ fn pencils_in_a_mode_are_answered_as_their_samples_are() {
         let answers = pencil::approximate_all(index, pyramids, Some(reference), &queries, 3.0);
         answers.into_iter().map(Result::unwrap).collect::<Vec<_>>()
     };
-    let exact: Vec<_> = pencil::answer_all(&lit_pencils(scene, 150, None), index.origin, |_| {
-        pencil::exact(reference)
-    })
-    .into_iter()
-    .map(Result::unwrap)
-    .collect();
+    let exact = exact_lit_pencils(scene, index, reference, 150);
     for (certified, exact) in answer(Some(Mode::Certified)).iter().zip(&exact) {
         assert_eq!(certified.visibility, exact.visibility);
         assert_eq!(
@@ -576,12 +591,7 @@ fn pencils_in_a_mode_are_answered_as_their_samples_are() {
         let classes = certified.classes.expect("class counts in a mode");
         assert_eq!(classes.total(), u64::from(certified.segments));
     }
-    let error = |answers: &[PencilAnswer]| {
-        let sum: f64 = (answers.iter().zip(&exact))
-            .map(|(a, e)| (a.visibility - e.visibility).abs())
-            .sum();
-        sum / answers.len() as f64
-    };
+    let error = |answers: &[PencilAnswer]| mean_error(answers, &exact);
     let (approximate, columns) = (answer(Some(Mode::Approximate)), answer(None));
     assert!(columns.iter().all(|a| a.classes.is_none()));
     let unsure: u64 = approximate.iter().map(|a| a.classes.unwrap().unsure).sum();
@@ -609,12 +619,7 @@ fn snapped_pencils_in_approximate_mode_answer_by_lines_with_exact_ends() {
         let answers = pencil::approximate_all(index, pyramids, Some(reference), &queries, 3.0);
         answers.into_iter().map(Result::unwrap).collect::<Vec<_>>()
     };
-    let exact: Vec<_> = pencil::answer_all(&lit_pencils(scene, 150, None), index.origin, |_| {
-        pencil::exact(reference)
-    })
-    .into_iter()
-    .map(Result::unwrap)
-    .collect();
+    let exact = exact_lit_pencils(scene, index, reference, 150);
     let approximate = answer(Some(Mode::Approximate));
     let by_lines = (approximate.iter())
         .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
@@ -639,12 +644,7 @@ fn snapped_pencils_in_approximate_mode_answer_by_lines_with_exact_ends() {
         assert_eq!(report.levels, 1, "{a:?}");
         assert_eq!(a.segments, 64, "{a:?}");
     }
-    let error = |answers: &[PencilAnswer]| {
-        let sum: f64 = (answers.iter().zip(&exact))
-            .map(|(a, e)| (a.visibility - e.visibility).abs())
-            .sum();
-        sum / answers.len() as f64
-    };
+    let error = |answers: &[PencilAnswer]| mean_error(answers, &exact);
     let (approximate_error, columns_error) = (error(&approximate), error(&answer(None)));
     assert!(
         approximate_error < 0.02 && approximate_error < columns_error,
