@@ -560,7 +560,7 @@ fn mean_error(answers: &[PencilAnswer], exact: &[PencilAnswer]) -> f64 {
     sum / answers.len() as f64
 }
 
-/// 5trees' pencil setting (r = 6, 128 voxels), built once for the two
+/// 5trees' pencil setting (r = 6, 128 voxels), built once for the
 /// tests that share it.
 fn five_trees_setting() -> &'static (Scene, Index<RunTiles>, Reference, Pyramids) {
     static SETTING: std::sync::OnceLock<(Scene, Index<RunTiles>, Reference, Pyramids)> =
