@@ -211,12 +211,13 @@ impl DirectionSet {
 
     /// Members whose cells may hold a line through the convex cone spanned
     /// by `polygon` (vectors from the apex: a planar convex polygon's
-    /// corners, seen from a point off its plane), once each, in order. Per face and sign, the polygon is clipped to the face's pyramid
-    /// of lines and the cells of its clipped corners' bounding box are
-    /// taken: a superset of the cone's cells, for callers to test. Where
-    /// those boxes hold more than `most` cells, only the cells whose row and
-    /// column are multiples of one stride are taken, at least `most` of
-    /// them, evenly spread.
+    /// corners, seen from a point off its plane), once each, in order. Per
+    /// face and sign, the polygon is clipped to the face's pyramid of lines
+    /// and the cells of its clipped corners' bounding box are taken: a
+    /// superset of the cone's cells, for callers to test. Where those boxes
+    /// hold more than `most` cells, only the cells whose row and column are
+    /// multiples of one stride are taken, at least `most` of them, evenly
+    /// spread.
     pub fn cells_in_cone(&self, polygon: &[DVec3], most: usize) -> Vec<usize> {
         let r = self.resolution as usize;
         let cell = |alpha: f64| (((alpha + 1.0) * 0.5 * r as f64) as usize).min(r - 1);

@@ -682,6 +682,13 @@ fn a_mixed_batch_of_pencils_answers_each_as_alone() {
         pencil::approximate_all(index, pyramids, Some(reference), queries, 3.0)
     };
     let together = answer(&mixed);
+    let by_lines = (together.iter().flatten())
+        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
+        .count();
+    assert!(
+        by_lines > 0,
+        "some snapped pencil of the batch is answered by its lines"
+    );
     for (q, got) in mixed.iter().zip(together) {
         let alone = answer(std::slice::from_ref(q)).remove(0).unwrap();
         let got = got.unwrap();

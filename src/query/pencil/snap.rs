@@ -131,8 +131,7 @@ impl CellLines {
 
 /// The lines (pointing from `apex` to the landing end) of the cells whose
 /// centre line from `apex` lands on `landing`, whose plane is `plane`, with
-/// where they land: at most `most`, at least [`FEWEST_AGREEING`]. `None`
-/// when there are fewer, or `apex` lies in that plane.
+/// where they land: at most `most`. `None` when `apex` lies in that plane.
 fn centre_lines(
     directions: &DirectionSet,
     apex: DVec3,
@@ -162,7 +161,7 @@ fn centre_lines(
         lines.sort_unstable_by_key(|&(k, ..)| (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         lines.truncate(most);
     }
-    (lines.len() >= FEWEST_AGREEING).then(|| lines.into_iter().map(|(_, l, h)| (l, h)).collect())
+    Some(lines.into_iter().map(|(_, l, h)| (l, h)).collect())
 }
 
 /// Where the line from `start` along `line` meets `plane`: its parameter
