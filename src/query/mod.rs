@@ -372,30 +372,6 @@ impl<C: Columns> Index<C> {
         &self,
         segments: &[LocalSegment; LANES],
     ) -> [Option<Mapped>; LANES] {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the feature it is compiled for was just detected.
-            return unsafe { self.map_nearest_lanes_avx2(segments) };
-        }
-        self.map_nearest_lanes_portable(segments)
-    }
-
-    /// [`map_nearest_lanes`](Self::map_nearest_lanes) compiled for AVX2:
-    /// IEEE arithmetic without contraction, so bit for bit the portable
-    /// one (3% less time in `batch/midpoint/engine`, 2% in traced, medians
-    /// of 3 alternating runs on an AMD EPYC).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn map_nearest_lanes_avx2(&self, segments: &[LocalSegment; LANES]) -> [Option<Mapped>; LANES] {
-        self.map_nearest_lanes_portable(segments)
-    }
-
-    /// The lanes' cut parts, nearest directions and voxel ends.
-    #[inline(always)]
-    fn map_nearest_lanes_portable(
-        &self,
-        segments: &[LocalSegment; LANES],
-    ) -> [Option<Mapped>; LANES] {
         let parts = segments.map(|segment| self.near_part(&segment));
         // A lane without a part asks for any line; its answer is dropped.
         let lines = parts.map(|part| part.map_or(DVec3::X, |part| part.p1 - part.p0));
