@@ -4,7 +4,7 @@
 //! surfaces at every angle and length.
 
 mod common;
-use common::scenes::{real_models, sample, scene_of};
+use common::scenes::{answered_by_lines, real_models, sample, scene_of};
 
 use glam::{DVec3, Vec3};
 use qvis::direction::DirectionSet;
@@ -621,9 +621,7 @@ fn snapped_pencils_in_approximate_mode_answer_by_lines_with_exact_ends() {
     };
     let exact = exact_lit_pencils(scene, index, reference, 150);
     let approximate = answer(Some(Mode::Approximate));
-    let by_lines = (approximate.iter())
-        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
-        .count();
+    let by_lines = answered_by_lines(&approximate);
     assert!(
         by_lines * 5 > approximate.len(),
         "{by_lines} of {} pencils answered by their lines",
@@ -682,9 +680,7 @@ fn a_mixed_batch_of_pencils_answers_each_as_alone() {
         pencil::approximate_all(index, pyramids, Some(reference), queries, 3.0)
     };
     let together = answer(&mixed);
-    let by_lines = (together.iter().flatten())
-        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
-        .count();
+    let by_lines = answered_by_lines(together.iter().flatten());
     assert!(
         by_lines > 0,
         "some snapped pencil of the batch is answered by its lines"

@@ -26,7 +26,7 @@ use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
 mod common;
-use common::scenes::sample_path;
+use common::scenes::{answered_by_lines, sample_path};
 use common::server::{Folders, TestServer, WAIT, path_text, status_of, wait_for};
 
 // ---------------------------------------------------------------- queries
@@ -462,9 +462,7 @@ fn modes_answer_as_the_library_with_class_counts() {
         &asked,
         tolerance,
     );
-    let by_lines = (library.iter().flatten())
-        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
-        .count();
+    let by_lines = answered_by_lines(library.iter().flatten());
     assert!(by_lines > 0, "some pencil is answered by its lines");
     let answers = client.pencils(name, &asked, false).unwrap();
     for (answer, want) in answers.into_iter().zip(library) {
@@ -666,9 +664,7 @@ fn pencils_equal_the_library() {
         pencil::approximate_all(index, &archive, None, queries, tolerance)
     };
     let (by_coarse_rays, by_lines) = (from_library(&coarse), from_library(&snapped));
-    let lines_answered = (by_lines.iter().flatten())
-        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
-        .count();
+    let lines_answered = answered_by_lines(by_lines.iter().flatten());
     assert!(lines_answered > 0, "some pencil is answered by its lines");
     for (queries, is_exact, expected) in [
         (&pencils, false, approximate),

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use glam::{DVec3, Vec3};
-use qvis::query::pencil::PencilQuery;
+use qvis::query::pencil::{PencilAnswer, PencilQuery};
 use qvis::query::{LocalSegment, Mode, Segment};
 use qvis::scene::{LoadStats, Scene};
 use qvis::workload::{self, AreaLight, PencilEnds};
@@ -58,6 +58,14 @@ pub fn real_models<'a>(models: &[&'a str]) -> Vec<(&'a str, PathBuf)> {
         }
     }
     found
+}
+
+/// How many of `answers` snapped lines answered (their coarse report's
+/// confidence is 1; a pencil sampled after its lines says 0).
+pub fn answered_by_lines<'a>(answers: impl IntoIterator<Item = &'a PencilAnswer>) -> usize {
+    (answers.into_iter())
+        .filter(|a| a.coarse.is_some_and(|c| c.confidence == 1.0))
+        .count()
 }
 
 /// `n` pencils of each kind of `ends`, 64 samples each (`seed`), from lit
