@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::classify::{ClassCounts, Flags, Hybrid};
-use super::{BLOCK, Checkpoint, Index, LocalSegment, Mapped, Never, QueryOptions, engine};
+use super::{BLOCK, Checkpoint, Index, LocalSegment, Mapped, Never, QueryOptions, Variant, engine};
 use crate::direction::LANES;
 use crate::encoding::{Columns, PrefetchStage};
 
@@ -251,6 +251,11 @@ impl<C: Columns> engine::LookUp for Discrete<'_, C> {
     }
 
     #[inline]
+    fn pixel_read(&self, mapped: &Mapped) -> u32 {
+        super::pixel_read(mapped, self.options.variant)
+    }
+
+    #[inline]
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
         self.index.columns[k].prefetch(i, j, stage);
     }
@@ -282,6 +287,11 @@ impl<C: Columns> engine::LookUp for Hybrid<'_, C> {
     fn map_in(&self, k: usize, segment: &LocalSegment) -> Option<Mapped> {
         self.index
             .map_part_in(k, &super::classify::trimmed(segment))
+    }
+
+    #[inline]
+    fn pixel_read(&self, mapped: &Mapped) -> u32 {
+        super::pixel_read(mapped, Variant::Traced)
     }
 
     #[inline]

@@ -785,7 +785,8 @@ impl<'a, C: Columns> Hybrid<'a, C> {
             .classify_mapped(self.proofs, mapped, self.zone, self.cone_cos2, self.mode)
     }
 
-    /// Prefetch what [`flags_mapped`](Self::flags_mapped) reads first.
+    /// Prefetch what [`flags_mapped`](Self::flags_mapped) reads: the
+    /// conservative columns.
     #[inline]
     pub(crate) fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
         match &self.proofs.conservative {

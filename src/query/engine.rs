@@ -15,8 +15,9 @@
 //!    flags), so one frame's columns (a few hundred
 //!    kilobytes) are read at a time and stay in the core's cache. The
 //!    look-ups a few places ahead are prefetched in two stages
-//!    ([`LookUp::prefetch`]): first the index entry of the column under
-//!    the segment's midpoint, then that column's data, so that several
+//!    ([`LookUp::prefetch`]): first the index entry of the column the
+//!    look-up reads first ([`LookUp::pixel_read`]: a walk's first pixel,
+//!    the midpoint's otherwise), then that column's data, so that several
 //!    misses are in flight per core rather than one. Entries are read in
 //!    sequence (a random read of each would miss the TLB). (Ordering a direction's
 //!    segments by image position as well was measured slower: once a frame
@@ -51,12 +52,13 @@ const CHUNK: usize = 1 << 16;
 /// and its second (the column's data); the first runs twice this far ahead.
 const AHEAD: usize = 8;
 
-/// One segment, mapped, with its place in the batch and its first pixel.
+/// One segment, mapped, with its place in the batch and the pixel it reads first.
 #[derive(Clone, Copy)]
 struct Entry {
     mapped: Mapped,
     slot: u32,
-    /// [`midpoint_pixel`], where the look-up's prefetches aim.
+    /// [`LookUp::pixel_read`], `j << 16 | i`: where the look-up's
+    /// prefetches aim.
     pixel: u32,
 }
 
@@ -85,6 +87,9 @@ pub(crate) trait LookUp: Sync {
     /// The segment mapped as [`map`](Self::map) maps it, but into the
     /// frame of member `k` (the runner-up grid of pencils).
     fn map_in(&self, k: usize, segment: &LocalSegment) -> Option<Mapped>;
+    /// The pixel whose column the look-up of `mapped` reads first, for
+    /// prefetching ([`super::pixel_read`]).
+    fn pixel_read(&self, mapped: &Mapped) -> u32;
     /// Hint that pixel (i, j) of direction `k` will be looked up soon.
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage);
     /// The answer of a mapped segment, as a word.
@@ -134,7 +139,7 @@ impl Chunk {
         let mut slot = first as u32;
         let mut push = |mapped: Option<Mapped>| {
             if let Some(mapped) = mapped {
-                let pixel = midpoint_pixel(&mapped);
+                let pixel = look.pixel_read(&mapped);
                 scratch.push(Entry {
                     mapped,
                     slot,
@@ -157,13 +162,17 @@ impl Chunk {
         for k in 1..starts.len() {
             starts[k] += starts[k - 1];
         }
+        // The counting sort scatters 4-byte places, then gathers the
+        // 64-byte entries in their order: filling a scattered copy first
+        // would write every entry twice.
         let mut next = starts.clone();
-        let mut entries = vec![Entry::UNUSED; scratch.len()];
-        for entry in scratch.iter() {
+        let mut order = vec![0u32; scratch.len()];
+        for (place, entry) in scratch.iter().enumerate() {
             let at = &mut next[entry.mapped.k];
-            entries[*at as usize] = *entry;
+            order[*at as usize] = place as u32;
             *at += 1;
         }
+        let entries = order.iter().map(|&place| scratch[place as usize]).collect();
         Self { entries, starts }
     }
 
@@ -171,19 +180,6 @@ impl Chunk {
     fn of(&self, k: usize) -> &[Entry] {
         &self.entries[self.starts[k] as usize..self.starts[k + 1] as usize]
     }
-}
-
-impl Entry {
-    /// What a grouped chunk holds before its entries are scattered into it.
-    const UNUSED: Self = Self {
-        mapped: Mapped {
-            k: 0,
-            q0: glam::DVec3::ZERO,
-            q1: glam::DVec3::ZERO,
-        },
-        slot: 0,
-        pixel: 0,
-    };
 }
 
 /// Answer every segment of direction `k`, from every chunk in turn, with
@@ -206,15 +202,4 @@ fn look_up_direction<L: LookUp>(look: &L, chunks: &[Chunk], k: usize, answers: &
             answers[entry.slot as usize].store(answer, Ordering::Relaxed);
         }
     }
-}
-
-/// The pixel under a mapped segment's midpoint, `j << 16 | i`, each
-/// saturated to 16 bits: where its first look-up is likely to read. (A
-/// saturated coordinate names a pixel outside the frame, or the wrong one:
-/// either costs one useless prefetch, never a wrong answer.)
-fn midpoint_pixel(mapped: &Mapped) -> u32 {
-    let mid = (mapped.q0 + mapped.q1) * 0.5;
-    // `as` saturates, and takes NaN to 0.
-    let (i, j) = (mid.x as u16, mid.y as u16);
-    u32::from(j) << 16 | u32::from(i)
 }

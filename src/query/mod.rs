@@ -480,6 +480,23 @@ impl<C: Columns> Index<C> {
     }
 }
 
+/// The pixel whose column a look-up of `mapped` in `variant` reads first,
+/// `j << 16 | i`, for prefetching: the midpoint's, or a walk's first (which
+/// decides whenever it is occluded; prefetching the midpoint's too measured
+/// no faster, each costing a tile look-up). `as`
+/// saturates, and takes NaN to 0: a point outside the frame names a pixel
+/// outside it or the wrong one, which costs one useless prefetch, never a
+/// wrong answer.
+#[inline]
+pub(crate) fn pixel_read(mapped: &Mapped, variant: Variant) -> u32 {
+    let Mapped { q0, q1, .. } = *mapped;
+    let at = match variant {
+        Variant::Midpoint => (q0 + q1) * 0.5,
+        Variant::Traced => q0,
+    };
+    u32::from(at.y as u16) << 16 | u32::from(at.x as u16)
+}
+
 /// The scene's local bounds grown by half their diagonal on every side:
 /// what [`Index::near_part`] keeps of a segment.
 pub(crate) fn cut_area(local_bounds: &Bounds) -> Bounds {

@@ -351,6 +351,11 @@ impl<C: Columns, L: LookUp> LookUp for RunnerUp<'_, C, L> {
     }
 
     #[inline]
+    fn pixel_read(&self, mapped: &Mapped) -> u32 {
+        self.look.pixel_read(mapped)
+    }
+
+    #[inline]
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
         self.look.prefetch(k, i, j, stage);
     }
