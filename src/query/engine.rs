@@ -163,8 +163,8 @@ impl Chunk {
             starts[k] += starts[k - 1];
         }
         // The counting sort scatters 4-byte places, then gathers the
-        // 64-byte entries in their order: filling a scattered copy first
-        // would write every entry twice.
+        // 64-byte entries in their order: scattering the entries themselves
+        // needs a zero-filled copy to scatter into, written twice.
         let mut next = starts.clone();
         let mut order = vec![0u32; scratch.len()];
         for (place, entry) in scratch.iter().enumerate() {

@@ -481,9 +481,9 @@ impl<C: Columns> Index<C> {
 }
 
 /// The pixel whose column a look-up of `mapped` in `variant` reads first,
-/// `j << 16 | i`, for prefetching: the midpoint's, or a walk's first (which
-/// decides whenever it is occluded; prefetching the midpoint's too measured
-/// no faster, each costing a tile look-up). `as`
+/// `j << 16 | i`, for prefetching: the midpoint's, or a walk's first (where
+/// a walk stops when that column is occluded; prefetching the midpoint's
+/// as well measured no faster, each pixel costing a tile look-up). `as`
 /// saturates, and takes NaN to 0: a point outside the frame names a pixel
 /// outside it or the wrong one, which costs one useless prefetch, never a
 /// wrong answer.
