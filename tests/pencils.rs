@@ -1055,6 +1055,36 @@ fn batched_pencils_equal_pencils_answered_alone() {
     assert_eq!(batched, alone);
 }
 
+/// Pencils answered by coarse rays in one batch (which orders them by
+/// direction) come back in the callers' order, each the answer it gets
+/// alone: points all over the floor, a few to a light below them (the
+/// other way along the axis), a refused query in between.
+#[test]
+fn coarse_pencils_in_a_batch_equal_pencils_answered_alone() {
+    let scene = sample("5trees");
+    let index = index_of(&scene, 6, 128.0);
+    let pyramids = Pyramids::build(&index);
+    let mut queries = with_method(&light_queries(&scene, 300, 32), Method::Coarse);
+    for q in queries.iter_mut().step_by(7) {
+        q.to = below();
+    }
+    queries[5].samples = Some(0);
+    let coarse = |queries: &[PencilQuery]| {
+        pencil::approximate_all(&index, &pyramids, None, queries, DEFAULT_ENDPOINT_TOLERANCE)
+    };
+    let batched = coarse(&queries);
+    let alone: Vec<_> = (queries.iter())
+        .map(|q| coarse(std::slice::from_ref(q)).remove(0))
+        .collect();
+    assert!(matches!(batched[5], Err(PencilError::Budget(_))));
+    let directions: std::collections::BTreeSet<usize> = (queries.iter())
+        .flat_map(|q| q.validate(index.origin))
+        .map(|p| index.directions.nearest(p.to.centre() - p.from.centre()))
+        .collect();
+    assert!(directions.len() > 10, "{} directions", directions.len());
+    assert_eq!(batched, alone);
+}
+
 /// Counts how often its pyramids are asked for.
 struct CountingPyramids {
     pyramids: Pyramids,

@@ -727,12 +727,50 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
             pencil.estimate_until(approximate(index, pencil, tolerance), checkpoint)
         }
     };
-    (pencils.into_par_iter().zip(answers))
-        .map(|(pencil, batched)| match batched {
-            Some(answer) => Ok(answer),
-            None => estimate_one(pencil, checkpoint, alone),
-        })
-        .collect()
+    // Pencils answered alone go in order of their axis's nearest direction,
+    // so that consecutive ones read the same frames' columns and pyramids
+    // (coarse pencils from random points of the breakfast room to its
+    // light ran 1.4–1.6× slower in their callers' order); answers come
+    // back in the callers' order.
+    let places = by_axis_direction(&index.directions, &pencils, &answers);
+    let mut pencils: Vec<_> = pencils.into_iter().map(Some).collect();
+    let ordered: Vec<_> = (places.iter()).flat_map(|&n| pencils[n].take()).collect();
+    let answered_alone: Vec<_> = (ordered.into_par_iter())
+        .map(|pencil| estimate_one(pencil, checkpoint, alone))
+        .collect::<Result<_, _>>()?;
+    for (n, answer) in places.into_iter().zip(answered_alone) {
+        answers[n] = Some(answer);
+    }
+    Ok((answers.into_iter())
+        .map(|a| a.expect("every pencil is answered"))
+        .collect())
+}
+
+/// The places of the pencils not yet answered, ordered by the member
+/// nearest to the axis between their ends' centres (refused pencils
+/// first); ties keep the callers' order.
+fn by_axis_direction(
+    directions: &DirectionSet,
+    pencils: &[Result<Pencil, PencilError>],
+    answers: &[Option<Result<PencilAnswer, PencilError>>],
+) -> Vec<usize> {
+    let nearest = |n: usize| match &pencils[n] {
+        Ok(p) => {
+            let axis = p.to.centre() - p.from.centre();
+            match axis.length_squared() > 0.0 && axis.is_finite() {
+                true => directions.nearest(axis) + 1,
+                false => 0,
+            }
+        }
+        Err(_) => 0,
+    };
+    let mut places: Vec<(usize, usize)> = (0..pencils.len())
+        .into_par_iter()
+        .filter(|&n| answers[n].is_none())
+        .map(|n| (nearest(n), n))
+        .collect();
+    places.sort_unstable();
+    places.into_iter().map(|(_, n)| n).collect()
 }
 
 /// Each snapped pencil's [lines, one per direction cell](snap::CellLines);
