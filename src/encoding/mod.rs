@@ -82,6 +82,13 @@ pub trait Columns: Send + Sync {
         let _ = (i, j, stage);
     }
 
+    /// Call `f` with each of the arrays that look-ups read, as bytes, so
+    /// that the batch engine can stream a whole frame into the cache
+    /// before its look-ups; by default none (the frame is not streamed).
+    fn arrays<'s>(&'s self, f: &mut dyn FnMut(&'s [u8])) {
+        let _ = f;
+    }
+
     /// Bytes of the encoding's arrays.
     fn size_bytes(&self) -> usize;
 
@@ -338,6 +345,10 @@ impl Columns for FrameColumns {
 
     fn size_bytes(&self) -> usize {
         with_columns!(self, c => c.size_bytes())
+    }
+
+    fn arrays<'s>(&'s self, f: &mut dyn FnMut(&'s [u8])) {
+        with_columns!(self, c => c.arrays(f))
     }
 
     #[inline]

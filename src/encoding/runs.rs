@@ -320,6 +320,12 @@ impl Columns for RunTiles {
         super::cells_of_runs(runs.map(|r| r.map(u32::from)), cell)
     }
 
+    fn arrays<'s>(&'s self, f: &mut dyn FnMut(&'s [u8])) {
+        f(bytemuck::cast_slice(&self.tiles));
+        f(bytemuck::cast_slice(&self.offsets));
+        f(bytemuck::cast_slice(&self.runs));
+    }
+
     /// Index: the pixel's run offset (its tile entry is small and cached);
     /// data: the pixel's first run.
     #[inline]

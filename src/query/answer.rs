@@ -260,6 +260,13 @@ impl<C: Columns> engine::LookUp for Discrete<'_, C> {
         self.index.columns[k].prefetch(i, j, stage);
     }
 
+    /// A walk's columns; a midpoint look-up reads only the column prefetched for it.
+    fn streamed<'s>(&'s self, k: usize, f: &mut dyn FnMut(&'s [u8])) {
+        if self.options.variant == Variant::Traced {
+            self.index.columns[k].arrays(f);
+        }
+    }
+
     #[inline]
     fn look_up(&self, mapped: &Mapped) -> u64 {
         u64::from(self.index.occluded_mapped(mapped, &self.options))
@@ -297,6 +304,10 @@ impl<C: Columns> engine::LookUp for Hybrid<'_, C> {
     #[inline]
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage) {
         Hybrid::prefetch(self, k, i, j, stage);
+    }
+
+    fn streamed<'s>(&'s self, k: usize, f: &mut dyn FnMut(&'s [u8])) {
+        Hybrid::streamed(self, k, f);
     }
 
     #[inline]

@@ -332,7 +332,7 @@ struct Layers<'a, C> {
     guess: &'a C,
 }
 
-impl<C: Columns> Layers<'_, C> {
+impl<'a, C: Columns> Layers<'a, C> {
     /// The flags of `q0 + delta·t`, t ∈ [0, 1], with end zones of `end` in t.
     /// The walk stops once the answer is settled: at an opaque stretch, or
     /// in [`Mode::Approximate`] at a guess voxel between clear pixels. In
@@ -485,8 +485,20 @@ impl<C: Columns> Layers<'_, C> {
     }
 
     /// The conservative layer.
-    fn layer(&self) -> &C {
+    fn layer(&self) -> &'a C {
         self.conservative.unwrap_or(self.guess)
+    }
+
+    /// Call `f` with the arrays of the layers a walk reads, for streaming:
+    /// the conservative columns, then each opaque-stretch layer's.
+    fn arrays<'s>(&self, f: &mut dyn FnMut(&'s [u8]))
+    where
+        'a: 's,
+    {
+        self.layer().arrays(f);
+        self.opaque
+            .iter()
+            .for_each(|layer| layer.frames[self.k].arrays(f));
     }
 
     /// Is a guess voxel of pixel (i, j) within depths `z0..=z1`?
@@ -793,6 +805,11 @@ impl<'a, C: Columns> Hybrid<'a, C> {
             Some(layer) => layer[k].prefetch(i, j, stage),
             None => self.index.columns[k].prefetch(i, j, stage),
         }
+    }
+
+    /// [`Layers::arrays`] of frame `k`, for the engine to stream.
+    pub(crate) fn streamed<'s>(&'s self, k: usize, f: &mut dyn FnMut(&'s [u8])) {
+        self.index.layers(self.proofs, k).arrays(f);
     }
 
     /// The answer from a segment's flags: proven, or settled in the mode.

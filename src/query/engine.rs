@@ -18,10 +18,13 @@
 //!    ([`LookUp::prefetch`]): first the index entry of the column the
 //!    look-up reads first ([`LookUp::pixel_read`]: a walk's first pixel,
 //!    the midpoint's otherwise), then that column's data, so that several
-//!    misses are in flight per core rather than one. Entries are read in
-//!    sequence (a random read of each would miss the TLB). (Ordering a direction's
-//!    segments by image position as well was measured slower: once a frame
-//!    stays cached, the sort costs more than it saves.)
+//!    misses are in flight per core rather than one; and while one
+//!    direction is looked up, the next one's arrays are streamed into the
+//!    cache ([`Stream`]), which the walks read past their first column.
+//!    Entries are read in sequence (a random read of each would miss the
+//!    TLB). (Ordering a direction's segments by image position as well was
+//!    measured slower: once a frame stays cached, the sort costs more than
+//!    it saves.)
 //!
 //! Answers land in the caller's order. They are the per-segment path's bit
 //! for bit: the very same functions run on the very same values, only in
@@ -33,7 +36,7 @@ use rayon::prelude::*;
 
 use super::{BLOCK, Checkpoint, LocalSegment, Mapped};
 use crate::direction::LANES;
-use crate::encoding::PrefetchStage;
+use crate::encoding::{PrefetchStage, prefetch};
 
 /// Batches shorter than this take the per-segment path: grouping would share
 /// almost nothing among so few segments.
@@ -47,6 +50,11 @@ pub(crate) const LARGEST: usize = u32::MAX as usize;
 /// (64 bytes each, 4 MiB) stay in the cache and the TLB between mapping
 /// and grouping.
 const CHUNK: usize = 1 << 16;
+
+/// A frame is streamed into the cache while the frame before it is looked
+/// up when its arrays hold at most this many cache lines per look-up it
+/// will answer; sparser, its look-ups' own prefetches fetch less.
+const STREAMED_LINES: usize = 16;
 
 /// Look-ups between a segment's first prefetch (its column's index entry)
 /// and its second (the column's data); the first runs twice this far ahead.
@@ -92,6 +100,11 @@ pub(crate) trait LookUp: Sync {
     fn pixel_read(&self, mapped: &Mapped) -> u32;
     /// Hint that pixel (i, j) of direction `k` will be looked up soon.
     fn prefetch(&self, k: usize, i: u32, j: u32, stage: PrefetchStage);
+    /// Call `f` with each array of direction `k` worth streaming into the
+    /// cache before its look-ups
+    /// ([`Columns::arrays`](crate::encoding::Columns::arrays)): those a
+    /// walk reads past the column prefetched for it.
+    fn streamed<'s>(&'s self, k: usize, f: &mut dyn FnMut(&'s [u8]));
     /// The answer of a mapped segment, as a word.
     fn look_up(&self, mapped: &Mapped) -> u64;
 }
@@ -185,12 +198,31 @@ impl Chunk {
 /// Answer every segment of direction `k`, from every chunk in turn, with
 /// each look-up's column prefetched while the ones before it run.
 fn look_up_direction<L: LookUp>(look: &L, chunks: &[Chunk], k: usize, answers: &[AtomicU64]) {
+    let mut next = Stream::of_next(look, chunks, k);
+    // A loop of its own without a stream: the empty step's test cost the
+    // midpoint variant 7%.
+    match next.lines {
+        0 => look_up_entries(look, chunks, k, answers, || {}),
+        _ => look_up_entries(look, chunks, k, answers, || next.step()),
+    }
+}
+
+/// The loop of [`look_up_direction`], calling `step` before each look-up.
+#[inline(always)]
+fn look_up_entries<L: LookUp>(
+    look: &L,
+    chunks: &[Chunk],
+    k: usize,
+    answers: &[AtomicU64],
+    mut step: impl FnMut(),
+) {
     let entries = || chunks.iter().flat_map(|chunk| chunk.of(k));
     let prefetch = |entry: &Entry, stage| {
         look.prefetch(k, entry.pixel & 0xffff, entry.pixel >> 16, stage);
     };
     let (mut near, mut far) = (entries().skip(AHEAD), entries().skip(2 * AHEAD));
     for entry in entries() {
+        step();
         if let Some(ahead) = far.next() {
             prefetch(ahead, PrefetchStage::Index);
         }
@@ -201,5 +233,104 @@ fn look_up_direction<L: LookUp>(look: &L, chunks: &[Chunk], k: usize, answers: &
         if answer != 0 {
             answers[entry.slot as usize].store(answer, Ordering::Relaxed);
         }
+    }
+}
+
+/// The next direction's arrays, streamed into the cache a few lines per
+/// look-up of this one, so that its walks, which read columns past the one
+/// prefetched for them, find them cached. (Directions are looked up in
+/// index order, each thread's in contiguous runs.) Sponza, 10⁶ uniform
+/// segments, traced: 0.89–0.93× the time.
+struct Stream<'a> {
+    arrays: Vec<&'a [u8]>,
+    /// Cache lines prefetched per look-up.
+    lines: usize,
+    array: usize,
+    offset: usize,
+}
+
+impl<'a> Stream<'a> {
+    /// Bytes per cache line.
+    const LINE: usize = 64;
+
+    /// The stream of direction k + 1's arrays over direction k's look-ups,
+    /// or an empty one where k + 1 has too few look-ups to pay for it.
+    fn of_next<L: LookUp>(look: &'a L, chunks: &[Chunk], k: usize) -> Self {
+        let mut stream = Self {
+            arrays: Vec::new(),
+            lines: 0,
+            array: 0,
+            offset: 0,
+        };
+        let count = |k: usize| chunks.iter().map(|c| c.of(k).len()).sum::<usize>();
+        let (here, next) = (count(k), k + 1);
+        if here == 0 || next >= look.directions() {
+            return stream;
+        }
+        look.streamed(next, &mut |bytes| stream.arrays.push(bytes));
+        let lines: usize = stream
+            .arrays
+            .iter()
+            .map(|a| a.len().div_ceil(Self::LINE))
+            .sum();
+        if lines <= STREAMED_LINES * count(next) {
+            stream.lines = lines.div_ceil(here);
+        }
+        stream
+    }
+
+    /// Prefetch the next few lines.
+    #[inline]
+    fn step(&mut self) {
+        for _ in 0..self.lines {
+            match self.next_line() {
+                Some(byte) => prefetch(byte),
+                None => break,
+            }
+        }
+    }
+
+    /// The first byte of the next line not yet streamed.
+    fn next_line(&mut self) -> Option<&'a u8> {
+        while let Some(array) = self.arrays.get(self.array) {
+            if let Some(byte) = array.get(self.offset) {
+                self.offset += Self::LINE;
+                return Some(byte);
+            }
+            (self.array, self.offset) = (self.array + 1, 0);
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every line of every array, each once, in order, then nothing; a
+    /// step passes over `lines` of them.
+    #[test]
+    fn a_stream_visits_each_line_once() {
+        let (a, b, c) = (vec![1u8; 100], Vec::new(), vec![2u8; 192]);
+        let stream = || Stream {
+            arrays: vec![&a, &b, &c],
+            lines: 2,
+            array: 0,
+            offset: 0,
+        };
+        let mut whole = stream();
+        let lines: Vec<*const u8> = std::iter::from_fn(|| whole.next_line())
+            .map(std::ptr::from_ref)
+            .collect();
+        let want = [&a[0], &a[64], &c[0], &c[64], &c[128]].map(std::ptr::from_ref);
+        assert_eq!(lines, want);
+        let mut stepped = stream();
+        stepped.step();
+        assert_eq!(stepped.next_line().map(std::ptr::from_ref), Some(want[2]));
+        stepped.step();
+        assert!(
+            stepped.next_line().is_none(),
+            "the last step stops at the end"
+        );
     }
 }

@@ -360,6 +360,10 @@ impl<C: Columns, L: LookUp> LookUp for RunnerUp<'_, C, L> {
         self.look.prefetch(k, i, j, stage);
     }
 
+    fn streamed<'s>(&'s self, k: usize, f: &mut dyn FnMut(&'s [u8])) {
+        self.look.streamed(k, f);
+    }
+
     #[inline]
     fn look_up(&self, mapped: &Mapped) -> u64 {
         self.look.look_up(mapped)
