@@ -650,9 +650,49 @@ fn snapped_pencils_in_approximate_mode_answer_by_lines_with_exact_ends() {
     );
 }
 
+/// Coarse pencils in approximate mode answer their leaves' segments in it
+/// (proven, ends exact) and count their classes; the coarse rays decide
+/// the same sub-pencils as from the columns alone. Their leaves' ends
+/// exact, they are nearer the exact reference than coarse pencils from the
+/// columns.
+#[test]
+fn coarse_pencils_in_approximate_mode_answer_their_leaves_in_it() {
+    let (scene, index, reference, pyramids) = five_trees_setting();
+    let answer = |mode| {
+        let mut queries = lit_pencils(scene, 150, mode);
+        queries
+            .iter_mut()
+            .for_each(|q| q.method = Some(Method::Coarse));
+        let answers = pencil::approximate_all(index, pyramids, Some(reference), &queries, 3.0);
+        answers.into_iter().map(Result::unwrap).collect::<Vec<_>>()
+    };
+    let (approximate, columns) = (answer(Some(Mode::Approximate)), answer(None));
+    for (a, c) in approximate.iter().zip(&columns) {
+        let classes = a.classes.expect("class counts in a mode");
+        assert_eq!(classes.total(), u64::from(a.segments), "{a:?}");
+        assert_eq!((a.coarse, a.segments), (c.coarse, c.segments), "{a:?}");
+        assert_eq!(c.classes, None);
+    }
+    let leaves: u64 = approximate.iter().map(|a| u64::from(a.segments)).sum();
+    let guessed: u64 = approximate.iter().map(|a| a.classes.unwrap().unsure).sum();
+    assert!(
+        leaves > 1000 && guessed < leaves,
+        "{guessed} of {leaves} guessed"
+    );
+    let exact = exact_lit_pencils(scene, index, reference, 150);
+    let error = |answers: &[PencilAnswer]| mean_error(answers, &exact);
+    let (approximate_error, columns_error) = (error(&approximate), error(&columns));
+    // 0.0234 against 0.0274: the coarse rays' verdicts, from the guess
+    // columns, keep most of the error.
+    assert!(
+        approximate_error < columns_error,
+        "mean |error| of coarse pencils: approximate {approximate_error}, columns alone {columns_error}"
+    );
+}
+
 /// One batch of pencils of every kind the samplers share out (snapped or
-/// sampled, from the columns in either variant or in a mode) answers each
-/// as it is answered alone.
+/// sampled, from the columns in either variant or in a mode, or by coarse
+/// rays) answers each as it is answered alone.
 #[test]
 fn a_mixed_batch_of_pencils_answers_each_as_alone() {
     let (scene, index, reference, pyramids) = five_trees_setting();
@@ -663,8 +703,10 @@ fn a_mixed_batch_of_pencils_answers_each_as_alone() {
         (Method::Snapped, None, None),
         (Method::Snapped, None, Some(Variant::Midpoint)),
         (Method::Snapped, Some(Mode::Approximate), None),
+        (Method::Coarse, None, None),
+        (Method::Coarse, Some(Mode::Approximate), None),
     ];
-    let base = lit_pencils(scene, 12, None);
+    let base = lit_pencils(scene, 16, None);
     let mixed: Vec<PencilQuery> = (base.iter().enumerate())
         .map(|(n, q)| {
             let (method, mode, variant) = kinds[n % kinds.len()];
@@ -693,9 +735,10 @@ fn a_mixed_batch_of_pencils_answers_each_as_alone() {
     }
 }
 
-/// A mode answers samples of traced nearest-direction segments: combined
-/// with anything else, without the reference or without proofs, a pencil
-/// is refused with a reason (the others in its batch are answered).
+/// A mode answers samples of traced nearest-direction segments (and
+/// approximate mode coarse rays' leaves): combined with anything else,
+/// without the reference or without proofs, a pencil is refused with a
+/// reason (the others in its batch are answered).
 #[test]
 fn pencils_in_a_mode_refuse_what_a_mode_cannot_answer() {
     let (scene, index, reference, pyramids) = pencil_setting("pinetree", 3, 64.0);
@@ -708,16 +751,23 @@ fn pencils_in_a_mode_refuse_what_a_mode_cannot_answer() {
         },
         PencilQuery {
             method: Some(Method::Coarse),
+            mode: Some(Mode::Certified),
             ..base.clone()
         },
         PencilQuery {
             variant: Some(Variant::Midpoint),
             ..base.clone()
         },
+        PencilQuery {
+            method: Some(Method::Coarse),
+            ..base.clone()
+        },
     ];
     let answers = pencil::approximate_all(&index, &pyramids, Some(&reference), &queries, 3.0);
-    assert!(answers[0].is_ok(), "{:?}", answers[0]);
-    for (answer, what) in answers[1..]
+    for accepted in [&answers[0], &answers[4]] {
+        assert!(accepted.is_ok(), "{accepted:?}");
+    }
+    for (answer, what) in answers[1..4]
         .iter()
         .zip(["interpolated", "coarse", "midpoint"])
     {

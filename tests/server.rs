@@ -442,44 +442,46 @@ fn modes_answer_as_the_library_with_class_counts() {
         visibilities(&pencils, false),
         visibilities(&without_mode, true)
     );
-    // Snapped lines: answered in approximate mode as the library answers
-    // them, with their classes; refused, pencil by pencil, in certified mode.
-    let snapped = |mode| -> Vec<PencilQuery> {
-        (pencils.iter())
-            .map(|q| PencilQuery {
-                method: Some(Method::Snapped),
-                mode: Some(mode),
-                ..q.clone()
-            })
-            .collect()
-    };
-    let asked = snapped(Mode::Approximate);
-    let tolerance = DEFAULT_ENDPOINT_TOLERANCE;
-    let library = pencil::approximate_all(
-        archive.index(),
-        &archive,
-        Some(&reference),
-        &asked,
-        tolerance,
-    );
-    let by_lines = answered_by_lines(library.iter().flatten());
-    assert!(by_lines > 0, "some pencil is answered by its lines");
-    let answers = client.pencils(name, &asked, false).unwrap();
-    for (answer, want) in answers.into_iter().zip(library) {
-        let (answer, want) = (answer.unwrap(), want.unwrap());
-        assert_same_answer(&answer, &want);
-        assert_eq!((answer.classes, answer.coarse), (want.classes, want.coarse));
-        let classes = answer.classes.expect("classes in a mode");
-        assert_eq!(classes.total(), u64::from(answer.segments));
+    // Snapped lines and coarse rays: answered in approximate mode as the
+    // library answers them, with their classes; refused, pencil by pencil,
+    // in certified mode.
+    for (method, name_of) in [(Method::Snapped, "snapped"), (Method::Coarse, "coarse")] {
+        let by = |mode| -> Vec<PencilQuery> {
+            (pencils.iter())
+                .map(|q| PencilQuery {
+                    method: Some(method),
+                    mode: Some(mode),
+                    ..q.clone()
+                })
+                .collect()
+        };
+        let asked = by(Mode::Approximate);
+        let tolerance = DEFAULT_ENDPOINT_TOLERANCE;
+        let library = pencil::approximate_all(
+            archive.index(),
+            &archive,
+            Some(&reference),
+            &asked,
+            tolerance,
+        );
+        if method == Method::Snapped {
+            let by_lines = answered_by_lines(library.iter().flatten());
+            assert!(by_lines > 0, "some pencil is answered by its lines");
+        }
+        let answers = client.pencils(name, &asked, false).unwrap();
+        for (answer, want) in answers.into_iter().zip(library) {
+            let (answer, want) = (answer.unwrap(), want.unwrap());
+            assert_same_answer(&answer, &want);
+            assert_eq!((answer.classes, answer.coarse), (want.classes, want.coarse));
+            let classes = answer.classes.expect("classes in a mode");
+            assert_eq!(classes.total(), u64::from(answer.segments));
+        }
+        let refused = client.pencils(name, &by(Mode::Certified), false).unwrap();
+        assert!(
+            (refused.iter()).all(|a| a.as_ref().is_err_and(|why| why.contains(name_of))),
+            "{method:?}: {refused:?}"
+        );
     }
-    let refused = client
-        .pencils(name, &snapped(Mode::Certified), false)
-        .unwrap();
-    assert!(
-        refused
-            .iter()
-            .all(|a| a.as_ref().is_err_and(|why| why.contains("snapped")))
-    );
     // Exact pencils are the reference's: what says how the archive answers
     // is refused, not silently dropped.
     let with_method = |method| PencilQuery {

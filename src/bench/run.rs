@@ -352,9 +352,8 @@ pub fn build_archive(
 /// reference on the same items (the exact speed in a row is the one
 /// measured beside it, not the scene's).
 /// A configuration with a mode answers the segments with [`Hybrid`], and
-/// its pencils by samples in that mode, and in approximate mode by snapped
-/// lines too (coarse rays answer from the columns alone, measured already
-/// by the build's other configurations).
+/// its pencils by samples in that mode, and in approximate mode by coarse
+/// rays (their leaves' segments in the mode) and snapped lines too.
 pub fn measure_config<C: Columns>(
     exact: &Exact<'_>,
     index: &Index<C>,
@@ -374,9 +373,10 @@ pub fn measure_config<C: Columns>(
     if let Some(mode) = config.query.mode {
         let hybrid = Hybrid::new(index, &exact.reference, mode, DEFAULT_ENDPOINT_TOLERANCE)?;
         let mut rows = measuring.segments(&hybrid);
-        // Certified pencils are the exact reference's on their samples: no lines.
+        // Certified pencils are the exact reference's on their samples: no
+        // lines, no coarse rays.
         let methods: &[Method] = match mode {
-            Mode::Approximate => &[Method::Samples, Method::Snapped],
+            Mode::Approximate => &[Method::Samples, Method::Coarse, Method::Snapped],
             Mode::Certified => &[Method::Samples],
         };
         rows.extend(measuring.pencils(index, pyramids, methods)?);
@@ -623,8 +623,8 @@ mod tests {
         // exact × (4 workloads + 1 sample count), 2 configurations × (4
         // workloads + 1 sample count × 3 methods), and the 2 modes × (4
         // workloads + 1 sample count by samples), approximate's also by
-        // snapped lines.
-        assert_eq!(rows.len(), 5 + 2 * 7 + 2 * 5 + 1);
+        // coarse rays and snapped lines.
+        assert_eq!(rows.len(), 5 + 2 * 7 + 2 * 5 + 2);
         assert!(rows.iter().all(|r| r.config.is_none_or(|(_, b)| b.proofs)));
         for r in rows.iter().filter(|r| r.config.is_none()) {
             if let Some(c) = r.confusion() {
@@ -642,7 +642,7 @@ mod tests {
             }
         }
         let coarse: Vec<&Row> = rows.iter().filter(|r| r.coarse().is_some()).collect();
-        assert_eq!(coarse.len(), 2 * 2 + 1);
+        assert_eq!(coarse.len(), 2 * 2 + 2);
         for r in &coarse {
             let (_, e) = r.pencil_error().unwrap();
             let c = r.coarse().unwrap();

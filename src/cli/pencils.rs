@@ -157,7 +157,8 @@ fn print_coarse_summary(answers: &[Result<PencilAnswer, PencilError>]) {
     );
 }
 
-/// The classes of all samples (and snapped lines) of the pencils answered in a mode.
+/// The classes of all samples (snapped lines, coarse leaves' segments) of
+/// the pencils answered in a mode.
 fn print_class_summary(answers: &[Result<PencilAnswer, PencilError>]) {
     let total = (answers.iter().flatten().filter_map(|a| a.classes)).reduce(|mut sum, c| {
         sum += c;

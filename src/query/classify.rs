@@ -247,15 +247,18 @@ impl ClassCounts {
     /// The counts of `flags`.
     pub fn of(flags: &[Flags]) -> Self {
         let mut counts = Self::default();
-        for f in flags {
-            *match f.class() {
-                Class::Free => &mut counts.free,
-                Class::FreeButEnds => &mut counts.free_but_ends,
-                Class::Occluded => &mut counts.occluded,
-                Class::Unsure => &mut counts.unsure,
-            } += 1;
-        }
+        flags.iter().for_each(|f| counts.add(f.class()));
         counts
+    }
+
+    /// Count one segment of `class`.
+    pub fn add(&mut self, class: Class) {
+        *match class {
+            Class::Free => &mut self.free,
+            Class::FreeButEnds => &mut self.free_but_ends,
+            Class::Occluded => &mut self.occluded,
+            Class::Unsure => &mut self.unsure,
+        } += 1;
     }
 
     /// Segments counted.

@@ -55,9 +55,7 @@ impl Answered {
     /// unsure samples of approximate mode (proven answers, and the
     /// reference's, are the same in every grid).
     fn guessed(&self, at: usize) -> bool {
-        self.flags.as_ref().is_none_or(|(mode, flags)| {
-            *mode == Mode::Approximate && flags[at].class() == Class::Unsure
-        })
+        (self.flags.as_ref()).is_none_or(|&(mode, ref flags)| guessed(mode, flags[at]))
     }
 }
 
@@ -320,12 +318,54 @@ fn round_samples(rounds: &Rounds) -> Vec<(u32, LocalSegment)> {
     samples
 }
 
+/// Is an answer with these flags in `mode` a guess, which another grid
+/// might answer otherwise? Only approximate mode's unsure ones: proven
+/// answers, and the reference's, are the same in every grid.
+fn guessed(mode: Mode, flags: Flags) -> bool {
+    mode == Mode::Approximate && flags.class() == Class::Unsure
+}
+
+/// Segment answers in `hybrid`'s mode one at a time (the leaves of coarse
+/// pencils), each with its class. The alternative is the runner-up grid's
+/// answer in the same mode where the mode guessed, the answer itself
+/// elsewhere, as batches ask it ([`Sampler::compared`]).
+pub(super) fn in_mode<'a, C: Columns>(
+    hybrid: &'a Hybrid<'a, C>,
+) -> impl Fn(&LocalSegment) -> (SegmentAnswer, Class) + 'a {
+    let runner_up = RunnerUp {
+        index: hybrid.index,
+        look: hybrid,
+    };
+    move |segment| {
+        let visible = |flags| f64::from(u8::from(!hybrid.resolve(segment, flags)));
+        let flags = hybrid.flags(segment);
+        let visibility = visible(flags);
+        let alternative = match guessed(hybrid.mode, flags) {
+            true => visible(Flags(runner_up.look_up_one(segment))),
+            false => visibility,
+        };
+        let answer = SegmentAnswer {
+            visibility,
+            alternative,
+        };
+        (answer, flags.class())
+    }
+}
+
 /// A segment's answer in the grid of its runner-up direction, for the
 /// engine: [`approximate`](super::approximate)'s alternative, or a mode's.
 /// Only the mapping differs from the nearest direction's look-up `look`.
 struct RunnerUp<'a, C, L> {
     index: &'a Index<C>,
     look: &'a L,
+}
+
+impl<C: Columns, L: LookUp> RunnerUp<'_, C, L> {
+    /// One segment's look-up, as the engine answers it (0 where it maps
+    /// to nothing).
+    fn look_up_one(&self, segment: &LocalSegment) -> u64 {
+        self.map(segment).map_or(0, |mapped| self.look_up(&mapped))
+    }
 }
 
 impl<C: Columns, L: LookUp> LookUp for RunnerUp<'_, C, L> {

@@ -38,6 +38,13 @@
 //! within the zone, and below a tolerance of √3, where segments see their
 //! surface's own voxels.
 //!
+//! **Modes.** In approximate mode a leaf's segments are answered as
+//! segments are in that mode ([`Hybrid`]: proven, ends exact, the rest
+//! guessed), with their classes, and the runner-up grid is asked only
+//! about the guessed ones; the coarse rays still decide from the guess
+//! columns, so certified mode, which promises the exact reference's answer
+//! on the pencil's samples, refuses coarse pencils.
+//!
 //! **Budgets.** S is the budget's sample count, or a tolerance budget's
 //! maximum: refinement is by the sample budget alone, and a tolerance
 //! budget reports whether the final interval met it.
@@ -60,13 +67,13 @@ use serde::{Deserialize, Serialize};
 use super::form_factor;
 use super::shape::Region;
 use super::{
-    Budget, FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop, approximate, scramble_seed,
-    unanimous_reach,
+    Budget, FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop, approximate, batch,
+    scramble_seed, unanimous_reach,
 };
 use crate::encoding::Columns;
 use crate::frame::Frame;
 use crate::query::coarse::{CoarseRay, Pyramids, Verdict};
-use crate::query::{Checkpoint, Index, LocalSegment};
+use crate::query::{Checkpoint, Class, ClassCounts, Hybrid, Index, LocalSegment};
 
 /// How a pencil is answered.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -238,6 +245,8 @@ struct Tally {
     sub_pencils: u32,
     levels: u32,
     leaves: u32,
+    /// In a mode, the classes of the leaves' segments.
+    classes: Option<ClassCounts>,
     /// Σ weight · kernel at the sub-pencils' centres, and weighted by visibility.
     kernel: f64,
     weighted_kernel: f64,
@@ -266,14 +275,46 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         }
     }
 
-    /// The pencil's answer, passing `checkpoint` every 256 sub-pencils.
+    /// The pencil's answer, passing `checkpoint` every 256 sub-pencils:
+    /// its leaves' segments answered from the columns alone, or in
+    /// `mode`'s (which must answer from this index).
     pub fn estimate_until<K: Checkpoint>(
         &self,
         pencil: &Pencil,
+        mode: Option<&Hybrid<'_, C>>,
+        checkpoint: &K,
+    ) -> Result<PencilAnswer, K::Stopped> {
+        match mode {
+            Some(hybrid) => {
+                assert!(
+                    std::ptr::eq(hybrid.index, self.index),
+                    "another index's mode"
+                );
+                let sampled = batch::in_mode(hybrid);
+                let sampled = |s: &LocalSegment| {
+                    let (answer, class) = sampled(s);
+                    (answer, Some(class))
+                };
+                self.estimate_by(pencil, &sampled, true, checkpoint)
+            }
+            None => {
+                let sampled = approximate(self.index, pencil, self.tolerance);
+                let sampled = |s: &LocalSegment| (sampled(s), None);
+                self.estimate_by(pencil, &sampled, false, checkpoint)
+            }
+        }
+    }
+
+    /// [`estimate_until`](Self::estimate_until) with each leaf segment
+    /// answered by `sampled`, with its class when `in_mode`.
+    fn estimate_by<K: Checkpoint>(
+        &self,
+        pencil: &Pencil,
+        sampled: &impl Fn(&LocalSegment) -> (SegmentAnswer, Option<Class>),
+        in_mode: bool,
         checkpoint: &K,
     ) -> Result<PencilAnswer, K::Stopped> {
         let budget = f64::from(pencil.budget.max_segments());
-        let sampled = approximate(self.index, pencil, self.tolerance);
         let normals = (pencil.from.normal(), pencil.to.normal());
         let surfaces = [surface(&pencil.from), surface(&pencil.to)];
         let outlines = [outline(&pencil.from), outline(&pencil.to)];
@@ -292,7 +333,10 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                 })
             })
             .collect();
-        let mut tally = Tally::default();
+        let mut tally = Tally {
+            classes: in_mode.then(ClassCounts::default),
+            ..Tally::default()
+        };
         // The whole pencil first: when it is decided, so is every piece.
         let whole = match stack.len() {
             1 => None,
@@ -304,7 +348,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             }
         };
         while let Some(node) = stack.pop() {
-            if tally.sub_pencils % CHECK_EVERY == 0 {
+            if tally.sub_pencils.is_multiple_of(CHECK_EVERY) {
                 checkpoint.check()?;
             }
             let points = node.from.size() == 0.0 && node.to.size() == 0.0;
@@ -335,7 +379,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                         &node,
                         draws.max(1.0) as u32,
                         pencil.seed,
-                        &sampled,
+                        sampled,
                         &mut tally,
                     );
                     tally.leaves += 1;
@@ -364,7 +408,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         node: &Node,
         draws: u32,
         seed: u32,
-        sampled: &impl Fn(&LocalSegment) -> SegmentAnswer,
+        sampled: &impl Fn(&LocalSegment) -> (SegmentAnswer, Option<Class>),
         tally: &mut Tally,
     ) -> f64 {
         let scramble = scramble_seed(seed, tally.leaves);
@@ -375,7 +419,10 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                 p0: node.from.sample([a, b]),
                 p1: node.to.sample([c, d]),
             };
-            let reply = sampled(&seg);
+            let (reply, class) = sampled(&seg);
+            if let (Some(class), Some(counts)) = (class, &mut tally.classes) {
+                counts.add(class);
+            }
             sum += reply.visibility;
             changed += (reply.visibility - reply.alternative).abs();
         }
@@ -719,7 +766,7 @@ fn answer(pencil: &Pencil, tally: &Tally) -> PencilAnswer {
             sub_pencils: tally.sub_pencils,
             levels: tally.levels,
         }),
-        classes: None,
+        classes: tally.classes,
     }
 }
 

@@ -46,7 +46,9 @@
 //! in that mode ([`Hybrid`]: proven, ends exact, the rest settled in the
 //! mode), in batches too: certified pencils are the exact reference's on
 //! the same samples. The runner-up grid answers in the same mode, asked
-//! only about the samples the mode guessed.
+//! only about the samples the mode guessed. Coarse pencils in approximate
+//! mode answer their leaves' segments so (the coarse rays still decide
+//! from the guess columns); certified mode refuses them.
 //!
 //! **Snapped lines** ([`Method::Snapped`], `snap.rs`): a pencil is first
 //! answered by one line per direction cell through which one end sees the
@@ -166,7 +168,8 @@ pub struct PencilQuery {
     /// Answer each sample in a mode (sure or unsure, exact ends; needs an
     /// archive with proof layers and the scene) instead of from the
     /// columns alone, its ends trimmed. Samples of nearest-direction traced
-    /// segments only, and snapped lines in approximate mode.
+    /// segments only, and in approximate mode snapped lines and the
+    /// segments of coarse rays' leaves.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mode: Option<Mode>,
 }
@@ -312,9 +315,10 @@ impl PencilQuery {
     }
 
     /// A mode answers segments in their nearest direction, traced: samples,
-    /// or in approximate mode snapped lines too. It refuses to be combined
-    /// with anything else, and certified pencils with snapped lines, whose
-    /// answer would then not be the exact reference's on their samples.
+    /// or in approximate mode snapped lines and coarse rays' leaves too. It
+    /// refuses to be combined with anything else, and certified pencils
+    /// with snapped lines or coarse rays, whose answer would then not be
+    /// the exact reference's on their samples.
     fn check_mode(&self) -> Result<(), PencilError> {
         let Some(mode) = self.mode else {
             return Ok(());
@@ -324,7 +328,12 @@ impl PencilQuery {
                 self.directions != DirectionMode::Nearest,
                 "interpolated directions",
             ),
-            (self.method == Some(Method::Coarse), "coarse rays"),
+            (
+                mode == Mode::Certified && self.method == Some(Method::Coarse),
+                "coarse rays (a coarse ray decides from the guess columns for all the \
+                 segments it stands for, so the answer would not be the exact reference's \
+                 on the pencil's samples)",
+            ),
             (
                 mode == Mode::Certified && self.method == Some(Method::Snapped),
                 "snapped lines (each line stands for a whole direction cell, so the answer \
@@ -721,8 +730,18 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     let coarse = OnceLock::new();
     let coarse =
         || coarse.get_or_init(|| CoarseAnswerer::new(index, pyramids.pyramids(), tolerance));
+    // Coarse pencils in a mode (approximate: certified ones are refused
+    // by `validate`) were refused above where no mode can answer.
+    let coarse_mode = OnceLock::new();
+    let coarse_mode = || {
+        let hybrid = || Hybrid::new(index, reference?, Mode::Approximate, tolerance).ok();
+        (coarse_mode.get_or_init(hybrid).as_ref()).expect("pencils in a mode are answerable")
+    };
     let alone = |pencil: &Pencil| match pencil.method {
-        Method::Coarse => coarse().estimate_until(pencil, checkpoint),
+        Method::Coarse => {
+            let mode = pencil.mode.map(|_| coarse_mode());
+            coarse().estimate_until(pencil, mode, checkpoint)
+        }
         Method::Samples | Method::Snapped => {
             pencil.estimate_until(approximate(index, pencil, tolerance), checkpoint)
         }
