@@ -568,6 +568,15 @@ fn five_trees_setting() -> &'static (Scene, Index<RunTiles>, Reference, Pyramids
     SETTING.get_or_init(|| pencil_setting("5trees", 6, 128.0))
 }
 
+/// 150 of 5trees' lit pencils answered by `method`, in `mode` or from the columns.
+fn five_trees_lit_answers(method: Method, mode: Option<Mode>) -> Vec<PencilAnswer> {
+    let (scene, index, reference, pyramids) = five_trees_setting();
+    let mut queries = lit_pencils(scene, 150, mode);
+    queries.iter_mut().for_each(|q| q.method = Some(method));
+    let answers = pencil::approximate_all(index, pyramids, Some(reference), &queries, 3.0);
+    answers.into_iter().map(Result::unwrap).collect()
+}
+
 /// Certified pencils are the exact reference's on the same samples, to the
 /// last bit (every sample's answer is), with no discretization term; in
 /// approximate mode they are nearer to it than the columns alone (whose
@@ -610,15 +619,8 @@ fn pencils_in_a_mode_are_answered_as_their_samples_are() {
 /// snapped lines from the columns alone.
 #[test]
 fn snapped_pencils_in_approximate_mode_answer_by_lines_with_exact_ends() {
-    let (scene, index, reference, pyramids) = five_trees_setting();
-    let answer = |mode| {
-        let mut queries = lit_pencils(scene, 150, mode);
-        queries
-            .iter_mut()
-            .for_each(|q| q.method = Some(Method::Snapped));
-        let answers = pencil::approximate_all(index, pyramids, Some(reference), &queries, 3.0);
-        answers.into_iter().map(Result::unwrap).collect::<Vec<_>>()
-    };
+    let (scene, index, reference, _) = five_trees_setting();
+    let answer = |mode| five_trees_lit_answers(Method::Snapped, mode);
     let exact = exact_lit_pencils(scene, index, reference, 150);
     let approximate = answer(Some(Mode::Approximate));
     let by_lines = answered_by_lines(&approximate);
@@ -657,15 +659,8 @@ fn snapped_pencils_in_approximate_mode_answer_by_lines_with_exact_ends() {
 /// columns.
 #[test]
 fn coarse_pencils_in_approximate_mode_answer_their_leaves_in_it() {
-    let (scene, index, reference, pyramids) = five_trees_setting();
-    let answer = |mode| {
-        let mut queries = lit_pencils(scene, 150, mode);
-        queries
-            .iter_mut()
-            .for_each(|q| q.method = Some(Method::Coarse));
-        let answers = pencil::approximate_all(index, pyramids, Some(reference), &queries, 3.0);
-        answers.into_iter().map(Result::unwrap).collect::<Vec<_>>()
-    };
+    let (scene, index, reference, _) = five_trees_setting();
+    let answer = |mode| five_trees_lit_answers(Method::Coarse, mode);
     let (approximate, columns) = (answer(Some(Mode::Approximate)), answer(None));
     for (a, c) in approximate.iter().zip(&columns) {
         let classes = a.classes.expect("class counts in a mode");
