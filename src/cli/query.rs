@@ -74,8 +74,8 @@ pub struct QueryArgs {
     /// ones by the best guess (approximate) or the exact reference
     /// (certified, every answer equal to it). With pencils, every sample
     /// (and, in approximate mode, every snapped line and every segment of a
-    /// coarse pencil's leaves) of every pencil is answered so. Needs --exact SCENE; without it, answers come from the
-    /// columns alone, ends trimmed.
+    /// coarse pencil's leaves) of every pencil is answered so. Needs --exact
+    /// SCENE; without it, answers come from the columns alone, ends trimmed.
     #[arg(long, value_enum, requires = "exact", conflicts_with_all = ["interpolate"])]
     pub(super) mode: Option<Mode>,
     /// Query threads (default: all cores).
