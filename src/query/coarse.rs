@@ -124,15 +124,31 @@ impl Level {
     }
 
     fn block(&self, bi: u32, bj: u32) -> Block {
-        let k = (bj * self.blocks_u + bi) as usize;
-        let filled = match self.windows[k] {
+        Block {
+            occupied: self.occupied(bi, bj),
+            filled: self.filled(bi, bj),
+        }
+    }
+
+    /// Block (bi, bj)'s [`Block::occupied`], read alone: most verdicts
+    /// need nothing else.
+    fn occupied(&self, bi: u32, bj: u32) -> u64 {
+        self.occupied[(bj * self.blocks_u + bi) as usize]
+    }
+
+    /// Block (bi, bj)'s [`Block::filled`].
+    fn filled(&self, bi: u32, bj: u32) -> [u64; WINDOW_CELLS.len()] {
+        match self.windows[(bj * self.blocks_u + bi) as usize] {
             NO_WINDOWS => [0; WINDOW_CELLS.len()],
             w => self.filled[w as usize],
-        };
-        Block {
-            occupied: self.occupied[k],
-            filled,
         }
+    }
+
+    /// Whether no block holding pixels `i` × `j` has any of `cells` occupied.
+    fn empty_over(&self, i: [u32; 2], j: [u32; 2], cells: u64) -> bool {
+        let sh = self.shift;
+        (j[0] >> sh..=j[1] >> sh)
+            .all(|bj| (i[0] >> sh..=i[1] >> sh).all(|bi| self.occupied(bi, bj) & cells == 0))
     }
 
     fn size_bytes(&self) -> usize {
@@ -270,12 +286,11 @@ impl Pyramid {
         window_slices: u32,
         counted: impl Fn(u32, u32) -> [i64; 2],
     ) -> Verdict {
-        // Free without leaving anything out is free; blocked may be the
-        // surface's own voxels (at small tolerances it was, with certainty).
-        match self.verdict(columns, ray, window_slices) {
-            Verdict::Free => Verdict::Free,
-            _ => self.judge(columns, ray, window_slices, NEAR_FINE, Some(counted)),
-        }
+        // No plain verdict first: a box free over all its slices is free
+        // over the counted ones, and [`judge`](Self::judge) finds that in
+        // the blocks first; a plain blocked may be the surface's own voxels
+        // (at small tolerances it was, with certainty).
+        self.judge(columns, ray, window_slices, NEAR_FINE, Some(counted))
     }
 
     /// The verdict, reading the columns of boxes up to `fine` pixels wide;
@@ -307,8 +322,16 @@ impl Pyramid {
         // A box reaching out of the frame has free columns there.
         let may_block = i_in && j_in && windows.iter().any(|&w| w != 0);
         let (mut free, mut blocked) = (true, may_block);
-        let blocks = |block: &Block| (0..windows.len()).any(|w| block.filled[w] & windows[w] != 0);
+        let blocks = |filled: &[u64; WINDOW_CELLS.len()]| {
+            (0..windows.len()).any(|w| filled[w] & windows[w] != 0)
+        };
         let extent = (i[1] - i[0]).max(j[1] - j[0]) + 1;
+        // The finest blocks hold the box's columns: where they are empty
+        // over its cells, so is every column, and one read of each block
+        // spares a read of each column (most boxes are free).
+        if extent <= fine && self.levels[0].empty_over(i, j, cells) {
+            return Verdict::Free;
+        }
         if extent <= fine {
             let cell = self.cell;
             let mut pixels = (j[0]..=j[1]).flat_map(|pj| (i[0]..=i[1]).map(move |pi| (pi, pj)));
@@ -318,7 +341,7 @@ impl Pyramid {
                     // Only cells wholly counted may block.
                     let occupied =
                         columns.occupied_cells(pi, pj, cell) & cells_within(lo, hi, cell);
-                    blocked = blocks(&Block::column(occupied));
+                    blocked = blocks(&Block::column(occupied).filled);
                 }
                 let (lo, hi) = (lo.max(i64::from(s[0])), hi.min(i64::from(s[1])));
                 free &= lo > hi || !columns.occluded(pi, pj, lo as u32, hi as u32);
@@ -330,9 +353,9 @@ impl Pyramid {
             let mut covering = (j[0] >> sh..=j[1] >> sh)
                 .flat_map(|bj| (i[0] >> sh..=i[1] >> sh).map(move |bi| (bi, bj)));
             covering.all(|(bi, bj)| {
-                let block = level.block(bi, bj);
-                free &= block.occupied & cells == 0;
-                blocked &= counted.is_none() && blocks(&block);
+                free &= level.occupied(bi, bj) & cells == 0;
+                // The window masks are read only while they may still block.
+                blocked = blocked && counted.is_none() && blocks(&level.filled(bi, bj));
                 free || blocked
             });
         }
@@ -596,6 +619,57 @@ mod tests {
             seen[verdict as usize] += 1;
         }
         assert!(seen.iter().all(|&n| n > 1000), "{seen:?}");
+    }
+
+    /// Next to a surface (here the tilted floor, left out of each column):
+    /// free means every counted slice of the box is empty, blocked that
+    /// every column holds a counted occupied voxel; and leaving the floor
+    /// out frees boxes that reach into it.
+    #[test]
+    fn near_verdicts_hold_for_the_counted_slices() {
+        let grid = grid(7);
+        let runs = RunTiles::build(&grid);
+        let pyramid = Pyramid::build(&runs, [37, 29, 127]);
+        let counted = |i: u32, _j: u32| [0, i64::from(100 + i / 4) - 2];
+        let mut rng = Pcg64::seed_from_u64(8);
+        let (mut seen, mut freed) = ([0; 3], 0);
+        for _ in 0..50_000 {
+            let mut pair = |lo: i64, hi: i64, width: i64| {
+                let a = rng.random_range(lo..hi);
+                [a, a + rng.random_range(0..width)]
+            };
+            let ray = CoarseRay {
+                i: pair(-3, 40, 12),
+                j: pair(-3, 32, 12),
+                s: pair(-5, 130, 60),
+            };
+            let verdict = pyramid.verdict_near(&runs, &ray, 6, counted);
+            let (mut free, mut all_columns) = (true, true);
+            for (i, j) in
+                (ray.i[0]..=ray.i[1]).flat_map(|i| (ray.j[0]..=ray.j[1]).map(move |j| (i, j)))
+            {
+                let inside = (0..37).contains(&i) && (0..29).contains(&j);
+                let [lo, hi] = match inside {
+                    true => counted(i as u32, j as u32),
+                    false => [1, 0],
+                };
+                let (lo, hi) = (lo.max(ray.s[0]).max(0), hi.min(ray.s[1]).min(126));
+                let hit = lo <= hi && grid.occluded(i as u32, j as u32, lo as u32, hi as u32);
+                free &= !hit;
+                all_columns &= hit;
+            }
+            match verdict {
+                Verdict::Free => assert!(free, "{ray:?}"),
+                Verdict::Blocked => assert!(all_columns && !free, "{ray:?}"),
+                Verdict::Mixed => {}
+            }
+            freed += usize::from(verdict == Verdict::Free && !brute(&grid, &ray).0);
+            seen[verdict as usize] += 1;
+        }
+        assert!(
+            seen.iter().all(|&n| n > 500) && freed > 500,
+            "{seen:?} {freed}"
+        );
     }
 
     #[test]
