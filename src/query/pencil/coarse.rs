@@ -459,7 +459,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         }
         let k = self.index.directions.nearest(axis);
         let frame = &self.index.frames[k];
-        let (mut a, mut b) = (Corners::mapped(from, frame), Corners::mapped(to, frame));
+        let (a, b) = (Corners::mapped(from, frame), Corners::mapped(to, frame));
         let (a_all, b_all) = (a.all(), b.all());
         let depths = a_all
             .iter()
@@ -490,17 +490,15 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         let mut planes =
             [0, 1].map(|e| surfaces[e].and_then(|s| s.plane(frame, centres[1 - e], margin)));
         // Pieces grow from the smaller end.
-        let swapped = lateral(b.bounds()) < lateral(a.bounds());
+        let (mut from, mut to) = (a.bounds(), b.bounds());
+        let swapped = lateral(to) < lateral(from);
         if swapped {
-            std::mem::swap(&mut a, &mut b);
+            std::mem::swap(&mut from, &mut to);
             planes.swap(0, 1);
         }
         let trim = tolerance / shortest;
         let near = NEAR_ZONE * own * frame.slices_per_edge() / shortest;
-        let bundle = Bundle {
-            from: a.bounds(),
-            to: b.bounds(),
-        };
+        let bundle = Bundle { from, to };
         let (pyramid, columns) = (&self.pyramids.frames[k], &self.index.columns[k]);
         let (mut all_free, mut untested): (bool, Span) = (true, [1.0, 0.0]);
         // Cut where the near zones end, so that no box that leaves a
