@@ -517,6 +517,21 @@ mod tests {
         (free, all_columns)
     }
 
+    /// A box of [`grid`]'s frame, or reaching out of it: pixels from
+    /// `first_pixel` on, up to `width` wide, slices from `first_slice` on,
+    /// up to 60 deep.
+    fn random_box(rng: &mut Pcg64, first_pixel: i64, width: i64, first_slice: i64) -> CoarseRay {
+        let mut pair = |lo: i64, hi: i64, width: i64| {
+            let a = rng.random_range(lo..hi);
+            [a, a + rng.random_range(0..width)]
+        };
+        CoarseRay {
+            i: pair(first_pixel, 40, width),
+            j: pair(first_pixel, 32, width),
+            s: pair(first_slice, 130, 60),
+        }
+    }
+
     #[test]
     fn occupied_cells_agree_between_encodings_and_the_default() {
         struct Plain<'a>(&'a Occupancy);
@@ -600,15 +615,7 @@ mod tests {
         let mut rng = Pcg64::seed_from_u64(5);
         let mut seen = [0; 3];
         for _ in 0..50_000 {
-            let mut pair = |lo: i64, hi: i64, width: i64| {
-                let a = rng.random_range(lo..hi);
-                [a, a + rng.random_range(0..width)]
-            };
-            let ray = CoarseRay {
-                i: pair(-5, 40, 20),
-                j: pair(-5, 32, 20),
-                s: pair(-10, 130, 60),
-            };
+            let ray = random_box(&mut rng, -5, 20, -10);
             let verdict = pyramid.verdict(&runs, &ray, 6);
             let (free, all_columns) = brute(&grid, &ray);
             match verdict {
@@ -634,15 +641,7 @@ mod tests {
         let mut rng = Pcg64::seed_from_u64(8);
         let (mut seen, mut freed) = ([0; 3], 0);
         for _ in 0..50_000 {
-            let mut pair = |lo: i64, hi: i64, width: i64| {
-                let a = rng.random_range(lo..hi);
-                [a, a + rng.random_range(0..width)]
-            };
-            let ray = CoarseRay {
-                i: pair(-3, 40, 12),
-                j: pair(-3, 32, 12),
-                s: pair(-5, 130, 60),
-            };
+            let ray = random_box(&mut rng, -3, 12, -5);
             let verdict = pyramid.verdict_near(&runs, &ray, 6, counted);
             let (mut free, mut all_columns) = (true, true);
             for (i, j) in
