@@ -490,15 +490,18 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         let mut planes =
             [0, 1].map(|e| surfaces[e].and_then(|s| s.plane(frame, centres[1 - e], margin)));
         // Pieces grow from the smaller end.
-        let (mut from, mut to) = (a.bounds(), b.bounds());
-        let swapped = lateral(to) < lateral(from);
+        let (mut smaller, mut larger) = (a.bounds(), b.bounds());
+        let swapped = lateral(larger) < lateral(smaller);
         if swapped {
-            std::mem::swap(&mut from, &mut to);
+            std::mem::swap(&mut smaller, &mut larger);
             planes.swap(0, 1);
         }
         let trim = tolerance / shortest;
         let near = NEAR_ZONE * own * frame.slices_per_edge() / shortest;
-        let bundle = Bundle { from, to };
+        let bundle = Bundle {
+            from: smaller,
+            to: larger,
+        };
         let (pyramid, columns) = (&self.pyramids.frames[k], &self.index.columns[k]);
         let (mut all_free, mut untested): (bool, Span) = (true, [1.0, 0.0]);
         // Cut where the near zones end, so that no box that leaves a
