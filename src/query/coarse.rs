@@ -326,13 +326,13 @@ impl Pyramid {
             (0..windows.len()).any(|w| filled[w] & windows[w] != 0)
         };
         let extent = (i[1] - i[0]).max(j[1] - j[0]) + 1;
-        // The finest blocks hold the box's columns: where they are empty
-        // over its cells, so is every column, and one read of each block
-        // spares a read of each column (most boxes are free).
-        if extent <= fine && self.levels[0].empty_over(i, j, cells) {
-            return Verdict::Free;
-        }
         if extent <= fine {
+            // The finest blocks hold the box's columns: where they are empty
+            // over its cells, so is every column, and one read of each block
+            // spares a read of each column (most boxes are free).
+            if self.levels[0].empty_over(i, j, cells) {
+                return Verdict::Free;
+            }
             let cell = self.cell;
             let mut pixels = (j[0]..=j[1]).flat_map(|pj| (i[0]..=i[1]).map(move |pi| (pi, pj)));
             pixels.all(|(pi, pj)| {
@@ -501,15 +501,26 @@ mod tests {
     }
 
     fn brute(grid: &Occupancy, ray: &CoarseRay) -> (bool, bool) {
+        brute_counted(grid, ray, |_, _| [i64::MIN, i64::MAX])
+    }
+
+    /// Whether no column of the box has an occupied voxel among its
+    /// slices in `counted(i, j)`, and whether every column has one.
+    fn brute_counted(
+        grid: &Occupancy,
+        ray: &CoarseRay,
+        counted: impl Fn(u32, u32) -> [i64; 2],
+    ) -> (bool, bool) {
         let (mut free, mut all_columns) = (true, true);
         for i in ray.i[0]..=ray.i[1] {
             for j in ray.j[0]..=ray.j[1] {
-                let inside = (0..37).contains(&i)
-                    && (0..29).contains(&j)
-                    && ray.s[1] >= 0
-                    && ray.s[0] <= 126;
-                let s = (ray.s[0].max(0) as u32, ray.s[1].min(126) as u32);
-                let hit = inside && grid.occluded(i as u32, j as u32, s.0, s.1);
+                let inside = (0..37).contains(&i) && (0..29).contains(&j);
+                let [lo, hi] = match inside {
+                    true => counted(i as u32, j as u32),
+                    false => [1, 0],
+                };
+                let (lo, hi) = (lo.max(ray.s[0]).max(0), hi.min(ray.s[1]).min(126));
+                let hit = lo <= hi && grid.occluded(i as u32, j as u32, lo as u32, hi as u32);
                 free &= !hit;
                 all_columns &= hit;
             }
@@ -643,20 +654,7 @@ mod tests {
         for _ in 0..50_000 {
             let ray = random_box(&mut rng, -3, 12, -5);
             let verdict = pyramid.verdict_near(&runs, &ray, 6, counted);
-            let (mut free, mut all_columns) = (true, true);
-            for (i, j) in
-                (ray.i[0]..=ray.i[1]).flat_map(|i| (ray.j[0]..=ray.j[1]).map(move |j| (i, j)))
-            {
-                let inside = (0..37).contains(&i) && (0..29).contains(&j);
-                let [lo, hi] = match inside {
-                    true => counted(i as u32, j as u32),
-                    false => [1, 0],
-                };
-                let (lo, hi) = (lo.max(ray.s[0]).max(0), hi.min(ray.s[1]).min(126));
-                let hit = lo <= hi && grid.occluded(i as u32, j as u32, lo as u32, hi as u32);
-                free &= !hit;
-                all_columns &= hit;
-            }
+            let (free, all_columns) = brute_counted(&grid, &ray, counted);
             match verdict {
                 Verdict::Free => assert!(free, "{ray:?}"),
                 Verdict::Blocked => assert!(all_columns && !free, "{ray:?}"),
