@@ -120,8 +120,12 @@ pub struct CoarseReport {
     pub levels: u32,
 }
 
-/// A leaf stands for at most this many of the budget's segments.
-pub const LEAF_SEGMENTS: f64 = 2.0;
+/// A leaf stands for at most this many of the budget's segments. A
+/// sub-pencil's verdict costs about as much as answering one or two of its
+/// segments, so a child that would stand for a single segment is cheaper
+/// drawn than tested: at 2, area pencils took 1.47× the instructions
+/// (callgrind, breakfast room, S = 64) for the same error (README).
+pub const LEAF_SEGMENTS: f64 = 4.0;
 
 /// Normal 97.5% quantile: the leaves are many strata, not 8 replicates.
 const Z_975: f64 = 1.959_964;
