@@ -327,20 +327,21 @@ fn guessed(mode: Mode, flags: Flags) -> bool {
 
 /// Segment answers in `hybrid`'s mode one at a time (the leaves of coarse
 /// pencils), each with its class. The alternative is the runner-up grid's
-/// answer in the same mode where the mode guessed, the answer itself
-/// elsewhere, as batches ask it ([`Sampler::compared`]).
+/// answer in the same mode where the segment is compared and the mode
+/// guessed, the answer itself elsewhere, as batches ask it
+/// ([`Sampler::compared`]).
 pub(super) fn in_mode<'a, C: Columns>(
     hybrid: &'a Hybrid<'a, C>,
-) -> impl Fn(&LocalSegment) -> (SegmentAnswer, Class) + 'a {
+) -> impl Fn(&LocalSegment, bool) -> (SegmentAnswer, Class) + 'a {
     let runner_up = RunnerUp {
         index: hybrid.index,
         look: hybrid,
     };
-    move |segment| {
+    move |segment, compared| {
         let visible = |flags| f64::from(u8::from(!hybrid.resolve(segment, flags)));
         let flags = hybrid.flags(segment);
         let visibility = visible(flags);
-        let alternative = match guessed(hybrid.mode, flags) {
+        let alternative = match compared && guessed(hybrid.mode, flags) {
             true => visible(Flags(runner_up.look_up_one(segment))),
             false => visibility,
         };

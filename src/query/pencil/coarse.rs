@@ -18,6 +18,11 @@
 //! with the longer edge) until it stands for at most [`LEAF_SEGMENTS`] of the
 //! budget's S segments. Such a leaf draws that many segments (Sobol points on
 //! its two pieces) and answers them one by one, as [`Method::Samples`] would.
+//! A sub-pencil is tested only where a verdict is expected to pay: where
+//! the share of the pencil's verdicts at its level that decided (Laplace's rule),
+//! times the segments it stands for, exceeds a verdict's cost in segments
+//! ([`VERDICT_SEGMENTS`]). An untested one is a leaf, whatever its size, so
+//! in clutter a pencil is mostly sampled and open scenes keep their verdicts.
 //! A child's segments are some of its parent's at the same t, so it tests
 //! only the run of t where its parent's coarse rays were not free (a leaf's
 //! segments are still answered whole: answered over that run alone, they
@@ -54,9 +59,9 @@
 //! Bernoulli variance of its draws; ¼ for a single draw), so the standard
 //! error is theirs alone and the interval uses the normal quantile. The
 //! `confidence` is the share of the pencil that coarse rays decided; the
-//! discretization term is measured on the leaves' segments only (their
-//! answers in the runner-up direction's grid), the part of the pencil that
-//! runs near geometry, so it costs a second look-up for those alone.
+//! discretization term is measured on the leaves' segments only (every
+//! [`COMPARED_EVERY`]th of them answered in the runner-up direction's grid
+//! too, as samples are), the part of the pencil that runs near geometry.
 //! The unoccluded form factor is the one [`Method::Samples`] finds (the kernel
 //! needs no look-ups); the visible share of it comes from the sub-pencils'
 //! centres (a midpoint rule), its error from the visibility's.
@@ -67,8 +72,8 @@ use serde::{Deserialize, Serialize};
 use super::form_factor;
 use super::shape::Region;
 use super::{
-    Budget, FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop, approximate, batch,
-    scramble_seed, unanimous_reach,
+    Budget, COMPARED_EVERY, FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop,
+    approximate_compared, batch, scramble_seed, unanimous_reach,
 };
 use crate::encoding::Columns;
 use crate::frame::Frame;
@@ -120,12 +125,20 @@ pub struct CoarseReport {
     pub levels: u32,
 }
 
-/// A leaf stands for at most this many of the budget's segments. A
-/// sub-pencil's verdict costs about as much as answering one or two of its
-/// segments, so a child that would stand for a single segment is cheaper
-/// drawn than tested: at 2, area pencils took 1.47× the instructions
-/// (callgrind, breakfast room, S = 64) for the same error (README).
+/// A mixed sub-pencil standing for more than this many of the budget's
+/// segments is split in four (its children tested where [`Odds`] expects a
+/// verdict to pay), one standing for fewer is a leaf: at 2, children of a
+/// single segment drew more than their share, and area pencils took 1.47×
+/// the instructions (callgrind, breakfast room, S = 64) for the same error
+/// (README).
 pub const LEAF_SEGMENTS: f64 = 4.0;
+
+/// A verdict costs about as much as answering this many segments of a
+/// leaf (callgrind, breakfast room, S = 64: ~10 k instructions a verdict,
+/// 2–3 k a leaf's segment). At 2 and 3 the instructions differed by 3–6%;
+/// at 4 a point pencil's sub-pencils of 8 segments, decided at even odds,
+/// were no longer tested, and it took 16% more than at 3 (README).
+const VERDICT_SEGMENTS: f64 = 3.0;
 
 /// Normal 97.5% quantile: the leaves are many strata, not 8 replicates.
 const Z_975: f64 = 1.959_964;
@@ -236,6 +249,40 @@ fn hull(a: Span, b: Span) -> Span {
     [a[0].min(b[0]), a[1].max(b[1])]
 }
 
+/// How often this pencil's tested sub-pencils were decided, level by
+/// level (a sub-pencil's chance of being decided grows as it narrows), so
+/// that a sub-pencil is tested only where that is expected to pay: in
+/// clutter (Sponza's disks, 7% decided) most verdicts cost more than the
+/// segments they spare.
+#[derive(Default)]
+struct Odds {
+    /// Per level (the deepest counting for all below): verdicts, and of
+    /// them, those decided.
+    tested: [u32; ODDS_LEVELS],
+    decided: [u32; ODDS_LEVELS],
+}
+
+/// Levels with odds of their own.
+const ODDS_LEVELS: usize = 8;
+
+impl Odds {
+    fn record(&mut self, level: u32, verdict: Verdict) {
+        let l = (level as usize).min(ODDS_LEVELS - 1);
+        self.tested[l] += 1;
+        self.decided[l] += u32::from(verdict != Verdict::Mixed);
+    }
+
+    /// Whether a sub-pencil at `level` standing for `segments` of the
+    /// budget is worth a verdict: decided as often as the pencil's others
+    /// at its level so far (Laplace's rule of succession), it spares its
+    /// segments.
+    fn worth_testing(&self, level: u32, segments: f64) -> bool {
+        let l = (level as usize).min(ODDS_LEVELS - 1);
+        let decided = f64::from(self.decided[l] + 1) / f64::from(self.tested[l] + 2);
+        decided * segments > VERDICT_SEGMENTS
+    }
+}
+
 /// Running sums of an estimate by coarse rays.
 #[derive(Default)]
 struct Tally {
@@ -244,7 +291,13 @@ struct Tally {
     visibility: f64,
     variance: f64,
     decided: f64,
-    changed: f64,
+    /// Σ weight over the leaves.
+    leaf_weight: f64,
+    /// Over the leaf segments compared in the runner-up grid: Σ of their
+    /// weights (a leaf's weight over its draws), and of those weights
+    /// times the change in their answer.
+    compared_weight: f64,
+    compared_changed: f64,
     segments: u32,
     sub_pencils: u32,
     levels: u32,
@@ -254,6 +307,19 @@ struct Tally {
     /// Σ weight · kernel at the sub-pencils' centres, and weighted by visibility.
     kernel: f64,
     weighted_kernel: f64,
+}
+
+impl Tally {
+    /// The discretization term: the leaves' share of the pencil times the
+    /// share of their compared weight whose answer changed in the
+    /// runner-up grid (a ratio estimate of Σ weight · change over every
+    /// leaf segment).
+    fn discretization(&self) -> f64 {
+        match self.compared_weight > 0.0 {
+            true => self.leaf_weight * self.compared_changed / self.compared_weight,
+            false => 0.0,
+        }
+    }
 }
 
 /// Pencils of one index, answered by coarse rays.
@@ -295,15 +361,15 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                     "another index's mode"
                 );
                 let sampled = batch::in_mode(hybrid);
-                let sampled = |s: &LocalSegment| {
-                    let (answer, class) = sampled(s);
+                let sampled = |s: &LocalSegment, compared| {
+                    let (answer, class) = sampled(s, compared);
                     (answer, Some(class))
                 };
                 self.estimate_by(pencil, &sampled, true, checkpoint)
             }
             None => {
-                let sampled = approximate(self.index, pencil, self.tolerance);
-                let sampled = |s: &LocalSegment| (sampled(s), None);
+                let sampled = approximate_compared(self.index, pencil, self.tolerance);
+                let sampled = |s: &LocalSegment, compared| (sampled(s, compared), None);
                 self.estimate_by(pencil, &sampled, false, checkpoint)
             }
         }
@@ -314,7 +380,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
     fn estimate_by<K: Checkpoint>(
         &self,
         pencil: &Pencil,
-        sampled: &impl Fn(&LocalSegment) -> (SegmentAnswer, Option<Class>),
+        sampled: &impl Fn(&LocalSegment, bool) -> (SegmentAnswer, Option<Class>),
         in_mode: bool,
         checkpoint: &K,
     ) -> Result<PencilAnswer, K::Stopped> {
@@ -341,12 +407,14 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             classes: in_mode.then(ClassCounts::default),
             ..Tally::default()
         };
+        let mut odds = Odds::default();
         // The whole pencil first: when it is decided, so is every piece.
         let whole = match stack.len() {
             1 => None,
             _ => {
                 tally.sub_pencils += 1;
                 let (verdict, open) = self.verdict(&outlines[0], &outlines[1], &surfaces, WHOLE);
+                odds.record(0, verdict);
                 stack.iter_mut().for_each(|node| node.open = open);
                 Some(verdict).filter(|&v| v != Verdict::Mixed)
             }
@@ -356,29 +424,30 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                 checkpoint.check()?;
             }
             let points = node.from.size() == 0.0 && node.to.size() == 0.0;
-            let (verdict, open) = match (whole, points) {
-                (Some(decided), _) => (decided, node.open),
-                (None, true) => (Verdict::Mixed, node.open),
-                (None, false) => {
+            let segments = node.weight * budget;
+            // An untested sub-pencil is a leaf, whatever its size.
+            let tested = whole.is_none() && !points && odds.worth_testing(node.level, segments);
+            let (verdict, open) = match whole {
+                Some(decided) => (decided, node.open),
+                None if tested => {
                     tally.sub_pencils += 1;
                     tally.levels = tally.levels.max(node.level);
                     let (from, to) = (&node.from.corners, &node.to.corners);
-                    self.verdict(from, to, &surfaces, node.open)
+                    let (verdict, open) = self.verdict(from, to, &surfaces, node.open);
+                    odds.record(node.level, verdict);
+                    (verdict, open)
                 }
+                None => (Verdict::Mixed, node.open),
             };
             let visible = match verdict {
                 Verdict::Free => 1.0,
                 Verdict::Blocked => 0.0,
-                Verdict::Mixed if !points && node.weight * budget > LEAF_SEGMENTS => {
+                Verdict::Mixed if tested && segments > LEAF_SEGMENTS => {
                     stack.extend(split(&node, open));
                     continue;
                 }
                 Verdict::Mixed => {
-                    let draws = if points {
-                        1.0
-                    } else {
-                        (node.weight * budget).floor()
-                    };
+                    let draws = if points { 1.0 } else { segments.floor() };
                     let leaf = self.leaf(
                         &node,
                         draws.max(1.0) as u32,
@@ -412,23 +481,30 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         node: &Node,
         draws: u32,
         seed: u32,
-        sampled: &impl Fn(&LocalSegment) -> (SegmentAnswer, Option<Class>),
+        sampled: &impl Fn(&LocalSegment, bool) -> (SegmentAnswer, Option<Class>),
         tally: &mut Tally,
     ) -> f64 {
         let scramble = scramble_seed(seed, tally.leaves);
-        let (mut sum, mut changed) = (0.0, 0.0);
+        let draw_weight = node.weight / f64::from(draws);
+        let mut sum = 0.0;
         for i in 0..draws {
             let [a, b, c, d] = sobol_burley::sample_4d(i, 0, scramble).map(f64::from);
             let seg = LocalSegment {
                 p0: node.from.sample([a, b]),
                 p1: node.to.sample([c, d]),
             };
-            let (reply, class) = sampled(&seg);
+            // Every COMPARED_EVERY-th segment of the pencil's leaves, as samples.
+            let compared = (tally.segments + i).is_multiple_of(COMPARED_EVERY);
+            let (reply, class) = sampled(&seg, compared);
             if let (Some(class), Some(counts)) = (class, &mut tally.classes) {
                 counts.add(class);
             }
             sum += reply.visibility;
-            changed += (reply.visibility - reply.alternative).abs();
+            if compared {
+                tally.compared_weight += draw_weight;
+                tally.compared_changed +=
+                    draw_weight * (reply.visibility - reply.alternative).abs();
+            }
         }
         let n = f64::from(draws);
         let mean = sum / n;
@@ -441,7 +517,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             _ => mean * (1.0 - mean) / (n - 1.0),
         };
         tally.variance += node.weight * node.weight * spread;
-        tally.changed += node.weight * changed / n;
+        tally.leaf_weight += node.weight;
         tally.segments += draws;
         mean
     }
@@ -745,6 +821,7 @@ fn answer(pencil: &Pencil, tally: &Tally) -> PencilAnswer {
     let share = |x: f64| (x / tally.weight).clamp(0.0, 1.0);
     let visibility = share(tally.visibility);
     let std_error = tally.variance.sqrt();
+    let discretization = tally.discretization();
     let ci = |widen: f64| {
         [
             (visibility - Z_975 * std_error - widen).max(0.0),
@@ -756,8 +833,8 @@ fn answer(pencil: &Pencil, tally: &Tally) -> PencilAnswer {
         segments: tally.segments,
         std_error,
         ci95: ci(0.0),
-        discretization: tally.changed,
-        ci95_with_discretization: ci(tally.changed),
+        discretization,
+        ci95_with_discretization: ci(discretization),
         stop: match pencil.budget {
             Budget::Samples(_) => Stop::Samples,
             Budget::Tolerance { half_width, .. } if Z_975 * std_error <= half_width => {
@@ -799,4 +876,31 @@ fn form_factors(pencil: &Pencil, tally: &Tally, std_error: f64) -> Option<FormFa
         weighted: unoccluded * ratio,
         weighted_std_error: (ratio * unoccluded_std_error).hypot(unoccluded * std_error),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A sub-pencil is tested where its level's verdicts so far make it
+    /// expected to spare more segments than a verdict costs.
+    #[test]
+    fn odds_test_where_a_verdict_is_expected_to_pay() {
+        let mut odds = Odds::default();
+        // Even odds at first: 8 segments are worth a verdict, 4 are not.
+        assert!(odds.worth_testing(2, 8.0));
+        assert!(!odds.worth_testing(2, 4.0));
+        // One mixed verdict: 1/3 · 8 < 3 at its level, none elsewhere.
+        odds.record(2, Verdict::Mixed);
+        assert!(!odds.worth_testing(2, 8.0));
+        assert!(odds.worth_testing(3, 8.0));
+        // Decided verdicts win it back: 4/6 · 8 > 3.
+        for verdict in [Verdict::Free, Verdict::Blocked, Verdict::Free] {
+            odds.record(2, verdict);
+        }
+        assert!(odds.worth_testing(2, 8.0));
+        // The deepest levels share their odds.
+        odds.record(ODDS_LEVELS as u32 + 5, Verdict::Mixed);
+        assert!(!odds.worth_testing(ODDS_LEVELS as u32 - 1, 8.0));
+    }
 }

@@ -1057,12 +1057,23 @@ pub fn approximate<'a, C: Columns>(
     pencil: &Pencil,
     tolerance: f64,
 ) -> impl Fn(&LocalSegment) -> SegmentAnswer + use<'a, C> {
+    let answer = approximate_compared(index, pencil, tolerance);
+    move |seg| answer(seg, true)
+}
+
+/// [`approximate`], asking the runner-up grid only where `compared` (the
+/// alternative is the answer itself elsewhere).
+pub(super) fn approximate_compared<'a, C: Columns>(
+    index: &'a Index<C>,
+    pencil: &Pencil,
+    tolerance: f64,
+) -> impl Fn(&LocalSegment, bool) -> SegmentAnswer + use<'a, C> {
     let options = QueryOptions {
         variant: pencil.variant,
         endpoint_tolerance: tolerance,
     };
     let answerer = index.answerer(options, pencil.directions);
-    move |seg| {
+    move |seg, compared| {
         let delta = seg.p1 - seg.p0;
         if delta == DVec3::ZERO {
             return SegmentAnswer {
@@ -1071,7 +1082,7 @@ pub fn approximate<'a, C: Columns>(
             };
         }
         let visibility = answerer.answer(seg).visibility;
-        let alternative = match runner_up(index, delta) {
+        let alternative = match compared.then(|| runner_up(index, delta)).flatten() {
             Some(k) => f64::from(u8::from(!index.occluded_in(k, seg, &options))),
             None => visibility,
         };
