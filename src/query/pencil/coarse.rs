@@ -133,12 +133,14 @@ pub struct CoarseReport {
 /// (README).
 pub const LEAF_SEGMENTS: f64 = 4.0;
 
-/// A verdict costs about as much as answering this many segments of a
-/// leaf (callgrind, breakfast room, S = 64: ~10 k instructions a verdict,
-/// 2–3 k a leaf's segment). At 2 and 3 the instructions differed by 3–6%;
-/// at 4 a point pencil's sub-pencils of 8 segments, decided at even odds,
-/// were no longer tested, and it took 16% more than at 3 (README).
-const VERDICT_SEGMENTS: f64 = 3.0;
+/// What a verdict must be expected to spare, in segments of a leaf
+/// (callgrind, breakfast room, S = 64: ~10 k instructions a verdict,
+/// 2–3 k a leaf's segment). At 3 point pencils took 3% fewer
+/// instructions, but a half-wall at S = 1024 was left to samples whole on
+/// its open side (`coarse_rays_see_a_wall_and_a_wall_edge`): sub-pencils
+/// of 8 segments stopped being tested after one mixed verdict at their
+/// level. At 4 they were never tested, and it took 16% more (README).
+const VERDICT_SEGMENTS: f64 = 2.0;
 
 /// Normal 97.5% quantile: the leaves are many strata, not 8 replicates.
 const Z_975: f64 = 1.959_964;
@@ -890,17 +892,21 @@ mod tests {
         // Even odds at first: 8 segments are worth a verdict, 4 are not.
         assert!(odds.worth_testing(2, 8.0));
         assert!(!odds.worth_testing(2, 4.0));
-        // One mixed verdict: 1/3 · 8 < 3 at its level, none elsewhere.
+        // Two mixed verdicts: 1/4 · 8 is not above 2 at their level, and
+        // no other level has seen them.
+        odds.record(2, Verdict::Mixed);
+        assert!(odds.worth_testing(2, 8.0));
         odds.record(2, Verdict::Mixed);
         assert!(!odds.worth_testing(2, 8.0));
         assert!(odds.worth_testing(3, 8.0));
-        // Decided verdicts win it back: 4/6 · 8 > 3.
+        // Decided verdicts win it back: 4/7 · 8 > 2.
         for verdict in [Verdict::Free, Verdict::Blocked, Verdict::Free] {
             odds.record(2, verdict);
         }
         assert!(odds.worth_testing(2, 8.0));
         // The deepest levels share their odds.
         odds.record(ODDS_LEVELS as u32 + 5, Verdict::Mixed);
+        odds.record(ODDS_LEVELS as u32, Verdict::Mixed);
         assert!(!odds.worth_testing(ODDS_LEVELS as u32 - 1, 8.0));
     }
 }
