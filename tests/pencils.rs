@@ -689,9 +689,10 @@ fn light_queries(scene: &Scene, n: usize, samples: u32) -> Vec<PencilQuery> {
         .collect()
 }
 
-/// Mean absolute error against the exact answer with 4,096 segments, and the
-/// coverage of both intervals, for 1,000 point→light queries at S = 64.
-fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64, f64, f64) {
+/// Mean absolute error against the exact answer with 4,096 segments, the
+/// coverage of both intervals, and the mean discretization term, for 1,000
+/// point→light queries at S = 64.
+fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64, f64, f64, f64) {
     let reference = Reference::new(scene);
     let queries = light_queries(scene, 1000, 64);
     let approx: Vec<Result<PencilAnswer, PencilError>> = match method {
@@ -709,16 +710,22 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64,
         })
         .collect();
     let truth = pencil::answer_all(&truth_queries, scene.origin, |_| pencil::exact(&reference));
-    let (mut error, mut covered, mut widened) = (0.0, 0, 0);
+    let (mut error, mut covered, mut widened, mut discretization) = (0.0, 0, 0, 0.0);
     for (a, t) in approx.iter().zip(&truth) {
         let (a, t) = (a.as_ref().unwrap(), t.as_ref().unwrap().visibility);
         error += (a.visibility - t).abs();
+        discretization += a.discretization;
         covered += usize::from(a.ci95[0] <= t && t <= a.ci95[1]);
         widened +=
             usize::from(a.ci95_with_discretization[0] <= t && t <= a.ci95_with_discretization[1]);
     }
     let n = queries.len() as f64;
-    (error / n, covered as f64 / n, widened as f64 / n)
+    (
+        error / n,
+        covered as f64 / n,
+        widened as f64 / n,
+        discretization / n,
+    )
 }
 
 /// On 5trees (archive-like defaults: 507 directions, voxels of 1/256 of the
@@ -731,19 +738,25 @@ fn accuracy(scene: &Scene, index: &Index<FrameColumns>, method: Method) -> (f64,
 /// Measured: by samples MAE 0.014, coverage 97.9% (95% CI) and 99.1%
 /// (widened by the discretization term, measured on every fourth sample;
 /// 67.7% and 71.2% while a unanimous pencil's interval was a point); by
-/// coarse rays MAE 0.012, 99.8% and 99.9% (67.0% and 73.9% while a
+/// coarse rays MAE 0.0125, 99.9% and 99.9% (67.0% and 73.9% while a
 /// unanimous leaf added no variance).
 /// The floors leave room for seeds and platforms but catch a broken
 /// interval (coverage would collapse towards the share of fully lit points)
 /// or a broken estimator (MAE of 0.1 and more).
+///
+/// Coarse rays decide little of these pencils, so their discretization term,
+/// from every fourth leaf segment, estimates what the samples' does: mean
+/// 0.0334 both (0.0338 with every leaf segment compared). Within 25% catches
+/// a term lost or counted four times.
 #[test]
 fn five_trees_point_to_light_accuracy() {
     let scene = sample("5trees");
     let index = index_of(&scene, 13, 256.0);
+    let mut samples_discretization = None;
     for method in [Method::Samples, Method::Coarse, Method::Snapped] {
-        let (mae, coverage, widened) = accuracy(&scene, &index, method);
+        let (mae, coverage, widened, discretization) = accuracy(&scene, &index, method);
         println!(
-            "5trees by {method:?}: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
+            "5trees by {method:?}: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened), mean discretization term {discretization:.6}",
             100.0 * coverage,
             100.0 * widened
         );
@@ -751,6 +764,17 @@ fn five_trees_point_to_light_accuracy() {
         // Issue #15 asks ≥ 90% of the 95% interval.
         assert!(coverage > 0.9, "{method:?}: coverage {coverage}");
         assert!(widened > 0.65, "{method:?}: widened coverage {widened}");
+        match method {
+            Method::Samples => samples_discretization = Some(discretization),
+            Method::Coarse => {
+                let by_samples = samples_discretization.unwrap();
+                assert!(
+                    (discretization / by_samples - 1.0).abs() < 0.25,
+                    "discretization term: coarse {discretization}, samples {by_samples}"
+                );
+            }
+            Method::Snapped => {}
+        }
     }
 }
 
@@ -768,7 +792,7 @@ fn real_scenes_point_to_light_accuracy() {
     for (model, path) in real_models(&models) {
         let scene = Scene::load(&path).unwrap();
         let index = index_of(&scene, 8, 128.0);
-        let (mae, coverage, widened) = accuracy(&scene, &index, Method::Samples);
+        let (mae, coverage, widened, _) = accuracy(&scene, &index, Method::Samples);
         println!(
             "{model}: MAE {mae:.4}, coverage {:.1}% (CI), {:.1}% (widened)",
             100.0 * coverage,
