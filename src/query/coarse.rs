@@ -147,8 +147,12 @@ impl Level {
     /// Whether no block holding pixels `i` × `j` has any of `cells` occupied.
     fn empty_over(&self, i: [u32; 2], j: [u32; 2], cells: u64) -> bool {
         let sh = self.shift;
-        (j[0] >> sh..=j[1] >> sh)
-            .all(|bj| (i[0] >> sh..=i[1] >> sh).all(|bi| self.occupied(bi, bj) & cells == 0))
+        let row = (i[0] >> sh) as usize..(i[1] >> sh) as usize + 1;
+        (j[0] >> sh..(j[1] >> sh) + 1).all(|bj| {
+            let first = (bj * self.blocks_u) as usize;
+            let blocks = &self.occupied[first + row.start..first + row.end];
+            blocks.iter().fold(0, |any, &b| any | b) & cells == 0
+        })
     }
 
     fn size_bytes(&self) -> usize {
@@ -334,30 +338,37 @@ impl Pyramid {
                 return Verdict::Free;
             }
             let cell = self.cell;
-            let mut pixels = (j[0]..=j[1]).flat_map(|pj| (i[0]..=i[1]).map(move |pi| (pi, pj)));
-            pixels.all(|(pi, pj)| {
-                let [lo, hi] = counted.as_ref().map_or([0, i64::MAX], |c| c(pi, pj));
-                if blocked {
-                    // Only cells wholly counted may block.
-                    let occupied =
-                        columns.occupied_cells(pi, pj, cell) & cells_within(lo, hi, cell);
-                    blocked = blocks(&Block::column(occupied).filled);
+            'columns: for pj in j[0]..j[1] + 1 {
+                for pi in i[0]..i[1] + 1 {
+                    let [lo, hi] = counted.as_ref().map_or([0, i64::MAX], |c| c(pi, pj));
+                    if blocked {
+                        // Only cells wholly counted may block.
+                        let occupied =
+                            columns.occupied_cells(pi, pj, cell) & cells_within(lo, hi, cell);
+                        blocked = blocks(&Block::column(occupied).filled);
+                    }
+                    let (lo, hi) = (lo.max(i64::from(s[0])), hi.min(i64::from(s[1])));
+                    free &= lo > hi || !columns.occluded(pi, pj, lo as u32, hi as u32);
+                    if !(free || blocked) {
+                        break 'columns;
+                    }
                 }
-                let (lo, hi) = (lo.max(i64::from(s[0])), hi.min(i64::from(s[1])));
-                free &= lo > hi || !columns.occluded(pi, pj, lo as u32, hi as u32);
-                free || blocked
-            });
+            }
         } else {
             let level = self.level_for(extent);
             let sh = level.shift;
-            let mut covering = (j[0] >> sh..=j[1] >> sh)
-                .flat_map(|bj| (i[0] >> sh..=i[1] >> sh).map(move |bi| (bi, bj)));
-            covering.all(|(bi, bj)| {
-                free &= level.occupied(bi, bj) & cells == 0;
-                // The window masks are read only while they may still block.
-                blocked = blocked && counted.is_none() && blocks(&level.filled(bi, bj));
-                free || blocked
-            });
+            // Blocks with windows are few, so free is settled first, row by
+            // row, and the windows are read only where the box is not free.
+            free = level.empty_over(i, j, cells);
+            blocked &= !free && counted.is_none();
+            'blocks: for bj in j[0] >> sh..(j[1] >> sh) + 1 {
+                for bi in i[0] >> sh..(i[1] >> sh) + 1 {
+                    if !blocked {
+                        break 'blocks;
+                    }
+                    blocked = blocks(&level.filled(bi, bj));
+                }
+            }
         }
         match (free, blocked) {
             (true, _) => Verdict::Free,
@@ -385,14 +396,14 @@ impl Pyramid {
         };
         let c = self.cell;
         let cells = range(s0 / c, (s1 / c).min(CELLS - 1));
-        let windows = WINDOW_CELLS.map(|w| {
-            let first = s0.div_ceil(c);
-            let ends = (s1 + 1) / c; // cells wholly inside end before this one
-            match w * c <= window_slices && first + w <= ends.min(CELLS) {
-                true => range(first, ends.min(CELLS) - w),
-                false => 0,
+        let first = s0.div_ceil(c);
+        let ends = ((s1 + 1) / c).min(CELLS); // cells wholly inside end before this one
+        let mut windows = [0; WINDOW_CELLS.len()];
+        for (mask, w) in windows.iter_mut().zip(WINDOW_CELLS) {
+            if w * c <= window_slices && first + w <= ends {
+                *mask = range(first, ends - w);
             }
-        });
+        }
         (cells, windows)
     }
 }
