@@ -258,7 +258,7 @@ fn pencil(c: &mut Criterion) {
         group.throughput(Throughput::Elements(u64::from(samples)));
         group.bench_with_input(BenchmarkId::from_parameter(samples), &pencil, |b, p| {
             b.iter(|| {
-                p.estimate(|_| SegmentAnswer {
+                p.estimate(|_, _| SegmentAnswer {
                     visibility: 1.0,
                     alternative: 1.0,
                 })

@@ -808,8 +808,8 @@ fn free_until_cancelled<'a>(
     calls: &'a AtomicUsize,
     cancel: &'a Cancel,
     at: usize,
-) -> impl Fn(&LocalSegment) -> SegmentAnswer + 'a {
-    move |_| {
+) -> impl Fn(&LocalSegment, bool) -> SegmentAnswer + 'a {
+    move |_, _| {
         if calls.fetch_add(1, Ordering::Relaxed) + 1 == at {
             cancel.cancel();
         }
@@ -870,7 +870,7 @@ fn a_cancelled_pencil_batch_stops_within_a_checkpoint() {
 #[test]
 fn max_segments_bounds_the_segments_drawn() {
     // Half the light visible: the interval never shrinks to the tolerance.
-    let half = |s: &LocalSegment| {
+    let half = |s: &LocalSegment, _| {
         let visibility = f64::from(u8::from(s.p1.x > 0.0));
         SegmentAnswer {
             visibility,
@@ -984,7 +984,7 @@ fn a_cancelled_sampled_batch_stops_inside_the_batch() {
 #[test]
 fn form_factors_are_finite_or_the_pencil_is_refused() {
     let free = |_: &Pencil| {
-        |_: &LocalSegment| SegmentAnswer {
+        |_: &LocalSegment, _| SegmentAnswer {
             visibility: 1.0,
             alternative: 1.0,
         }
@@ -1037,12 +1037,13 @@ fn form_factors_are_finite_or_the_pencil_is_refused() {
     assert!(matches!(&answers[5], Err(PencilError::Shape(e)) if e.contains("radius")));
 }
 
-/// Sampled pencils answered together through the batch engine equal the
-/// same pencils answered one at a time, to the last bit: fixed and
-/// tolerance budgets, both variants, interpolated directions (answered
-/// alone), a refused query in between, and more samples than one batch.
+/// Sampled pencils answered in one call (in direction order) equal the
+/// same pencils answered one at a time in the callers' order, to the last
+/// bit: fixed and tolerance budgets, both variants, interpolated
+/// directions, a refused query in between, and more samples in all than
+/// one batch of the engine.
 #[test]
-fn batched_pencils_equal_pencils_answered_alone() {
+fn pencils_in_one_call_equal_pencils_answered_alone() {
     let scene = sample("5trees");
     let index = index_of(&scene, 6, 128.0);
     let pyramids = Pyramids::build(&index);
@@ -1057,7 +1058,7 @@ fn batched_pencils_equal_pencils_answered_alone() {
         }
     }
     queries[7].samples = Some(0);
-    let batched = pencil::approximate_all(
+    let together = pencil::approximate_all(
         &index,
         &pyramids,
         None,
@@ -1067,8 +1068,8 @@ fn batched_pencils_equal_pencils_answered_alone() {
     let alone = pencil::answer_all(&queries, index.origin, |p| {
         pencil::approximate(&index, p, DEFAULT_ENDPOINT_TOLERANCE)
     });
-    assert!(matches!(batched[7], Err(PencilError::Budget(_))));
-    let tolerated = batched
+    assert!(matches!(together[7], Err(PencilError::Budget(_))));
+    let tolerated = together
         .iter()
         .flatten()
         .filter(|a| a.stop == Stop::ToleranceMet);
@@ -1076,7 +1077,7 @@ fn batched_pencils_equal_pencils_answered_alone() {
         tolerated.count() > 10,
         "some tolerance budgets settle early"
     );
-    assert_eq!(batched, alone);
+    assert_eq!(together, alone);
 }
 
 /// Pencils answered by coarse rays in one batch (which orders them by

@@ -1,21 +1,20 @@
-//! Sampled pencils through the batch engine.
+//! Snapped lines, and pencils sampled in a mode, through the batch engine.
 //!
-//! Answered one pencil at a time, a pencil's S samples are S lone segments
-//! (and S more in the runner-up grid), each paying its column look-ups
-//! cold. Here many pencils draw each round together: every sample of the
-//! round goes through the [batch engine](crate::query::engine) in its
-//! nearest grid, and every [compared](super::COMPARED_EVERY) one in its
-//! runner-up grid too, so that look-ups of one direction run side by side.
-//! Samples, their order and their answers are those of
-//! [`Pencil::estimate_until`] with [`approximate`](super::approximate), so
-//! the estimates are equal to the last bit (tests/pencils.rs).
+//! Pencils sampled in a [`Mode`] draw each round together: every sample of
+//! the round goes through the [batch engine](crate::query::engine) in its
+//! nearest grid, answered as a segment query in that mode is ([`Hybrid`]:
+//! proven where the archive proves it, its ends exact), so that look-ups
+//! of one direction run side by side. A proven answer, or the reference's,
+//! is the same in every grid, so the runner-up grid (in the same mode) is
+//! asked only about the [compared](super::COMPARED_EVERY) samples that
+//! approximate mode guessed: δ counts the guesses that depend on the grid,
+//! and is 0 in certified mode, which guesses none. Samples and their order
+//! are those of [`Pencil::estimate_until`]. (Pencils sampled from the
+//! columns alone went this way too, and ran up to 1.45× slower per core than
+//! one at a time in direction order, which is how they are answered now.)
 //!
-//! In a [`Mode`], each sample is answered as a segment query in that mode
-//! is ([`Hybrid`]): proven where the archive proves it, its ends exact. A
-//! proven answer, or the reference's, is the same in every grid, so the
-//! runner-up grid (in the same mode) is asked only about the compared
-//! samples that approximate mode guessed: δ counts the guesses that depend
-//! on the grid, and is 0 in certified mode, which guesses none.
+//! Snapped lines ([`answer_lines_until`]) are answered in batches in the
+//! columns or in a mode alike ([`Sampler`]).
 
 use rayon::prelude::*;
 
@@ -33,12 +32,12 @@ use crate::query::{
 /// request holds.
 const BATCH_SAMPLES: usize = 1 << 18;
 
-/// What answers a round's samples.
+/// What answers snapped lines.
 pub(super) enum Sampler<'a, C> {
     /// The columns alone, nearest direction, ends trimmed.
     Columns(Discrete<'a, C>),
     /// A mode: proven where the archive can, the rest settled in the mode.
-    Mode(Hybrid<'a, C>),
+    Mode(&'a Hybrid<'a, C>),
 }
 
 /// A round's answers in the nearest grid.
@@ -71,81 +70,67 @@ impl<C: Columns> Sampler<'_, C> {
                 occluded: discrete.answer_batch_until(segments, checkpoint)?.occluded,
                 flags: None,
             },
-            Self::Mode(hybrid) => {
-                let flags = hybrid.flags_all(segments, checkpoint)?;
-                Answered {
-                    occluded: hybrid.resolve_all(segments, &flags, checkpoint)?,
-                    flags: Some((hybrid.mode, flags)),
-                }
-            }
+            Self::Mode(hybrid) => in_nearest(hybrid, segments, checkpoint)?,
         })
-    }
-
-    /// Whether each segment is occluded, answered in its runner-up grid.
-    fn runner_up<K: Checkpoint>(
-        &self,
-        segments: &[LocalSegment],
-        checkpoint: &K,
-    ) -> Result<Vec<bool>, K::Stopped> {
-        Ok(match self {
-            Self::Columns(discrete) => {
-                let look = RunnerUp {
-                    index: discrete.index,
-                    look: discrete,
-                };
-                let words = engine::look_up_until(&look, segments, checkpoint)?;
-                words.into_iter().map(|word| word != 0).collect()
-            }
-            Self::Mode(hybrid) => {
-                let look = RunnerUp {
-                    index: hybrid.index,
-                    look: hybrid,
-                };
-                let flags: Vec<Flags> = engine::look_up_until(&look, segments, checkpoint)?
-                    .into_iter()
-                    .map(Flags)
-                    .collect();
-                hybrid.resolve_all(segments, &flags, checkpoint)?
-            }
-        })
-    }
-
-    /// The compared samples' answers in the runner-up grid (`every[at]` for
-    /// each place `at` in `compared`): asked of it only where the nearest
-    /// grid's answer is a guess, the nearest's elsewhere.
-    fn compared<K: Checkpoint>(
-        &self,
-        every: &[LocalSegment],
-        nearest: &Answered,
-        compared: &[usize],
-        checkpoint: &K,
-    ) -> Result<Vec<bool>, K::Stopped> {
-        let asked: Vec<LocalSegment> = (compared.iter())
-            .filter(|&&at| nearest.guessed(at))
-            .map(|&at| every[at])
-            .collect();
-        let mut answers = self.runner_up(&asked, checkpoint)?.into_iter();
-        Ok(compared
-            .iter()
-            .map(|&at| match nearest.guessed(at) {
-                true => answers.next().expect("one per sample asked"),
-                false => nearest.occluded[at],
-            })
-            .collect())
     }
 }
 
-/// Nearest-direction sampled pencils, answered by `sampler` in batches of
-/// rounds, in `pencils`' order. `checkpoint` is passed by every chunk of
-/// the engine's work.
+/// Each sample answered in `hybrid`'s mode in its nearest grid.
+fn in_nearest<C: Columns, K: Checkpoint>(
+    hybrid: &Hybrid<'_, C>,
+    segments: &[LocalSegment],
+    checkpoint: &K,
+) -> Result<Answered, K::Stopped> {
+    let flags = hybrid.flags_all(segments, checkpoint)?;
+    Ok(Answered {
+        occluded: hybrid.resolve_all(segments, &flags, checkpoint)?,
+        flags: Some((hybrid.mode, flags)),
+    })
+}
+
+/// The compared samples' answers in `hybrid`'s mode in the runner-up grid
+/// (`every[at]` for each place `at` in `compared`): asked of it only where
+/// the nearest grid's answer is a guess, the nearest's elsewhere.
+fn in_runner_up<C: Columns, K: Checkpoint>(
+    hybrid: &Hybrid<'_, C>,
+    every: &[LocalSegment],
+    nearest: &Answered,
+    compared: &[usize],
+    checkpoint: &K,
+) -> Result<Vec<bool>, K::Stopped> {
+    let asked: Vec<LocalSegment> = (compared.iter())
+        .filter(|&&at| nearest.guessed(at))
+        .map(|&at| every[at])
+        .collect();
+    let look = RunnerUp {
+        index: hybrid.index,
+        look: hybrid,
+    };
+    let flags: Vec<Flags> = engine::look_up_until(&look, &asked, checkpoint)?
+        .into_iter()
+        .map(Flags)
+        .collect();
+    let mut answers = hybrid.resolve_all(&asked, &flags, checkpoint)?.into_iter();
+    Ok(compared
+        .iter()
+        .map(|&at| match nearest.guessed(at) {
+            true => answers.next().expect("one per sample asked"),
+            false => nearest.occluded[at],
+        })
+        .collect())
+}
+
+/// Pencils sampled in `hybrid`'s mode, answered in batches of rounds, in
+/// `pencils`' order. `checkpoint` is passed by every chunk of the engine's
+/// work.
 pub(super) fn estimate_all_until<C: Columns, K: Checkpoint>(
-    sampler: &Sampler<'_, C>,
+    hybrid: &Hybrid<'_, C>,
     pencils: &[&Pencil],
     checkpoint: &K,
 ) -> Result<Vec<PencilAnswer>, K::Stopped> {
     let mut answers = Vec::with_capacity(pencils.len());
     for batch in batches(pencils, |p| p.budget.max_segments() as usize) {
-        answers.extend(rounds_until(sampler, batch, checkpoint)?);
+        answers.extend(rounds_until(hybrid, batch, checkpoint)?);
     }
     Ok(answers)
 }
@@ -204,7 +189,7 @@ pub(super) fn answer_lines_until<C: Columns, K: Checkpoint>(
 /// Every pencil's rounds until each is settled, each round of all pencils
 /// still sampling answered as one batch.
 fn rounds_until<C: Columns, K: Checkpoint>(
-    sampler: &Sampler<'_, C>,
+    hybrid: &Hybrid<'_, C>,
     pencils: &[&Pencil],
     checkpoint: &K,
 ) -> Result<Vec<PencilAnswer>, K::Stopped> {
@@ -223,8 +208,8 @@ fn rounds_until<C: Columns, K: Checkpoint>(
                 compared_at.push(at);
             }
         }
-        let nearest = sampler.nearest(&every, checkpoint)?;
-        let runner_up = sampler.compared(&every, &nearest, &compared_at, checkpoint)?;
+        let nearest = in_nearest(hybrid, &every, checkpoint)?;
+        let runner_up = in_runner_up(hybrid, &every, &nearest, &compared_at, checkpoint)?;
         let pieces = answer_pieces(&drawn, &nearest, &runner_up);
         let settled: Vec<Option<PencilAnswer>> = (open.par_iter_mut().zip(&drawn).zip(pieces))
             .map(|(((_, rounds), drawn), piece)| {
@@ -329,7 +314,7 @@ fn guessed(mode: Mode, flags: Flags) -> bool {
 /// pencils), each with its class. The alternative is the runner-up grid's
 /// answer in the same mode where the segment is compared and the mode
 /// guessed, the answer itself elsewhere, as batches ask it
-/// ([`Sampler::compared`]).
+/// ([`in_runner_up`]).
 pub(super) fn in_mode<'a, C: Columns>(
     hybrid: &'a Hybrid<'a, C>,
 ) -> impl Fn(&LocalSegment, bool) -> (SegmentAnswer, Class) + 'a {
@@ -354,8 +339,8 @@ pub(super) fn in_mode<'a, C: Columns>(
 }
 
 /// A segment's answer in the grid of its runner-up direction, for the
-/// engine: [`approximate`](super::approximate)'s alternative, or a mode's.
-/// Only the mapping differs from the nearest direction's look-up `look`.
+/// engine: a mode's alternative. Only the mapping differs from the nearest
+/// direction's look-up `look`.
 struct RunnerUp<'a, C, L> {
     index: &'a Index<C>,
     look: &'a L,

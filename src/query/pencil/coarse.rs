@@ -72,8 +72,8 @@ use serde::{Deserialize, Serialize};
 use super::form_factor;
 use super::shape::Region;
 use super::{
-    Budget, COMPARED_EVERY, FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop,
-    approximate_compared, batch, scramble_seed, unanimous_reach,
+    Budget, COMPARED_EVERY, FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop, approximate,
+    batch, scramble_seed, unanimous_reach,
 };
 use crate::encoding::Columns;
 use crate::frame::Frame;
@@ -370,7 +370,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                 self.estimate_by(pencil, &sampled, true, checkpoint)
             }
             None => {
-                let sampled = approximate_compared(self.index, pencil, self.tolerance);
+                let sampled = approximate(self.index, pencil, self.tolerance);
                 let sampled = |s: &LocalSegment, compared| (sampled(s, compared), None);
                 self.estimate_by(pencil, &sampled, false, checkpoint)
             }

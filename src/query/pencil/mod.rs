@@ -519,14 +519,18 @@ impl<'a> Rounds<'a> {
 
 impl Pencil {
     /// Whether [`approximate_all_until`] answers this pencil in batches:
-    /// sampled, nearest direction (graded answers are answered alone).
+    /// sampled in a mode (which takes the nearest direction). Sampled
+    /// without one, a pencil is answered alone, in order of its axis's
+    /// direction: in batches through the engine such pencils ran up to 1.45×
+    /// slower per core at the same answers (README, "Pencils alone again").
     fn batched(&self) -> bool {
-        self.method == Method::Samples && self.directions == DirectionMode::Nearest
+        self.method == Method::Samples && self.mode.is_some()
     }
 
-    /// Estimate the pencil, answering each segment with `answer` (whose
-    /// alternative counts for one sample in [`COMPARED_EVERY`] only).
-    pub fn estimate(&self, answer: impl Fn(&LocalSegment) -> SegmentAnswer) -> PencilAnswer {
+    /// Estimate the pencil, answering each segment with `answer`, told
+    /// whether the segment's alternative counts (one sample in
+    /// [`COMPARED_EVERY`]: elsewhere the answer may skip it).
+    pub fn estimate(&self, answer: impl Fn(&LocalSegment, bool) -> SegmentAnswer) -> PencilAnswer {
         let Ok(estimate) = self.estimate_until(answer, &Never);
         estimate
     }
@@ -535,7 +539,7 @@ impl Pencil {
     /// so: it is passed every [`CHECK_EVERY`] samples of a replicate.
     pub fn estimate_until<K: Checkpoint>(
         &self,
-        answer: impl Fn(&LocalSegment) -> SegmentAnswer,
+        answer: impl Fn(&LocalSegment, bool) -> SegmentAnswer,
         checkpoint: &K,
     ) -> Result<PencilAnswer, K::Stopped> {
         let mut rounds = Rounds::new(self);
@@ -546,7 +550,7 @@ impl Pencil {
                     checkpoint.check()?;
                     for i in block..range.end.min(block + CHECK_EVERY) {
                         let seg = rounds.segment(r, i);
-                        rounds.add(r, i, &seg, answer(&seg));
+                        rounds.add(r, i, &seg, answer(&seg, compared(i)));
                     }
                 }
             }
@@ -655,7 +659,7 @@ pub fn answer_all<F>(
     answers_for: impl Fn(&Pencil) -> F + Sync,
 ) -> Vec<Result<PencilAnswer, PencilError>>
 where
-    F: Fn(&LocalSegment) -> SegmentAnswer,
+    F: Fn(&LocalSegment, bool) -> SegmentAnswer,
 {
     let Ok(answers) = answer_all_until(queries, origin, answers_for, &Never);
     answers
@@ -669,7 +673,7 @@ pub fn answer_all_until<F, K: Checkpoint>(
     checkpoint: &K,
 ) -> Result<Vec<Result<PencilAnswer, PencilError>>, K::Stopped>
 where
-    F: Fn(&LocalSegment) -> SegmentAnswer,
+    F: Fn(&LocalSegment, bool) -> SegmentAnswer,
 {
     estimate_all_until(queries, origin, checkpoint, |pencil| {
         pencil.estimate_until(answers_for(pencil), checkpoint)
@@ -680,10 +684,10 @@ where
 /// (over the index's `pyramids`, asked for only when a query needs them),
 /// by samples alone, or by samples in a mode (which needs the scene's
 /// exact `reference` and the index's proofs; without them such a pencil is
-/// refused). Sampled nearest-direction pencils of one variant, or of one
-/// mode, go through the batch engine together ([`batch`]); every other
-/// pencil is answered alone, in parallel. Stops early when `checkpoint`
-/// says so.
+/// refused). Snapped lines, and pencils sampled in one mode, go through
+/// the batch engine together ([`batch`]); every other pencil is answered
+/// alone, in parallel, in order of its axis's direction. Stops early when
+/// `checkpoint` says so.
 pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     index: &Index<C>,
     pyramids: &impl PyramidSource,
@@ -700,6 +704,9 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     let lines = cell_lines(&index.directions, &mut pencils);
     let mut answers: Vec<Option<Result<PencilAnswer, PencilError>>> =
         pencils.iter().map(|_| None).collect();
+    // Snapped pencils whose lines differ, sampled instead, and the reports
+    // their answers are to carry.
+    let mut refined = Vec::new();
     for variant in [Variant::Midpoint, Variant::Traced] {
         let options = QueryOptions {
             variant,
@@ -708,7 +715,9 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
         let sampler = Sampler::Columns(index.answerer(options, DirectionMode::Nearest));
         let asks = |p: &Pencil| p.mode.is_none() && p.variant == variant;
         let (pencils, answers) = (&mut pencils, &mut answers);
-        answer_where(&sampler, asks, pencils, &lines, answers, checkpoint)?;
+        refined.extend(answer_lines(
+            &sampler, asks, pencils, &lines, answers, checkpoint,
+        )?);
     }
     for mode in [Mode::Approximate, Mode::Certified] {
         let asks = |p: &Pencil| p.mode == Some(mode);
@@ -720,9 +729,13 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
         };
         match hybrid {
             Ok(hybrid) => {
-                let sampler = Sampler::Mode(hybrid);
                 let (pencils, answers) = (&mut pencils, &mut answers);
-                answer_where(&sampler, asks, pencils, &lines, answers, checkpoint)?;
+                let sampler = Sampler::Mode(&hybrid);
+                refined.extend(answer_lines(
+                    &sampler, asks, pencils, &lines, answers, checkpoint,
+                )?);
+                let sampled = |p: &Pencil| asks(p) && p.batched();
+                batch_where(&hybrid, pencils, sampled, answers, checkpoint)?;
             }
             Err(why) => refuse_where(&pencils, asks, &PencilError::Mode(why), &mut answers),
         }
@@ -759,6 +772,11 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
         .collect::<Result<_, _>>()?;
     for (n, answer) in places.into_iter().zip(answered_alone) {
         answers[n] = Some(answer);
+    }
+    for (n, report) in refined {
+        if let Some(Ok(answer)) = &mut answers[n] {
+            answer.coarse = Some(report);
+        }
     }
     Ok((answers.into_iter())
         .map(|a| a.expect("every pencil is answered"))
@@ -817,28 +835,6 @@ fn cell_lines(
         .collect()
 }
 
-/// The pencils that `asks`, answered by `sampler` into their places in
-/// `answers`: by their `lines` where those agree, else (nearest-direction
-/// samples) by their samples in batches.
-fn answer_where<C: Columns, K: Checkpoint>(
-    sampler: &Sampler<'_, C>,
-    asks: impl Fn(&Pencil) -> bool,
-    pencils: &mut [Result<Pencil, PencilError>],
-    lines: &[Option<CellLines>],
-    answers: &mut [Option<Result<PencilAnswer, PencilError>>],
-    checkpoint: &K,
-) -> Result<(), K::Stopped> {
-    let refined = answer_lines(sampler, &asks, pencils, lines, answers, checkpoint)?;
-    let sampled = |p: &Pencil| asks(p) && p.batched();
-    batch_where(sampler, pencils, sampled, answers, checkpoint)?;
-    for (n, report) in refined {
-        if let Some(Ok(answer)) = &mut answers[n] {
-            answer.coarse = Some(report);
-        }
-    }
-    Ok(())
-}
-
 /// The snapped pencils that `asks` with `lines`, answered by them into
 /// their places in `answers` where their lines (at least
 /// [`snap::FEWEST_AGREEING`]) agree (all free or all blocked). Where they
@@ -888,10 +884,10 @@ fn answer_lines<C: Columns, K: Checkpoint>(
     Ok(refined)
 }
 
-/// The pencils that `asks`, answered in batches by `sampler` into their
-/// places in `answers`.
+/// The pencils that `asks`, sampled in `hybrid`'s mode in batches, into
+/// their places in `answers`.
 fn batch_where<C: Columns, K: Checkpoint>(
-    sampler: &Sampler<'_, C>,
+    hybrid: &Hybrid<'_, C>,
     pencils: &[Result<Pencil, PencilError>],
     asks: impl Fn(&Pencil) -> bool,
     answers: &mut [Option<Result<PencilAnswer, PencilError>>],
@@ -902,7 +898,7 @@ fn batch_where<C: Columns, K: Checkpoint>(
         .filter_map(|(n, p)| Some((n, p.as_ref().ok()?)))
         .filter(|(_, p)| asks(p))
         .unzip();
-    let estimates = batch::estimate_all_until(sampler, &batched, checkpoint)?;
+    let estimates = batch::estimate_all_until(hybrid, &batched, checkpoint)?;
     for (n, estimate) in places.into_iter().zip(estimates) {
         answers[n] = Some(estimate.check_finite());
     }
@@ -1050,20 +1046,9 @@ fn scramble_seed(seed: u32, r: u32) -> u32 {
 }
 
 /// Approximate segment answers from an index: the pencil's direction mode
-/// and variant, and the runner-up direction's grid for the discretization
-/// term.
+/// and variant, and where `compared` the runner-up direction's grid for
+/// the discretization term (the alternative is the answer itself elsewhere).
 pub fn approximate<'a, C: Columns>(
-    index: &'a Index<C>,
-    pencil: &Pencil,
-    tolerance: f64,
-) -> impl Fn(&LocalSegment) -> SegmentAnswer + use<'a, C> {
-    let answer = approximate_compared(index, pencil, tolerance);
-    move |seg| answer(seg, true)
-}
-
-/// [`approximate`], asking the runner-up grid only where `compared` (the
-/// alternative is the answer itself elsewhere).
-pub(super) fn approximate_compared<'a, C: Columns>(
     index: &'a Index<C>,
     pencil: &Pencil,
     tolerance: f64,
@@ -1106,8 +1091,8 @@ fn runner_up<C>(index: &Index<C>, delta: DVec3) -> Option<usize> {
 }
 
 /// Exact segment answers (the same samples, exact segment tests).
-pub fn exact(reference: &Reference) -> impl Fn(&LocalSegment) -> SegmentAnswer + '_ {
-    move |seg| {
+pub fn exact(reference: &Reference) -> impl Fn(&LocalSegment, bool) -> SegmentAnswer + '_ {
+    move |seg, _| {
         let visibility = reference.answer(seg).visibility;
         SegmentAnswer {
             visibility,
