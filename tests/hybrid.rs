@@ -4,6 +4,7 @@
 //! surfaces at every angle and length.
 
 mod common;
+use common::checkpoints::StopsAt;
 use common::scenes::{answered_by_lines, real_models, sample, scene_of};
 
 use glam::{DVec3, Vec3};
@@ -13,8 +14,8 @@ use qvis::frame::FrameSizing;
 use qvis::query::coarse::Pyramids;
 use qvis::query::pencil::{self, Method, PencilAnswer, PencilError, PencilQuery};
 use qvis::query::{
-    Answerer, ClassCounts, DirectionMode, Hybrid, Index, LocalSegment, Mode, Never, NoProofs,
-    Variant, per_segment,
+    Answerer, Cancelled, ClassCounts, DirectionMode, Hybrid, Index, LocalSegment, Mode, Never,
+    NoProofs, Variant, per_segment,
 };
 use qvis::reference::Reference;
 use qvis::scene::Scene;
@@ -575,6 +576,23 @@ fn five_trees_lit_answers(method: Method, mode: Option<Mode>) -> Vec<PencilAnswe
     queries.iter_mut().for_each(|q| q.method = Some(method));
     let answers = pencil::approximate_all(index, pyramids, Some(reference), &queries, 3.0);
     answers.into_iter().map(Result::unwrap).collect()
+}
+
+/// Pencils sampled in a mode, answered in batches through the engine, stop
+/// inside the batch when cancelled, not only before it.
+#[test]
+fn a_cancelled_batch_of_pencils_in_a_mode_stops_inside_it() {
+    let (scene, index, reference, pyramids) = five_trees_setting();
+    let mut queries = lit_pencils(scene, 32, Some(Mode::Approximate));
+    queries.iter_mut().for_each(|q| q.samples = Some(4096));
+    let stops = StopsAt::new(3);
+    let run =
+        pencil::approximate_all_until(index, pyramids, Some(reference), &queries, 3.0, &stops);
+    assert_eq!(run, Err(Cancelled));
+    // A whole run checks hundreds of times (every chunk and direction of
+    // the engine's passes); stopping leaves at most a few checks in flight.
+    let checks = stops.checks();
+    assert!((3..20).contains(&checks), "{checks} checks");
 }
 
 /// Certified pencils are the exact reference's on the same samples, to the

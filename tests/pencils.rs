@@ -4,6 +4,7 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 mod common;
+use common::checkpoints::StopsAt;
 use common::scenes::{real_models, sample, scene_of};
 
 use glam::{DVec3, Vec3};
@@ -942,39 +943,21 @@ fn a_cancelled_coarse_batch_stops() {
     assert_eq!(run, Err(Cancelled));
 }
 
-/// Stops at its `n`th check.
-struct StopsAt {
-    n: usize,
-    checks: AtomicUsize,
-}
-
-impl qvis::query::Checkpoint for StopsAt {
-    type Stopped = Cancelled;
-    fn check(&self) -> Result<(), Cancelled> {
-        match self.checks.fetch_add(1, Ordering::Relaxed) + 1 >= self.n {
-            true => Err(Cancelled),
-            false => Ok(()),
-        }
-    }
-}
-
-/// Sampled pencils answered in batches stop inside the batch when
-/// cancelled, not only before it.
+/// Sampled pencils answered in one call stop inside it when cancelled, not
+/// only before it. (They are answered one at a time now; pencils sampled
+/// in a mode, through the batch engine, are checked in tests/hybrid.rs.)
 #[test]
-fn a_cancelled_sampled_batch_stops_inside_the_batch() {
+fn a_cancelled_call_of_sampled_pencils_stops_inside_it() {
     let scene = scene_of(&wall(-10.0, 0.0));
     let index = index_of(&scene, 8, 128.0);
     let pyramids = Pyramids::build(&index);
     let queries = vec![query(below(), light(), 4096); 64];
-    let stops = StopsAt {
-        n: 3,
-        checks: AtomicUsize::new(0),
-    };
+    let stops = StopsAt::new(3);
     let run = pencil::approximate_all_until(&index, &pyramids, None, &queries, 3.0, &stops);
     assert_eq!(run, Err(Cancelled));
-    // A whole run checks hundreds of times (every chunk and direction of
-    // both engine passes); stopping leaves at most a few checks in flight.
-    let checks = stops.checks.load(Ordering::Relaxed);
+    // A whole run checks about a thousand times (every `CHECK_EVERY` samples
+    // of each pencil); stopping leaves at most a few checks in flight.
+    let checks = stops.checks();
     assert!((3..20).contains(&checks), "{checks} checks");
 }
 

@@ -2,6 +2,7 @@
 //! needs with `mod common;`.
 
 pub mod browser;
+pub mod checkpoints;
 pub mod gltf;
 pub mod scenes;
 pub mod server;
