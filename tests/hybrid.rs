@@ -578,10 +578,10 @@ fn five_trees_lit_answers(method: Method, mode: Option<Mode>) -> Vec<PencilAnswe
     answers.into_iter().map(Result::unwrap).collect()
 }
 
-/// Pencils sampled in a mode, answered in batches through the engine, stop
-/// inside the batch when cancelled, not only before it.
+/// Pencils sampled in a mode (answered one at a time, each sample in the
+/// mode) stop inside a call when cancelled, not only before it.
 #[test]
-fn a_cancelled_batch_of_pencils_in_a_mode_stops_inside_it() {
+fn a_cancelled_call_of_pencils_in_a_mode_stops_inside_it() {
     let (scene, index, reference, pyramids) = five_trees_setting();
     let mut queries = lit_pencils(scene, 32, Some(Mode::Approximate));
     queries.iter_mut().for_each(|q| q.samples = Some(4096));
@@ -589,8 +589,9 @@ fn a_cancelled_batch_of_pencils_in_a_mode_stops_inside_it() {
     let run =
         pencil::approximate_all_until(index, pyramids, Some(reference), &queries, 3.0, &stops);
     assert_eq!(run, Err(Cancelled));
-    // A whole run checks hundreds of times (every chunk and direction of
-    // the engine's passes); stopping leaves at most a few checks in flight.
+    // A whole run checks hundreds of times (before every pencil, and every
+    // 1,024 samples of each replicate: 9 a pencil here); stopping leaves
+    // at most a few checks in flight.
     let checks = stops.checks();
     assert!((3..20).contains(&checks), "{checks} checks");
 }

@@ -73,7 +73,7 @@ use super::form_factor;
 use super::shape::Region;
 use super::{
     Budget, COMPARED_EVERY, FormFactors, Pencil, PencilAnswer, SegmentAnswer, Stop, approximate,
-    batch, scramble_seed, unanimous_reach,
+    in_mode, scramble_seed, unanimous_reach,
 };
 use crate::encoding::Columns;
 use crate::frame::Frame;
@@ -362,7 +362,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                     std::ptr::eq(hybrid.index, self.index),
                     "another index's mode"
                 );
-                let sampled = batch::in_mode(hybrid);
+                let sampled = in_mode(hybrid);
                 let sampled = |s: &LocalSegment, compared| {
                     let (answer, class) = sampled(s, compared);
                     (answer, Some(class))

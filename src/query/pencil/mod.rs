@@ -33,20 +33,21 @@
 //! in rounds until the tolerance or the maximum is reached. Either way a
 //! pencil draws at most [`Budget::max_segments`] segments, known before any
 //! is drawn (servers cap their sum per request), and passes a
-//! [`Checkpoint`] every [`CHECK_EVERY`] samples (answered alone) or every
-//! chunk of the batch engine's work (answered in batches), so that a
-//! cancelled batch stops within milliseconds even inside one large pencil.
+//! [`Checkpoint`] every [`CHECK_EVERY`] samples, so that a cancelled batch
+//! stops within milliseconds even inside one large pencil.
 //!
-//! **Batches.** [`approximate_all_until`] answers sampled nearest-direction
-//! pencils round by round, every pencil's round in one batch through the
-//! [engine](crate::query::engine) (`batch.rs`); the samples and answers are
-//! those of answering each pencil alone, so the estimates are too.
+//! **Order.** [`approximate_all_until`] answers sampled pencils one at a
+//! time, in parallel, in order of their axis's nearest direction, so that
+//! consecutive pencils read the same frames' columns. Through the batch
+//! [engine](crate::query::engine), round by round, the same samples and
+//! answers cost 1.15–1.45× more per core (README, "Pencils alone again");
+//! only snapped lines go through it (`snap.rs`).
 //!
 //! **Modes.** A pencil with a [`Mode`] answers each sample as a segment query
 //! in that mode ([`Hybrid`]: proven, ends exact, the rest settled in the
-//! mode), in batches too: certified pencils are the exact reference's on
-//! the same samples. The runner-up grid answers in the same mode, asked
-//! only about the samples the mode guessed. Coarse pencils in approximate
+//! mode) and counts their classes: certified pencils are the exact
+//! reference's on the same samples. The runner-up grid answers in the same
+//! mode, asked only about the samples the mode guessed ([`in_mode`]). Coarse pencils in approximate
 //! mode answer their leaves' segments so (the coarse rays still decide
 //! from the guess columns); certified mode refuses them.
 //!
@@ -63,12 +64,12 @@
 //! times the kernel-weighted visibility of the samples (a ratio estimator,
 //! exact when nothing occludes); between two areas, both from the samples.
 
-mod batch;
 pub mod coarse;
 pub mod form_factor;
 pub mod shape;
 mod snap;
 
+use std::cell::Cell;
 use std::sync::OnceLock;
 
 use glam::DVec3;
@@ -78,15 +79,15 @@ use serde::{Deserialize, Serialize};
 use crate::direction::DirectionSet;
 use crate::encoding::Columns;
 use crate::query::coarse::PyramidSource;
+use crate::query::engine::LookUp;
 use crate::query::{
-    Answerer, Checkpoint, ClassCounts, DirectionMode, Hybrid, Index, LocalSegment, Mode, Never,
-    QueryOptions, Variant,
+    Answerer, Checkpoint, Class, ClassCounts, DirectionMode, Flags, Hybrid, Index, LocalSegment,
+    Mode, Never, QueryOptions, Variant,
 };
 use crate::reference::Reference;
-use batch::Sampler;
 pub use coarse::{CoarseAnswerer, CoarseReport, Method};
 use shape::{Region, Shape};
-use snap::CellLines;
+use snap::{CellLines, Sampler};
 
 /// Independent scrambles behind every interval.
 pub const REPLICATES: u32 = 8;
@@ -424,9 +425,7 @@ type Normals = (Option<DVec3>, Option<DVec3>);
 
 /// A pencil's sampling, round by round: each round asks every replicate
 /// for its samples up to a count, and after the answers the budget either
-/// settles the pencil or doubles the count. One sequence whoever answers
-/// the samples: [`Pencil::estimate_until`] one at a time, [`batch`] many
-/// pencils' rounds together.
+/// settles the pencil or doubles the count ([`Pencil::estimate_until`]).
 struct Rounds<'a> {
     pencil: &'a Pencil,
     sums: [Sums; REPLICATES as usize],
@@ -436,8 +435,6 @@ struct Rounds<'a> {
     per_replicate: u32,
     /// Why sampling stops once the count reaches the budget's end.
     stop: Stop,
-    /// The classes of the samples so far, when they are answered in a mode.
-    classes: Option<ClassCounts>,
 }
 
 impl<'a> Rounds<'a> {
@@ -455,7 +452,6 @@ impl<'a> Rounds<'a> {
             normals: (pencil.from.normal(), pencil.to.normal()),
             per_replicate,
             stop,
-            classes: None,
         }
     }
 
@@ -478,17 +474,9 @@ impl<'a> Rounds<'a> {
         self.sums[r].add(i, seg, reply, self.normals);
     }
 
-    /// Count the classes of samples answered in a mode.
-    fn add_classes(&mut self, counts: ClassCounts) {
-        *self.classes.get_or_insert_default() += counts;
-    }
-
     /// The answer with what is counted so far.
     fn answer(&self, stop: Stop) -> PencilAnswer {
-        PencilAnswer {
-            classes: self.classes,
-            ..self.pencil.answer(&self.sums, stop)
-        }
+        self.pencil.answer(&self.sums, stop)
     }
 
     /// After a round is drawn: the answer, or `None` when the budget asks
@@ -518,15 +506,6 @@ impl<'a> Rounds<'a> {
 }
 
 impl Pencil {
-    /// Whether [`approximate_all_until`] answers this pencil in batches:
-    /// sampled in a mode (which takes the nearest direction). Sampled
-    /// without one, a pencil is answered alone, in order of its axis's
-    /// direction: in batches through the engine such pencils ran up to 1.45×
-    /// slower per core at the same answers (README, "Pencils alone again").
-    fn batched(&self) -> bool {
-        self.method == Method::Samples && self.mode.is_some()
-    }
-
     /// Estimate the pencil, answering each segment with `answer`, told
     /// whether the segment's alternative counts (one sample in
     /// [`COMPARED_EVERY`]: elsewhere the answer may skip it).
@@ -558,6 +537,29 @@ impl Pencil {
                 return Ok(answer);
             }
         }
+    }
+
+    /// [`estimate_until`](Self::estimate_until) with each sample answered
+    /// in `hybrid`'s mode, counting their classes.
+    fn estimate_in_mode_until<C: Columns, K: Checkpoint>(
+        &self,
+        hybrid: &Hybrid<'_, C>,
+        checkpoint: &K,
+    ) -> Result<PencilAnswer, K::Stopped> {
+        let sampled = in_mode(hybrid);
+        let classes = Cell::new(ClassCounts::default());
+        let answer = |segment: &LocalSegment, compared| {
+            let (answer, class) = sampled(segment, compared);
+            let mut counts = classes.get();
+            counts.add(class);
+            classes.set(counts);
+            answer
+        };
+        let estimate = self.estimate_until(answer, checkpoint)?;
+        Ok(PencilAnswer {
+            classes: Some(classes.get()),
+            ..estimate
+        })
     }
 
     fn answer(&self, sums: &[Sums; REPLICATES as usize], stop: Stop) -> PencilAnswer {
@@ -684,10 +686,9 @@ where
 /// (over the index's `pyramids`, asked for only when a query needs them),
 /// by samples alone, or by samples in a mode (which needs the scene's
 /// exact `reference` and the index's proofs; without them such a pencil is
-/// refused). Snapped lines, and pencils sampled in one mode, go through
-/// the batch engine together ([`batch`]); every other pencil is answered
-/// alone, in parallel, in order of its axis's direction. Stops early when
-/// `checkpoint` says so.
+/// refused). Snapped lines go through the batch engine together
+/// ([`snap`]); every other pencil is answered alone, in parallel, in
+/// order of its axis's direction. Stops early when `checkpoint` says so.
 pub fn approximate_all_until<C: Columns, K: Checkpoint>(
     index: &Index<C>,
     pyramids: &impl PyramidSource,
@@ -719,44 +720,49 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
             &sampler, asks, pencils, &lines, answers, checkpoint,
         )?);
     }
-    for mode in [Mode::Approximate, Mode::Certified] {
-        let asks = |p: &Pencil| p.mode == Some(mode);
+    let hybrids = [Mode::Approximate, Mode::Certified].map(|mode| {
         let hybrid = match reference {
             Some(r) => Hybrid::new(index, r, mode, tolerance).map_err(|e| e.to_string()),
             None => Err("answering in a mode needs the scene's exact reference, \
                          which this caller does not hold"
                 .to_string()),
         };
+        (mode, hybrid)
+    });
+    for &(mode, ref hybrid) in &hybrids {
+        let asks = |p: &Pencil| p.mode == Some(mode);
         match hybrid {
             Ok(hybrid) => {
                 let (pencils, answers) = (&mut pencils, &mut answers);
-                let sampler = Sampler::Mode(&hybrid);
+                let sampler = Sampler::Mode(hybrid);
                 refined.extend(answer_lines(
                     &sampler, asks, pencils, &lines, answers, checkpoint,
                 )?);
-                let sampled = |p: &Pencil| asks(p) && p.batched();
-                batch_where(&hybrid, pencils, sampled, answers, checkpoint)?;
             }
-            Err(why) => refuse_where(&pencils, asks, &PencilError::Mode(why), &mut answers),
+            Err(why) => refuse_where(
+                &pencils,
+                asks,
+                &PencilError::Mode(why.clone()),
+                &mut answers,
+            ),
         }
     }
+    let hybrid_in = |mode: Mode| {
+        let (_, hybrid) = (hybrids.iter().find(|(m, _)| *m == mode)).expect("every mode");
+        (hybrid.as_ref()).expect("pencils in a mode that no mode answers were refused above")
+    };
     let coarse = OnceLock::new();
     let coarse =
         || coarse.get_or_init(|| CoarseAnswerer::new(index, pyramids.pyramids(), tolerance));
-    // Coarse pencils in a mode (approximate: certified ones are refused
-    // by `validate`) were refused above where no mode can answer.
-    let coarse_mode = OnceLock::new();
-    let coarse_mode = || {
-        let hybrid = || Hybrid::new(index, reference?, Mode::Approximate, tolerance).ok();
-        (coarse_mode.get_or_init(hybrid).as_ref()).expect("pencils in a mode are answerable")
-    };
-    let alone = |pencil: &Pencil| match pencil.method {
-        Method::Coarse => {
-            let mode = pencil.mode.map(|_| coarse_mode());
-            coarse().estimate_until(pencil, mode, checkpoint)
-        }
-        Method::Samples | Method::Snapped => {
+    let alone = |pencil: &Pencil| match (pencil.method, pencil.mode) {
+        // Coarse pencils are approximate or in no mode (`validate`
+        // refuses certified ones).
+        (Method::Coarse, mode) => coarse().estimate_until(pencil, mode.map(hybrid_in), checkpoint),
+        (Method::Samples | Method::Snapped, None) => {
             pencil.estimate_until(approximate(index, pencil, tolerance), checkpoint)
+        }
+        (Method::Samples | Method::Snapped, Some(mode)) => {
+            pencil.estimate_in_mode_until(hybrid_in(mode), checkpoint)
         }
     };
     // Pencils answered alone go in order of their axis's nearest direction,
@@ -855,7 +861,7 @@ fn answer_lines<C: Columns, K: Checkpoint>(
         .filter(|&n| pencils[n].as_ref().is_ok_and(&asks))
         .collect();
     let asked: Vec<&CellLines> = (places.iter()).flat_map(|&n| lines[n].as_ref()).collect();
-    let answered = batch::answer_lines_until(sampler, &asked, checkpoint)?;
+    let answered = snap::answer_lines_until(sampler, &asked, checkpoint)?;
     let mut refined = Vec::new();
     for ((n, pencil_lines), answered) in places.into_iter().zip(asked).zip(answered) {
         let Ok(pencil) = &mut pencils[n] else {
@@ -882,27 +888,6 @@ fn answer_lines<C: Columns, K: Checkpoint>(
         }
     }
     Ok(refined)
-}
-
-/// The pencils that `asks`, sampled in `hybrid`'s mode in batches, into
-/// their places in `answers`.
-fn batch_where<C: Columns, K: Checkpoint>(
-    hybrid: &Hybrid<'_, C>,
-    pencils: &[Result<Pencil, PencilError>],
-    asks: impl Fn(&Pencil) -> bool,
-    answers: &mut [Option<Result<PencilAnswer, PencilError>>],
-    checkpoint: &K,
-) -> Result<(), K::Stopped> {
-    let (places, batched): (Vec<usize>, Vec<&Pencil>) = (pencils.iter().enumerate())
-        .filter(|(n, _)| answers[*n].is_none())
-        .filter_map(|(n, p)| Some((n, p.as_ref().ok()?)))
-        .filter(|(_, p)| asks(p))
-        .unzip();
-    let estimates = batch::estimate_all_until(hybrid, &batched, checkpoint)?;
-    for (n, estimate) in places.into_iter().zip(estimates) {
-        answers[n] = Some(estimate.check_finite());
-    }
-    Ok(())
 }
 
 /// The pencils that `asks`, refused with `error`.
@@ -1076,6 +1061,47 @@ pub fn approximate<'a, C: Columns>(
             alternative,
         }
     }
+}
+
+/// Segment answers in `hybrid`'s mode, each with its class (sampled
+/// pencils, and coarse pencils' leaves, in a mode). A proven answer, or
+/// the reference's, is the same in every grid, so the alternative is the
+/// runner-up grid's answer in the same mode only where the segment is
+/// compared and approximate mode guessed it: δ counts the guesses that
+/// depend on the grid, and is 0 in certified mode, which guesses none.
+pub(super) fn in_mode<'a, C: Columns>(
+    hybrid: &'a Hybrid<'a, C>,
+) -> impl Fn(&LocalSegment, bool) -> (SegmentAnswer, Class) + 'a {
+    move |segment, compared| {
+        let visible = |flags| f64::from(u8::from(!hybrid.resolve(segment, flags)));
+        let flags = hybrid.flags(segment);
+        let visibility = visible(flags);
+        let guessed = hybrid.mode == Mode::Approximate && flags.class() == Class::Unsure;
+        let alternative = match compared && guessed {
+            true => visible(Flags(runner_up_look_up(hybrid, segment))),
+            false => visibility,
+        };
+        let answer = SegmentAnswer {
+            visibility,
+            alternative,
+        };
+        (answer, flags.class())
+    }
+}
+
+/// A segment's look-up in `hybrid`'s mode in the grid of its runner-up
+/// direction (where every interpolation member is the nearest, the
+/// nearest's); 0 where it maps to nothing.
+fn runner_up_look_up<C: Columns>(hybrid: &Hybrid<'_, C>, segment: &LocalSegment) -> u64 {
+    // Only a segment with a part has a direction to ask the runner-up of.
+    if hybrid.index.near_part(segment).is_none() {
+        return 0;
+    }
+    let mapped = match runner_up(hybrid.index, segment.p1 - segment.p0) {
+        Some(k) => hybrid.map_in(k, segment),
+        None => hybrid.map(segment),
+    };
+    mapped.map_or(0, |mapped| hybrid.look_up(&mapped))
 }
 
 /// The heaviest interpolation member other than the nearest direction.

@@ -45,7 +45,8 @@ use glam::DVec3;
 use super::shape::Region;
 use super::{FormFactors, Pencil, PencilAnswer, Stop};
 use crate::direction::DirectionSet;
-use crate::query::LocalSegment;
+use crate::encoding::Columns;
+use crate::query::{Answerer, Checkpoint, ClassCounts, Discrete, Flags, Hybrid, LocalSegment};
 
 /// Fewest lines whose agreement answers a pencil: the 2 × 2 cells around
 /// a direction. A light seen through fewer cells is small enough for an
@@ -177,4 +178,108 @@ fn landing_on(plane: (DVec3, DVec3), start: DVec3, line: DVec3) -> Option<(f64, 
 fn landing_outline(landing: &Region) -> Vec<DVec3> {
     let around = 1.0 / (std::f64::consts::PI / 8.0).cos();
     landing.outline_with(8, around)
+}
+
+/// Most lines answered in one batch: their segments, entries and answers
+/// (~130 bytes each, 32 MiB) stay a bounded cost however many pencils a
+/// request holds.
+const BATCH_LINES: usize = 1 << 18;
+
+/// What answers snapped lines: every line of a batch of pencils through
+/// the [batch engine](crate::query::engine) together, so that look-ups of
+/// one direction run side by side.
+pub(super) enum Sampler<'a, C> {
+    /// The columns alone, nearest direction, ends trimmed.
+    Columns(Discrete<'a, C>),
+    /// A mode: proven where the archive can, the rest settled in the mode.
+    Mode(&'a Hybrid<'a, C>),
+}
+
+/// A batch's answers in the nearest grid.
+struct Answered {
+    /// Whether each line is occluded.
+    occluded: Vec<bool>,
+    /// In a mode, each line's walk flags.
+    flags: Option<Vec<Flags>>,
+}
+
+impl<C: Columns> Sampler<'_, C> {
+    /// Each line answered in its nearest grid.
+    fn nearest<K: Checkpoint>(
+        &self,
+        segments: &[LocalSegment],
+        checkpoint: &K,
+    ) -> Result<Answered, K::Stopped> {
+        Ok(match self {
+            Self::Columns(discrete) => Answered {
+                occluded: discrete.answer_batch_until(segments, checkpoint)?.occluded,
+                flags: None,
+            },
+            Self::Mode(hybrid) => in_nearest(hybrid, segments, checkpoint)?,
+        })
+    }
+}
+
+/// Each line answered in `hybrid`'s mode in its nearest grid.
+fn in_nearest<C: Columns, K: Checkpoint>(
+    hybrid: &Hybrid<'_, C>,
+    segments: &[LocalSegment],
+    checkpoint: &K,
+) -> Result<Answered, K::Stopped> {
+    let flags = hybrid.flags_all(segments, checkpoint)?;
+    Ok(Answered {
+        occluded: hybrid.resolve_all(segments, &flags, checkpoint)?,
+        flags: Some(flags),
+    })
+}
+
+/// `items` cut into runs whose `size`s sum to at most [`BATCH_LINES`]
+/// (at least one item each).
+fn batches<T>(items: &[T], size: impl Fn(&T) -> usize) -> Vec<&[T]> {
+    let mut runs = Vec::new();
+    let mut start = 0;
+    while start < items.len() {
+        let (mut end, mut total) = (start + 1, size(&items[start]));
+        while end < items.len() && total + size(&items[end]) <= BATCH_LINES {
+            total += size(&items[end]);
+            end += 1;
+        }
+        runs.push(&items[start..end]);
+        start = end;
+    }
+    runs
+}
+
+/// One pencil's lines, answered.
+pub(super) struct LineAnswers {
+    /// Whether each line is occluded.
+    pub(super) occluded: Vec<bool>,
+    /// In a mode, the classes of the lines.
+    pub(super) classes: Option<ClassCounts>,
+}
+
+/// Each line of each pencil's [cells](CellLines), answered by `sampler` in
+/// batches of at most [`BATCH_LINES`] lines.
+pub(super) fn answer_lines_until<C: Columns, K: Checkpoint>(
+    sampler: &Sampler<'_, C>,
+    pencils: &[&CellLines],
+    checkpoint: &K,
+) -> Result<Vec<LineAnswers>, K::Stopped> {
+    let mut answers = Vec::with_capacity(pencils.len());
+    for batch in batches(pencils, |p| p.segments.len()) {
+        let every: Vec<LocalSegment> = (batch.iter())
+            .flat_map(|p| p.segments.iter().copied())
+            .collect();
+        let answered = sampler.nearest(&every, checkpoint)?;
+        let mut at = 0;
+        for pencil in batch {
+            let lines = at..at + pencil.segments.len();
+            answers.push(LineAnswers {
+                occluded: answered.occluded[lines.clone()].to_vec(),
+                classes: (answered.flags.as_ref()).map(|flags| ClassCounts::of(&flags[lines])),
+            });
+            at += pencil.segments.len();
+        }
+    }
+    Ok(answers)
 }
