@@ -45,8 +45,8 @@ const SECONDS_PER_GRID_WORD: f64 = 80e-9;
 /// ([`STRETCH_SLABS`]), proven sheet by sheet, whose clipping per
 /// (triangle, slab, pixel) dominates. Measured on the defaults with the
 /// layers {1, 4, 16}, CPU seconds with proofs over the estimate without:
-/// breakfast room 1,479 / 28 (beside a test run), Sponza 1,165 / 33 (README,
-/// "Modes on the real scenes"); 60 keeps the guard an overestimate on both.
+/// breakfast room 1,479 / 28 (beside a test run), Sponza 1,165 / 33
+/// (`docs/notes/modes.md`); 60 keeps the guard an overestimate on both.
 const PROOFS_COST_FACTOR: f64 = 60.0;
 
 /// Bytes per triangle: the scene's f32 copy, the loader's f64 world copy

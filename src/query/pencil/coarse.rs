@@ -130,7 +130,7 @@ pub struct CoarseReport {
 /// verdict to pay), one standing for fewer is a leaf: at 2, children of a
 /// single segment drew more than their share, and area pencils took 1.47×
 /// the instructions (callgrind, breakfast room, S = 64) for the same error
-/// (README).
+/// (`docs/notes/pencils.md`, "Fewer verdicts").
 pub const LEAF_SEGMENTS: f64 = 4.0;
 
 /// What a verdict must be expected to spare, in segments of a leaf
@@ -139,7 +139,8 @@ pub const LEAF_SEGMENTS: f64 = 4.0;
 /// instructions, but a half-wall at S = 1024 was left to samples whole on
 /// its open side (`coarse_rays_see_a_wall_and_a_wall_edge`): sub-pencils
 /// of 8 segments stopped being tested after one mixed verdict at their
-/// level. At 4 they were never tested, and it took 16% more (README).
+/// level. At 4 they were never tested, and it took 16% more
+/// (`docs/notes/pencils.md`, "The threshold landed is 2, not 3").
 const VERDICT_SEGMENTS: f64 = 2.0;
 
 /// Normal 97.5% quantile: the leaves are many strata, not 8 replicates.

@@ -40,7 +40,8 @@
 //! time, in parallel, in order of their axis's nearest direction, so that
 //! consecutive pencils read the same frames' columns. Through the batch
 //! [engine](crate::query::engine), round by round, the same samples and
-//! answers cost 1.15–1.45× more per core (README, "Pencils alone again");
+//! answers cost 1.1–1.45× more per core (`docs/notes/pencils.md`,
+//! "Pencils alone again" and "Pencils in a mode alone too");
 //! only snapped lines go through it (`snap.rs`).
 //!
 //! **Modes.** A pencil with a [`Mode`] answers each sample as a segment query
