@@ -257,12 +257,7 @@ fn pencil(c: &mut Criterion) {
         let pencil = query.validate(DVec3::ZERO).expect("a valid pencil");
         group.throughput(Throughput::Elements(u64::from(samples)));
         group.bench_with_input(BenchmarkId::from_parameter(samples), &pencil, |b, p| {
-            b.iter(|| {
-                p.estimate(|_, _| SegmentAnswer {
-                    visibility: 1.0,
-                    alternative: 1.0,
-                })
-            })
+            b.iter(|| p.estimate(|_, _| SegmentAnswer::settled(1.0)))
         });
     }
     group.finish();

@@ -15,7 +15,8 @@ use qvis::query::coarse::Pyramids;
 use qvis::query::pencil::form_factor::{kernel, point_to_polygon};
 use qvis::query::pencil::shape::Shape;
 use qvis::query::pencil::{
-    self, Method, Pencil, PencilAnswer, PencilError, PencilQuery, SegmentAnswer, Stop,
+    self, Method, PARALLEL_ROUND, Pencil, PencilAnswer, PencilError, PencilQuery, SegmentAnswer,
+    Stop,
 };
 use qvis::query::{Cancel, Cancelled, DEFAULT_ENDPOINT_TOLERANCE, Index, LocalSegment};
 use qvis::reference::Reference;
@@ -655,6 +656,22 @@ fn answers_are_deterministic_across_threads() {
     assert_eq!(sampled(2), sampled(2));
     let coarse = |threads| on_threads(threads).install(|| coarse_all(&index, &queries));
     assert_eq!(coarse(1), coarse(2));
+    // Pencils whose rounds are answered on every thread (`PARALLEL_ROUND`
+    // samples or more): a fixed budget, and a tolerance one whose rounds
+    // double past it.
+    let mut large = light_queries(&scene, 2, 65_536);
+    (large[1].samples, large[1].tolerance) = (None, Some(1e-4));
+    large[1].max_samples = Some(131_072);
+    let large_sampled = |threads| {
+        on_threads(threads).install(|| {
+            pencil::approximate_all(&index, &Pyramids::build(&index), None, &large, 3.0)
+        })
+    };
+    let (one, two) = (large_sampled(1), large_sampled(2));
+    assert_eq!(one, two);
+    let segments: Vec<u32> = one.iter().map(|a| a.as_ref().unwrap().segments).collect();
+    let parallel = |&n: &u32| n as usize >= 2 * PARALLEL_ROUND;
+    assert!(segments.iter().all(parallel), "{segments:?} segments");
 }
 
 /// Points on the lowest tenth of the scene's box, lit by a square light
@@ -814,15 +831,12 @@ fn free_until_cancelled<'a>(
         if calls.fetch_add(1, Ordering::Relaxed) + 1 == at {
             cancel.cancel();
         }
-        SegmentAnswer {
-            visibility: 1.0,
-            alternative: 1.0,
-        }
+        SegmentAnswer::settled(1.0)
     }
 }
 
-/// A cancelled batch stops within one checkpoint interval, even inside one
-/// pencil of the largest sample count; an uncancelled one answers as
+/// A cancelled batch stops within one checkpoint interval on each thread,
+/// even inside one pencil of the largest sample count; an uncancelled one answers as
 /// `answer_all` does, and a batch cancelled before it starts draws nothing.
 #[test]
 fn a_cancelled_pencil_batch_stops_within_a_checkpoint() {
@@ -838,8 +852,9 @@ fn a_cancelled_pencil_batch_stops_within_a_checkpoint() {
     };
     assert_eq!(run(std::slice::from_ref(&big), 100), Err(Cancelled));
     let drawn = calls.load(Ordering::Relaxed);
+    let in_flight = rayon::current_num_threads() * pencil::CHECK_EVERY as usize;
     assert!(
-        (100..=100 + pencil::CHECK_EVERY as usize).contains(&drawn),
+        (100..=100 + in_flight).contains(&drawn),
         "{drawn} segments drawn"
     );
     // The token stays cancelled: a batch handed it draws nothing.
@@ -871,13 +886,7 @@ fn a_cancelled_pencil_batch_stops_within_a_checkpoint() {
 #[test]
 fn max_segments_bounds_the_segments_drawn() {
     // Half the light visible: the interval never shrinks to the tolerance.
-    let half = |s: &LocalSegment, _| {
-        let visibility = f64::from(u8::from(s.p1.x > 0.0));
-        SegmentAnswer {
-            visibility,
-            alternative: visibility,
-        }
-    };
+    let half = |s: &LocalSegment, _| SegmentAnswer::settled(f64::from(u8::from(s.p1.x > 0.0)));
     let tight = PencilQuery {
         samples: None,
         tolerance: Some(1e-9),
@@ -944,8 +953,8 @@ fn a_cancelled_coarse_batch_stops() {
 }
 
 /// Sampled pencils answered in one call stop inside it when cancelled, not
-/// only before it. (They are answered one at a time now; pencils sampled
-/// in a mode, through the batch engine, are checked in tests/hybrid.rs.)
+/// only before it. (Pencils sampled in a mode are checked in
+/// tests/hybrid.rs.)
 #[test]
 fn a_cancelled_call_of_sampled_pencils_stops_inside_it() {
     let scene = scene_of(&wall(-10.0, 0.0));
@@ -961,17 +970,30 @@ fn a_cancelled_call_of_sampled_pencils_stops_inside_it() {
     assert!((3..20).contains(&checks), "{checks} checks");
 }
 
+/// A single pencil whose round is answered on every thread stops inside
+/// the round when cancelled.
+#[test]
+fn a_cancelled_large_pencil_stops_inside_its_round() {
+    let scene = scene_of(&wall(-10.0, 0.0));
+    let index = index_of(&scene, 8, 128.0);
+    let pyramids = Pyramids::build(&index);
+    let queries = vec![query(below(), light(), 262_144)];
+    let stops = StopsAt::new(3);
+    let run = pencil::approximate_all_until(&index, &pyramids, None, &queries, 3.0, &stops);
+    assert_eq!(run, Err(Cancelled));
+    // A whole run checks 257 times (once before the pencil, then every
+    // `CHECK_EVERY` samples of each replicate); stopping leaves at most a
+    // few chunks in flight.
+    let checks = stops.checks();
+    assert!((3..20).contains(&checks), "{checks} checks");
+}
+
 /// Form factors never come back NaN or infinite (JSON would say `null`):
 /// shapes so small and close that the kernel overflows are refused, like
 /// disks larger than any coordinate; ordinary ones are answered.
 #[test]
 fn form_factors_are_finite_or_the_pencil_is_refused() {
-    let free = |_: &Pencil| {
-        |_: &LocalSegment, _| SegmentAnswer {
-            visibility: 1.0,
-            alternative: 1.0,
-        }
-    };
+    let free = |_: &Pencil| |_: &LocalSegment, _| SegmentAnswer::settled(1.0);
     let squares = |s: f64| {
         query(
             quad([0.0, 0.0, 0.0], [s, 0.0, 0.0], [0.0, s, 0.0]),

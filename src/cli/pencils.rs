@@ -46,12 +46,17 @@ fn timed<T>(work: impl FnOnce() -> T) -> (T, f64, Option<f64>) {
     (out, start.elapsed().as_secs_f64(), cpu)
 }
 
-/// "N/s (wall), N/s (CPU)" for `n` items.
+/// "S s wall: N/s wall, N/s per CPU second" for `n` items (the seconds
+/// too, which a few large pencils' rates would round away).
 fn rates(n: usize, wall: f64, cpu: Option<f64>) -> String {
     let per = |s: f64| n as f64 / s.max(1e-9);
     match cpu {
-        Some(cpu) => format!("{:.0}/s wall, {:.0}/s per CPU second", per(wall), per(cpu)),
-        None => format!("{:.0}/s wall", per(wall)),
+        Some(cpu) => format!(
+            "{wall:.3} s wall: {:.0}/s wall, {:.0}/s per CPU second",
+            per(wall),
+            per(cpu)
+        ),
+        None => format!("{wall:.3} s wall: {:.0}/s wall", per(wall)),
     }
 }
 

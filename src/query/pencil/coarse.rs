@@ -78,7 +78,7 @@ use super::{
 use crate::encoding::Columns;
 use crate::frame::Frame;
 use crate::query::coarse::{CoarseRay, Pyramids, Verdict};
-use crate::query::{Checkpoint, Class, ClassCounts, Hybrid, Index, LocalSegment};
+use crate::query::{Checkpoint, ClassCounts, Hybrid, Index, LocalSegment};
 
 /// How a pencil is answered.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -363,27 +363,21 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
                     std::ptr::eq(hybrid.index, self.index),
                     "another index's mode"
                 );
-                let sampled = in_mode(hybrid);
-                let sampled = |s: &LocalSegment, compared| {
-                    let (answer, class) = sampled(s, compared);
-                    (answer, Some(class))
-                };
-                self.estimate_by(pencil, &sampled, true, checkpoint)
+                self.estimate_by(pencil, &in_mode(hybrid), true, checkpoint)
             }
             None => {
                 let sampled = approximate(self.index, pencil, self.tolerance);
-                let sampled = |s: &LocalSegment, compared| (sampled(s, compared), None);
                 self.estimate_by(pencil, &sampled, false, checkpoint)
             }
         }
     }
 
     /// [`estimate_until`](Self::estimate_until) with each leaf segment
-    /// answered by `sampled`, with its class when `in_mode`.
+    /// answered by `sampled` (with its class: counted when `in_mode`).
     fn estimate_by<K: Checkpoint>(
         &self,
         pencil: &Pencil,
-        sampled: &impl Fn(&LocalSegment, bool) -> (SegmentAnswer, Option<Class>),
+        sampled: &impl Fn(&LocalSegment, bool) -> SegmentAnswer,
         in_mode: bool,
         checkpoint: &K,
     ) -> Result<PencilAnswer, K::Stopped> {
@@ -484,7 +478,7 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
         node: &Node,
         draws: u32,
         seed: u32,
-        sampled: &impl Fn(&LocalSegment, bool) -> (SegmentAnswer, Option<Class>),
+        sampled: &impl Fn(&LocalSegment, bool) -> SegmentAnswer,
         tally: &mut Tally,
     ) -> f64 {
         let scramble = scramble_seed(seed, tally.leaves);
@@ -498,8 +492,8 @@ impl<'a, C: Columns> CoarseAnswerer<'a, C> {
             };
             // Every COMPARED_EVERY-th segment of the pencil's leaves, as samples.
             let compared = (tally.segments + i).is_multiple_of(COMPARED_EVERY);
-            let (reply, class) = sampled(&seg, compared);
-            if let (Some(class), Some(counts)) = (class, &mut tally.classes) {
+            let reply = sampled(&seg, compared);
+            if let (Some(class), Some(counts)) = (reply.class, &mut tally.classes) {
                 counts.add(class);
             }
             sum += reply.visibility;

@@ -70,7 +70,7 @@ pub mod form_factor;
 pub mod shape;
 mod snap;
 
-use std::cell::Cell;
+use std::ops::Range;
 use std::sync::OnceLock;
 
 use glam::DVec3;
@@ -112,6 +112,10 @@ pub const MAX_SAMPLES: u32 = REPLICATES * 65_536;
 pub const COMPARED_EVERY: u32 = 4;
 /// Samples of one replicate drawn between two checkpoints.
 pub const CHECK_EVERY: u32 = 1024;
+/// Rounds of at least this many samples are answered on every thread
+/// ([`Pencil::estimate_until`]): a pencil this large alone would leave
+/// the others idle, while many smaller ones share the threads anyway.
+pub const PARALLEL_ROUND: usize = 8 * CHECK_EVERY as usize;
 
 /// Errors of pencil queries.
 #[derive(Clone, Debug, thiserror::Error, PartialEq)]
@@ -270,6 +274,20 @@ pub struct SegmentAnswer {
     pub visibility: f64,
     /// Visibility in the runner-up direction's grid.
     pub alternative: f64,
+    /// In a mode, the segment's class.
+    pub class: Option<Class>,
+}
+
+impl SegmentAnswer {
+    /// An answer that no grid would change (the exact reference's, or a
+    /// segment of no length), without a class.
+    pub fn settled(visibility: f64) -> Self {
+        Self {
+            visibility,
+            alternative: visibility,
+            class: None,
+        }
+    }
 }
 
 /// A validated pencil in local coordinates, with its budget.
@@ -436,6 +454,8 @@ struct Rounds<'a> {
     per_replicate: u32,
     /// Why sampling stops once the count reaches the budget's end.
     stop: Stop,
+    /// The classes of the samples so far, when they are answered in a mode.
+    classes: Option<ClassCounts>,
 }
 
 impl<'a> Rounds<'a> {
@@ -453,6 +473,7 @@ impl<'a> Rounds<'a> {
             normals: (pencil.from.normal(), pencil.to.normal()),
             per_replicate,
             stop,
+            classes: None,
         }
     }
 
@@ -473,11 +494,17 @@ impl<'a> Rounds<'a> {
     /// Count sample `i` (segment `seg`) of replicate `r`, answered `reply`.
     fn add(&mut self, r: usize, i: u32, seg: &LocalSegment, reply: SegmentAnswer) {
         self.sums[r].add(i, seg, reply, self.normals);
+        if let Some(class) = reply.class {
+            self.classes.get_or_insert_default().add(class);
+        }
     }
 
     /// The answer with what is counted so far.
     fn answer(&self, stop: Stop) -> PencilAnswer {
-        self.pencil.answer(&self.sums, stop)
+        PencilAnswer {
+            classes: self.classes,
+            ..self.pencil.answer(&self.sums, stop)
+        }
     }
 
     /// After a round is drawn: the answer, or `None` when the budget asks
@@ -510,25 +537,56 @@ impl Pencil {
     /// Estimate the pencil, answering each segment with `answer`, told
     /// whether the segment's alternative counts (one sample in
     /// [`COMPARED_EVERY`]: elsewhere the answer may skip it).
-    pub fn estimate(&self, answer: impl Fn(&LocalSegment, bool) -> SegmentAnswer) -> PencilAnswer {
+    pub fn estimate(
+        &self,
+        answer: impl Fn(&LocalSegment, bool) -> SegmentAnswer + Sync,
+    ) -> PencilAnswer {
         let Ok(estimate) = self.estimate_until(answer, &Never);
         estimate
     }
 
     /// [`estimate`](Self::estimate), stopping early when `checkpoint` says
-    /// so: it is passed every [`CHECK_EVERY`] samples of a replicate.
+    /// so: it is passed every [`CHECK_EVERY`] samples of a replicate. A
+    /// round of at least [`PARALLEL_ROUND`] samples is answered on every
+    /// thread, a chunk of one replicate's samples each, and counted in
+    /// order after, so the answer does not depend on the thread count.
     pub fn estimate_until<K: Checkpoint>(
         &self,
-        answer: impl Fn(&LocalSegment, bool) -> SegmentAnswer,
+        answer: impl Fn(&LocalSegment, bool) -> SegmentAnswer + Sync,
         checkpoint: &K,
     ) -> Result<PencilAnswer, K::Stopped> {
         let mut rounds = Rounds::new(self);
         loop {
-            let wanted: Vec<_> = rounds.wanted().collect();
-            for (r, range) in wanted {
-                for block in range.clone().step_by(CHECK_EVERY as usize) {
+            let chunks: Vec<(usize, Range<u32>)> = (rounds.wanted())
+                .flat_map(|(r, range)| {
+                    let end = range.end;
+                    let starts = range.step_by(CHECK_EVERY as usize);
+                    starts.map(move |i| (r, i..end.min(i + CHECK_EVERY)))
+                })
+                .collect();
+            let samples: usize = chunks.iter().map(|(_, chunk)| chunk.len()).sum();
+            if samples >= PARALLEL_ROUND {
+                let answer_chunk = |(r, chunk): &(usize, Range<u32>)| {
                     checkpoint.check()?;
-                    for i in block..range.end.min(block + CHECK_EVERY) {
+                    let answered = chunk.clone().map(|i| {
+                        let seg = rounds.segment(*r, i);
+                        (i, seg, answer(&seg, compared(i)))
+                    });
+                    Ok(answered.collect::<Vec<_>>())
+                };
+                let answered: Vec<_> = chunks
+                    .par_iter()
+                    .map(answer_chunk)
+                    .collect::<Result<_, _>>()?;
+                for ((r, _), chunk) in chunks.iter().zip(answered) {
+                    for (i, seg, reply) in chunk {
+                        rounds.add(*r, i, &seg, reply);
+                    }
+                }
+            } else {
+                for (r, chunk) in chunks {
+                    checkpoint.check()?;
+                    for i in chunk {
                         let seg = rounds.segment(r, i);
                         rounds.add(r, i, &seg, answer(&seg, compared(i)));
                     }
@@ -538,29 +596,6 @@ impl Pencil {
                 return Ok(answer);
             }
         }
-    }
-
-    /// [`estimate_until`](Self::estimate_until) with each sample answered
-    /// in `hybrid`'s mode, counting their classes.
-    fn estimate_in_mode_until<C: Columns, K: Checkpoint>(
-        &self,
-        hybrid: &Hybrid<'_, C>,
-        checkpoint: &K,
-    ) -> Result<PencilAnswer, K::Stopped> {
-        let sampled = in_mode(hybrid);
-        let classes = Cell::new(ClassCounts::default());
-        let answer = |segment: &LocalSegment, compared| {
-            let (answer, class) = sampled(segment, compared);
-            let mut counts = classes.get();
-            counts.add(class);
-            classes.set(counts);
-            answer
-        };
-        let estimate = self.estimate_until(answer, checkpoint)?;
-        Ok(PencilAnswer {
-            classes: Some(classes.get()),
-            ..estimate
-        })
     }
 
     fn answer(&self, sums: &[Sums; REPLICATES as usize], stop: Stop) -> PencilAnswer {
@@ -662,7 +697,7 @@ pub fn answer_all<F>(
     answers_for: impl Fn(&Pencil) -> F + Sync,
 ) -> Vec<Result<PencilAnswer, PencilError>>
 where
-    F: Fn(&LocalSegment, bool) -> SegmentAnswer,
+    F: Fn(&LocalSegment, bool) -> SegmentAnswer + Sync,
 {
     let Ok(answers) = answer_all_until(queries, origin, answers_for, &Never);
     answers
@@ -676,7 +711,7 @@ pub fn answer_all_until<F, K: Checkpoint>(
     checkpoint: &K,
 ) -> Result<Vec<Result<PencilAnswer, PencilError>>, K::Stopped>
 where
-    F: Fn(&LocalSegment, bool) -> SegmentAnswer,
+    F: Fn(&LocalSegment, bool) -> SegmentAnswer + Sync,
 {
     estimate_all_until(queries, origin, checkpoint, |pencil| {
         pencil.estimate_until(answers_for(pencil), checkpoint)
@@ -763,7 +798,7 @@ pub fn approximate_all_until<C: Columns, K: Checkpoint>(
             pencil.estimate_until(approximate(index, pencil, tolerance), checkpoint)
         }
         (Method::Samples | Method::Snapped, Some(mode)) => {
-            pencil.estimate_in_mode_until(hybrid_in(mode), checkpoint)
+            pencil.estimate_until(in_mode(hybrid_in(mode)), checkpoint)
         }
     };
     // Pencils answered alone go in order of their axis's nearest direction,
@@ -1047,10 +1082,7 @@ pub fn approximate<'a, C: Columns>(
     move |seg, compared| {
         let delta = seg.p1 - seg.p0;
         if delta == DVec3::ZERO {
-            return SegmentAnswer {
-                visibility: 1.0,
-                alternative: 1.0,
-            };
+            return SegmentAnswer::settled(1.0);
         }
         let visibility = answerer.answer(seg).visibility;
         let alternative = match compared.then(|| runner_up(index, delta)).flatten() {
@@ -1060,6 +1092,7 @@ pub fn approximate<'a, C: Columns>(
         SegmentAnswer {
             visibility,
             alternative,
+            class: None,
         }
     }
 }
@@ -1072,7 +1105,7 @@ pub fn approximate<'a, C: Columns>(
 /// depend on the grid, and is 0 in certified mode, which guesses none.
 pub(super) fn in_mode<'a, C: Columns>(
     hybrid: &'a Hybrid<'a, C>,
-) -> impl Fn(&LocalSegment, bool) -> (SegmentAnswer, Class) + 'a {
+) -> impl Fn(&LocalSegment, bool) -> SegmentAnswer + Sync + 'a {
     move |segment, compared| {
         let visible = |flags| f64::from(u8::from(!hybrid.resolve(segment, flags)));
         let flags = hybrid.flags(segment);
@@ -1082,11 +1115,11 @@ pub(super) fn in_mode<'a, C: Columns>(
             true => visible(Flags(runner_up_look_up(hybrid, segment))),
             false => visibility,
         };
-        let answer = SegmentAnswer {
+        SegmentAnswer {
             visibility,
             alternative,
-        };
-        (answer, flags.class())
+            class: Some(flags.class()),
+        }
     }
 }
 
@@ -1119,11 +1152,5 @@ fn runner_up<C>(index: &Index<C>, delta: DVec3) -> Option<usize> {
 
 /// Exact segment answers (the same samples, exact segment tests).
 pub fn exact(reference: &Reference) -> impl Fn(&LocalSegment, bool) -> SegmentAnswer + '_ {
-    move |seg, _| {
-        let visibility = reference.answer(seg).visibility;
-        SegmentAnswer {
-            visibility,
-            alternative: visibility,
-        }
-    }
+    move |seg, _| SegmentAnswer::settled(reference.answer(seg).visibility)
 }
