@@ -48,9 +48,10 @@
 //! in that mode ([`Hybrid`]: proven, ends exact, the rest settled in the
 //! mode) and counts their classes: certified pencils are the exact
 //! reference's on the same samples. The runner-up grid answers in the same
-//! mode, asked only about the samples the mode guessed ([`in_mode`]). Coarse pencils in approximate
-//! mode answer their leaves' segments so (the coarse rays still decide
-//! from the guess columns); certified mode refuses them.
+//! mode, asked only about the samples the mode guessed ([`in_mode`]).
+//! Coarse pencils in approximate mode answer their leaves' segments so
+//! (the coarse rays still decide from the guess columns); certified mode
+//! refuses them.
 //!
 //! **Snapped lines** ([`Method::Snapped`], `snap.rs`): a pencil is first
 //! answered by one line per direction cell through which one end sees the
