@@ -662,10 +662,10 @@ fn answers_are_deterministic_across_threads() {
     let mut large = light_queries(&scene, 2, 65_536);
     (large[1].samples, large[1].tolerance) = (None, Some(1e-4));
     large[1].max_samples = Some(131_072);
+    let pyramids = Pyramids::build(&index);
     let large_sampled = |threads| {
-        on_threads(threads).install(|| {
-            pencil::approximate_all(&index, &Pyramids::build(&index), None, &large, 3.0)
-        })
+        on_threads(threads)
+            .install(|| pencil::approximate_all(&index, &pyramids, None, &large, 3.0))
     };
     let (one, two) = (large_sampled(1), large_sampled(2));
     assert_eq!(one, two);
@@ -836,8 +836,9 @@ fn free_until_cancelled<'a>(
 }
 
 /// A cancelled batch stops within one checkpoint interval on each thread,
-/// even inside one pencil of the largest sample count; an uncancelled one answers as
-/// `answer_all` does, and a batch cancelled before it starts draws nothing.
+/// even inside one pencil of the largest sample count; an uncancelled one
+/// answers as `answer_all` does, and a batch cancelled before it starts
+/// draws nothing.
 #[test]
 fn a_cancelled_pencil_batch_stops_within_a_checkpoint() {
     let big = query(below(), light(), pencil::MAX_SAMPLES);
