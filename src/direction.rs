@@ -15,11 +15,16 @@
 //! * Ties are deterministic: the dominant axis is the first of the largest
 //!   absolute components, and a coordinate exactly on a cell boundary belongs
 //!   to the upper cell (the last cell keeps the face's edge).
-//! * [`DirectionSet::nearest`] is O(1): the cell containing the direction is
-//!   the answer when the direction lies within half the angle from its
-//!   centre to the nearest neighbouring centre (then, by the triangle
-//!   inequality, no other centre can be nearer); otherwise the 3 × 3
-//!   neighbourhood of that cell, across face edges where needed, is searched.
+//! * [`DirectionSet::nearest`] is O(1) and mostly one table read. Each cell
+//!   is cut into s × s *sub-cells*, and each sub-cell lists the members of
+//!   the cell's 3 × 3 neighbourhood (across face edges where needed) that
+//!   may be nearest to one of its lines: a member is struck off when another
+//!   beats it at all four corners of the sub-cell, which then holds for the
+//!   whole sub-cell (below). Where one member is left, it is the answer
+//!   without arithmetic; elsewhere the cell's own centre is the answer when
+//!   the direction lies within half the angle to the nearest neighbouring
+//!   centre (then, by the triangle inequality, none is nearer), and the
+//!   members left are searched otherwise.
 //! * [`DirectionSet::interpolate`] returns four directions with bilinear
 //!   weights over the warped face grid (the cube-map analogue of the paper's
 //!   "3 closest directions, weighted").
@@ -42,6 +47,12 @@ pub struct DirectionSet {
     centres: Vec<DVec3>,
     /// For each member: the members of its 3 × 3 cell neighbourhood (itself included).
     neighbours: Vec<[u32; 9]>,
+    /// log2 of the sub-cells per cell edge ([`sub_shift`]).
+    sub_shift: u32,
+    /// Per sub-cell, in cell order and then row order within the cell: the
+    /// one member nearest to every line in it, or [`MANY`] with a mask over
+    /// its cell's `neighbours` of those that may be.
+    sub_cells: Vec<u32>,
     /// Per cell, squared: a direction whose |cos| to its cell's centre
     /// exceeds the cosine of half the angle to the nearest neighbouring
     /// centre is nearest to that centre (no neighbour can be nearer).
@@ -80,10 +91,13 @@ impl DirectionSet {
             resolution,
             centres,
             neighbours: Vec::new(),
+            sub_shift: sub_shift(resolution),
+            sub_cells: Vec::new(),
             safe_cos2: Vec::new(),
             worst_angle: 0.0,
         };
         set.neighbours = (0..set.len()).map(|k| set.neighbourhood(k)).collect();
+        set.sub_cells = (0..set.len()).flat_map(|k| set.sub_cells_of(k)).collect();
         set.safe_cos2 = (0..set.len())
             .map(|k| (set.spacing(k) * 0.5).cos().powi(2))
             .collect();
@@ -120,7 +134,7 @@ impl DirectionSet {
     #[inline]
     pub fn nearest(&self, d: DVec3) -> usize {
         let d = scaled(d);
-        self.settle(self.containing_cell(d), d)
+        self.settle(self.containing_sub_cell(d), d)
     }
 
     /// [`nearest`](Self::nearest) of each of `lines`, bit for bit, in one
@@ -133,7 +147,7 @@ impl DirectionSet {
         std::array::from_fn(|l| self.settle(cells[l], scaled_lines[l]))
     }
 
-    /// Each line scaled and the cell it falls in: eight lanes to a register
+    /// Each line scaled and the sub-cell it falls in: eight lanes to a register
     /// where the CPU has AVX-512, four with AVX2, two (SSE) elsewhere.
     #[inline]
     fn cells_of_lanes(&self, lines: &[DVec3; LANES]) -> ([usize; LANES], [DVec3; LANES]) {
@@ -168,27 +182,41 @@ impl DirectionSet {
         self.cells_of_lanes_portable(lines)
     }
 
-    /// The lane pass: [`scaled`] and [`containing_cell`](Self::containing_cell)
+    /// The lane pass: [`scaled`] and [`containing_sub_cell`](Self::containing_sub_cell)
     /// of each line, a loop without branches that the compiler vectorizes.
     #[inline(always)]
     fn cells_of_lanes_portable(&self, lines: &[DVec3; LANES]) -> ([usize; LANES], [DVec3; LANES]) {
         let (mut cells, mut scaled_lines) = ([0usize; LANES], [DVec3::ZERO; LANES]);
         for ((cell, s), &d) in cells.iter_mut().zip(&mut scaled_lines).zip(lines) {
             *s = scaled(d);
-            *cell = self.containing_cell(*s);
+            *cell = self.containing_sub_cell(*s);
         }
         (cells, scaled_lines)
     }
 
-    /// The member nearest to the line of `d` (scaled), whose line falls in `cell`.
+    /// The member nearest to the line of `d` (scaled), whose line falls in
+    /// sub-cell `sub`.
     #[inline]
-    fn settle(&self, cell: usize, d: DVec3) -> usize {
+    fn settle(&self, sub: usize, d: DVec3) -> usize {
+        let entry = self.sub_cells[sub];
+        if entry & MANY == 0 {
+            return entry as usize;
+        }
+        let cell = sub >> (2 * self.sub_shift);
         // |d̂ · c| > the cell's safe cosine, without normalizing d: both sides squared.
         let dot = d.dot(self.centres[cell]);
         if dot * dot > self.safe_cos2[cell] * d.length_squared() {
             return cell;
         }
-        self.best_of(d.normalize(), &self.neighbours[cell])
+        let hood = &self.neighbours[cell];
+        // The mask's set bits, lowest first: the members left.
+        let mut mask = entry & !MANY;
+        let left = std::iter::from_fn(|| {
+            let n = (mask != 0).then(|| mask.trailing_zeros())?;
+            mask &= mask - 1;
+            Some(hood[n as usize])
+        });
+        self.best_of(d.normalize(), left)
     }
 
     /// Four members with bilinear weights (≥ 0, summing to 1) for the line of `d`.
@@ -272,23 +300,76 @@ impl DirectionSet {
     /// The cell of the cube map that the line of `d` falls in.
     #[inline]
     fn containing_cell(&self, d: DVec3) -> usize {
-        let p = face_point(d);
+        let (face, [i, j]) = grid_point(d, self.resolution as usize, 1);
         let r = self.resolution as usize;
-        let [i, j] = p.alpha.map(|a| {
-            // Truncation is the floor where it matters (x ≥ 0); below, both clamp to 0.
-            let x = (a + 1.0) * 0.5 * r as f64;
-            (x as usize).min(r - 1)
-        });
-        (p.face * r + j) * r + i
+        (face * r + j) * r + i
+    }
+
+    /// The index in `sub_cells` of the sub-cell that the line of `d` falls
+    /// in: that of [`containing_cell`](Self::containing_cell), since the
+    /// grid's coordinates are the cell grid's times 2^shift exactly.
+    #[inline]
+    fn containing_sub_cell(&self, d: DVec3) -> usize {
+        let shift = self.sub_shift;
+        let (face, [i, j]) = grid_point(d, self.resolution as usize, 1 << shift);
+        let r = self.resolution as usize;
+        let cell = (face * r + (j >> shift)) * r + (i >> shift);
+        let within = ((j & ((1 << shift) - 1)) << shift) | (i & ((1 << shift) - 1));
+        (cell << (2 * shift)) | within
+    }
+
+    /// The sub-cells of cell `k`, in row order: the members of the cell's
+    /// neighbourhood that may be nearest to a line in each.
+    ///
+    /// A sub-cell is a rectangle of its face (the warp acts on each
+    /// coordinate alone), so its lines are the cone over its four corners,
+    /// and every line in it is a positive combination of them. Where `d · c`
+    /// keeps one sign at all four corners for centres `a` and `b`, |d · a| −
+    /// |d · b| is linear over that cone: if it exceeds [`STRUCK_OFF`] at
+    /// every corner, `a` is nearer than `b` to every line of the sub-cell,
+    /// and `b` is struck off. Repeated members (near cube corners) keep
+    /// their first place.
+    fn sub_cells_of(&self, k: usize) -> Vec<u32> {
+        let (face, i, j) = self.cell_coords(k);
+        let hood = self.neighbours[k];
+        let sides = 1usize << self.sub_shift;
+        let fine = (self.resolution as usize * sides) as f64;
+        let alpha = |n: usize| n as f64 / fine * 2.0 - 1.0;
+        let mut out = Vec::with_capacity(sides * sides);
+        for sj in 0..sides {
+            for si in 0..sides {
+                let (x, y) = (i * sides + si, j * sides + sj);
+                let corners = [(x, y), (x + 1, y), (x, y + 1), (x + 1, y + 1)].map(|(x, y)| {
+                    unwarp(FacePoint {
+                        face,
+                        alpha: [alpha(x), alpha(y)],
+                    })
+                });
+                let dots = hood.map(|m| corners.map(|c| c.dot(self.centres[m as usize])));
+                let struck = |n: usize| {
+                    hood[..n].contains(&hood[n])
+                        || (0..hood.len()).any(|m| hood[m] != hood[n] && beats(dots[m], dots[n]))
+                };
+                let left: Vec<usize> = (0..hood.len()).filter(|&n| !struck(n)).collect();
+                out.push(match left[..] {
+                    [n] => hood[n],
+                    _ => MANY | left.iter().map(|&n| 1 << n).sum::<u32>(),
+                });
+            }
+        }
+        out
     }
 
     /// The member of `candidates` nearest to unit `d`; ties go to the lowest
     /// index, and a NaN `d` gets the first candidate (a valid index always).
-    fn best_of(&self, d: DVec3, candidates: &[u32]) -> usize {
-        let mut best = (f64::NEG_INFINITY, candidates[0] as usize);
-        for &k in candidates {
+    fn best_of(&self, d: DVec3, candidates: impl IntoIterator<Item = u32>) -> usize {
+        let mut candidates = candidates.into_iter();
+        let first = candidates.next().expect("a candidate") as usize;
+        let mut best = (d.dot(self.centres[first]).abs(), first);
+        for k in candidates {
             let k = k as usize;
             let cos = d.dot(self.centres[k]).abs();
+            // NaN never wins: a NaN `d` keeps the first candidate.
             if cos > best.0 || (cos == best.0 && k < best.1) {
                 best = (cos, k);
             }
@@ -357,6 +438,56 @@ impl DirectionSet {
         }
         worst
     }
+}
+
+/// The flag of a [`DirectionSet`] sub-cell entry that holds a mask of
+/// candidates rather than a member (members number fewer than 2^31).
+const MANY: u32 = 1 << 31;
+
+/// Most sub-cell entries a set holds, 128 KiB of them: the sub-cells per
+/// cell edge are the largest power of two within it (8 at the default
+/// resolution, 13; one cell each from a resolution of 105).
+const SUB_CELL_ENTRIES: usize = 1 << 15;
+
+/// By how much, at least, a sub-cell's corner must be nearer one centre
+/// than another for the farther to be struck off: far above the rounding
+/// of a cosine (~1e-16), so a line's computed nearest member is never one
+/// struck off, even where rounding puts it in a sub-cell beside its own.
+const STRUCK_OFF: f64 = 1e-12;
+
+/// log2 of the sub-cells per cell edge at `resolution` ([`SUB_CELL_ENTRIES`]).
+fn sub_shift(resolution: u32) -> u32 {
+    let cells = 3 * (resolution as usize).pow(2);
+    let per_cell = (SUB_CELL_ENTRIES / cells).max(1);
+    per_cell.ilog2() / 2
+}
+
+/// Is centre `a` nearer than centre `b` at every corner, by [`STRUCK_OFF`],
+/// each keeping one sign of its dot products across them (`a` and `b`:
+/// their dot products with a sub-cell's corners)?
+fn beats(a: [f64; 4], b: [f64; 4]) -> bool {
+    let signed = |dots: [f64; 4]| {
+        let positive = dots.iter().all(|&x| x > 0.0);
+        (positive || dots.iter().all(|&x| x < 0.0)).then_some(if positive { 1.0 } else { -1.0 })
+    };
+    let (Some(sa), Some(sb)) = (signed(a), signed(b)) else {
+        return false;
+    };
+    (0..4).all(|c| sa * a[c] - sb * b[c] > STRUCK_OFF)
+}
+
+/// The face of the line of `d` (scaled) and its point's cell on a grid of
+/// `r · sides` cells per face edge, `sides` a power of two. Multiplying by
+/// it is exact, so the cell on the coarse grid is the fine one shifted.
+#[inline]
+fn grid_point(d: DVec3, r: usize, sides: usize) -> (usize, [usize; 2]) {
+    let p = face_point(d);
+    let cells = p.alpha.map(|a| {
+        // Truncation is the floor where it matters (x ≥ 0); below, both clamp to 0.
+        let x = (a + 1.0) * 0.5 * r as f64 * sides as f64;
+        (x as usize).min(r * sides - 1)
+    });
+    (p.face, cells)
 }
 
 /// Angle between the lines of unit vectors `a` and `b`, in [0, π/2].
@@ -521,7 +652,7 @@ mod tests {
                 DVec3::new(coordinate(), coordinate(), coordinate() + 1e-3)
             });
             let portable = set.cells_of_lanes_portable(&lines);
-            let one_by_one = lines.map(|d| set.containing_cell(scaled(d)));
+            let one_by_one = lines.map(|d| set.containing_sub_cell(scaled(d)));
             assert_eq!(portable.0, one_by_one, "{lines:?}");
             #[cfg(target_arch = "x86_64")]
             {
@@ -541,6 +672,55 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The sub-cell table strikes off no member that could be nearest: the
+    /// answer is that of the cell's safe cosine and then the 3 × 3 search
+    /// over its whole neighbourhood (`nearest` before the table), bit for
+    /// bit, on random lines and on lines a few ulps around sub-cell corners,
+    /// at resolutions whose sub-cells number 64 to 1 per cell.
+    #[test]
+    fn sub_cells_keep_the_nearest_member() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(29);
+        for resolution in [1, 2, 5, 13, 26, 64] {
+            let set = DirectionSet::new(resolution).unwrap();
+            let fine = f64::from(resolution << set.sub_shift);
+            let mut lines: Vec<DVec3> = (0..20_000)
+                .map(|_| {
+                    DVec3::from_array(std::array::from_fn(|_| rng.random::<f64>() * 2.0 - 1.0))
+                })
+                .collect();
+            for _ in 0..20_000 {
+                let corner =
+                    [0, 1].map(|_| f64::from(rng.random_range(0..=resolution << set.sub_shift)));
+                let alpha = corner.map(|c| {
+                    c / fine * 2.0 - 1.0 + f64::from(rng.random_range(-4..=4)) * f64::EPSILON
+                });
+                let face = rng.random_range(0..3);
+                lines.push(unwarp(FacePoint { face, alpha }));
+            }
+            for d in lines {
+                let s = scaled(d);
+                let cell = set.containing_cell(s);
+                let dot = s.dot(set.centres[cell]);
+                let searched = match dot * dot > set.safe_cos2[cell] * s.length_squared() {
+                    true => cell,
+                    false => set.best_of(s.normalize(), set.neighbours[cell]),
+                };
+                assert_eq!(set.nearest(d), searched, "{d} at r = {resolution}");
+            }
+        }
+    }
+
+    /// At the default resolution, 13, a sub-cell is 1/8 of a cell's edge
+    /// and 72% of them settle a line without arithmetic.
+    #[test]
+    fn most_default_sub_cells_name_one_member() {
+        let set = DirectionSet::new(13).unwrap();
+        assert_eq!(set.sub_cells.len(), 507 * 64);
+        let single = set.sub_cells.iter().filter(|&&e| e & MANY == 0).count();
+        assert!(single * 100 >= 70 * set.sub_cells.len(), "{single}");
     }
 
     /// A corner cell on the direction's own face is taken by its indices;
