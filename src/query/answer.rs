@@ -241,8 +241,8 @@ impl<C: Columns> engine::LookUp for Discrete<'_, C> {
     }
 
     #[inline]
-    fn map_lanes(&self, segments: &[LocalSegment; LANES]) -> [Option<Mapped>; LANES] {
-        self.index.map_nearest_lanes(segments)
+    fn map_lanes(&self, segments: &[LocalSegment; LANES], mapped: &mut impl FnMut(usize, Mapped)) {
+        self.index.map_nearest_lanes(segments, mapped);
     }
 
     #[inline]
@@ -285,9 +285,9 @@ impl<C: Columns> engine::LookUp for Hybrid<'_, C> {
     }
 
     #[inline]
-    fn map_lanes(&self, segments: &[LocalSegment; LANES]) -> [Option<Mapped>; LANES] {
-        self.index
-            .map_nearest_lanes(&segments.map(|segment| super::classify::trimmed(&segment)))
+    fn map_lanes(&self, segments: &[LocalSegment; LANES], mapped: &mut impl FnMut(usize, Mapped)) {
+        let trimmed = segments.map(|segment| super::classify::trimmed(&segment));
+        self.index.map_nearest_lanes(&trimmed, mapped);
     }
 
     #[inline]

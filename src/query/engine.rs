@@ -87,10 +87,16 @@ pub(crate) trait LookUp: Sync {
     /// The segment mapped into its direction's frame, or `None` when it
     /// needs no look-up (its answer is then 0).
     fn map(&self, segment: &LocalSegment) -> Option<Mapped>;
-    /// [`map`](Self::map) of each of `segments`, bit for bit; overridden
-    /// where mapping them together is faster.
-    fn map_lanes(&self, segments: &[LocalSegment; LANES]) -> [Option<Mapped>; LANES] {
-        std::array::from_fn(|l| self.map(&segments[l]))
+    /// [`map`](Self::map) of each of `segments`, bit for bit, handed to
+    /// `mapped` with its lane where it needs a look-up (not returned: an
+    /// array of eight answers is copied twice on its way); overridden where
+    /// mapping them together is faster.
+    fn map_lanes(&self, segments: &[LocalSegment; LANES], mapped: &mut impl FnMut(usize, Mapped)) {
+        for (lane, segment) in segments.iter().enumerate() {
+            if let Some(m) = self.map(segment) {
+                mapped(lane, m);
+            }
+        }
     }
     /// The segment mapped as [`map`](Self::map) maps it, but into the
     /// frame of member `k` (the runner-up grid of pencils).
@@ -149,25 +155,26 @@ impl Chunk {
         scratch: &mut Vec<Entry>,
     ) -> Self {
         scratch.clear();
-        let mut slot = first as u32;
-        let mut push = |mapped: Option<Mapped>| {
-            if let Some(mapped) = mapped {
-                let pixel = look.pixel_read(&mapped);
-                scratch.push(Entry {
-                    mapped,
-                    slot,
-                    pixel,
-                });
-            }
-            slot += 1;
+        let mut push = |slot: usize, mapped: Mapped| {
+            let pixel = look.pixel_read(&mapped);
+            let slot = slot as u32;
+            scratch.push(Entry {
+                mapped,
+                slot,
+                pixel,
+            });
         };
-        // Pushed one by one, not chained: an iterator over the lanes' arrays
-        // copies them (+9% instructions).
         let (lanes, rest) = part.as_chunks::<LANES>();
-        for lane in lanes {
-            look.map_lanes(lane).into_iter().for_each(&mut push);
+        for (n, lane) in lanes.iter().enumerate() {
+            let base = first + n * LANES;
+            look.map_lanes(lane, &mut |l, mapped| push(base + l, mapped));
         }
-        rest.iter().for_each(|segment| push(look.map(segment)));
+        let base = first + lanes.len() * LANES;
+        for (l, segment) in rest.iter().enumerate() {
+            if let Some(mapped) = look.map(segment) {
+                push(base + l, mapped);
+            }
+        }
         let mut starts = vec![0u32; look.directions() + 1];
         for entry in scratch.iter() {
             starts[entry.mapped.k + 1] += 1;

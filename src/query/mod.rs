@@ -366,17 +366,29 @@ impl<C: Columns> Index<C> {
 
     /// [`map_nearest`](Self::map_nearest) of each of `segments`, with
     /// their nearest directions found together
-    /// ([`DirectionSet::nearest_lanes`](crate::direction::DirectionSet::nearest_lanes)).
+    /// ([`DirectionSet::nearest_lanes`](crate::direction::DirectionSet::nearest_lanes)),
+    /// handed to `mapped` with its lane where it needs a look-up.
     #[inline]
     pub(crate) fn map_nearest_lanes(
         &self,
         segments: &[LocalSegment; LANES],
-    ) -> [Option<Mapped>; LANES] {
-        let parts = segments.map(|segment| self.near_part(&segment));
-        // A lane without a part asks for any line; its answer is dropped.
-        let lines = parts.map(|part| part.map_or(DVec3::X, |part| part.p1 - part.p0));
+        mapped: &mut impl FnMut(usize, Mapped),
+    ) {
+        // Filled in place: `array::map` builds its result aside and copies it.
+        let (mut parts, mut lines) = ([None; LANES], [DVec3::X; LANES]);
+        for ((part, line), segment) in parts.iter_mut().zip(&mut lines).zip(segments) {
+            *part = self.near_part(segment);
+            // A lane without a part asks for any line; its answer is dropped.
+            if let Some(part) = part {
+                *line = part.p1 - part.p0;
+            }
+        }
         let nearest = self.directions.nearest_lanes(&lines);
-        std::array::from_fn(|l| parts[l].map(|part| self.map_in(nearest[l], &part)))
+        for (lane, part) in parts.iter().enumerate() {
+            if let Some(part) = part {
+                mapped(lane, self.map_in(nearest[lane], part));
+            }
+        }
     }
 
     /// The segment's cut part in the frame of member `k`, or `None` when
