@@ -329,35 +329,45 @@ impl DirectionSet {
     /// every corner, `a` is nearer than `b` to every line of the sub-cell,
     /// and `b` is struck off. Repeated members (near cube corners) keep
     /// their first place.
-    fn sub_cells_of(&self, k: usize) -> Vec<u32> {
+    fn sub_cells_of(&self, k: usize) -> impl Iterator<Item = u32> + use<'_> {
         let (face, i, j) = self.cell_coords(k);
         let hood = self.neighbours[k];
         let sides = 1usize << self.sub_shift;
         let fine = (self.resolution as usize * sides) as f64;
         let alpha = |n: usize| n as f64 / fine * 2.0 - 1.0;
-        let mut out = Vec::with_capacity(sides * sides);
-        for sj in 0..sides {
-            for si in 0..sides {
-                let (x, y) = (i * sides + si, j * sides + sj);
-                let corners = [(x, y), (x + 1, y), (x, y + 1), (x + 1, y + 1)].map(|(x, y)| {
-                    unwarp(FacePoint {
-                        face,
-                        alpha: [alpha(x), alpha(y)],
-                    })
+        // The neighbourhood's dot products with each corner of the cell's
+        // grid of sub-cells, in row order: corners are shared.
+        let corners = sides + 1;
+        let dots: Vec<[f64; 9]> = (0..corners * corners)
+            .map(|c| {
+                let (x, y) = (i * sides + c % corners, j * sides + c / corners);
+                let corner = unwarp(FacePoint {
+                    face,
+                    alpha: [alpha(x), alpha(y)],
                 });
-                let dots = hood.map(|m| corners.map(|c| c.dot(self.centres[m as usize])));
-                let struck = |n: usize| {
-                    hood[..n].contains(&hood[n])
-                        || (0..hood.len()).any(|m| hood[m] != hood[n] && beats(dots[m], dots[n]))
-                };
-                let left: Vec<usize> = (0..hood.len()).filter(|&n| !struck(n)).collect();
-                out.push(match left[..] {
-                    [n] => hood[n],
-                    _ => MANY | left.iter().map(|&n| 1 << n).sum::<u32>(),
-                });
+                hood.map(|m| corner.dot(self.centres[m as usize]))
+            })
+            .collect();
+        (0..sides * sides).map(move |sub| {
+            let (x, y) = (sub % sides, sub / sides);
+            let at = [(x, y), (x + 1, y), (x, y + 1), (x + 1, y + 1)]
+                .map(|(x, y)| &dots[y * corners + x]);
+            let cosines: [Option<[f64; 4]>; 9] =
+                std::array::from_fn(|n| one_sign(at.map(|dots| dots[n])));
+            // The cell's own centre (the middle of its neighbourhood) first:
+            // it beats most of the others, so the search stops there.
+            let rivals = std::iter::once(4).chain(0..hood.len());
+            let struck = |n: usize| {
+                hood[..n].contains(&hood[n])
+                    || (rivals.clone()).any(|m| hood[m] != hood[n] && beats(cosines[m], cosines[n]))
+            };
+            let left = (0..hood.len()).filter(|&n| !struck(n));
+            let mask: u32 = left.map(|n| 1 << n).sum();
+            match mask.count_ones() {
+                1 => hood[mask.trailing_zeros() as usize],
+                _ => MANY | mask,
             }
-        }
-        out
+        })
     }
 
     /// The member of `candidates` nearest to unit `d`; ties go to the lowest
@@ -462,18 +472,23 @@ fn sub_shift(resolution: u32) -> u32 {
     per_cell.ilog2() / 2
 }
 
-/// Is centre `a` nearer than centre `b` at every corner, by [`STRUCK_OFF`],
-/// each keeping one sign of its dot products across them (`a` and `b`:
-/// their dot products with a sub-cell's corners)?
-fn beats(a: [f64; 4], b: [f64; 4]) -> bool {
-    let signed = |dots: [f64; 4]| {
-        let positive = dots.iter().all(|&x| x > 0.0);
-        (positive || dots.iter().all(|&x| x < 0.0)).then_some(if positive { 1.0 } else { -1.0 })
-    };
-    let (Some(sa), Some(sb)) = (signed(a), signed(b)) else {
+/// `dots` (a centre's dot products with a sub-cell's corners) as |cos|,
+/// where they keep one sign across the corners: then |cos| is linear over
+/// the sub-cell's cone; `None` where they do not.
+fn one_sign(dots: [f64; 4]) -> Option<[f64; 4]> {
+    if dots.iter().all(|&x| x > 0.0) {
+        return Some(dots);
+    }
+    dots.iter().all(|&x| x < 0.0).then(|| dots.map(|x| -x))
+}
+
+/// Is the centre of `a` nearer than that of `b` at every corner, by
+/// [`STRUCK_OFF`] ([`one_sign`] of each: both linear over the sub-cell)?
+fn beats(a: Option<[f64; 4]>, b: Option<[f64; 4]>) -> bool {
+    let (Some(a), Some(b)) = (a, b) else {
         return false;
     };
-    (0..4).all(|c| sa * a[c] - sb * b[c] > STRUCK_OFF)
+    (0..4).all(|c| a[c] - b[c] > STRUCK_OFF)
 }
 
 /// The face of the line of `d` (scaled) and its point's cell on a grid of
