@@ -79,12 +79,7 @@ pub const MAX_RESOLUTION: u32 = 256;
 impl DirectionSet {
     /// Build the set with `resolution` × `resolution` cells per cube face.
     pub fn new(resolution: u32) -> Result<Self, DirectionError> {
-        if resolution == 0 || resolution > MAX_RESOLUTION {
-            return Err(DirectionError::Resolution {
-                got: resolution,
-                max: MAX_RESOLUTION,
-            });
-        }
+        Self::check_resolution(resolution)?;
         let r = resolution as usize;
         let centres: Vec<DVec3> = (0..3 * r * r).map(|k| cell_centre(resolution, k)).collect();
         let mut set = Self {
@@ -103,6 +98,18 @@ impl DirectionSet {
             .collect();
         set.worst_angle = set.measure_worst_angle();
         Ok(set)
+    }
+
+    /// Whether [`new`](Self::new) takes `resolution`, without building
+    /// the set (its tables take tens of milliseconds and more).
+    pub fn check_resolution(resolution: u32) -> Result<(), DirectionError> {
+        if resolution == 0 || resolution > MAX_RESOLUTION {
+            return Err(DirectionError::Resolution {
+                got: resolution,
+                max: MAX_RESOLUTION,
+            });
+        }
+        Ok(())
     }
 
     /// Cells per face edge.
@@ -693,7 +700,7 @@ mod tests {
     /// answer is that of the cell's safe cosine and then the 3 × 3 search
     /// over its whole neighbourhood (`nearest` before the table), bit for
     /// bit, on random lines and on lines a few ulps around sub-cell corners,
-    /// at resolutions whose sub-cells number 64 to 1 per cell.
+    /// at resolutions whose sub-cells number 4,096 to 1 per cell.
     #[test]
     fn sub_cells_keep_the_nearest_member() {
         use rand::{RngExt, SeedableRng};

@@ -92,11 +92,7 @@ pub(crate) trait LookUp: Sync {
     /// array of eight answers is copied twice on its way); overridden where
     /// mapping them together is faster.
     fn map_lanes(&self, segments: &[LocalSegment; LANES], mapped: &mut impl FnMut(usize, Mapped)) {
-        for (lane, segment) in segments.iter().enumerate() {
-            if let Some(m) = self.map(segment) {
-                mapped(lane, m);
-            }
-        }
+        map_each(self, segments, mapped);
     }
     /// The segment mapped as [`map`](Self::map) maps it, but into the
     /// frame of member `k` (the runner-up grid of pencils).
@@ -145,6 +141,20 @@ pub(crate) fn look_up_until<L: LookUp, K: Checkpoint>(
     Ok(answers.into_iter().map(AtomicU64::into_inner).collect())
 }
 
+/// [`LookUp::map`] of each of `segments`, handed to `mapped` with its
+/// place among them where it needs a look-up.
+fn map_each<L: LookUp + ?Sized>(
+    look: &L,
+    segments: &[LocalSegment],
+    mapped: &mut impl FnMut(usize, Mapped),
+) {
+    for (place, segment) in segments.iter().enumerate() {
+        if let Some(m) = look.map(segment) {
+            mapped(place, m);
+        }
+    }
+}
+
 impl Chunk {
     /// Map the segments of `part`, which starts at `first` in the batch
     /// (`scratch`: a reusable buffer), and group them by direction.
@@ -170,11 +180,7 @@ impl Chunk {
             look.map_lanes(lane, &mut |l, mapped| push(base + l, mapped));
         }
         let base = first + lanes.len() * LANES;
-        for (l, segment) in rest.iter().enumerate() {
-            if let Some(mapped) = look.map(segment) {
-                push(base + l, mapped);
-            }
-        }
+        map_each(look, rest, &mut |l, mapped| push(base + l, mapped));
         let mut starts = vec![0u32; look.directions() + 1];
         for entry in scratch.iter() {
             starts[entry.mapped.k + 1] += 1;

@@ -221,7 +221,7 @@ impl Config {
                 format!("{} is not in (0, 1)", self.build.voxel_fraction),
             );
         }
-        if crate::direction::DirectionSet::new(self.build.directions).is_err() {
+        if crate::direction::DirectionSet::check_resolution(self.build.directions).is_err() {
             return invalid(
                 "build.directions",
                 format!("{} is out of range", self.build.directions),
@@ -358,6 +358,8 @@ mod tests {
         assert!(bad("QVIS__LIMITS__PENDING_BATCHES", "many").contains("limits.pending_batches"));
         assert!(bad("QVIS__LIMITS__PENDING_BATCHES", "0").contains("limits.pending_batches"));
         assert!(bad("QVIS__NOPE__X", "1").contains("nope.x"));
+        assert!(bad("QVIS__BUILD__DIRECTIONS", "0").contains("build.directions"));
+        assert!(bad("QVIS__BUILD__DIRECTIONS", "257").contains("build.directions"));
         assert!(bad("QVIS__SERVER__BIND", "0.0.0.0:8080").contains("server.token"));
     }
 
